@@ -1,0 +1,1 @@
+"""The crackwatch application: reconstruction, measurement, store, pipeline, daemon, CLI."""

@@ -1,0 +1,1 @@
+"""Break measurement: reference surface, segmentation, centreline, widths, depth."""

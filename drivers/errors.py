@@ -1,0 +1,45 @@
+"""The error hierarchy of crackwatch: one root, a few subclasses callers act on.
+
+Every error the product raises on purpose derives from `CrackwatchError`, so the
+command line can turn any of them into one clear line and a non-zero exit.
+The root lives here, in the lowest layer, because `drivers` imports nothing else.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class CrackwatchError(Exception):
+    """Root of every error crackwatch raises on purpose."""
+
+
+class InputError(CrackwatchError):
+    """Bad input from a user: arguments, point clouds, configuration values."""
+
+
+class ScanFormatError(InputError):
+    """A scan file that cannot be read; names the file and, where known, the line."""
+
+    def __init__(self, path: str | Path, problem: str, line: int | None = None) -> None:
+        self.path = Path(path)
+        self.line = line
+        self.problem = problem
+        where = f"{self.path}:{line}" if line is not None else f"{self.path}"
+        super().__init__(f"{where}: {problem}")
+
+
+class ScannerError(CrackwatchError):
+    """The scanner (or its link) failed; the daemon retries these."""
+
+
+class ScannerTimeout(ScannerError):
+    """The scanner did not answer in time."""
+
+
+class GeometryError(CrackwatchError):
+    """A point cloud that the geometry cannot work with (too few points, planar...)."""
+
+
+class StoreError(CrackwatchError):
+    """The state directory or the database cannot be used."""

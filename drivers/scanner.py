@@ -1,0 +1,90 @@
+"""The `Scanner` interface every backend implements, and the backend registry.
+
+A backend is found by name (`"sim"`, `"hds7000"`, `"folder"`), so configuration
+picks it and the daemon never imports a backend directly. Backends register a
+factory; a package registers its backends when it is imported, and the
+registry imports the package that provides a known name on first use.
+"""
+
+from __future__ import annotations
+
+import abc
+import importlib
+from collections.abc import Callable
+from types import TracebackType
+from typing import Any, Self
+
+from crackwatch.drivers.errors import InputError
+from crackwatch.drivers.scan import Scan
+
+
+class Scanner(abc.ABC):
+    """A terrestrial laser scanner, real or simulated.
+
+    Use as a context manager: `with make_scanner("sim") as s: scan = s.scan()`.
+    """
+
+    @abc.abstractmethod
+    def connect(self) -> None:
+        """Open the link; idempotent."""
+
+    @abc.abstractmethod
+    def identify(self) -> str:
+        """The instrument's model and serial number, as one line."""
+
+    def status(self) -> dict[str, Any]:
+        """What the instrument reports about itself (ready, temperature, ...)."""
+        return {"ready": True}
+
+    def configure(self, **settings: Any) -> None:  # noqa: B027 - optional hook
+        """Change acquisition settings (step, window, quality)."""
+
+    @abc.abstractmethod
+    def scan(self) -> Scan:
+        """Take one scan and return it complete, or raise a ScannerError."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook
+        """Release the link; idempotent."""
+
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+ScannerFactory = Callable[..., Scanner]
+
+_REGISTRY: dict[str, ScannerFactory] = {}
+# Where a backend that is not yet registered lives; imported on first use so that
+# `drivers` never imports `sim` at module import time.
+_PROVIDERS: dict[str, str] = {"sim": "crackwatch.sim.backend"}
+
+
+def register_backend(name: str, factory: ScannerFactory) -> None:
+    """Make `factory(**options)` available as backend `name`."""
+    _REGISTRY[name] = factory
+
+
+def backend_names() -> list[str]:
+    """Every backend name that can be asked for."""
+    return sorted(set(_REGISTRY) | set(_PROVIDERS))
+
+
+def make_scanner(name: str, **options: Any) -> Scanner:
+    """Build the backend called `name` with its options."""
+    if name not in _REGISTRY and name in _PROVIDERS:
+        importlib.import_module(_PROVIDERS[name])
+    try:
+        factory = _REGISTRY[name]
+    except KeyError:
+        raise InputError(
+            f"unknown scanner backend {name!r}; known: {', '.join(backend_names())}"
+        ) from None
+    return factory(**options)
