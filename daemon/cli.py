@@ -1,0 +1,260 @@
+"""The `crackwatch` command line: a thin layer over the Python API.
+
+Every subcommand has `--help`. Any CrackwatchError becomes one line on stderr
+and exit status 2; an output file is written atomically or not at all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from crackwatch.daemon import report
+from crackwatch.daemon.paths import ENV_STATE_DIR, resolve_state_dir
+from crackwatch.drivers.atomic import atomic_write, atomic_write_text
+from crackwatch.drivers.errors import CrackwatchError, InputError
+
+EXIT_ERROR = 2
+
+
+def _parse_time(text: str) -> dt.datetime:
+    try:
+        value = dt.datetime.fromisoformat(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not an ISO 8601 time: {text!r} (e.g. 2026-12-12T10:00:00Z)"
+        ) from None
+    return value.replace(tzinfo=dt.UTC) if value.tzinfo is None else value.astimezone(dt.UTC)
+
+
+def _parse_alpha(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'alpha must be "auto" or metres, got {text!r}') from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"alpha must be positive, got {text!r}")
+    return value
+
+
+def _add_state_dir(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--state-dir",
+        help=f"state directory (database and raw scans); default ${ENV_STATE_DIR} "
+        "or ~/.local/share/crackwatch",
+    )
+
+
+def _store(args: argparse.Namespace, configured: Path | None = None):
+    from crackwatch.daemon.store import open_store
+
+    state_dir = resolve_state_dir(args.state_dir, configured)
+    store = open_store(state_dir)
+    store.create_all()
+    return state_dir, store
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.demo import run_demo
+
+    state_dir = resolve_state_dir(args.state_dir)
+    run_demo(state_dir, cycles=args.cycles, interval_s=args.interval_s, step_mrad=args.step_mrad)
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.config import load_config
+    from crackwatch.daemon.scheduler import Daemon
+
+    config = load_config(args.config)
+    logging.getLogger().setLevel(config.log_level)
+    state_dir, store = _store(args, config.state_dir)
+    Daemon(config, state_dir, store, max_cycles=args.cycles).run()
+    return 0
+
+
+def cmd_config_check(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.config import load_config
+
+    config = load_config(args.file)
+    print(f"{args.file}: ok, {len(config.targets)} target(s)")
+    return 0
+
+
+def cmd_scan(args: argparse.Namespace) -> int:
+    from crackwatch.drivers.ptx import write_ptx
+    from crackwatch.drivers.scanner import make_scanner
+
+    options = json.loads(args.options) if args.options else {}
+    if not isinstance(options, dict):
+        raise InputError("--options must be a JSON object")
+    with make_scanner(args.backend, **options) as scanner:
+        scan = scanner.scan()
+    write_ptx(args.out, scan)
+    print(f"{args.out}: {len(scan.points)} points, {scan.shape[0]}x{scan.shape[1]} grid")
+    return 0
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.pipeline import analyze
+    from crackwatch.drivers.ptx import read_ptx_scans
+
+    scans = read_ptx_scans(args.scan)
+    if len(scans) > 1 and args.index is None:
+        raise InputError(f"{args.scan}: holds {len(scans)} scans; choose one with --index")
+    index = args.index or 0
+    if not 0 <= index < len(scans):
+        raise InputError(f"{args.scan}: --index {index} out of range (0..{len(scans) - 1})")
+    result = analyze(scans[index], args.alpha)
+    if args.mesh:
+        import trimesh
+
+        data = trimesh.exchange.ply.export_ply(result.shape.mesh, encoding="binary")
+        with atomic_write(args.mesh, binary=True) as f:
+            f.write(data)
+    doc = result.to_json(source=str(args.scan))
+    atomic_write_text(args.output, json.dumps(doc, indent=1) + "\n")
+    print(report.analysis_summary(doc))
+    return 0
+
+
+def cmd_history(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store.history import growth_rates, history
+
+    _, store = _store(args)
+    rows = history(
+        store, target=args.target, break_label=args.break_id, since=args.since, until=args.until
+    )
+    if args.plot:
+        from crackwatch.daemon.plot import plot_history
+
+        plot_history(rows, args.plot)
+    if args.format == "json":
+        print(json.dumps([r.to_json() for r in rows], indent=1))
+    elif args.format == "csv":
+        sys.stdout.write(report.history_csv(rows))
+    else:
+        print(report.history_table(rows, growth_rates(rows)))
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store.status import status
+
+    state_dir, store = _store(args)
+    print(report.status_text(status(store), state_dir))
+    return 0
+
+
+def cmd_sim_scan(args: argparse.Namespace) -> int:
+    from crackwatch.drivers.ptx import write_ptx
+    from crackwatch.sim.instrument import simulate_scan
+    from crackwatch.sim.scene import default_scene, load_scene
+    from crackwatch.sim.truth import write_truth
+
+    scene = load_scene(args.scene) if args.scene else default_scene()
+    at = args.at or scene.epoch
+    scan, truth = simulate_scan(scene, at, step_rad=args.step_mrad * 1e-3, seed=args.seed)
+    write_ptx(args.out, scan)
+    if args.truth:
+        write_truth(args.truth, truth)
+    print(
+        f"{args.out}: {len(scan.points)} points, {scan.shape[0]}x{scan.shape[1]} grid, "
+        f"at {at.isoformat()}"
+    )
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="crackwatch",
+        description="Unattended crack monitoring with terrestrial laser scanners.",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("demo", help="the daemon against the simulator, then the width history")
+    _add_state_dir(p)
+    p.add_argument("--cycles", type=int, default=6, help="cycles to run (default 6)")
+    p.add_argument("--interval-s", type=float, default=2.0, help="seconds between cycles")
+    p.add_argument("--step-mrad", type=float, default=2.0, help="angular step (default 2 mrad)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("run", help="run the monitoring daemon from a configuration file")
+    p.add_argument("--config", required=True, help="TOML configuration")
+    p.add_argument("--cycles", type=int, default=None, help="stop after N cycles per target")
+    _add_state_dir(p)
+    p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("config", help="configuration tools")
+    csub = p.add_subparsers(dest="config_command", required=True, metavar="ACTION")
+    c = csub.add_parser("check", help="validate a configuration file")
+    c.add_argument("file")
+    c.set_defaults(func=cmd_config_check)
+
+    p = sub.add_parser("scan", help="one acquisition to a PTX file")
+    p.add_argument("--backend", default="sim", help="scanner backend (default sim)")
+    p.add_argument("--options", help="backend options as JSON, e.g. '{\"step_mrad\": 7}'")
+    p.add_argument("--out", required=True, help="PTX file to write")
+    p.set_defaults(func=cmd_scan)
+
+    p = sub.add_parser("analyze", help="reconstruct a scan file and measure its breaks")
+    p.add_argument("scan", help="PTX file")
+    p.add_argument("--output", required=True, help="result JSON to write")
+    p.add_argument("--mesh", help="write the reconstructed surface (PLY)")
+    p.add_argument("--alpha", type=_parse_alpha, default="auto", help="auto or metres")
+    p.add_argument("--index", type=int, default=None, help="scan of a multi-scan file")
+    p.set_defaults(func=cmd_analyze)
+
+    p = sub.add_parser("history", help="break widths over time")
+    _add_state_dir(p)
+    p.add_argument("--target", help="only this target")
+    p.add_argument("--break", dest="break_id", help="only this break (e.g. B1)")
+    p.add_argument("--since", type=_parse_time, help="from this UTC time (ISO 8601)")
+    p.add_argument("--until", type=_parse_time, help="up to this UTC time (ISO 8601)")
+    p.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    p.add_argument("--plot", help="draw width against time to this PNG (needs matplotlib)")
+    p.set_defaults(func=cmd_history)
+
+    p = sub.add_parser("status", help="targets, last scans and failures from the store")
+    _add_state_dir(p)
+    p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("sim", help="the simulator")
+    ssub = p.add_subparsers(dest="sim_command", required=True, metavar="ACTION")
+    s = ssub.add_parser("scan", help="a simulated scan to a PTX file, with its ground truth")
+    s.add_argument("--scene", help="scene TOML (default: the built-in scene)")
+    s.add_argument("--at", type=_parse_time, help="scan time, ISO 8601 (default: scene epoch)")
+    s.add_argument("--step-mrad", type=float, default=7.0, help="angular step (default 7 mrad)")
+    s.add_argument("--seed", type=int, default=0, help="noise seed")
+    s.add_argument("--out", required=True, help="PTX file to write")
+    s.add_argument("--truth", help="ground truth JSON to write")
+    s.set_defaults(func=cmd_sim_scan)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose or args.command in ("run", "demo") else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        return int(args.func(args))
+    except CrackwatchError as exc:
+        print(f"crackwatch {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,127 @@
+"""The daemon's TOML configuration, validated on load.
+
+Every error names the file, the key and the problem, so an operator can fix a
+configuration from one line. The file looks like:
+
+    state_dir = "/var/lib/crackwatch"       # optional; else --state-dir or the default
+    log_level = "INFO"                      # optional
+
+    [[target]]
+    name = "panel-a"
+    backend = "sim"                         # a registered scanner backend
+    interval_s = 3600                       # seconds between cycles
+    alpha = "auto"                          # or a radius in metres
+    [target.scanner]                        # options passed to the backend
+    step_mrad = 7.0
+
+This module reads and checks only; it starts nothing.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from crackwatch.drivers.errors import InputError
+
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+
+
+class ConfigError(InputError):
+    """A configuration that cannot be used; names the file and key."""
+
+    def __init__(self, path: Path | str, key: str, problem: str) -> None:
+        self.path, self.key, self.problem = Path(path), key, problem
+        super().__init__(f"{path}: {key}: {problem}")
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    name: str
+    backend: str
+    interval_s: float
+    alpha: float | str = "auto"
+    scanner: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Config:
+    targets: tuple[TargetConfig, ...]
+    state_dir: Path | None = None
+    log_level: str = "INFO"
+
+
+_TOP_KEYS = {"state_dir", "log_level", "target"}
+_TARGET_KEYS = {"name", "backend", "interval_s", "alpha", "scanner"}
+
+
+def _check_type(path: Path, key: str, value: Any, types: tuple[type, ...], what: str) -> None:
+    if not isinstance(value, types) or isinstance(value, bool):
+        raise ConfigError(path, key, f"must be {what}, got {type(value).__name__} {value!r}")
+
+
+def _target(path: Path, i: int, raw: Any) -> TargetConfig:
+    where = f"target[{i}]"
+    if not isinstance(raw, dict):
+        raise ConfigError(path, where, "must be a table ([[target]])")
+    unknown = set(raw) - _TARGET_KEYS
+    if unknown:
+        raise ConfigError(path, f"{where}.{sorted(unknown)[0]}", "unknown key")
+    for key in ("name", "backend", "interval_s"):
+        if key not in raw:
+            raise ConfigError(path, f"{where}.{key}", "missing")
+    _check_type(path, f"{where}.name", raw["name"], (str,), "a string")
+    _check_type(path, f"{where}.backend", raw["backend"], (str,), "a string")
+    _check_type(path, f"{where}.interval_s", raw["interval_s"], (int, float), "a number")
+    if raw["interval_s"] <= 0:
+        raise ConfigError(path, f"{where}.interval_s", "must be positive")
+    alpha = raw.get("alpha", "auto")
+    if alpha != "auto":
+        _check_type(path, f"{where}.alpha", alpha, (int, float), '"auto" or a radius in metres')
+        if alpha <= 0:
+            raise ConfigError(path, f"{where}.alpha", "must be positive")
+    scanner = raw.get("scanner", {})
+    if not isinstance(scanner, dict):
+        raise ConfigError(path, f"{where}.scanner", "must be a table")
+    return TargetConfig(
+        name=raw["name"],
+        backend=raw["backend"],
+        interval_s=float(raw["interval_s"]),
+        alpha=alpha if alpha == "auto" else float(alpha),
+        scanner=dict(scanner),
+    )
+
+
+def load_config(path: str | Path) -> Config:
+    """Read and validate the configuration at `path`."""
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(path, "file", exc.strerror or str(exc)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(path, "syntax", str(exc)) from None
+    unknown = set(raw) - _TOP_KEYS
+    if unknown:
+        raise ConfigError(path, sorted(unknown)[0], "unknown key")
+    targets = raw.get("target")
+    if not isinstance(targets, list) or not targets:
+        raise ConfigError(path, "target", "at least one [[target]] table is needed")
+    parsed = tuple(_target(path, i, t) for i, t in enumerate(targets))
+    names = [t.name for t in parsed]
+    duplicate = next((n for n in names if names.count(n) > 1), None)
+    if duplicate is not None:
+        raise ConfigError(path, "target.name", f"{duplicate!r} is used twice")
+    level = raw.get("log_level", "INFO")
+    if level not in LOG_LEVELS:
+        raise ConfigError(path, "log_level", f"must be one of {', '.join(LOG_LEVELS)}")
+    state_dir = raw.get("state_dir")
+    if state_dir is not None:
+        _check_type(path, "state_dir", state_dir, (str,), "a path string")
+    return Config(
+        targets=parsed,
+        state_dir=None if state_dir is None else Path(state_dir).expanduser(),
+        log_level=level,
+    )

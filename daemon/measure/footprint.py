@@ -1,0 +1,73 @@
+"""Where each beam meets the reference plane, and how much of the plane it stands for.
+
+The organized grid of a scan tells which beams are neighbours; the area one beam
+represents on the reference plane is the cross product of the steps to its
+neighbours along rows and columns, measured at the beams' mouths. Summing those
+areas over a break gives its area without assuming the grid is square, the
+range constant or the incidence normal.
+
+Works on the grid only: an unorganized cloud (one row) gets no areas here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from crackwatch.daemon.measure.reference import ReferencePlane
+from crackwatch.drivers.errors import GeometryError
+from crackwatch.drivers.scan import Scan
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class Mouths:
+    """Per valid point of a scan (in `scan.points` order).
+
+    Attributes:
+        xyz: (n, 3) metres, the beam's crossing of the reference plane.
+        uv: (n, 2) metres, the same in the plane's own 2D basis.
+        area_m2: (n,) plane area each beam stands for.
+        spacing_m: typical distance between neighbouring beams on the plane
+            (square root of the median area).
+        row_step: (n, 2) the plane-coordinate step to the next row, for grid orientation.
+    """
+
+    xyz: FloatArray
+    uv: FloatArray
+    area_m2: FloatArray
+    spacing_m: float
+    row_step: FloatArray
+
+
+def beam_mouths(scan: Scan, plane: ReferencePlane) -> Mouths:
+    """The mouths and areas of every valid beam of `scan` on `plane`."""
+    rows, cols = scan.shape
+    if rows < 2 or cols < 2:
+        raise GeometryError(f"an organized scan of at least 2x2 beams is needed, got {rows}x{cols}")
+    e1, e2 = plane.basis()
+    grid = np.full((rows, cols, 2), np.nan)
+    mouth_xyz = plane.mouth(scan.points, scan.scanner_position)
+    uv = np.column_stack([(mouth_xyz - plane.origin) @ e1, (mouth_xyz - plane.origin) @ e2])
+    grid[scan.valid] = uv
+    d_row = np.gradient(grid, axis=0)
+    d_col = np.gradient(grid, axis=1)
+    area = np.abs(d_row[..., 0] * d_col[..., 1] - d_row[..., 1] * d_col[..., 0])[scan.valid]
+    finite = np.isfinite(area) & (area > 0)
+    if not finite.any():
+        raise GeometryError("no two neighbouring beams are valid: beam areas unknown")
+    typical = float(np.median(area[finite]))
+    # A beam beside a missing return has no neighbour on that side; it stands
+    # for a typical cell, which is what its valid neighbours stand for too.
+    area = np.where(finite, area, typical)
+    row_step = d_row[scan.valid]
+    return Mouths(
+        xyz=mouth_xyz,
+        uv=uv,
+        area_m2=area,
+        spacing_m=float(np.sqrt(typical)),
+        row_step=np.where(np.isfinite(row_step), row_step, 0.0),
+    )

@@ -1,0 +1,135 @@
+"""One break's centreline, width profile, length and depth, from its points.
+
+Widths are areas: the beams of a break stand for known areas of the reference
+plane (`footprint.py`), so the break's width over a stretch of its centreline is
+the area of its beams in that stretch divided by the stretch's length. This
+needs no edge to be located between two beams, and it is unbiased when the
+grid crosses the break at an angle, because the beams' positions across the
+break then cycle through every phase.
+
+A beam belongs to the break's width when it lies deeper than half the break's
+depth. For a steep-walled break that is where its mouth is; a beam that
+straddles an edge (a mixed pixel) lands between the face and the floor, deeper
+than half-way exactly when more than half of it fell inside.
+
+Depth is the median depth of those beams: the returns from the floor, not the
+reconstructed surface, which closes over the bottom (the paper's "lowest
+point" problem).
+
+The centreline is straight along the break's principal axis, displaced across
+it station by station, so it follows a gently curved break; a strongly curved
+or branched break needs a skeleton (not done here).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.measure.footprint import Mouths
+from crackwatch.daemon.measure.reference import ReferencePlane
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+
+# Stations are one point spacing apart and each averages over this many
+# spacings of centreline: fewer beams per window make the width a count of one
+# or two beams, more blur a width that changes along the break.
+WINDOW_SPACINGS = 4.0
+# The "deep level" of a break is this quantile of its points' depths: robust to
+# noise spikes, and on the floor for any break at least a few beams wide.
+DEEP_QUANTILE = 0.9
+MIN_MEMBER_POINTS = 3
+
+
+@dataclass(frozen=True)
+class ProfileSettings:
+    window_spacings: float = WINDOW_SPACINGS
+    deep_quantile: float = DEEP_QUANTILE
+
+
+def _window_sums(sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: FloatArray):
+    """Sums of `values` (k, m) of points with sorted_u in [lo, hi), per station."""
+    cumulative = np.vstack([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
+    i_lo = np.searchsorted(sorted_u, lo, side="left")
+    i_hi = np.searchsorted(sorted_u, hi, side="left")
+    return cumulative[i_hi] - cumulative[i_lo]
+
+
+def _grid_misalignment(axis_uv: FloatArray, row_step: FloatArray) -> float:
+    """|sin| of the angle between the break's axis and the nearest grid axis."""
+    step = np.median(row_step, axis=0)
+    norm = np.linalg.norm(step)
+    if norm == 0:
+        return 0.0
+    cos_a = abs(float(axis_uv @ step) / norm)
+    sin_a = float(np.sqrt(max(0.0, 1.0 - cos_a**2)))
+    return min(cos_a, sin_a)
+
+
+def measure_region(
+    region: IntArray,
+    depth_m: FloatArray,
+    mouths: Mouths,
+    plane: ReferencePlane,
+    detection_m: float,
+    settings: ProfileSettings | None = None,
+) -> MeasuredBreak | None:
+    """Measure the break made of the points `region` (indices into the scan's points).
+
+    Returns None when too few of its points lie deep enough to measure.
+    """
+    settings = settings or ProfileSettings()
+    d = depth_m[region]
+    deep_level = float(np.quantile(d, settings.deep_quantile))
+    members = region[d >= max(detection_m, 0.5 * deep_level)]
+    if len(members) < MIN_MEMBER_POINTS:
+        return None
+    spacing = mouths.spacing_m
+    uv = mouths.uv[members]
+    area = mouths.area_m2[members]
+    centre = np.average(uv, axis=0, weights=area)
+    cov = np.cov((uv - centre).T, aweights=area)
+    axis = np.linalg.eigh(cov)[1][:, -1]
+    across = np.array([-axis[1], axis[0]])
+    u = (uv - centre) @ axis
+    v = (uv - centre) @ across
+    order = np.argsort(u)
+    u, v, area = u[order], v[order], area[order]
+
+    length = float(u[-1] - u[0] + spacing)
+    window = min(settings.window_spacings * spacing, length)
+    first, last = u[0] - spacing / 2 + window / 2, u[-1] + spacing / 2 - window / 2
+    n_stations = max(1, int(np.floor((last - first) / spacing)) + 1)
+    stations = (
+        np.array([(first + last) / 2]) if last <= first else first + spacing * np.arange(n_stations)
+    )
+    sums = _window_sums(
+        u, np.column_stack([area, area * v]), stations - window / 2, stations + window / 2
+    )
+    profile = sums[:, 0] / window
+    offset = np.divide(sums[:, 1], sums[:, 0], out=np.zeros(len(stations)), where=sums[:, 0] > 0)
+
+    e1, e2 = plane.basis()
+    line_uv = centre + stations[:, None] * axis + offset[:, None] * across
+    centerline = plane.origin + line_uv[:, :1] * e1 + line_uv[:, 1:] * e2
+
+    # Two sources of uncertainty: the spread of the profile over independent
+    # windows, and the grid's phase across the break, which averages out only
+    # as often as the grid cycles through it along the break (each edge is
+    # otherwise off by up to half a spacing).
+    n_independent = max(1.0, length / window)
+    spread = float(np.std(profile)) / np.sqrt(n_independent)
+    cycles = max(1.0, length * _grid_misalignment(axis, mouths.row_step[members]) / spacing)
+    phase = spacing / np.sqrt(6.0) / cycles
+    return MeasuredBreak(
+        centerline_m=centerline,
+        width_profile_m=profile,
+        width_sigma_m=float(np.hypot(spread, phase)),
+        length_m=length,
+        depth_m=float(np.median(depth_m[members])),
+        n_points=len(region),
+    )

@@ -1,0 +1,78 @@
+"""Segmentation: which points of the reconstructed surface belong to which break.
+
+A break is a connected region of the alpha-shape surface lying deeper below the
+reference plane than the surface noise explains, inside the panel's outline.
+
+- The depth threshold is derived from the measured noise: the Gaussian quantile
+  at which fewer than one of the n points is expected to exceed it by chance.
+- Connectivity is the mesh's: two candidate points are neighbours when an edge
+  of the reconstructed surface joins them.
+- The panel's outline is the 2D convex hull of the face's inliers on the plane,
+  so the background and the panel's sides (whose beams cross the plane outside
+  the face) are never taken for a break.
+- A region is dropped when it has fewer than `MIN_REGION_POINTS` points: noise
+  spikes pass the threshold alone, a break is several beams long.
+
+This module only groups points; measuring them is `profile.py`'s job.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from scipy import sparse
+from scipy.sparse import csgraph
+from scipy.spatial import ConvexHull, Delaunay
+from scipy.special import ndtri
+
+from crackwatch.drivers.errors import GeometryError
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+BoolArray = npt.NDArray[np.bool_]
+
+MIN_REGION_POINTS = 3
+
+
+def detection_threshold_m(noise_sigma_m: float, n_points: int) -> float:
+    """Depth above which a point is not surface noise, metres.
+
+    The one-sided Gaussian quantile for a false-alarm rate of 1 / n points,
+    never below 3 sigma.
+    """
+    k = max(3.0, float(-ndtri(1.0 / max(n_points, 2))))
+    return k * noise_sigma_m
+
+
+def inside_outline(uv: FloatArray, outline_uv: FloatArray) -> BoolArray:
+    """(n,) True where 2D points `uv` lie inside the convex hull of `outline_uv`."""
+    try:
+        corners = outline_uv[ConvexHull(outline_uv).vertices]
+        hull = Delaunay(corners)
+    except Exception as exc:
+        raise GeometryError(f"the panel's outline is degenerate: {exc}") from None
+    return hull.find_simplex(uv) >= 0
+
+
+def connected_regions(candidate: BoolArray, edges: IntArray) -> list[IntArray]:
+    """Connected groups of candidate points, joined by (m, 2) point-index edges.
+
+    Returns index arrays (into the points) of the groups with at least
+    MIN_REGION_POINTS points, largest first.
+    """
+    n = len(candidate)
+    keep = candidate[edges[:, 0]] & candidate[edges[:, 1]]
+    e = edges[keep]
+    graph = sparse.coo_matrix((np.ones(len(e), dtype=np.int8), (e[:, 0], e[:, 1])), shape=(n, n))
+    _, labels = csgraph.connected_components(graph, directed=False)
+    labels = np.where(candidate, labels, -1)
+    ids, counts = np.unique(labels[candidate], return_counts=True)
+    ids = ids[counts >= MIN_REGION_POINTS]
+    counts = counts[counts >= MIN_REGION_POINTS]
+    order = np.argsort(-counts, kind="stable")
+    sort_idx = np.argsort(labels, kind="stable")
+    sorted_labels = labels[sort_idx]
+    return [
+        sort_idx[np.searchsorted(sorted_labels, i) : np.searchsorted(sorted_labels, i, "right")]
+        for i in ids[order]
+    ]

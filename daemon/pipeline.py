@@ -1,0 +1,164 @@
+"""One monitoring cycle: acquire -> keep -> reconstruct -> measure -> record.
+
+Each stage is a plain function; `run_cycle` strings them together for one
+target. The raw scan is written (atomically) and recorded in the store before
+any processing, so a crash or a processing error never loses a scan: the
+daemon finishes kept scans on its next start (`process_pending`).
+
+This module knows no scheduling and no command line.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crackwatch.daemon.measure.analysis import ScanMeasurement, measure_breaks
+from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
+from crackwatch.daemon.store import Store
+from crackwatch.daemon.store.record import (
+    mark_scan,
+    record_measurements,
+    record_scan,
+    scans_to_process,
+)
+from crackwatch.drivers.errors import CrackwatchError, StoreError
+from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
+from crackwatch.drivers.scan import Scan
+from crackwatch.drivers.scanner import Scanner
+
+log = logging.getLogger(__name__)
+
+SCANS_DIR = "scans"
+
+
+@dataclass(frozen=True, eq=False)
+class Analysis:
+    """The result of reconstructing and measuring one scan."""
+
+    scan: Scan
+    shape: AlphaShape
+    measurement: ScanMeasurement
+    seconds: dict[str, float]
+
+    def to_json(self, source: str | None = None) -> dict[str, Any]:
+        """The result JSON of DESIGN.md."""
+        mesh = self.shape.mesh
+        rows, cols = self.scan.shape
+        return {
+            "scan": {
+                "source": source,
+                "time": self.scan.time.isoformat(),
+                "rows": rows,
+                "columns": cols,
+                "points": len(self.scan.points),
+                "settings": self.scan.settings.to_json(),
+            },
+            "alpha": self.shape.alpha,
+            "interval": list(self.shape.interval),
+            "mesh": {
+                "vertices": int(np.unique(mesh.faces).size),
+                "faces": len(mesh.faces),
+                "watertight": bool(mesh.is_watertight),
+            },
+            "reference": self.measurement.to_json(),
+            "timings_s": {k: round(v, 4) for k, v in self.seconds.items()},
+            "breaks": [b.to_json(f"B{i + 1}") for i, b in enumerate(self.measurement.breaks)],
+        }
+
+
+def analyze(scan: Scan, alpha: float | str = "auto") -> Analysis:
+    """Reconstruct `scan` with alpha shapes and measure its breaks."""
+    t0 = time.perf_counter()
+    shape = alpha_shape(scan.points, alpha)
+    t1 = time.perf_counter()
+    measurement = measure_breaks(scan, shape.mesh)
+    t2 = time.perf_counter()
+    return Analysis(
+        scan=scan,
+        shape=shape,
+        measurement=measurement,
+        seconds={"reconstruct": t1 - t0, "measure": t2 - t1},
+    )
+
+
+def sha256_of(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def keep_scan(scan: Scan, state_dir: Path, target: str) -> tuple[Path, str]:
+    """Write the raw scan under the state directory; return its path and sha256.
+
+    The name is the scan's UTC time, so a cycle that is re-run after a crash
+    writes the same file rather than a second one.
+    """
+    folder = state_dir / SCANS_DIR / target
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StoreError(f"cannot create the scan folder {folder}: {exc.strerror}") from None
+    path = folder / f"{scan.time.strftime('%Y%m%dT%H%M%S.%fZ')}.ptx"
+    write_ptx(path, scan)
+    return path, sha256_of(path)
+
+
+def process_scan(store: Store, scan_id: int, scan: Scan, alpha: float | str = "auto") -> list[str]:
+    """Reconstruct, measure and record a kept scan; a failure is recorded, not raised."""
+    try:
+        result = analyze(scan, alpha)
+    except CrackwatchError as exc:
+        log.warning("scan %d failed: %s", scan_id, exc)
+        mark_scan(store, scan_id, "failed", error=str(exc))
+        return []
+    labels = record_measurements(store, scan_id, result.measurement.breaks)
+    mark_scan(store, scan_id, "processed", alpha=result.shape.alpha)
+    return labels
+
+
+def run_cycle(
+    store: Store,
+    state_dir: Path,
+    target: str,
+    scanner: Scanner,
+    alpha: float | str = "auto",
+) -> tuple[int, list[str]]:
+    """One monitoring cycle for `target`; returns the scan id and the break labels."""
+    scan = scanner.scan()
+    path, digest = keep_scan(scan, state_dir, target)
+    scan_id = record_scan(
+        store,
+        target,
+        scan.time,
+        str(path.relative_to(state_dir)),
+        digest,
+        len(scan.points),
+        scan.settings.step_rad,
+    )
+    labels = process_scan(store, scan_id, scan, alpha)
+    log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
+    return scan_id, labels
+
+
+def process_pending(store: Store, state_dir: Path, alpha: float | str = "auto") -> int:
+    """Finish every scan that was kept but not processed (after a crash); count them."""
+    pending = scans_to_process(store)
+    for scan_id, target, rel_path in pending:
+        path = state_dir / rel_path
+        try:
+            scans = read_ptx_scans(path)
+        except CrackwatchError as exc:
+            mark_scan(store, scan_id, "failed", error=str(exc))
+            continue
+        log.info("recovering kept scan %d of %s", scan_id, target)
+        process_scan(store, scan_id, scans[0], alpha)
+    return len(pending)

@@ -1,0 +1,100 @@
+"""Text for people: the history table and CSV, the status page, analysis summaries.
+
+Formatting only; the figures come from the store and the analysis.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from crackwatch.daemon.store.history import HistoryRow, Trend
+
+CSV_FIELDS = (
+    "target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm", "depth_mm",
+)  # fmt: skip
+
+
+def history_csv(rows: Sequence[HistoryRow]) -> str:
+    """The history records as CSV, the same rows and keys as `--format json`."""
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=CSV_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow(row.to_json())
+    return out.getvalue()
+
+
+def _trend_line(trend: Trend | None) -> str:
+    if trend is None or trend.rate_mm_per_day is None:
+        return "trend: too few measurements"
+    se = "" if trend.rate_se_mm_per_day is None else f" ± {trend.rate_se_mm_per_day:.4g}"
+    return (
+        f"trend: {trend.rate_mm_per_day:.4g}{se} mm/day over {trend.n} measurements, "
+        f"change since first {trend.change_mm:+.3f} mm"
+    )
+
+
+def history_table(
+    rows: Sequence[HistoryRow], trends: Mapping[tuple[str, str], Trend] | None = None
+) -> str:
+    """One block per break: its measurements oldest first, then its trend."""
+    if not rows:
+        return "no measurements"
+    trends = trends or {}
+    blocks: dict[tuple[str, str], list[HistoryRow]] = {}
+    for row in rows:
+        blocks.setdefault((row.target, row.break_label), []).append(row)
+    lines: list[str] = []
+    header = (
+        f"{'time (UTC)':<26} {'scan':>5} {'width mm':>9} {'± mm':>6} "
+        f"{'length mm':>10} {'depth mm':>9}"
+    )
+    for (target, label), block in sorted(blocks.items()):
+        lines += [f"{target} {label}", header]
+        lines += [
+            f"{r.time.strftime('%Y-%m-%d %H:%M:%S.%f')[:-3]:<26} {r.scan_id:>5} "
+            f"{r.width_mm:>9.3f} {r.width_sigma_mm:>6.3f} {r.length_mm:>10.1f} "
+            f"{r.depth_mm:>9.2f}"
+            for r in block
+        ]
+        lines += [_trend_line(trends.get((target, label))), ""]
+    return "\n".join(lines).rstrip()
+
+
+def analysis_summary(doc: Mapping[str, Any]) -> str:
+    """A few lines about an analysis result (the JSON of `analyze`)."""
+    ref = doc["reference"]
+    lines = [
+        f"{doc['scan']['points']} points, alpha {doc['alpha'] * 1e3:.2f} mm, "
+        f"{doc['mesh']['faces']} faces, noise {ref['noise_sigma_mm']:.3f} mm, "
+        f"spacing {ref['point_spacing_mm']:.2f} mm",
+    ]
+    lines += [
+        f"{b['id']}: width {b['width_mm']['median']:.2f} ± {b['width_mm']['sigma']:.2f} mm "
+        f"(max {b['width_mm']['max']:.2f}), length {b['length_mm']:.1f} mm, "
+        f"depth {b['depth_mm']:.2f} mm"
+        for b in doc["breaks"]
+    ]
+    if not doc["breaks"]:
+        lines.append("no breaks found")
+    return "\n".join(lines)
+
+
+def status_text(status: Sequence[Mapping[str, Any]], state_dir: Path) -> str:
+    """The status page: one block per target."""
+    if not status:
+        return f"state directory {state_dir}: no targets yet"
+    lines = [f"state directory {state_dir}"]
+    for t in status:
+        lines.append(
+            f"{t['target']}: {t['scans']} scans ({t['processed']} processed, "
+            f"{t['failed']} failed, {t['kept']} waiting), last scan {t['last_scan'] or '-'}, "
+            f"{t['breaks']} breaks"
+        )
+        if t.get("last_error"):
+            lines.append(f"  last failure: {t['last_error']}")
+    return "\n".join(lines)

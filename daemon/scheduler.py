@@ -1,0 +1,149 @@
+"""The daemon: APScheduler running one monitoring cycle per target on its interval.
+
+The schedule's truth is the configuration: each target's job has a fixed id,
+an interval trigger and runs once at start. APScheduler keeps jobs in memory
+only (its SQLAlchemy job store pickles jobs and drops those it cannot unpickle
+after an upgrade), so there is nothing to go stale between versions.
+
+- `max_instances=1`, `coalesce=True`: a slow cycle never overlaps the next, and
+  missed runs collapse into one.
+- `misfire_grace_time` is the whole interval: a run that is late by less than
+  an interval still runs (APScheduler's default of 1 s would skip it).
+- Scanner errors are retried with backoff inside the cycle, then the cycle is
+  logged as failed; the schedule goes on. Nothing a cycle raises stops the daemon.
+- SIGTERM and SIGINT stop it after the running cycle.
+
+On start, scans that were kept but not processed (a crash) are finished first.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import signal
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from apscheduler.schedulers.background import BackgroundScheduler
+from apscheduler.triggers.interval import IntervalTrigger
+
+from crackwatch.daemon.config import Config, TargetConfig
+from crackwatch.daemon.pipeline import process_pending, run_cycle
+from crackwatch.daemon.store import Store
+from crackwatch.drivers.errors import CrackwatchError, ScannerError
+from crackwatch.drivers.scanner import Scanner, make_scanner
+
+log = logging.getLogger(__name__)
+
+SCANNER_ATTEMPTS = 3
+BACKOFF_S = 0.5
+
+ScannerFactory = Callable[[TargetConfig], Scanner]
+
+
+def _default_factory(target: TargetConfig) -> Scanner:
+    return make_scanner(target.backend, **target.scanner)
+
+
+class Daemon:
+    """Scheduled monitoring of every configured target."""
+
+    def __init__(
+        self,
+        config: Config,
+        state_dir: Path,
+        store: Store,
+        *,
+        scanner_factory: ScannerFactory = _default_factory,
+        max_cycles: int | None = None,
+    ) -> None:
+        self.config = config
+        self.state_dir = state_dir
+        self.store = store
+        self.scanner_factory = scanner_factory
+        self.max_cycles = max_cycles
+        self.cycles: dict[str, int] = {t.name: 0 for t in config.targets}
+        self.failures: dict[str, int] = {t.name: 0 for t in config.targets}
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._scheduler = BackgroundScheduler(timezone=dt.UTC)
+
+    def _acquire_and_process(self, target: TargetConfig) -> None:
+        for attempt in range(1, SCANNER_ATTEMPTS + 1):
+            try:
+                with self.scanner_factory(target) as scanner:
+                    run_cycle(self.store, self.state_dir, target.name, scanner, target.alpha)
+                return
+            except ScannerError as exc:
+                log.warning(
+                    "target %s: scanner error (attempt %d/%d): %s",
+                    target.name,
+                    attempt,
+                    SCANNER_ATTEMPTS,
+                    exc,
+                )
+                if attempt == SCANNER_ATTEMPTS:
+                    raise
+                time.sleep(BACKOFF_S * 2 ** (attempt - 1))
+
+    def _cycle(self, target: TargetConfig) -> None:
+        if self._stop.is_set():
+            return
+        try:
+            self._acquire_and_process(target)
+        except CrackwatchError as exc:
+            self.failures[target.name] += 1
+            log.error("target %s: cycle failed: %s", target.name, exc)
+        except Exception:
+            self.failures[target.name] += 1
+            log.exception("target %s: unexpected error in cycle", target.name)
+        with self._lock:
+            self.cycles[target.name] += 1
+            if self.max_cycles is not None and all(
+                n >= self.max_cycles for n in self.cycles.values()
+            ):
+                self._stop.set()
+            elif self.max_cycles is not None and self.cycles[target.name] >= self.max_cycles:
+                self._scheduler.remove_job(target.name)
+
+    def start(self) -> None:
+        """Finish pending scans, then schedule every target (each runs at once)."""
+        recovered = process_pending(self.store, self.state_dir)
+        if recovered:
+            log.info("finished %d kept scan(s) left by an earlier run", recovered)
+        now = dt.datetime.now(dt.UTC)
+        for target in self.config.targets:
+            self._scheduler.add_job(
+                self._cycle,
+                IntervalTrigger(seconds=target.interval_s, timezone=dt.UTC),
+                args=[target],
+                id=target.name,
+                name=f"cycle {target.name}",
+                max_instances=1,
+                coalesce=True,
+                misfire_grace_time=max(1, int(target.interval_s)),
+                next_run_time=now,
+            )
+        self._scheduler.start()
+        log.info("daemon started: %d target(s)", len(self.config.targets))
+
+    def stop(self, *_: Any) -> None:
+        self._stop.set()
+
+    def wait(self) -> None:
+        """Block until stopped (signal, `stop()` or max_cycles), then shut down."""
+        while not self._stop.wait(0.2):
+            pass
+        self._scheduler.shutdown(wait=True)
+        log.info("daemon stopped")
+
+    def run(self) -> None:
+        """Start, stop on SIGTERM or SIGINT, return when stopped."""
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, self.stop)
+            signal.signal(signal.SIGINT, self.stop)
+        self.start()
+        self.wait()

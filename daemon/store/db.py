@@ -1,0 +1,153 @@
+"""Opening the store: engine, SQLite settings, sessions, and database errors as StoreError.
+
+`open_store(state_dir)` puts `crackwatch.sqlite` in the state directory; a
+database URL (`postgresql+psycopg://...`) is used as given. On SQLite every
+connection gets WAL (readers never wait for the writer), a busy timeout
+(writers queue instead of failing), foreign keys and synchronous=NORMAL (safe
+with WAL, and far fewer fsyncs per scan). Write transactions start with
+BEGIN IMMEDIATE so a read-then-write unit takes the write lock up front and
+waits on the busy timeout, instead of failing when it tries to upgrade.
+
+This module does not define tables (models.py) nor queries (record.py,
+history.py). Schema creation is `Store.create_all()` until Alembic migrations
+arrive; it creates missing tables and never alters existing ones.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Self
+
+from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy.engine import URL, make_url
+from sqlalchemy.exc import ArgumentError, DBAPIError, SQLAlchemyError
+from sqlalchemy.orm import Session, sessionmaker
+
+from crackwatch.daemon.store.models import Base
+from crackwatch.drivers.errors import StoreError
+
+DB_FILENAME = "crackwatch.sqlite"
+BUSY_TIMEOUT_MS = 5000
+_BEGIN_OPTION = "crackwatch_sqlite_begin"
+
+
+class Store:
+    """An engine and its sessions, with every database failure reported as StoreError.
+
+    Use `with store.session() as s:` for reading and `store.session(write=True)`
+    for a unit that writes; each is one transaction, committed on success.
+    """
+
+    def __init__(self, engine: Engine, location: str) -> None:
+        self.engine = engine
+        self.location = location
+        self._read_sessions = sessionmaker(engine, expire_on_commit=False)
+        self._write_sessions = sessionmaker(
+            engine.execution_options(**{_BEGIN_OPTION: "IMMEDIATE"}), expire_on_commit=False
+        )
+
+    @contextmanager
+    def session(self, *, write: bool = False) -> Iterator[Session]:
+        maker = self._write_sessions if write else self._read_sessions
+        with self.translate_errors(), maker.begin() as session:
+            yield session
+
+    @contextmanager
+    def translate_errors(self) -> Iterator[None]:
+        """Database failures, whatever the driver, as a StoreError naming the database."""
+        try:
+            yield
+        except (SQLAlchemyError, sqlite3.Error) as exc:
+            detail = exc.orig if isinstance(exc, DBAPIError) else exc
+            raise StoreError(f"{self.location}: {detail}") from exc
+
+    def create_all(self) -> None:
+        """Create missing tables (a stand-in until Alembic migrations; alters nothing)."""
+        with self.translate_errors():
+            Base.metadata.create_all(self.engine)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+@contextmanager
+def use_session(store_or_session: Store | Session, *, write: bool) -> Iterator[Session]:
+    """A session for one unit of work; a caller's own session is used as is, uncommitted."""
+    if isinstance(store_or_session, Session):
+        yield store_or_session
+    else:
+        with store_or_session.session(write=write) as session:
+            yield session
+
+
+def open_store(url_or_path: str | Path) -> Store:
+    """Open (and check) the store in a state directory, or at a database URL.
+
+    A string with "://" is a URL; anything else is a state directory, created
+    if missing. Raises StoreError naming the path when the directory cannot be
+    created or the database cannot be opened or read.
+    """
+    if isinstance(url_or_path, str) and "://" in url_or_path:
+        try:
+            url = make_url(url_or_path)
+        except ArgumentError as exc:
+            raise StoreError(f"{url_or_path}: not a database URL ({exc})") from exc
+        location = url.render_as_string(hide_password=True)
+    else:
+        state_dir = Path(url_or_path).expanduser()
+        try:
+            state_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreError(f"{state_dir}: cannot create the state directory ({exc})") from exc
+        db_path = (state_dir / DB_FILENAME).resolve()
+        url = URL.create("sqlite", database=str(db_path))
+        location = str(db_path)
+
+    try:
+        engine = create_engine(url)
+    except (SQLAlchemyError, ImportError) as exc:
+        raise StoreError(f"{location}: cannot open the database ({exc})") from exc
+    if engine.dialect.name == "sqlite":
+        _configure_sqlite(engine)
+    store = Store(engine, location)
+    # Connecting reads the file header, so a corrupt or unreadable file fails here,
+    # at open, rather than in the middle of a monitoring cycle.
+    with store.translate_errors(), engine.connect() as conn:
+        conn.execute(text("SELECT 1"))
+    return store
+
+
+def _configure_sqlite(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_connection: Any, _record: Any) -> None:
+        # Let SQLAlchemy emit BEGIN itself (below): pysqlite's own implicit
+        # transactions start late and break SAVEPOINT and BEGIN IMMEDIATE.
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        try:
+            cursor.execute(f"PRAGMA busy_timeout = {BUSY_TIMEOUT_MS}")
+            cursor.execute("PRAGMA journal_mode = WAL")
+            cursor.execute("PRAGMA foreign_keys = ON")
+            cursor.execute("PRAGMA synchronous = NORMAL")
+        finally:
+            cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Any) -> None:
+        mode = conn.get_execution_options().get(_BEGIN_OPTION, "")
+        conn.exec_driver_sql(f"BEGIN {mode}".strip())

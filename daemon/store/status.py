@@ -1,0 +1,67 @@
+"""The status of each target, from the store: scan counts by state, last scan, breaks.
+
+Read-only; works while the daemon writes (WAL readers do not wait).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import case, func, select
+from sqlalchemy.orm import Session
+
+from crackwatch.daemon.store.db import Store, use_session
+from crackwatch.daemon.store.models import Break, ScanRecord, Target
+
+
+def status(store: Store | Session) -> list[dict[str, Any]]:
+    """One dict per target: scans, processed, failed, kept, last_scan, breaks, last_error."""
+
+    def count(state: str) -> Any:
+        return func.sum(case((ScanRecord.status == state, 1), else_=0))
+
+    scans = (
+        select(
+            ScanRecord.target_id,
+            func.count(ScanRecord.id).label("scans"),
+            count("processed").label("processed"),
+            count("failed").label("failed"),
+            count("kept").label("kept"),
+            func.max(ScanRecord.time).label("last_scan"),
+        )
+        .group_by(ScanRecord.target_id)
+        .subquery()
+    )
+    breaks = (
+        select(Break.target_id, func.count(Break.id).label("breaks"))
+        .group_by(Break.target_id)
+        .subquery()
+    )
+    query = (
+        select(Target.id, Target.name, scans, breaks.c.breaks)
+        .outerjoin(scans, scans.c.target_id == Target.id)
+        .outerjoin(breaks, breaks.c.target_id == Target.id)
+        .order_by(Target.name)
+    )
+    with use_session(store, write=False) as session:
+        rows = session.execute(query).mappings().all()
+        last_errors = dict(
+            session.execute(
+                select(ScanRecord.target_id, ScanRecord.error)
+                .where(ScanRecord.status == "failed")
+                .order_by(ScanRecord.time)
+            ).all()
+        )
+    return [
+        {
+            "target": r["name"],
+            "scans": r["scans"] or 0,
+            "processed": r["processed"] or 0,
+            "failed": r["failed"] or 0,
+            "kept": r["kept"] or 0,
+            "last_scan": None if r["last_scan"] is None else str(r["last_scan"]),
+            "breaks": r["breaks"] or 0,
+            "last_error": last_errors.get(r["id"]),
+        }
+        for r in rows
+    ]
