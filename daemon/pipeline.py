@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from crackwatch.daemon.measure.analysis import ScanMeasurement, measure_breaks
+from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
 from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.record import (
@@ -74,17 +74,19 @@ class Analysis:
 
 
 def analyze(scan: Scan, alpha: float | str = "auto") -> Analysis:
-    """Reconstruct `scan` with alpha shapes and measure its breaks."""
+    """Find the panel in `scan`, reconstruct it with alpha shapes, measure its breaks."""
     t0 = time.perf_counter()
-    shape = alpha_shape(scan.points, alpha)
+    panel = detect_panel(scan)
     t1 = time.perf_counter()
-    measurement = measure_breaks(scan, shape.mesh)
+    shape = alpha_shape(scan.points[panel.on_panel], alpha)
     t2 = time.perf_counter()
+    measurement = measure_breaks(panel, shape.mesh)
+    t3 = time.perf_counter()
     return Analysis(
         scan=scan,
         shape=shape,
         measurement=measurement,
-        seconds={"reconstruct": t1 - t0, "measure": t2 - t1},
+        seconds={"detect": t1 - t0, "reconstruct": t2 - t1, "measure": t3 - t2},
     )
 
 

@@ -142,8 +142,11 @@ class AlphaComplex:
         n, _ = connected_components(graph, directed=False)
         return int(n)
 
-    def check(self, alpha: float, max_components: int = 1) -> SearchStep:
-        """The automatic-alpha predicate at alpha, with the reason it fails, if it does."""
+    def check(self, alpha: float, max_components: int = 1, manifold: bool = False) -> SearchStep:
+        """The automatic-alpha predicate at alpha, with the reason it fails, if it does.
+
+        With `manifold`, the boundary must also have no edge shared by more than two faces.
+        """
         outside = self.point_alpha_m > alpha
         n_out = int(np.count_nonzero(outside))
         if n_out:
@@ -156,10 +159,14 @@ class AlphaComplex:
             return SearchStep(
                 alpha, False, f"{n_comp} components of interior tetrahedra > {max_components}"
             )
+        if manifold:
+            n_bad = _count_nonmanifold_edges(self.boundary_faces(alpha), self.points.shape[0])
+            if n_bad:
+                return SearchStep(alpha, False, f"{n_bad} non-manifold edges")
         return SearchStep(alpha, True, f"all points inside, {n_comp} component(s)")
 
     def auto(
-        self, lam: float = 0.6, mu: float = 1.3, max_components: int = 1
+        self, lam: float = 0.6, mu: float = 1.3, max_components: int = 1, manifold: bool = False
     ) -> tuple[float, list[SearchStep]]:
         """The automatic alpha and the search steps that found it.
 
@@ -184,14 +191,14 @@ class AlphaComplex:
         cover_m = float(self.point_alpha_m.max())
         start = int(np.searchsorted(cand, cover_m, side="left"))
         if start > 0:
-            steps.append(self.check(float(cand[start - 1]), max_components))
+            steps.append(self.check(float(cand[start - 1]), max_components, manifold))
         if start == cand.size:
             raise GeometryError(
                 f"no alpha in [{lo_m}, {hi_m}] leaves every point inside: need {cover_m}"
             )
         bad, probe, stride = start - 1, start, 1
         while True:
-            step = self.check(float(cand[probe]), max_components)
+            step = self.check(float(cand[probe]), max_components, manifold)
             steps.append(step)
             if step.accepted:
                 break
@@ -203,7 +210,7 @@ class AlphaComplex:
         good = probe
         while good - bad > 1:
             mid = (good + bad) // 2
-            step = self.check(float(cand[mid]), max_components)
+            step = self.check(float(cand[mid]), max_components, manifold)
             steps.append(step)
             if step.accepted:
                 good = mid
@@ -350,6 +357,7 @@ def alpha_shape(
     lam: float = 0.6,
     mu: float = 1.3,
     max_components: int = 1,
+    manifold: bool = False,
     qhull_options: str = DEFAULT_QHULL_OPTIONS,
 ) -> AlphaShape:
     """The alpha shape of `points` ((n, 3), metres) at `alpha` (metres) or chosen by "auto".
@@ -380,7 +388,7 @@ def alpha_shape(
 
     cx = alpha_complex(points, qhull_options)
     if alpha == "auto":
-        chosen, steps = cx.auto(lam, mu, int(max_components))
+        chosen, steps = cx.auto(lam, mu, int(max_components), bool(manifold))
         return cx.shape(chosen, lam=lam, mu=mu, search=steps)
     return cx.shape(float(alpha), lam=lam, mu=mu)
 

@@ -179,7 +179,11 @@ class Panel:
 class Scene:
     """A panel with grooves, a background wall at y = background_distance_m (None: no
     return where the panel is missed), the time origin of groove growth, and the
-    Gaussian range noise (sigma along the beam, metres)."""
+    Gaussian range noise (sigma along the beam, metres).
+
+    Grooves without an epoch of their own get this one when the scene is built; a later
+    `dataclasses.replace(scene, epoch=...)` therefore leaves the grooves' epochs alone.
+    """
 
     panel: Panel
     grooves: tuple[Groove, ...]

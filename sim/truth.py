@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,7 +16,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from crackwatch.drivers.errors import StoreError
+from crackwatch.drivers.atomic import atomic_write_text
+from crackwatch.drivers.errors import InputError
 from crackwatch.sim.scene import Scene
 
 FloatArray = npt.NDArray[np.float64]
@@ -88,29 +87,8 @@ def truth_at(scene: Scene, at: dt.datetime) -> Truth:
 
 
 def write_truth(path: str | Path, truth: Truth) -> None:
-    """Write `truth` as JSON atomically (temp file in the same folder, fsync, rename)."""
-    path = Path(path)
-    text = json.dumps(truth.to_json(), indent=2) + "\n"
+    """Write `truth` as JSON atomically (temp file beside it, fsync, rename)."""
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        atomic_write_text(path, json.dumps(truth.to_json(), indent=2) + "\n")
     except OSError as e:
-        raise StoreError(f"{path}: cannot write truth: {e.strerror}") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        Path(tmp).unlink(missing_ok=True)
-        raise StoreError(f"{path}: cannot write truth: {e.strerror}") from None
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(folder: Path) -> None:
-    # The rename is durable only once the directory entry is on disk.
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+        raise InputError(f"{path}: cannot write truth: {e.strerror}") from None

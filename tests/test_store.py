@@ -150,12 +150,45 @@ def test_a_far_break_is_new_and_labels_are_never_reused(store: Store) -> None:
     assert record_measurements(store, add_scan(store, 4), [crack(0.008)]) == ["B5"]
 
 
+def test_a_drifting_break_is_followed_by_its_latest_centreline(store: Store) -> None:
+    # 3 mm per scan: 12 mm from where it started by the end, always 3 mm from the last.
+    labels = [
+        record_measurements(store, add_scan(store, day), [crack(0.003 * day)]) for day in range(5)
+    ]
+    assert labels == [["B1"]] * 5
+    # Recovery can process an older scan last; it joins the break and moves first_seen.
+    assert record_measurements(store, add_scan(store, -1), [crack(0.012)]) == ["B1"]
+    with store.session() as s:
+        b1 = s.scalars(select(Break)).one()
+        assert (b1.first_seen, b1.last_seen) == (T0 - DAY, T0 + 4 * DAY)
+
+
 def test_matching_is_greedy_and_one_to_one() -> None:
     known = [crack(0.0).centerline_m]
     new = [crack(0.003).centerline_m, crack(0.001).centerline_m]
     assert match_breaks(new, [0.002, 0.002], known, [0.002]) == [None, 0]
     assert match_breaks([], [], known, [0.002]) == []
     assert match_breaks(new, [0.002, 0.002], [], []) == [None, None]
+
+
+def test_matching_agrees_with_all_pairs_greedy() -> None:
+    # match_breaks skips pairs by bounding box; an all-pairs greedy must agree.
+    rng = np.random.default_rng(7)
+    for _ in range(100):
+        new = [rng.normal(scale=0.01, size=(rng.integers(1, 8), 3)).cumsum(0) for _ in range(4)]
+        known = [rng.normal(scale=0.01, size=(rng.integers(1, 8), 3)).cumsum(0) for _ in range(3)]
+        new_w, known_w = rng.uniform(0, 0.02, 4), rng.uniform(0, 0.02, 3)
+        pairs = sorted(
+            (mean_distance_to_polyline(p, q), i, j)
+            for i, p in enumerate(new)
+            for j, q in enumerate(known)
+            if mean_distance_to_polyline(p, q) < max(0.005, new_w[i], known_w[j])
+        )
+        expected: list[int | None] = [None] * 4
+        for _, i, j in pairs:
+            if expected[i] is None and j not in expected:
+                expected[i] = j
+        assert match_breaks(new, list(new_w), known, list(known_w)) == expected
 
 
 def test_mean_distance_to_polyline_by_hand() -> None:

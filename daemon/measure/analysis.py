@@ -1,8 +1,11 @@
-"""Measure every break of one scan: the measurement stage of the pipeline.
+"""Measure every break of one scan: the detection and measurement stages.
 
-Strings together the reference plane, the beams' mouths, segmentation on the
-reconstructed surface and each break's profile. Geometry only: it never
-touches the store or the command line.
+`detect_panel` finds the panel before reconstruction (the paper's
+"detecting the wooden pattern" step): the reference plane, each beam's depth
+and mouth, and which beams fall on the panel. Only those are reconstructed,
+so the background never sets the alpha. `measure_breaks` then segments the
+reconstructed surface and measures each break. Geometry only: it never touches
+the store or the command line.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numpy.typing as npt
 import trimesh
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
-from crackwatch.daemon.measure.footprint import beam_mouths
+from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
 from crackwatch.daemon.measure.profile import ProfileSettings, measure_region
 from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
 from crackwatch.daemon.measure.segment import (
@@ -27,51 +30,105 @@ from crackwatch.drivers.errors import GeometryError
 from crackwatch.drivers.scan import Scan
 
 FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+# Points of the face: within this many noise sigmas of the reference plane.
+FACE_SIGMAS = 3.0
+
+
+@dataclass(frozen=True, eq=False)
+class PanelDetection:
+    """The panel in one scan; per-point arrays follow `scan.points`.
+
+    Attributes:
+        plane: the reference plane of the face.
+        depth_m: (n,) depth below the plane, metres.
+        mouths: where each beam crosses the plane, and the area it stands for.
+        on_panel: (n,) True for beams inside the panel's outline and not in
+            front of the face: the points to reconstruct.
+        detection_m: depth below which a point is surface noise.
+        grid_edges: (m, 2) point indices of neighbouring beams in the scan's grid.
+        scanner_position: (3,) the beams' origin, metres.
+    """
+
+    plane: ReferencePlane
+    depth_m: FloatArray
+    mouths: Mouths
+    on_panel: BoolArray
+    detection_m: float
+    grid_edges: npt.NDArray[np.intp]
+    scanner_position: FloatArray
 
 
 @dataclass(frozen=True, eq=False)
 class ScanMeasurement:
     """Everything measured on one scan."""
 
-    plane: ReferencePlane
-    spacing_m: float
-    detection_m: float
+    panel: PanelDetection
     breaks: tuple[MeasuredBreak, ...]
 
     def to_json(self) -> dict[str, Any]:
+        plane = self.panel.plane
         return {
-            "noise_sigma_mm": round(self.plane.noise_sigma_m * 1e3, 4),
-            "point_spacing_mm": round(self.spacing_m * 1e3, 3),
-            "detection_threshold_mm": round(self.detection_m * 1e3, 4),
-            "normal": np.round(self.plane.normal, 6).tolist(),
+            "noise_sigma_mm": round(plane.noise_sigma_m * 1e3, 4),
+            "point_spacing_mm": round(self.panel.mouths.spacing_m * 1e3, 3),
+            "detection_threshold_mm": round(self.panel.detection_m * 1e3, 4),
+            "normal": np.round(plane.normal, 6).tolist(),
+            "panel_points": int(self.panel.on_panel.sum()),
         }
 
 
-def measure_breaks(
-    scan: Scan, mesh: trimesh.Trimesh, settings: ProfileSettings | None = None
-) -> ScanMeasurement:
-    """Find and measure the breaks of `scan` on its reconstructed surface `mesh`.
-
-    `mesh.vertices` must be `scan.points` in order (as `alpha_shape` returns them).
-    """
+def detect_panel(scan: Scan) -> PanelDetection:
+    """The reference plane of `scan` and the beams that fall on its panel."""
     points = scan.points
     if len(points) == 0:
         raise GeometryError("the scan has no valid points")
-    if len(mesh.vertices) != len(points):
-        raise GeometryError(
-            f"mesh has {len(mesh.vertices)} vertices but the scan {len(points)} points"
-        )
     plane = fit_reference_plane(points, scan.scanner_position)
     depth = plane.depth(points)
     mouths = beam_mouths(scan, plane)
-    face = np.abs(depth) <= 3.0 * plane.noise_sigma_m
     detection = detection_threshold_m(plane.noise_sigma_m, len(points))
-    candidate = (depth > detection) & inside_outline(mouths.uv, mouths.uv[face])
-    regions = connected_regions(candidate, np.asarray(mesh.edges_unique, dtype=np.intp))
-    measured = [measure_region(r, depth, mouths, plane, detection, settings) for r in regions]
-    return ScanMeasurement(
+    face = np.abs(depth) <= FACE_SIGMAS * plane.noise_sigma_m
+    on_panel = inside_outline(mouths.uv, mouths.uv[face], mouths.spacing_m) & (depth >= -detection)
+    return PanelDetection(
         plane=plane,
-        spacing_m=mouths.spacing_m,
+        depth_m=depth,
+        mouths=mouths,
+        on_panel=on_panel,
         detection_m=detection,
-        breaks=tuple(b for b in measured if b is not None),
+        grid_edges=grid_edges(scan),
+        scanner_position=scan.scanner_position,
     )
+
+
+def measure_breaks(
+    panel: PanelDetection, mesh: trimesh.Trimesh, settings: ProfileSettings | None = None
+) -> ScanMeasurement:
+    """Find and measure the breaks on the reconstructed surface `mesh` of the panel.
+
+    `mesh.vertices` must be the panel's points (`scan.points[panel.on_panel]`) in
+    order, as `alpha_shape` returns them.
+    """
+    index = np.flatnonzero(panel.on_panel)
+    if len(mesh.vertices) != len(index):
+        raise GeometryError(
+            f"mesh has {len(mesh.vertices)} vertices but the panel {len(index)} points"
+        )
+    candidate = panel.on_panel & (panel.depth_m > panel.detection_m)
+    # The surface's edges join what the alpha shape keeps on its boundary; where
+    # it closes over a break's floor (the paper's "lowest point" problem) those
+    # floor points are inside the solid, so the grid's neighbours join them too.
+    edges = np.vstack([index[np.asarray(mesh.edges_unique, dtype=np.intp)], panel.grid_edges])
+    regions = connected_regions(candidate, edges)
+    measured = [
+        measure_region(
+            r,
+            panel.depth_m,
+            panel.mouths,
+            panel.plane,
+            panel.detection_m,
+            panel.scanner_position,
+            settings,
+        )
+        for r in regions
+    ]
+    return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))

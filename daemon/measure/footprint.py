@@ -71,3 +71,20 @@ def beam_mouths(scan: Scan, plane: ReferencePlane) -> Mouths:
         spacing_m=float(np.sqrt(typical)),
         row_step=np.where(np.isfinite(row_step), row_step, 0.0),
     )
+
+
+def grid_edges(scan: Scan) -> npt.NDArray[np.intp]:
+    """(m, 2) indices into `scan.points` of grid neighbours (8-neighbourhood), both valid."""
+    rows, cols = scan.shape
+    index = np.full((rows, cols), -1, dtype=np.intp)
+    index[scan.valid] = np.arange(int(scan.valid.sum()))
+    pairs = [
+        (index[:-1, :], index[1:, :]),
+        (index[:, :-1], index[:, 1:]),
+        (index[:-1, :-1], index[1:, 1:]),
+        (index[:-1, 1:], index[1:, :-1]),
+    ]
+    a = np.concatenate([p[0].ravel() for p in pairs])
+    b = np.concatenate([p[1].ravel() for p in pairs])
+    keep = (a >= 0) & (b >= 0)
+    return np.column_stack([a[keep], b[keep]])

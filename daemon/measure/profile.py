@@ -7,14 +7,19 @@ needs no edge to be located between two beams, and it is unbiased when the
 grid crosses the break at an angle, because the beams' positions across the
 break then cycle through every phase.
 
-A beam belongs to the break's width when it lies deeper than half the break's
-depth. For a steep-walled break that is where its mouth is; a beam that
-straddles an edge (a mixed pixel) lands between the face and the floor, deeper
-than half-way exactly when more than half of it fell inside.
+A beam belongs to the break's width when it returns from deeper than the
+surface noise explains: it entered the break's mouth, whether it then hit the
+floor or, at oblique incidence, a wall (counting only floor hits would lose a
+strip of width depth x tan(incidence) at the far wall). Beams that enter the
+mouth next to the far wall and hit it shallower than the detection threshold
+are lost all the same; for walls square to the face that strip is
+threshold x tan(incidence across the break), which is added back. A beam that straddles
+an edge (a mixed pixel, not simulated yet) counts whole here; weighting such
+beams by the fraction inside is the next step.
 
-Depth is the median depth of those beams: the returns from the floor, not the
-reconstructed surface, which closes over the bottom (the paper's "lowest
-point" problem).
+Depth is the median depth of the beams deeper than half the break's deep
+level: the returns from the floor, not the reconstructed surface, which closes
+over the bottom (the paper's "lowest point" problem).
 
 The centreline is straight along the break's principal axis, displaced across
 it station by station, so it follows a gently curved break; a strongly curved
@@ -70,12 +75,23 @@ def _grid_misalignment(axis_uv: FloatArray, row_step: FloatArray) -> float:
     return min(cos_a, sin_a)
 
 
+def _tan_incidence_across(
+    mouth_xyz: FloatArray, scanner_position: FloatArray, plane: ReferencePlane, axis_uv: FloatArray
+) -> float:
+    """Median tangent of the beams' incidence angle, in the plane across the break."""
+    e1, e2 = plane.basis()
+    across = -axis_uv[1] * e1 + axis_uv[0] * e2
+    rays = mouth_xyz - scanner_position
+    return float(np.median(np.abs(rays @ across) / np.abs(rays @ plane.normal)))
+
+
 def measure_region(
     region: IntArray,
     depth_m: FloatArray,
     mouths: Mouths,
     plane: ReferencePlane,
     detection_m: float,
+    scanner_position: FloatArray,
     settings: ProfileSettings | None = None,
 ) -> MeasuredBreak | None:
     """Measure the break made of the points `region` (indices into the scan's points).
@@ -84,10 +100,11 @@ def measure_region(
     """
     settings = settings or ProfileSettings()
     d = depth_m[region]
-    deep_level = float(np.quantile(d, settings.deep_quantile))
-    members = region[d >= max(detection_m, 0.5 * deep_level)]
+    members = region[d > detection_m]
     if len(members) < MIN_MEMBER_POINTS:
         return None
+    deep_level = float(np.quantile(d, settings.deep_quantile))
+    floor = region[d >= max(detection_m, 0.5 * deep_level)]
     spacing = mouths.spacing_m
     uv = mouths.uv[members]
     area = mouths.area_m2[members]
@@ -110,7 +127,9 @@ def measure_region(
     sums = _window_sums(
         u, np.column_stack([area, area * v]), stations - window / 2, stations + window / 2
     )
-    profile = sums[:, 0] / window
+    profile = sums[:, 0] / window + detection_m * _tan_incidence_across(
+        mouths.xyz[members], scanner_position, plane, axis
+    )
     offset = np.divide(sums[:, 1], sums[:, 0], out=np.zeros(len(stations)), where=sums[:, 0] > 0)
 
     e1, e2 = plane.basis()
@@ -130,6 +149,6 @@ def measure_region(
         width_profile_m=profile,
         width_sigma_m=float(np.hypot(spread, phase)),
         length_m=length,
-        depth_m=float(np.median(depth_m[members])),
+        depth_m=float(np.median(depth_m[floor])),
         n_points=len(region),
     )

@@ -8,8 +8,8 @@ reference plane than the surface noise explains, inside the panel's outline.
 - Connectivity is the mesh's: two candidate points are neighbours when an edge
   of the reconstructed surface joins them.
 - The panel's outline is the 2D convex hull of the face's inliers on the plane,
-  so the background and the panel's sides (whose beams cross the plane outside
-  the face) are never taken for a break.
+  shrunk by one point spacing, so the background and the panel's sides (whose
+  beams cross the plane outside the face) are never taken for a break.
 - A region is dropped when it has fewer than `MIN_REGION_POINTS` points: noise
   spikes pass the threshold alone, a break is several beams long.
 
@@ -22,7 +22,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import sparse
 from scipy.sparse import csgraph
-from scipy.spatial import ConvexHull, Delaunay
+from scipy.spatial import ConvexHull
 from scipy.special import ndtri
 
 from crackwatch.drivers.errors import GeometryError
@@ -44,14 +44,21 @@ def detection_threshold_m(noise_sigma_m: float, n_points: int) -> float:
     return k * noise_sigma_m
 
 
-def inside_outline(uv: FloatArray, outline_uv: FloatArray) -> BoolArray:
-    """(n,) True where 2D points `uv` lie inside the convex hull of `outline_uv`."""
+def inside_outline(uv: FloatArray, outline_uv: FloatArray, margin_m: float) -> BoolArray:
+    """(n,) True where 2D points `uv` lie inside the convex hull of `outline_uv`,
+    at least `margin_m` from its edges.
+
+    The margin keeps out beams that graze the panel's edge: a column of beams
+    is not straight on the plane, so a beam that missed the panel can cross
+    the plane inside the hull of the beams that hit it, by less than a spacing.
+    """
     try:
-        corners = outline_uv[ConvexHull(outline_uv).vertices]
-        hull = Delaunay(corners)
+        hull = ConvexHull(outline_uv)
     except Exception as exc:
         raise GeometryError(f"the panel's outline is degenerate: {exc}") from None
-    return hull.find_simplex(uv) >= 0
+    # Rows of `equations` are (unit normal, offset) with normal . x + offset <= 0 inside.
+    signed = uv @ hull.equations[:, :2].T + hull.equations[:, 2]
+    return np.all(signed <= -margin_m, axis=1)
 
 
 def connected_regions(candidate: BoolArray, edges: IntArray) -> list[IntArray]:

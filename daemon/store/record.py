@@ -209,9 +209,6 @@ def match_breaks(
     result: list[int | None] = [None] * n_new
     if n_new == 0 or n_known == 0:
         return result
-    distance = np.array(
-        [[mean_distance_to_polyline(p, q) for q in known_centrelines] for p in new_centrelines]
-    )
     buffer = np.maximum(
         MIN_MATCH_BUFFER_M,
         np.maximum(
@@ -219,6 +216,17 @@ def match_breaks(
             np.asarray(known_widths_m, dtype=np.float64)[None, :],
         ),
     )
+    # A mean distance below the buffer needs some point within it, so pairs whose
+    # bounding boxes are further apart than the buffer cannot match: skip them.
+    new_lo, new_hi = _bounds(new_centrelines)
+    known_lo, known_hi = _bounds(known_centrelines)
+    gap = np.maximum(
+        0.0, np.maximum(known_lo[None] - new_hi[:, None], new_lo[:, None] - known_hi[None])
+    )
+    near = np.linalg.norm(gap, axis=2) < buffer
+    distance = np.full((n_new, n_known), np.inf)
+    for i, j in zip(*np.nonzero(near), strict=True):
+        distance[i, j] = mean_distance_to_polyline(new_centrelines[i], known_centrelines[j])
     new_idx, known_idx = np.nonzero(distance < buffer)
     order = np.argsort(distance[new_idx, known_idx], kind="stable")
     taken: set[int] = set()
@@ -245,6 +253,13 @@ def mean_distance_to_polyline(points: FloatArray, polyline: FloatArray) -> float
     return float(np.sqrt(np.einsum("ksj,ksj->ks", offset, offset).min(axis=1)).mean())
 
 
+def _bounds(centrelines: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray]:
+    """(n, 3) lower and upper corners of each centreline's bounding box."""
+    lo = np.array([np.min(c, axis=0) for c in centrelines]).reshape(-1, 3)
+    hi = np.array([np.max(c, axis=0) for c in centrelines]).reshape(-1, 3)
+    return lo, hi
+
+
 def _checked_centreline(b: MeasuredBreak, index: int, scan_id: int) -> FloatArray:
     centreline = np.asarray(b.centerline_m, dtype=np.float64)
     where = f"break {index} of scan {scan_id}"
@@ -265,11 +280,10 @@ def _checked_centreline(b: MeasuredBreak, index: int, scan_id: int) -> FloatArra
 
 def _latest_centrelines(session: Session, target_id: int) -> list[tuple[int, FloatArray, float]]:
     """(break_id, centreline, median width) from each break's latest measurement, by scan time."""
+    # Rank without the JSON column, so only the winners' centrelines are read from disk.
     ranked = (
         select(
-            Measurement.break_id,
-            Measurement.centerline,
-            Measurement.width_median_m,
+            Measurement.id,
             func.row_number()
             .over(
                 partition_by=Measurement.break_id,
@@ -282,9 +296,10 @@ def _latest_centrelines(session: Session, target_id: int) -> list[tuple[int, Flo
         .subquery()
     )
     rows = session.execute(
-        select(ranked.c.break_id, ranked.c.centerline, ranked.c.width_median_m)
+        select(Measurement.break_id, Measurement.centerline, Measurement.width_median_m)
+        .join(ranked, ranked.c.id == Measurement.id)
         .where(ranked.c.recency == 1)
-        .order_by(ranked.c.break_id)
+        .order_by(Measurement.break_id)
     ).all()
     return [(int(r[0]), np.asarray(r[1], dtype=np.float64), float(r[2])) for r in rows]
 

@@ -1,0 +1,465 @@
+"""Leica PTX files: read them into `Scan`s, write `Scan`s out as PTX.
+
+A PTX file holds one or more scans, each a ten-line header and then one line per
+beam, column by column (all rows of column 0 first, then column 1, ...):
+
+    columns
+    rows
+    sx sy sz                 scanner registered position
+    ax ay az  (three lines)  scanner registered axes X, Y, Z
+    m00 m10 m20 0            the 4x4 transform, written transposed: each line is
+    m01 m11 m21 0            one column of the usual matrix, so the last line
+    m02 m12 m22 0            holds the translation
+    tx ty tz 1
+    x y z intensity [r g b]  columns * rows point lines
+
+How a file maps onto a `Scan`:
+
+- `xyz[row, col]` is the point on line `row` of column block `col`; the points
+  are in the scanner's own frame and are kept as they are (not transformed).
+- A missing return is written `0 0 0 <intensity>`: it becomes `valid=False` with
+  xyz NaN, so a forgotten mask cannot put a point at the scanner origin. Its
+  intensity is kept as the file gives it.
+- `pose` is the header matrix transposed back: column-vector convention, scanner
+  frame to project frame, translation in the last column.
+- The header position and axes are in the registered (project) frame; `Scan`
+  keeps the scanner position in the scanner frame, so the reader maps it back
+  through the pose (zero for a Leica-registered scan) and the writer maps it
+  forward. The axes lines duplicate the pose's rotation; the reader ignores them
+  and the writer derives them from the pose.
+- RGB columns are checked (0..255) and dropped; `Scan` has no colour, so the
+  writer never emits them.
+- PTX has no acquisition time: `time` is the file's modification time, in UTC.
+- `settings.step_rad` is estimated from the beams (`estimate_step_rad`);
+  `settings.scanner` is "ptx".
+
+The writer formats x y z with 6 decimals (1 µm) and intensity with 4, the header
+with the shortest exact repr of each float, so the same scans always give the
+same bytes; it writes through `crackwatch.drivers.atomic` (temp file, fsync,
+rename). Every problem in a file raises `ScanFormatError` naming the file and
+the 1-based line; a scan is returned complete or not at all.
+
+Not here: other formats, compressed files, streaming of files larger than memory.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import re
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from crackwatch.drivers.atomic import atomic_write
+from crackwatch.drivers.errors import InputError, ScanFormatError
+from crackwatch.drivers.scan import FloatArray, Scan, ScanSettings
+
+HEADER_LINES = 10
+_INT_TOKEN = re.compile(rb"[+-]?\d+")
+_HEADER_FLOAT = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+# What numpy.loadtxt accepts for a point value; the diagnostic pass must agree with it.
+_BODY_FLOAT = re.compile(
+    rb"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)", re.IGNORECASE
+)
+_POINT_FMT = "%.6f %.6f %.6f %.4f\n"
+# Anything written with 6 decimals that is this close to the origin would read back
+# as the `0 0 0` of a missing return.
+_ORIGIN_GUARD_M = 1e-6
+_AFFINE_ATOL = 1e-9
+_CHUNK_POINTS = 1 << 16
+_STEP_SAMPLES = 4096
+
+
+@dataclass(frozen=True)
+class _Lines:
+    """The raw bytes of a file and where each of its lines starts and ends."""
+
+    data: bytes
+    starts: npt.NDArray[np.intp]
+    ends: npt.NDArray[np.intp]
+
+    @classmethod
+    def of(cls, data: bytes) -> _Lines:
+        newlines = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == ord("\n"))
+        starts = np.concatenate(([0], newlines + 1))
+        ends = np.concatenate((newlines, [len(data)]))
+        if starts[-1] == len(data):  # the file ends with a newline: no line after it
+            starts, ends = starts[:-1], ends[:-1]
+        return cls(data, starts, ends)
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def __getitem__(self, index: int) -> bytes:
+        return self.data[self.starts[index] : self.ends[index]].rstrip(b"\r")
+
+
+@dataclass(frozen=True)
+class _Header:
+    columns: int
+    rows: int
+    position: FloatArray
+    pose: FloatArray
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def read_ptx(path: str | Path) -> Scan | list[Scan]:
+    """Read a PTX file: one `Scan` for a single-scan file, a list for a multi-scan one."""
+    scans = read_ptx_scans(path)
+    return scans[0] if len(scans) == 1 else scans
+
+
+def read_ptx_scans(path: str | Path) -> list[Scan]:
+    """Read every scan of a PTX file, in file order; raise ScanFormatError on any flaw."""
+    path = Path(path)
+    try:
+        before = os.stat(path)
+        data = path.read_bytes()
+    except OSError as exc:
+        raise ScanFormatError(path, f"cannot read the file: {exc.strerror}") from None
+    lines = _Lines.of(data)
+    if data.isspace() or not data:
+        raise ScanFormatError(path, "the file is empty; expected the number of columns", line=1)
+    _reject_lone_carriage_returns(path, data)
+    time = dt.datetime.fromtimestamp(before.st_mtime, dt.UTC)
+
+    scans: list[Scan] = []
+    at = 0
+    while at < len(lines):
+        header = _parse_header(path, lines, at, len(scans) + 1)
+        values = _read_points(path, lines, at, header, len(scans) + 1)
+        scans.append(_to_scan(header, values, time))
+        at += HEADER_LINES + header.columns * header.rows
+        # Blank lines between scans and at the end carry nothing and are let pass.
+        while at < len(lines) and not lines[at].strip():
+            at += 1
+
+    after = os.stat(path)
+    if (before.st_ino, before.st_size, before.st_mtime_ns) != (
+        after.st_ino,
+        after.st_size,
+        after.st_mtime_ns,
+    ) or len(data) != before.st_size:
+        raise ScanFormatError(path, "the file changed while it was being read")
+    return scans
+
+
+def _reject_lone_carriage_returns(path: Path, data: bytes) -> None:
+    # numpy's text reader would take a lone CR as a line break and lose step with
+    # the line numbers used here, so such a file is refused rather than misread.
+    if b"\r" not in data:
+        return
+    buf = np.frombuffer(data, dtype=np.uint8)
+    cr = np.flatnonzero(buf == ord("\r"))
+    lone = cr[(cr + 1 >= len(buf)) | (buf[np.minimum(cr + 1, len(buf) - 1)] != ord("\n"))]
+    if lone.size:
+        line = int(np.count_nonzero(buf[: lone[0]] == ord("\n"))) + 1
+        raise ScanFormatError(path, "carriage return inside a line (CR without LF)", line=line)
+
+
+def _parse_header(path: Path, lines: _Lines, at: int, scan_no: int) -> _Header:
+    available = len(lines) - at
+    if available < HEADER_LINES:
+        raise ScanFormatError(
+            path,
+            f"scan {scan_no}: incomplete header: {available} of {HEADER_LINES} header lines "
+            f"before the end of the file (line {len(lines)})",
+            line=at + 1,
+        )
+    columns = _parse_count(path, lines, at, "columns", scan_no)
+    rows = _parse_count(path, lines, at + 1, "rows", scan_no)
+    position = _parse_numbers(path, lines, at + 2, 3, "scanner position")
+    for k, axis in enumerate("XYZ"):
+        _parse_numbers(path, lines, at + 3 + k, 3, f"scanner axis {axis}")
+    written = np.array(
+        [_parse_numbers(path, lines, at + 6 + k, 4, "transformation matrix") for k in range(4)]
+    )
+    for k in range(4):
+        if abs(written[k, 3] - (1.0 if k == 3 else 0.0)) > _AFFINE_ATOL:
+            raise ScanFormatError(
+                path,
+                "transformation matrix must be written transposed, its last column "
+                f"0 0 0 1 (translation on the last line); got {written[k, 3]!r} here",
+                line=at + 7 + k,
+            )
+    pose = written.T
+    if abs(np.linalg.det(pose[:3, :3])) < _AFFINE_ATOL:
+        raise ScanFormatError(path, "transformation matrix is singular", line=at + 7)
+    return _Header(columns, rows, position, pose)
+
+
+def _parse_count(path: Path, lines: _Lines, index: int, what: str, scan_no: int) -> int:
+    text = lines[index]
+    tokens = text.split()
+    if len(tokens) != 1 or not _INT_TOKEN.fullmatch(tokens[0]):
+        hint = " (does the previous scan hold more points than its header says?)"
+        raise ScanFormatError(
+            path,
+            f"scan {scan_no}: expected the number of {what} (one integer), got "
+            f"{_show(text)}{hint if scan_no > 1 else ''}",
+            line=index + 1,
+        )
+    value = int(tokens[0])
+    if value <= 0:
+        raise ScanFormatError(
+            path, f"scan {scan_no}: number of {what} must be positive, got {value}", line=index + 1
+        )
+    return value
+
+
+def _parse_numbers(path: Path, lines: _Lines, index: int, count: int, what: str) -> FloatArray:
+    text = lines[index]
+    tokens = text.split()
+    if len(tokens) != count:
+        raise ScanFormatError(
+            path, f"{what}: expected {count} numbers, got {len(tokens)}", line=index + 1
+        )
+    for token in tokens:
+        if not _HEADER_FLOAT.fullmatch(token):
+            raise ScanFormatError(path, f"{what}: not a number: {_show(token)}", line=index + 1)
+    values = np.array([float(t) for t in tokens])
+    if not np.isfinite(values).all():
+        raise ScanFormatError(path, f"{what}: number out of range", line=index + 1)
+    return values
+
+
+def _read_points(path: Path, lines: _Lines, at: int, header: _Header, scan_no: int) -> FloatArray:
+    """The (n, 4 or 7) point values of one scan, every line checked."""
+    first = at + HEADER_LINES
+    count = header.columns * header.rows
+    present = len(lines) - first
+    if present < count:
+        raise ScanFormatError(
+            path,
+            f"scan {scan_no}: header declares {header.columns} columns x {header.rows} rows = "
+            f"{count} points, but the file ends after {max(present, 0)} point lines "
+            f"(line {len(lines)})",
+            line=at + 1,
+        )
+    _reject_blank_lines(path, lines, first, count)
+    try:
+        # loadtxt reads from the path in C, faster than from any in-memory stream;
+        # a changed file between the two reads is caught by the caller's stat check.
+        values = np.loadtxt(
+            os.fspath(path),
+            dtype=np.float64,
+            comments=None,
+            skiprows=first,
+            max_rows=count,
+            ndmin=2,
+            encoding="latin1",
+        )
+    except ValueError as exc:
+        raise _diagnose(path, lines, first, count, str(exc)) from None
+    except OSError as exc:
+        raise ScanFormatError(path, f"cannot read the file: {exc}") from None
+    width = values.shape[1]
+    if width not in (4, 7) or values.shape[0] != count:
+        raise _diagnose(path, lines, first, count, f"unexpected shape {values.shape}")
+    # one cheap test of the whole block; the per-line search runs only on failure
+    if np.isfinite(values).all() and (width == 4 or _rgb_in_range(values).all()):
+        return values
+    bad = ~np.isfinite(values).all(axis=1)
+    if width == 7:
+        bad |= ~_rgb_in_range(values)
+    raise _diagnose(path, lines, first + int(np.argmax(bad)), 1, "bad values")
+
+
+def _rgb_in_range(values: FloatArray) -> npt.NDArray[np.bool_]:
+    rgb = values[:, 4:7]
+    return ((rgb >= 0) & (rgb <= 255)).all(axis=1)
+
+
+def _reject_blank_lines(path: Path, lines: _Lines, first: int, count: int) -> None:
+    # loadtxt skips blank lines, which would shift every later line by one. Only a
+    # line that is empty or both starts and ends with whitespace can be blank, and
+    # body lines are never the first line, so `ends - 1` stays inside the file.
+    buf = np.frombuffer(lines.data, dtype=np.uint8)
+    starts = lines.starts[first : first + count]
+    ends = lines.ends[first : first + count]
+    candidates = np.flatnonzero((buf[starts] <= ord(" ")) | (ends == starts))
+    candidates = candidates[buf[ends[candidates] - 1] <= ord(" ")]
+    for i in candidates:
+        if not lines[first + int(i)].strip():
+            raise ScanFormatError(
+                path,
+                "blank line where a point (x y z intensity) was expected",
+                line=first + int(i) + 1,
+            )
+
+
+def _diagnose(path: Path, lines: _Lines, first: int, count: int, detail: str) -> ScanFormatError:
+    """Find the first bad point line in lines[first:first+count]: the slow, error-only path."""
+    reference_width: int | None = None
+    reference_line = first + 1
+    for index in range(first, first + count):
+        tokens = lines[index].split()
+        line = index + 1
+        if len(tokens) not in (4, 7):
+            return ScanFormatError(
+                path,
+                f"expected 4 or 7 values per point (x y z intensity [r g b]), got {len(tokens)}",
+                line=line,
+            )
+        if reference_width is None:
+            reference_width, reference_line = len(tokens), line
+        elif len(tokens) != reference_width:
+            return ScanFormatError(
+                path,
+                f"mixed column counts in one scan: {len(tokens)} values here, "
+                f"{reference_width} on line {reference_line}",
+                line=line,
+            )
+        for token in tokens:
+            if not _BODY_FLOAT.fullmatch(token):
+                return ScanFormatError(path, f"not a number: {_show(token)}", line=line)
+        values = np.array([float(t) for t in tokens])
+        if not np.isfinite(values).all():
+            return ScanFormatError(path, "non-finite value (NaN or infinity)", line=line)
+        if len(tokens) == 7 and ((values[4:] < 0) | (values[4:] > 255)).any():
+            return ScanFormatError(path, "r g b must lie in 0..255", line=line)
+    return ScanFormatError(
+        path, f"cannot read the point lines {first + 1}..{first + count}: {detail}", line=first + 1
+    )
+
+
+def _show(text: bytes) -> str:
+    shown = text.decode("latin1")
+    return repr(shown if len(shown) <= 60 else shown[:57] + "...")
+
+
+def _to_scan(header: _Header, values: FloatArray, time: dt.datetime) -> Scan:
+    shape = (header.columns, header.rows)
+    xyz = np.ascontiguousarray(values[:, :3].reshape(*shape, 3).transpose(1, 0, 2))
+    intensity = np.ascontiguousarray(values[:, 3].reshape(shape).T)
+    valid = (xyz[..., 0] != 0.0) | (xyz[..., 1] != 0.0) | (xyz[..., 2] != 0.0)
+    xyz[~valid] = np.nan
+    scanner_position = np.linalg.solve(header.pose, np.append(header.position, 1.0))[:3]
+    settings = ScanSettings(step_rad=estimate_step_rad(xyz, valid, scanner_position), scanner="ptx")
+    return Scan(
+        xyz=xyz,
+        intensity=intensity,
+        valid=valid,
+        pose=header.pose,
+        time=time,
+        settings=settings,
+        scanner_position=scanner_position,
+    )
+
+
+def estimate_step_rad(
+    xyz: FloatArray, valid: npt.NDArray[np.bool_], viewpoint: FloatArray
+) -> float | None:
+    """The median angle between neighbouring valid beams seen from `viewpoint`, or None.
+
+    Neighbours within a column are used where there are any: a column is one
+    vertical sweep, so they are exactly one step apart, while neighbours along a
+    row are only step * cos(elevation) apart. Rows serve for one-row scans. At
+    most `_STEP_SAMPLES` evenly spread pairs are used: the median of a few
+    thousand angles is as good as that of a million, and much cheaper.
+    """
+    rows, columns = valid.shape
+    flat_xyz = xyz.reshape(-1, 3)
+    flat_valid = valid.reshape(-1)
+    # (first cell, offset to its neighbour) for pairs along a column, then along a row
+    for neighbour, pair_count in ((columns, (rows - 1) * columns), (1, rows * (columns - 1))):
+        first = np.arange(pair_count)
+        if neighbour == 1:  # skip pairs that would wrap from one row's end to the next
+            first = first + first // (columns - 1)
+        first = first[flat_valid[first] & flat_valid[first + neighbour]]
+        if first.size == 0:
+            continue
+        if first.size > _STEP_SAMPLES:
+            first = first[np.linspace(0, first.size - 1, _STEP_SAMPLES).astype(np.intp)]
+        ahead = _unit(flat_xyz[first + neighbour] - viewpoint)
+        behind = _unit(flat_xyz[first] - viewpoint)
+        usable = np.isfinite(ahead).all(axis=1) & np.isfinite(behind).all(axis=1)
+        if usable.any():
+            chord = np.linalg.norm(ahead[usable] - behind[usable], axis=1)
+            return float(np.median(2.0 * np.arcsin(np.minimum(chord / 2.0, 1.0))))
+    return None
+
+
+def _unit(vectors: FloatArray) -> FloatArray:
+    """Unit vectors; NaN rows for zero vectors (a beam cannot start at its own point)."""
+    length = np.linalg.norm(vectors, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return vectors / length
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def write_ptx(path: str | Path, scans: Scan | Sequence[Scan]) -> None:
+    """Write one scan or several (a multi-scan file) to `path`, atomically.
+
+    Raises InputError, before anything is written, for a scan PTX cannot hold.
+    """
+    batch = [scans] if isinstance(scans, Scan) else list(scans)
+    if not batch:
+        raise InputError(f"{path}: no scans to write")
+    for number, scan in enumerate(batch, start=1):
+        _check_writable(Path(path), scan, number)
+    with atomic_write(path, binary=True) as f:
+        for scan in batch:
+            f.write(_header_bytes(scan))
+            for chunk in _body_chunks(scan):
+                f.write(chunk)
+
+
+def _check_writable(path: Path, scan: Scan, number: int) -> None:
+    where = f"{path}: scan {number}"
+    rows, columns = scan.shape
+    if rows == 0 or columns == 0:
+        raise InputError(f"{where}: empty grid {rows} x {columns}")
+    pose = scan.pose
+    if not np.isfinite(pose).all() or not np.allclose(pose[3], [0, 0, 0, 1], atol=_AFFINE_ATOL):
+        raise InputError(f"{where}: pose must be a finite affine transform (last row 0 0 0 1)")
+    if abs(np.linalg.det(pose[:3, :3])) < _AFFINE_ATOL:
+        raise InputError(f"{where}: pose is singular")
+    if scan.scanner_position.shape != (3,) or not np.isfinite(scan.scanner_position).all():
+        raise InputError(f"{where}: scanner_position must be 3 finite numbers")
+    points = scan.xyz[scan.valid]
+    if not np.isfinite(points).all() or not np.isfinite(scan.intensity[scan.valid]).all():
+        raise InputError(f"{where}: valid beams must have finite xyz and intensity")
+    if (np.abs(points).max(axis=1) < _ORIGIN_GUARD_M).any():
+        raise InputError(
+            f"{where}: a valid point lies at the scanner origin, which PTX reserves for "
+            "missing returns (0 0 0)"
+        )
+
+
+def _header_bytes(scan: Scan) -> bytes:
+    rows, columns = scan.shape
+    pose = scan.pose
+    registered_position = pose[:3, :3] @ scan.scanner_position + pose[:3, 3]
+    lines = [str(columns), str(rows), _numbers(registered_position)]
+    lines += [_numbers(pose[:3, k]) for k in range(3)]
+    lines += [_numbers(pose[:, k]) for k in range(4)]
+    return ("\n".join(lines) + "\n").encode("ascii")
+
+
+def _numbers(values: FloatArray) -> str:
+    # repr is the shortest text that reads back to the same float: exact and stable.
+    return " ".join(repr(float(v)) for v in values)
+
+
+def _body_chunks(scan: Scan) -> Iterator[bytes]:
+    """The point lines in file order (column by column), a block of points at a time."""
+    valid = scan.valid.T.reshape(-1)
+    table = np.zeros((valid.size, 4))
+    table[valid, :3] = scan.xyz.transpose(1, 0, 2).reshape(-1, 3)[valid]
+    intensity = scan.intensity.T.reshape(-1)
+    table[:, 3] = np.where(np.isfinite(intensity), intensity, 0.0)
+    for start in range(0, valid.size, _CHUNK_POINTS):
+        yield _format_points(table[start : start + _CHUNK_POINTS])
+
+
+def _format_points(block: FloatArray) -> bytes:
+    return ((_POINT_FMT * len(block)) % tuple(block.ravel().tolist())).encode("ascii")
