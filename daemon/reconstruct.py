@@ -18,7 +18,9 @@ The paper's four steps ("Building the Mesh 3D Model"):
 What this module does not do: it does not repair the result. At the chosen alpha the
 boundary is closed (every edge has an even number of faces, since it is the boundary of a
 union of tetrahedra) but may be non-manifold where interior tetrahedra touch only along an
-edge or at a vertex; `AlphaShape.n_nonmanifold_edges` reports this. It does no I/O, knows
+edge or at a vertex; `AlphaShape.n_nonmanifold_edges` reports this, and `manifold=True`
+adds "no non-manifold edge" to the automatic-alpha predicate (it does not detect tetrahedra
+that meet at a single vertex). It does no I/O, knows
 nothing of scans, breaks or the store: arrays in, a trimesh out.
 """
 

@@ -71,7 +71,7 @@ _POINT_FMT = "%.6f %.6f %.6f %.4f\n"
 _ORIGIN_GUARD_M = 1e-6
 _AFFINE_ATOL = 1e-9
 _CHUNK_POINTS = 1 << 16
-_STEP_SAMPLES = 4096
+_STEP_SAMPLES = 2048
 
 
 @dataclass(frozen=True)
@@ -336,8 +336,10 @@ def _show(text: bytes) -> str:
 
 def _to_scan(header: _Header, values: FloatArray, time: dt.datetime) -> Scan:
     shape = (header.columns, header.rows)
-    xyz = np.ascontiguousarray(values[:, :3].reshape(*shape, 3).transpose(1, 0, 2))
-    intensity = np.ascontiguousarray(values[:, 3].reshape(shape).T)
+    # views into the parsed block, transposed from the file's column-major order:
+    # no copy, and the block is freshly allocated, so nothing else sees the writes
+    xyz = values[:, :3].reshape(*shape, 3).transpose(1, 0, 2)
+    intensity = values[:, 3].reshape(shape).T
     valid = (xyz[..., 0] != 0.0) | (xyz[..., 1] != 0.0) | (xyz[..., 2] != 0.0)
     xyz[~valid] = np.nan
     scanner_position = np.linalg.solve(header.pose, np.append(header.position, 1.0))[:3]
@@ -364,21 +366,12 @@ def estimate_step_rad(
     most `_STEP_SAMPLES` evenly spread pairs are used: the median of a few
     thousand angles is as good as that of a million, and much cheaper.
     """
-    rows, columns = valid.shape
-    flat_xyz = xyz.reshape(-1, 3)
-    flat_valid = valid.reshape(-1)
-    # (first cell, offset to its neighbour) for pairs along a column, then along a row
-    for neighbour, pair_count in ((columns, (rows - 1) * columns), (1, rows * (columns - 1))):
-        first = np.arange(pair_count)
-        if neighbour == 1:  # skip pairs that would wrap from one row's end to the next
-            first = first + first // (columns - 1)
-        first = first[flat_valid[first] & flat_valid[first + neighbour]]
-        if first.size == 0:
+    for d_row, d_col in ((1, 0), (0, 1)):
+        row, col = _valid_pairs(valid, d_row, d_col)
+        if row.size == 0:
             continue
-        if first.size > _STEP_SAMPLES:
-            first = first[np.linspace(0, first.size - 1, _STEP_SAMPLES).astype(np.intp)]
-        ahead = _unit(flat_xyz[first + neighbour] - viewpoint)
-        behind = _unit(flat_xyz[first] - viewpoint)
+        ahead = _unit(xyz[row + d_row, col + d_col] - viewpoint)
+        behind = _unit(xyz[row, col] - viewpoint)
         usable = np.isfinite(ahead).all(axis=1) & np.isfinite(behind).all(axis=1)
         if usable.any():
             chord = np.linalg.norm(ahead[usable] - behind[usable], axis=1)
@@ -386,11 +379,41 @@ def estimate_step_rad(
     return None
 
 
+def _valid_pairs(
+    valid: npt.NDArray[np.bool_], d_row: int, d_col: int
+) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """(row, col) of up to `_STEP_SAMPLES` cells whose neighbour at +(d_row, d_col) is
+    valid too, like the cell itself."""
+    width = valid.shape[1] - d_col
+    pair_count = (valid.shape[0] - d_row) * width
+
+    def both_valid(pair: npt.NDArray[np.intp]) -> tuple[npt.NDArray[np.intp], ...]:
+        row, col = np.divmod(pair, width)
+        keep = valid[row, col] & valid[row + d_row, col + d_col]
+        return row[keep], col[keep]
+
+    if pair_count <= 0:
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    # a spread-out sample first, so a big scan never pays for all its pairs
+    row, col = both_valid(_spread(pair_count, 2 * _STEP_SAMPLES))
+    if row.size == 0 and pair_count > 2 * _STEP_SAMPLES:  # a sparse scan: look at all
+        row, col = both_valid(np.arange(pair_count))
+    keep = _spread(row.size, _STEP_SAMPLES)
+    return row[keep], col[keep]
+
+
+def _spread(size: int, most: int) -> npt.NDArray[np.intp]:
+    """Up to `most` indices into range(size), evenly spread, in order, without repeats."""
+    if size <= most:
+        return np.arange(size)
+    return np.linspace(0, size - 1, most).astype(np.intp)
+
+
 def _unit(vectors: FloatArray) -> FloatArray:
     """Unit vectors; NaN rows for zero vectors (a beam cannot start at its own point)."""
-    length = np.linalg.norm(vectors, axis=1, keepdims=True)
+    length = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
     with np.errstate(invalid="ignore", divide="ignore"):
-        return vectors / length
+        return vectors / length[:, None]
 
 
 # --------------------------------------------------------------------------- writing

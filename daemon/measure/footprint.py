@@ -33,14 +33,12 @@ class Mouths:
         area_m2: (n,) plane area each beam stands for.
         spacing_m: typical distance between neighbouring beams on the plane
             (square root of the median area).
-        row_step: (n, 2) the plane-coordinate step to the next row, for grid orientation.
     """
 
     xyz: FloatArray
     uv: FloatArray
     area_m2: FloatArray
     spacing_m: float
-    row_step: FloatArray
 
 
 def beam_mouths(scan: Scan, plane: ReferencePlane) -> Mouths:
@@ -63,13 +61,11 @@ def beam_mouths(scan: Scan, plane: ReferencePlane) -> Mouths:
     # A beam beside a missing return has no neighbour on that side; it stands
     # for a typical cell, which is what its valid neighbours stand for too.
     area = np.where(finite, area, typical)
-    row_step = d_row[scan.valid]
     return Mouths(
         xyz=mouth_xyz,
         uv=uv,
         area_m2=area,
         spacing_m=float(np.sqrt(typical)),
-        row_step=np.where(np.isfinite(row_step), row_step, 0.0),
     )
 
 

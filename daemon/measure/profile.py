@@ -64,15 +64,22 @@ def _window_sums(sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: F
     return cumulative[i_hi] - cumulative[i_lo]
 
 
-def _grid_misalignment(axis_uv: FloatArray, row_step: FloatArray) -> float:
-    """|sin| of the angle between the break's axis and the nearest grid axis."""
-    step = np.median(row_step, axis=0)
-    norm = np.linalg.norm(step)
-    if norm == 0:
-        return 0.0
-    cos_a = abs(float(axis_uv @ step) / norm)
-    sin_a = float(np.sqrt(max(0.0, 1.0 - cos_a**2)))
-    return min(cos_a, sin_a)
+def _edge_resolution_m(v_near: FloatArray, edges_v: tuple[float, float], spacing: float) -> float:
+    """Standard uncertainty of the width from where the beams sample each edge, metres.
+
+    Across the break, the beams near an edge sit at a set of offsets; the
+    width can only change when the edge passes one of them, so each edge is
+    known to within the largest gap between those offsets (uniform error,
+    gap / sqrt(12)). A grid crossing the break at an irrational angle fills
+    the offsets densely; at a small-integer slope they repeat and leave gaps.
+    """
+    variances = []
+    for edge in edges_v:
+        near = np.sort(v_near[np.abs(v_near - edge) <= spacing])
+        gaps = np.diff(near)
+        largest = float(gaps.max()) if len(gaps) else 2.0 * spacing
+        variances.append(largest**2 / 12.0)
+    return float(np.sqrt(sum(variances)))
 
 
 def _tan_incidence_across(
@@ -137,13 +144,16 @@ def measure_region(
     centerline = plane.origin + line_uv[:, :1] * e1 + line_uv[:, 1:] * e2
 
     # Two sources of uncertainty: the spread of the profile over independent
-    # windows, and the grid's phase across the break, which averages out only
-    # as often as the grid cycles through it along the break (each edge is
-    # otherwise off by up to half a spacing).
+    # windows, and how finely the beams sample the break's two edges.
     n_independent = max(1.0, length / window)
     spread = float(np.std(profile)) / np.sqrt(n_independent)
-    cycles = max(1.0, length * _grid_misalignment(axis, mouths.row_step[members]) / spacing)
-    phase = spacing / np.sqrt(6.0) / cycles
+    half = float(np.median(profile)) / 2
+    all_uv = mouths.uv - centre
+    along_all, across_all = all_uv @ axis, all_uv @ across
+    band = (along_all >= u[0]) & (along_all <= u[-1]) & (np.abs(across_all) <= half + spacing)
+    phase = _edge_resolution_m(
+        across_all[band] - np.interp(along_all[band], stations, offset), (-half, half), spacing
+    )
     return MeasuredBreak(
         centerline_m=centerline,
         width_profile_m=profile,

@@ -1,0 +1,148 @@
+"""Break measurement on simulated scans with known truth, and its bad inputs."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from crackwatch.daemon.measure.analysis import detect_panel, measure_breaks
+from crackwatch.daemon.measure.reference import fit_reference_plane
+from crackwatch.daemon.measure.segment import connected_regions, detection_threshold_m
+from crackwatch.daemon.pipeline import analyze
+from crackwatch.drivers.errors import GeometryError
+from crackwatch.drivers.scan import Scan
+from crackwatch.sim.instrument import simulate_scan
+from crackwatch.sim.scene import Groove
+
+
+def _match(breaks, truth):
+    """Each true groove's nearest measured break (by mean centreline distance)."""
+    out = []
+    for g in truth.grooves:
+        mid = (np.asarray(g.start_m) + np.asarray(g.end_m)) / 2
+        out.append(min(breaks, key=lambda b: np.linalg.norm(b.centerline_m.mean(0) - mid)))
+    return out
+
+
+def test_reference_plane_recovers_a_tilted_plane_and_its_noise():
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(-0.2, 0.2, size=(5000, 2))
+    normal = np.array([0.1, -0.99, 0.05])
+    normal /= np.linalg.norm(normal)
+    e1 = np.cross(normal, [0, 0, 1.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    pts = np.array([0, 1.0, 0]) + uv[:, :1] * e1 + uv[:, 1:] * e2
+    pts += normal * rng.normal(0, 0.0005, size=(5000, 1))
+    # 30 % far outliers (a background) must not move the plane.
+    pts[:1500] += normal * 1.5
+    plane = fit_reference_plane(pts)
+    assert abs(abs(plane.normal @ normal) - 1) < 1e-5
+    assert plane.noise_sigma_m == pytest.approx(0.0005, rel=0.1)
+    assert plane.normal @ (plane.origin - 0) > 0, "normal points away from the scanner"
+
+
+def test_detection_threshold_grows_with_noise_and_count():
+    assert detection_threshold_m(0.001, 100_000) > detection_threshold_m(0.001, 1000)
+    assert detection_threshold_m(0.002, 1000) == pytest.approx(2 * detection_threshold_m(0.001, 1000))
+    assert detection_threshold_m(0.001, 10) == pytest.approx(0.003)
+
+
+def test_connected_regions_follow_edges_and_drop_small_groups():
+    candidate = np.array([1, 1, 1, 0, 1, 1, 0, 1, 1, 1, 1], dtype=bool)
+    edges = np.array([[0, 1], [1, 2], [2, 3], [4, 5], [7, 8], [8, 9], [9, 10], [3, 4]])
+    regions = connected_regions(candidate, edges)
+    assert [sorted(r.tolist()) for r in regions] == [[7, 8, 9, 10], [0, 1, 2]]
+
+
+def test_grooves_of_known_width_are_measured_within_tolerance(fine_scan):
+    scan, truth = fine_scan
+    result = analyze(scan)
+    breaks = result.measurement.breaks
+    assert len(breaks) == len(truth.grooves)
+    spacing = result.measurement.panel.mouths.spacing_m
+    for b, g in zip(_match(breaks, truth), truth.grooves, strict=True):
+        # A tenth of the point spacing (0.2 mm here) on the width, 3 sigma.
+        assert abs(b.width_median_m - g.width_m) < max(0.1 * spacing, 3 * b.width_sigma_m)
+        assert abs(b.depth_m - g.depth_m) < 0.0005
+        assert abs(b.length_m - g.length_m) < 2 * spacing
+        # The centreline lies on the face, along the groove.
+        start, end = np.asarray(g.start_m), np.asarray(g.end_m)
+        d = end - start
+        t = np.clip((b.centerline_m - start) @ d / (d @ d), 0, 1)
+        offset = np.linalg.norm(b.centerline_m - (start + t[:, None] * d), axis=1)
+        assert offset.max() < g.width_m / 2
+        assert len(b.width_profile_m) == len(b.centerline_m)
+
+
+def test_a_wider_groove_measures_wider(scene):
+    widths = []
+    for w in (0.005, 0.009):
+        g = dataclasses.replace(scene.grooves[0], width_m=w)
+        s = dataclasses.replace(scene, grooves=(g,))
+        scan, _ = simulate_scan(s, s.epoch, step_rad=2e-3, seed=5)
+        (b,) = analyze(scan).measurement.breaks
+        widths.append(b.width_median_m)
+    assert widths[1] - widths[0] == pytest.approx(0.004, abs=0.0004)
+
+
+def test_a_scan_without_breaks_reports_none(plain_scene):
+    scan, _ = simulate_scan(plain_scene, plain_scene.epoch, step_rad=3e-3, seed=2)
+    assert analyze(scan).measurement.breaks == ()
+
+
+def test_coarse_card_step_still_finds_the_main_break(scene):
+    scan, truth = simulate_scan(scene, scene.epoch, step_rad=7e-3, seed=4)
+    result = analyze(scan)
+    spacing = result.measurement.panel.mouths.spacing_m
+    main = _match(result.measurement.breaks, truth)[0]
+    assert abs(main.width_median_m - truth.grooves[0].width_m) < spacing / 4
+
+
+def test_background_near_the_panel_edge_is_not_a_break(scene):
+    """A groove-free panel turned more, so its edges graze the wall behind."""
+    panel = dataclasses.replace(scene.panel, yaw_rad=0.4)
+    s = dataclasses.replace(scene, panel=panel, grooves=())
+    scan, _ = simulate_scan(s, s.epoch, step_rad=2e-3, seed=6)
+    panel_detection = detect_panel(scan)
+    depth = panel_detection.depth_m[panel_detection.on_panel]
+    assert depth.max() < 0.01, "no background point is taken for the panel"
+    assert analyze(scan).measurement.breaks == ()
+
+
+def test_a_groove_near_the_edge_is_not_confused_with_the_edge(scene):
+    g = Groove(start_m=(-0.15, 0.135), end_m=(0.15, 0.135), width_m=0.006, depth_m=0.004)
+    s = dataclasses.replace(scene, grooves=(g,))
+    scan, truth = simulate_scan(s, s.epoch, step_rad=2e-3, seed=7)
+    (b,) = analyze(scan).measurement.breaks
+    assert b.width_median_m == pytest.approx(0.006, abs=0.0004)
+    assert b.length_m == pytest.approx(0.30, abs=0.006)
+
+
+def _scan_of(points: np.ndarray, shape: tuple[int, int]) -> Scan:
+    xyz = points.reshape(*shape, 3)
+    return Scan(xyz=xyz, intensity=np.ones(shape), valid=np.isfinite(xyz[..., 0]))
+
+
+def test_a_scan_with_all_points_missing_is_a_clear_error():
+    scan = _scan_of(np.full((20, 3), np.nan), (4, 5))
+    with pytest.raises(GeometryError, match="no valid points"):
+        analyze(scan)
+
+
+def test_an_exactly_planar_scan_is_a_clear_error():
+    a, b = np.meshgrid(np.linspace(-0.1, 0.1, 20), np.linspace(-0.1, 0.1, 20))
+    pts = np.column_stack([a.ravel(), np.ones(a.size), b.ravel()])
+    with pytest.raises(GeometryError):
+        analyze(_scan_of(pts, (20, 20)))
+
+
+def test_mesh_that_does_not_match_the_panel_is_refused(fine_scan):
+    import trimesh
+
+    scan, _ = fine_scan
+    panel = detect_panel(scan)
+    with pytest.raises(GeometryError, match="vertices"):
+        measure_breaks(panel, trimesh.Trimesh(vertices=np.zeros((3, 3)), faces=[[0, 1, 2]]))
