@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from crackwatch.drivers.errors import InputError
+from crackwatch.drivers.scanner import backend_options
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
@@ -85,6 +86,17 @@ def _target(path: Path, i: int, raw: Any) -> TargetConfig:
     scanner = raw.get("scanner", {})
     if not isinstance(scanner, dict):
         raise ConfigError(path, f"{where}.scanner", "must be a table")
+    try:
+        accepted = backend_options(raw["backend"])
+    except InputError as exc:
+        raise ConfigError(path, f"{where}.backend", str(exc)) from None
+    unknown_options = set(scanner) - accepted
+    if unknown_options:
+        raise ConfigError(
+            path,
+            f"{where}.scanner.{sorted(unknown_options)[0]}",
+            f"not an option of backend {raw['backend']!r} (options: {', '.join(sorted(accepted))})",
+        )
     return TargetConfig(
         name=raw["name"],
         backend=raw["backend"],

@@ -164,6 +164,8 @@ def _reject_lone_carriage_returns(path: Path, data: bytes) -> None:
 
 
 def _parse_header(path: Path, lines: _Lines, at: int, scan_no: int) -> _Header:
+    # the count line first: stray point lines fail there, with the clearer message
+    columns = _parse_count(path, lines, at, "columns", scan_no)
     available = len(lines) - at
     if available < HEADER_LINES:
         raise ScanFormatError(
@@ -172,7 +174,6 @@ def _parse_header(path: Path, lines: _Lines, at: int, scan_no: int) -> _Header:
             f"before the end of the file (line {len(lines)})",
             line=at + 1,
         )
-    columns = _parse_count(path, lines, at, "columns", scan_no)
     rows = _parse_count(path, lines, at + 1, "rows", scan_no)
     position = _parse_numbers(path, lines, at + 2, 3, "scanner position")
     for k, axis in enumerate("XYZ"):

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import abc
 import importlib
+import inspect
 from collections.abc import Callable
 from types import TracebackType
 from typing import Any, Self
@@ -77,14 +78,27 @@ def backend_names() -> list[str]:
     return sorted(set(_REGISTRY) | set(_PROVIDERS))
 
 
-def make_scanner(name: str, **options: Any) -> Scanner:
-    """Build the backend called `name` with its options."""
+def _factory(name: str) -> ScannerFactory:
     if name not in _REGISTRY and name in _PROVIDERS:
         importlib.import_module(_PROVIDERS[name])
     try:
-        factory = _REGISTRY[name]
+        return _REGISTRY[name]
     except KeyError:
         raise InputError(
             f"unknown scanner backend {name!r}; known: {', '.join(backend_names())}"
         ) from None
+
+
+def backend_options(name: str) -> set[str]:
+    """The option names backend `name` accepts (its factory's keyword parameters)."""
+    parameters = inspect.signature(_factory(name)).parameters.values()
+    return {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+
+
+def make_scanner(name: str, **options: Any) -> Scanner:
+    """Build the backend called `name` with its options."""
+    factory = _factory(name)
+    unknown = set(options) - backend_options(name)
+    if unknown:
+        raise InputError(f"backend {name!r} has no option {sorted(unknown)[0]!r}")
     return factory(**options)

@@ -46,7 +46,9 @@ def test_reference_plane_recovers_a_tilted_plane_and_its_noise():
 
 def test_detection_threshold_grows_with_noise_and_count():
     assert detection_threshold_m(0.001, 100_000) > detection_threshold_m(0.001, 1000)
-    assert detection_threshold_m(0.002, 1000) == pytest.approx(2 * detection_threshold_m(0.001, 1000))
+    assert detection_threshold_m(0.002, 1000) == pytest.approx(
+        2 * detection_threshold_m(0.001, 1000)
+    )
     assert detection_threshold_m(0.001, 10) == pytest.approx(0.003)
 
 
@@ -115,7 +117,7 @@ def test_background_near_the_panel_edge_is_not_a_break(scene):
 def test_a_groove_near_the_edge_is_not_confused_with_the_edge(scene):
     g = Groove(start_m=(-0.15, 0.135), end_m=(0.15, 0.135), width_m=0.006, depth_m=0.004)
     s = dataclasses.replace(scene, grooves=(g,))
-    scan, truth = simulate_scan(s, s.epoch, step_rad=2e-3, seed=7)
+    scan, _truth = simulate_scan(s, s.epoch, step_rad=2e-3, seed=7)
     (b,) = analyze(scan).measurement.breaks
     assert b.width_median_m == pytest.approx(0.006, abs=0.0004)
     assert b.length_m == pytest.approx(0.30, abs=0.006)

@@ -1,0 +1,121 @@
+"""The command line end to end: sim -> analyze, demo -> history, errors as one line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from crackwatch.daemon.cli import main
+from crackwatch.drivers.ptx import read_ptx
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_every_subcommand_has_help(capsys):
+    for argv in (
+        [], ["demo"], ["run"], ["scan"], ["analyze"], ["history"], ["status"], ["sim"],
+        ["sim", "scan"], ["config"], ["config", "check"],
+    ):  # fmt: skip
+        with pytest.raises(SystemExit) as exit_info:
+            main([*argv, "--help"])
+        assert exit_info.value.code == 0
+        assert "usage: crackwatch" in capsys.readouterr().out
+
+
+def test_sim_scan_then_analyze_writes_the_result_json(tmp_path: Path, capsys):
+    ptx, truth_path = tmp_path / "s.ptx", tmp_path / "truth.json"
+    code, _, _ = run(
+        capsys, "sim", "scan", "--step-mrad", "2", "--out", str(ptx), "--truth", str(truth_path)
+    )
+    assert code == 0 and ptx.exists()
+    result, mesh = tmp_path / "r.json", tmp_path / "m.ply"
+    code, _out, err = run(capsys, "analyze", str(ptx), "--output", str(result), "--mesh", str(mesh))
+    assert code == 0, err
+    doc = json.loads(result.read_text())
+    truth = json.loads(truth_path.read_text())
+    assert {"scan", "alpha", "mesh", "breaks"} <= set(doc)
+    assert {"vertices", "faces", "watertight"} <= set(doc["mesh"])
+    widths = sorted(b["width_mm"]["median"] for b in doc["breaks"])
+    true_widths = sorted(g["width_m"] * 1e3 for g in truth["grooves"])
+    assert widths == pytest.approx(true_widths, abs=0.4)
+    for b in doc["breaks"]:
+        assert len(b["width_mm"]["profile_mm"]) == len(b["centerline"])
+        assert b["id"].startswith("B") and b["length_mm"] > 0 and b["depth_mm"] > 0
+    import trimesh
+
+    assert len(trimesh.load(mesh).faces) == doc["mesh"]["faces"]
+
+
+def test_analyze_reads_a_ptx_written_by_another_program(tmp_path: Path, capsys):
+    """A PTX laid out by hand the way Leica's exporters do (identity pose, 4 columns)."""
+    from crackwatch.sim.instrument import simulate_scan
+    from crackwatch.sim.scene import default_scene
+
+    scene = default_scene()
+    scan, _ = simulate_scan(scene, scene.epoch, step_rad=2e-3, seed=3)
+    rows, cols = scan.shape
+    lines = [str(cols), str(rows), "0 0 0", "1 0 0", "0 1 0", "0 0 1"]
+    lines += ["1 0 0 0", "0 1 0 0", "0 0 1 0", "0 0 0 1"]
+    for c in range(cols):
+        for r in range(rows):
+            if scan.valid[r, c]:
+                x, y, z = scan.xyz[r, c]
+                lines.append(f"{x:.5f} {y:.5f} {z:.5f} {scan.intensity[r, c]:.3f}")
+            else:
+                lines.append("0 0 0 0.5")
+    foreign = tmp_path / "foreign.ptx"
+    foreign.write_text("\r\n".join(lines) + "\r\n")
+    assert np.array_equal(read_ptx(foreign).valid, scan.valid)
+    code, _, err = run(capsys, "analyze", str(foreign), "--output", str(tmp_path / "r.json"))
+    assert code == 0, err
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert len(doc["breaks"]) == 2
+
+
+def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
+    state = tmp_path / "state"
+    code, out, err = run(
+        capsys, "demo", "--state-dir", str(state), "--cycles", "3", "--interval-s", "1",
+        "--step-mrad", "3",
+    )  # fmt: skip
+    assert code == 0, err
+    assert "measured width history" in out and "simulated truth" in out
+    code, out, _ = run(capsys, "history", "--state-dir", str(state), "--format", "json")
+    assert code == 0
+    records = json.loads(out)
+    keys = {"target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm",
+            "depth_mm"}  # fmt: skip
+    assert records and all(set(r) == keys for r in records)
+    b1 = [r for r in records if r["break"] == "B1"]
+    assert len(b1) == 3
+    assert [r["time"] for r in b1] == sorted(r["time"] for r in b1)
+    # The demo widens B1 by 0.1 mm/s; three cycles a second apart widen it by 0.2 mm.
+    assert b1[-1]["width_mm"] > b1[0]["width_mm"]
+    assert len(list((state / "scans" / "demo-panel").glob("*.ptx"))) == 3
+    code, out, _ = run(capsys, "history", "--state-dir", str(state), "--format", "csv")
+    assert out.splitlines()[0] == (
+        "target,break,time,scan,width_mm,width_sigma_mm,length_mm,depth_mm"
+    )
+    assert len(out.splitlines()) == len(records) + 1
+    code, out, _ = run(capsys, "status", "--state-dir", str(state))
+    assert code == 0 and "demo-panel: 3 scans (3 processed" in out
+
+
+def test_errors_are_one_line_and_exit_nonzero(tmp_path: Path, capsys):
+    bad = tmp_path / "bad.ptx"
+    bad.write_text("3\n2\nnot numbers\n")
+    code, _out, err = run(capsys, "analyze", str(bad), "--output", str(tmp_path / "r.json"))
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and str(bad) in err
+    assert not (tmp_path / "r.json").exists(), "nothing half-written"
+    code, _, err = run(capsys, "analyze", str(tmp_path / "missing.ptx"), "--output", "x.json")
+    assert code == 2 and "missing.ptx" in err
+    code, _, err = run(capsys, "scan", "--backend", "nope", "--out", str(tmp_path / "x.ptx"))
+    assert code == 2 and "unknown scanner backend 'nope'" in err

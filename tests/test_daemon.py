@@ -1,0 +1,124 @@
+"""The pipeline and the scheduler: cycles recorded, scans kept, faults survived."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+from pathlib import Path
+
+import pytest
+
+from crackwatch.daemon.config import Config, TargetConfig
+from crackwatch.daemon.pipeline import keep_scan, process_pending, run_cycle, sha256_of
+from crackwatch.daemon.scheduler import Daemon
+from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store.history import history
+from crackwatch.daemon.store.record import record_scan, scans_to_process
+from crackwatch.daemon.store.status import status
+from crackwatch.drivers.errors import ScannerError
+from crackwatch.drivers.ptx import read_ptx
+from crackwatch.drivers.scanner import Scanner
+from crackwatch.sim.backend import SimScanner
+
+
+class Clock:
+    """A fake UTC clock that advances one hour per reading."""
+
+    def __init__(self, start: dt.datetime) -> None:
+        self.now = start
+
+    def __call__(self) -> dt.datetime:
+        self.now += dt.timedelta(hours=1)
+        return self.now
+
+
+@pytest.fixture
+def store(tmp_path: Path):
+    s = open_store(tmp_path)
+    s.create_all()
+    yield s
+    s.close()
+
+
+def growing_scanner(scene, clock):
+    g = dataclasses.replace(scene.grooves[0], width_rate_m_per_s=0.5e-3 / 3600)
+    s = dataclasses.replace(scene, grooves=(g,))
+    return SimScanner(scene=s, step_mrad=3.0, clock=clock)
+
+
+def test_a_cycle_keeps_the_raw_scan_and_records_the_width(tmp_path, store, scene):
+    clock = Clock(scene.epoch)
+    with growing_scanner(scene, clock) as scanner:
+        for _ in range(3):
+            run_cycle(store, tmp_path, "panel", scanner)
+    rows = history(store, target="panel")
+    assert [r.break_label for r in rows] == ["B1"] * 3
+    assert rows[2].width_mm - rows[0].width_mm == pytest.approx(1.0, abs=0.35)
+    files = sorted((tmp_path / "scans" / "panel").glob("*.ptx"))
+    assert len(files) == 3
+    assert read_ptx(files[0]).points.shape[0] > 1000
+
+
+def test_kept_but_unprocessed_scans_are_finished_on_start(tmp_path, store, scene):
+    """A crash after the raw scan was kept: the next start processes it."""
+    with SimScanner(scene=scene, step_mrad=3.0) as scanner:
+        scan = scanner.scan()
+    path, digest = keep_scan(scan, tmp_path, "panel")
+    assert digest == sha256_of(path)
+    scan_id = record_scan(
+        store, "panel", scan.time, str(path.relative_to(tmp_path)), digest, 1, None
+    )
+    assert scans_to_process(store) == [(scan_id, "panel", str(path.relative_to(tmp_path)))]
+    assert process_pending(store, tmp_path) == 1
+    assert scans_to_process(store) == []
+    assert {r.break_label for r in history(store)} == {"B1", "B2"}
+
+
+class FlakyScanner(Scanner):
+    """Fails its first `failures` scans with a ScannerError, then delegates."""
+
+    def __init__(self, inner: Scanner, failures: list[int]) -> None:
+        self.inner, self.failures = inner, failures
+
+    def connect(self) -> None:
+        self.inner.connect()
+
+    def identify(self) -> str:
+        return "flaky"
+
+    def scan(self):
+        if self.failures[0] > 0:
+            self.failures[0] -= 1
+            raise ScannerError("link dropped")
+        return self.inner.scan()
+
+
+def test_daemon_retries_scanner_faults_and_keeps_its_schedule(tmp_path, store, scene, monkeypatch):
+    monkeypatch.setattr("crackwatch.daemon.scheduler.BACKOFF_S", 0.01)
+    failures = [2]  # two faults: the first cycle succeeds on its third attempt
+    config = Config(targets=(TargetConfig("panel", "sim", interval_s=0.5),))
+    daemon = Daemon(
+        config, tmp_path, store,
+        scanner_factory=lambda t: FlakyScanner(SimScanner(scene=scene, step_mrad=4.0), failures),
+        max_cycles=2,
+    )  # fmt: skip
+    daemon.run()
+    assert daemon.cycles == {"panel": 2} and daemon.failures == {"panel": 0}
+    (s,) = status(store)
+    assert s["scans"] == 2 and s["processed"] == 2
+
+
+def test_a_cycle_that_keeps_failing_is_counted_and_the_daemon_goes_on(
+    tmp_path, store, scene, monkeypatch
+):
+    monkeypatch.setattr("crackwatch.daemon.scheduler.BACKOFF_S", 0.01)
+    failures = [3]  # the whole first cycle fails; the second succeeds
+    config = Config(targets=(TargetConfig("panel", "sim", interval_s=0.3),))
+    daemon = Daemon(
+        config, tmp_path, store,
+        scanner_factory=lambda t: FlakyScanner(SimScanner(scene=scene, step_mrad=4.0), failures),
+        max_cycles=2,
+    )  # fmt: skip
+    daemon.run()
+    assert daemon.failures == {"panel": 1}
+    assert status(store)[0]["processed"] == 1
