@@ -30,9 +30,7 @@ def wall_scan(seed: int = 0) -> Scan:
     elevation = (np.arange(ROWS)[::-1] - ROWS / 2) * STEP_RAD
     azimuth = (np.arange(COLUMNS) - COLUMNS / 2) * STEP_RAD
     el, az = np.meshgrid(elevation, azimuth, indexing="ij")
-    direction = np.stack(
-        [np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1
-    )
+    direction = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], axis=-1)
     xyz = direction * (WALL_DISTANCE_M / direction[..., 1:2])
     xyz += rng.normal(scale=1e-3, size=xyz.shape)
     valid = rng.random((ROWS, COLUMNS)) > 0.02

@@ -71,7 +71,8 @@ _POINT_FMT = "%.6f %.6f %.6f %.4f\n"
 _ORIGIN_GUARD_M = 1e-6
 _AFFINE_ATOL = 1e-9
 _CHUNK_POINTS = 1 << 16
-_STEP_SAMPLES = 2048
+_STEP_SAMPLES = 1024
+_SEARCH_BLOCK_BYTES = 1 << 18
 
 
 @dataclass(frozen=True)
@@ -84,18 +85,28 @@ class _Lines:
 
     @classmethod
     def of(cls, data: bytes) -> _Lines:
-        newlines = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == ord("\n"))
-        starts = np.concatenate(([0], newlines + 1))
-        ends = np.concatenate((newlines, [len(data)]))
-        if starts[-1] == len(data):  # the file ends with a newline: no line after it
-            starts, ends = starts[:-1], ends[:-1]
-        return cls(data, starts, ends)
+        newlines = _positions(np.frombuffer(data, dtype=np.uint8), ord("\n"))
+        if len(data) and data[-1:] != b"\n":  # a last line without its newline
+            newlines = np.append(newlines, len(data))
+        starts = np.empty_like(newlines)
+        starts[:1] = 0
+        starts[1:] = newlines[:-1] + 1
+        return cls(data, starts, newlines)
 
     def __len__(self) -> int:
         return len(self.starts)
 
     def __getitem__(self, index: int) -> bytes:
         return self.data[self.starts[index] : self.ends[index]].rstrip(b"\r")
+
+
+def _positions(buf: npt.NDArray[np.uint8], byte: int) -> npt.NDArray[np.intp]:
+    """Every index of `byte` in `buf`, ascending."""
+    # Block by block: a whole-file comparison would allocate a file-sized mask,
+    # and the fresh pages of that cost more than the search itself.
+    block = _SEARCH_BLOCK_BYTES
+    found = [np.flatnonzero(buf[i : i + block] == byte) + i for i in range(0, len(buf), block)]
+    return np.concatenate(found) if found else np.zeros(0, dtype=np.intp)
 
 
 @dataclass(frozen=True)
@@ -156,7 +167,7 @@ def _reject_lone_carriage_returns(path: Path, data: bytes) -> None:
     if b"\r" not in data:
         return
     buf = np.frombuffer(data, dtype=np.uint8)
-    cr = np.flatnonzero(buf == ord("\r"))
+    cr = _positions(buf, ord("\r"))
     lone = cr[(cr + 1 >= len(buf)) | (buf[np.minimum(cr + 1, len(buf) - 1)] != ord("\n"))]
     if lone.size:
         line = int(np.count_nonzero(buf[: lone[0]] == ord("\n"))) + 1
@@ -263,8 +274,12 @@ def _read_points(path: Path, lines: _Lines, at: int, header: _Header, scan_no: i
     width = values.shape[1]
     if width not in (4, 7) or values.shape[0] != count:
         raise _diagnose(path, lines, first, count, f"unexpected shape {values.shape}")
-    # one cheap test of the whole block; the per-line search runs only on failure
-    if np.isfinite(values).all() and (width == 4 or _rgb_in_range(values).all()):
+    # A NaN or infinity anywhere makes the sum non-finite; only a sum that overflows
+    # needs the element-wise test. The per-line search runs only on failure.
+    with np.errstate(over="ignore"):
+        total = values.sum()
+    finite = bool(np.isfinite(total)) or bool(np.isfinite(values).all())
+    if finite and (width == 4 or _rgb_in_range(values).all()):
         return values
     bad = ~np.isfinite(values).all(axis=1)
     if width == 7:
@@ -364,7 +379,7 @@ def estimate_step_rad(
     Neighbours within a column are used where there are any: a column is one
     vertical sweep, so they are exactly one step apart, while neighbours along a
     row are only step * cos(elevation) apart. Rows serve for one-row scans. At
-    most `_STEP_SAMPLES` evenly spread pairs are used: the median of a few
+    most `_STEP_SAMPLES` evenly spread pairs are used: the median of a
     thousand angles is as good as that of a million, and much cheaper.
     """
     for d_row, d_col in ((1, 0), (0, 1)):
@@ -412,28 +427,28 @@ def _spread(size: int, most: int) -> npt.NDArray[np.intp]:
 
 def _unit(vectors: FloatArray) -> FloatArray:
     """Unit vectors; NaN rows for zero vectors (a beam cannot start at its own point)."""
-    length = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
-    with np.errstate(invalid="ignore", divide="ignore"):
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        length = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
         return vectors / length[:, None]
 
 
 # --------------------------------------------------------------------------- writing
 
 
-def write_ptx(path: str | Path, scans: Scan | Sequence[Scan]) -> None:
-    """Write one scan or several (a multi-scan file) to `path`, atomically.
+def write_ptx(path: str | Path, scan: Scan | Sequence[Scan]) -> None:
+    """Write one scan, or several as a multi-scan file, to `path` atomically.
 
     Raises InputError, before anything is written, for a scan PTX cannot hold.
     """
-    batch = [scans] if isinstance(scans, Scan) else list(scans)
+    batch = [scan] if isinstance(scan, Scan) else list(scan)
     if not batch:
         raise InputError(f"{path}: no scans to write")
-    for number, scan in enumerate(batch, start=1):
-        _check_writable(Path(path), scan, number)
+    for number, one in enumerate(batch, start=1):
+        _check_writable(Path(path), one, number)
     with atomic_write(path, binary=True) as f:
-        for scan in batch:
-            f.write(_header_bytes(scan))
-            for chunk in _body_chunks(scan):
+        for one in batch:
+            f.write(_header_bytes(one))
+            for chunk in _body_chunks(one):
                 f.write(chunk)
 
 

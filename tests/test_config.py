@@ -66,3 +66,8 @@ def test_config_check_command(tmp_path, capsys):
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "bogus: unknown key" in err
     assert main(["config", "check", str(tmp_path / "none.toml")]) == 2
+
+
+def test_the_shipped_example_configuration_is_valid():
+    example = Path(__file__).resolve().parents[1] / "deploy" / "crackwatch.toml"
+    assert load_config(example).targets[0].name == "beam-north"

@@ -7,6 +7,7 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -176,6 +177,15 @@ def test_blank_lines_between_and_after_scans_are_allowed(tmp_path: Path) -> None
     text = "\n".join(GOOD_LINES) + "\n\n" + "\n".join(GOOD_LINES) + "\n\n  \n"
     scans = read_ptx_scans(write_text(tmp_path, text))
     assert len(scans) == 2
+
+
+def test_huge_but_finite_values_are_accepted(tmp_path: Path) -> None:
+    lines = list(GOOD_LINES)
+    lines[10] = "1e308 0.0 2.0 0.1"
+    lines[11] = "1e308 0.1 2.0 0.2"  # their sum overflows; each value is still finite
+    scan = read_scan(write_text(tmp_path, "\n".join(lines) + "\n"))
+    assert scan.xyz[0, 0, 0] == 1e308
+    assert scan.valid.all()
 
 
 def read_scan(path: Path) -> Scan:
@@ -470,8 +480,8 @@ def test_file_changed_while_reading(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     path = write_text(tmp_path, "\n".join(GOOD_LINES) + "\n")
     real_loadtxt = np.loadtxt
 
-    def loadtxt_then_append(*args: object, **kwargs: object) -> npt.NDArray[np.float64]:
-        values = real_loadtxt(*args, **kwargs)  # type: ignore[call-overload]
+    def loadtxt_then_append(*args: Any, **kwargs: Any) -> npt.NDArray[np.float64]:
+        values = real_loadtxt(*args, **kwargs)
         with path.open("ab") as f:
             f.write(b"more\n")
         return values

@@ -34,6 +34,10 @@ BoolArray = npt.NDArray[np.bool_]
 
 # Points of the face: within this many noise sigmas of the reference plane.
 FACE_SIGMAS = 3.0
+# Longest surface edge that joins two break points, in point spacings. A break
+# narrower than the spacing shows as beams a few rows apart, which must join;
+# two breaks closer than this cannot be told apart.
+MAX_EDGE_SPACINGS = 3.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,7 +121,13 @@ def measure_breaks(
     # The surface's edges join what the alpha shape keeps on its boundary; where
     # it closes over a break's floor (the paper's "lowest point" problem) those
     # floor points are inside the solid, so the grid's neighbours join them too.
-    edges = np.vstack([index[np.asarray(mesh.edges_unique, dtype=np.intp)], panel.grid_edges])
+    # A longer edge bridges a gap (a large alpha spans between breaks), so it
+    # joins nothing.
+    mesh_edges = index[np.asarray(mesh.edges_unique, dtype=np.intp)]
+    longest = MAX_EDGE_SPACINGS * panel.mouths.spacing_m
+    mouth = panel.mouths.xyz
+    short = np.linalg.norm(mouth[mesh_edges[:, 0]] - mouth[mesh_edges[:, 1]], axis=1) <= longest
+    edges = np.vstack([mesh_edges[short], panel.grid_edges])
     regions = connected_regions(candidate, edges)
     measured = [
         measure_region(

@@ -124,17 +124,19 @@ def measure_region(
     order = np.argsort(u)
     u, v, area = u[order], v[order], area[order]
 
-    length = float(u[-1] - u[0] + spacing)
+    # The break runs half a spacing past its outermost beams; stations cover
+    # it end to end, each window clipped to the break, so the ends get widths
+    # from shorter (noisier) stretches rather than no centreline at all.
+    start, end = u[0] - spacing / 2, u[-1] + spacing / 2
+    length = float(end - start)
     window = min(settings.window_spacings * spacing, length)
-    first, last = u[0] - spacing / 2 + window / 2, u[-1] + spacing / 2 - window / 2
-    n_stations = max(1, int(np.floor((last - first) / spacing)) + 1)
-    stations = (
-        np.array([(first + last) / 2]) if last <= first else first + spacing * np.arange(n_stations)
-    )
-    sums = _window_sums(
-        u, np.column_stack([area, area * v]), stations - window / 2, stations + window / 2
-    )
-    profile = sums[:, 0] / window + detection_m * _tan_incidence_across(
+    n_stations = max(2, int(np.ceil(length / spacing)) + 1)
+    stations = np.linspace(start, end, n_stations)
+    lo = np.maximum(start, stations - window / 2)
+    hi = np.minimum(end, stations + window / 2)
+    lo, hi = np.minimum(lo, end - window / 2), np.maximum(hi, start + window / 2)
+    sums = _window_sums(u, np.column_stack([area, area * v]), lo, hi)
+    profile = sums[:, 0] / (hi - lo) + detection_m * _tan_incidence_across(
         mouths.xyz[members], scanner_position, plane, axis
     )
     offset = np.divide(sums[:, 1], sums[:, 0], out=np.zeros(len(stations)), where=sums[:, 0] > 0)

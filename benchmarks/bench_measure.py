@@ -1,0 +1,146 @@
+"""Accuracy and speed of break measurement on a fixed set of simulated scenes.
+
+For each scene, at the card's 7 mrad step and at a fine 1 mrad step: simulate,
+write the PTX, then time the product end to end (read, detect, reconstruct,
+measure, write the result JSON) beside scipy's bare Delaunay of the same
+points, and score the result against the ground truth with the buffer method
+(5 mm). Prints one table and a summary per step.
+
+    .venv/bin/python benchmarks/bench_measure.py [--steps 7,1] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import Delaunay
+
+from crackwatch.daemon.measure.evaluate import score, summarize
+from crackwatch.daemon.pipeline import analyze
+from crackwatch.drivers.atomic import atomic_write_text
+from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
+from crackwatch.sim.instrument import simulate_scan
+from crackwatch.sim.scene import Groove, Scene, default_scene
+
+
+def _groove(centre, angle_deg, length, width, depth) -> Groove:
+    a = math.radians(angle_deg)
+    d = np.array([math.cos(a), math.sin(a)]) * length / 2
+    c = np.asarray(centre)
+    return Groove(start_m=tuple(c - d), end_m=tuple(c + d), width_m=width, depth_m=depth)
+
+
+def scenes() -> dict[str, Scene]:
+    base = default_scene()
+    panel = base.panel
+    return {
+        "default (7 mm, 4 mm)": base,
+        "near-axis 10° and 80°": dataclasses.replace(
+            base,
+            grooves=(
+                _groove((-0.05, 0.06), 10, 0.25, 0.006, 0.004),
+                _groove((0.12, -0.04), 80, 0.18, 0.005, 0.004),
+            ),
+        ),
+        "wide 10 mm, yaw 0.25": dataclasses.replace(
+            base,
+            panel=dataclasses.replace(panel, yaw_rad=0.25),
+            grooves=(_groove((0.0, 0.0), 35, 0.28, 0.010, 0.008),),
+        ),
+        "narrow 3 mm at 0.8 m": dataclasses.replace(
+            base,
+            panel=dataclasses.replace(panel, distance_m=0.8),
+            grooves=(_groove((0.02, 0.03), 48, 0.22, 0.003, 0.002),),
+        ),
+        "7 mm at 1.5 m": dataclasses.replace(
+            base,
+            panel=dataclasses.replace(panel, distance_m=1.5),
+            background_distance_m=3.0,
+            grooves=(_groove((-0.03, -0.02), 22, 0.25, 0.007, 0.005),),
+        ),
+        "three parallel 5-8 mm": dataclasses.replace(
+            base,
+            grooves=(
+                _groove((-0.02, 0.08), 15, 0.26, 0.005, 0.004),
+                _groove((-0.02, 0.00), 17, 0.26, 0.008, 0.006),
+                _groove((-0.02, -0.08), 13, 0.26, 0.006, 0.005),
+            ),
+        ),
+        "no break": dataclasses.replace(base, grooves=()),
+    }
+
+
+def run(step_mrad: float, seed: int, folder: Path) -> list[dict]:
+    rows = []
+    for name, scene in scenes().items():
+        scan, truth = simulate_scan(scene, scene.epoch, step_rad=step_mrad * 1e-3, seed=seed)
+        ptx = folder / "scan.ptx"
+        write_ptx(ptx, scan)
+        t0 = time.perf_counter()
+        (read,) = read_ptx_scans(ptx)
+        result = analyze(read)
+        doc = result.to_json(source=str(ptx))
+        atomic_write_text(folder / "result.json", json.dumps(doc))
+        total = time.perf_counter() - t0
+        points = read.points[result.measurement.panel.on_panel]
+        t1 = time.perf_counter()
+        Delaunay(points - points.mean(axis=0))
+        bare = time.perf_counter() - t1
+        s = score(doc, truth.to_json())
+        rows.append({"name": name, "n": len(read.points), "total": total, "bare": bare,
+                     "score": s, "spacing_mm": doc["reference"]["point_spacing_mm"]})  # fmt: skip
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", default="7,1", help="angular steps in mrad, comma-separated")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    header = (
+        f"{'scene':<24} {'step':>5} {'points':>7} {'spacing':>7} {'compl':>6} {'corr':>6} "
+        f"{'qual':>6}  {'width err mm (true)':<34} {'depth err mm':<20} {'e2e s':>6} "
+        f"{'Delaunay s':>10} {'ratio':>5}"
+    )
+    print(header)
+    with tempfile.TemporaryDirectory() as tmp:
+        for step in (float(x) for x in args.steps.split(",")):
+            rows = run(step, args.seed, Path(tmp))
+            for r in rows:
+                s = r["score"]
+                widths = " ".join(
+                    f"{b.width_error_mm:+.2f}({b.true_width_mm:.0f})"
+                    if b.width_error_mm is not None else f"miss({b.true_width_mm:.0f})"
+                    for b in s.breaks
+                )  # fmt: skip
+                depths = " ".join(
+                    f"{b.depth_error_mm:+.2f}" if b.depth_error_mm is not None else "miss"
+                    for b in s.breaks
+                )
+                print(
+                    f"{r['name']:<24} {step:>5g} {r['n']:>7} {r['spacing_mm']:>7.2f} "
+                    f"{s.completeness:>6.3f} {s.correctness:>6.3f} {s.quality:>6.3f}  "
+                    f"{widths:<34} {depths:<20} {r['total']:>6.2f} {r['bare']:>10.2f} "
+                    f"{r['total'] / r['bare']:>5.2f}"
+                )
+            total = summarize([r["score"] for r in rows])
+            spacing = float(np.median([r["spacing_mm"] for r in rows]))
+            print(
+                f"SUMMARY step {step:g} mrad: completeness {total['completeness']:.3f}, "
+                f"correctness {total['correctness']:.3f}, quality {total['quality']:.3f}, "
+                f"median |width error| {total['median_abs_width_error_mm']:.3f} mm "
+                f"(spacing {spacing:.2f} mm, a quarter is {spacing / 4:.2f}), "
+                f"median |depth error| {total['median_abs_depth_error_mm']:.3f} mm, "
+                f"end-to-end / Delaunay {sum(r['total'] for r in rows) / sum(r['bare'] for r in rows):.2f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
