@@ -132,13 +132,14 @@ def main() -> None:
                 )
             total = summarize([r["score"] for r in rows])
             spacing = float(np.median([r["spacing_mm"] for r in rows]))
+            ratio = sum(r["total"] for r in rows) / sum(r["bare"] for r in rows)
             print(
                 f"SUMMARY step {step:g} mrad: completeness {total['completeness']:.3f}, "
                 f"correctness {total['correctness']:.3f}, quality {total['quality']:.3f}, "
                 f"median |width error| {total['median_abs_width_error_mm']:.3f} mm "
                 f"(spacing {spacing:.2f} mm, a quarter is {spacing / 4:.2f}), "
                 f"median |depth error| {total['median_abs_depth_error_mm']:.3f} mm, "
-                f"end-to-end / Delaunay {sum(r['total'] for r in rows) / sum(r['bare'] for r in rows):.2f}"
+                f"end-to-end / Delaunay {ratio:.2f}"
             )
 
 

@@ -24,6 +24,7 @@ def test_wheel_holds_only_the_crackwatch_namespace(tmp_path: Path):
         assert f"crackwatch/{package}/__init__.py" in names
     assert "crackwatch/sim/scenes/default.toml" in names
     entry_points = next(n for n in names if n.endswith("entry_points.txt"))
-    assert "crackwatch = crackwatch.daemon.cli:main" in zipfile.ZipFile(wheel).read(
-        entry_points
-    ).decode()
+    assert (
+        "crackwatch = crackwatch.daemon.cli:main"
+        in zipfile.ZipFile(wheel).read(entry_points).decode()
+    )
