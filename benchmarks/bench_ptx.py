@@ -1,13 +1,16 @@
 """Time `read_ptx` against `numpy.loadtxt` of the same PTX body (best of 3).
 
 Writes a synthetic ~115k-point scan of a wall (with some missing returns) to a
-temporary directory, then prints both times and their ratio. Run with
-`.venv/bin/python benchmarks/bench_ptx.py`. Not a test: it asserts nothing.
+temporary directory, then prints both times and their ratio. The two readers
+take turns, so a busy machine slows both alike. Run with
+`.venv/bin/python benchmarks/bench_ptx.py [RUNS]` (default 3). Not a test: it
+asserts nothing.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+import sys
 import tempfile
 import time
 from collections.abc import Callable
@@ -42,25 +45,29 @@ def wall_scan(seed: int = 0) -> Scan:
     )
 
 
-def best_of(runs: int, work: Callable[[], object]) -> float:
-    times = []
+def best_of(runs: int, *works: Callable[[], object]) -> list[float]:
+    """The best time of each of `works`, run in turn `runs` times so drift hits all alike."""
+    times: list[list[float]] = [[] for _ in works]
     for _ in range(runs):
-        start = time.perf_counter()
-        work()
-        times.append(time.perf_counter() - start)
-    return min(times)
+        for spent, work in zip(times, works, strict=True):
+            start = time.perf_counter()
+            work()
+            spent.append(time.perf_counter() - start)
+    return [min(spent) for spent in times]
 
 
 def main() -> None:
+    runs = int(sys.argv[1]) if len(sys.argv) > 1 else 3
     with tempfile.TemporaryDirectory() as folder:
         path = Path(folder) / "bench.ptx"
         scan = wall_scan()
-        write_s = best_of(3, lambda: write_ptx(path, scan))
-        read_s = best_of(3, lambda: read_ptx(path))
-        loadtxt_s = best_of(3, lambda: np.loadtxt(path, skiprows=HEADER_LINES))
+        (write_s,) = best_of(runs, lambda: write_ptx(path, scan))
+        read_s, loadtxt_s = best_of(
+            runs, lambda: read_ptx(path), lambda: np.loadtxt(path, skiprows=HEADER_LINES)
+        )
         size_mb = path.stat().st_size / 1e6
     points = ROWS * COLUMNS
-    print(f"{points} points, {size_mb:.1f} MB")
+    print(f"{points} points, {size_mb:.1f} MB, best of {runs}")
     print(f"write_ptx       {write_s * 1e3:8.1f} ms")
     print(f"read_ptx        {read_s * 1e3:8.1f} ms")
     print(f"numpy.loadtxt   {loadtxt_s * 1e3:8.1f} ms")

@@ -119,6 +119,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         data = trimesh.exchange.ply.export_ply(result.shape.mesh, encoding="binary")
         with atomic_write(args.mesh, binary=True) as f:
             f.write(data)
+    if args.plot:
+        from crackwatch.daemon.plot import plot_analysis
+
+        plot_analysis(result, args.plot)
     doc = result.to_json(source=str(args.scan))
     atomic_write_text(args.output, json.dumps(doc, indent=1) + "\n")
     print(report.analysis_summary(doc))
@@ -211,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mesh", help="write the reconstructed surface (PLY)")
     p.add_argument("--alpha", type=_parse_alpha, default="auto", help="auto or metres")
     p.add_argument("--index", type=int, default=None, help="scan of a multi-scan file")
+    p.add_argument("--plot", help="draw the depth map with the breaks to this PNG")
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("history", help="break widths over time")
@@ -247,6 +252,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
         stream=sys.stderr,
     )
+    # APScheduler logs every job run at INFO; the daemon logs its own cycles.
+    logging.getLogger("apscheduler").setLevel(logging.WARNING)
     try:
         return int(args.func(args))
     except CrackwatchError as exc:

@@ -1,4 +1,5 @@
-"""`history --plot`: width against time with its uncertainty band, one line per break.
+"""Pictures: `history --plot` (width against time with its uncertainty band, one line
+per break) and `analyze --plot` (the panel's depth map with each break's centreline).
 
 matplotlib is an optional extra (`pip install crackwatch[plot]`); without it
 this raises a clear error instead of breaking import.
@@ -9,14 +10,19 @@ from __future__ import annotations
 import io
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
 
 from crackwatch.daemon.store.history import HistoryRow
 from crackwatch.drivers.atomic import atomic_write
 from crackwatch.drivers.errors import InputError
 
+if TYPE_CHECKING:
+    from crackwatch.daemon.pipeline import Analysis
 
-def plot_history(rows: Sequence[HistoryRow], path: str | Path) -> None:
-    """Draw the widths of `rows` against time to the PNG `path` (written atomically)."""
+
+def _pyplot() -> Any:
     try:
         import matplotlib
 
@@ -24,6 +30,20 @@ def plot_history(rows: Sequence[HistoryRow], path: str | Path) -> None:
         import matplotlib.pyplot as plt
     except ImportError:
         raise InputError("--plot needs matplotlib: pip install 'crackwatch[plot]'") from None
+    return plt
+
+
+def _save(fig: Any, plt: Any, path: str | Path) -> None:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=100)
+    plt.close(fig)
+    with atomic_write(path, binary=True) as f:
+        f.write(buffer.getvalue())
+
+
+def plot_history(rows: Sequence[HistoryRow], path: str | Path) -> None:
+    """Draw the widths of `rows` against time to the PNG `path` (written atomically)."""
+    plt = _pyplot()
     if not rows:
         raise InputError("nothing to plot: no measurements match")
     fig, ax = plt.subplots(figsize=(8, 4.5))
@@ -46,8 +66,35 @@ def plot_history(rows: Sequence[HistoryRow], path: str | Path) -> None:
     ax.set_ylabel("width (mm), band ±2σ")
     ax.legend()
     fig.autofmt_xdate()
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=100)
-    plt.close(fig)
-    with atomic_write(path, binary=True) as f:
-        f.write(buffer.getvalue())
+    _save(fig, plt, path)
+
+
+def plot_analysis(analysis: Analysis, path: str | Path) -> None:
+    """The panel's depth map on its reference plane, each break's centreline and id drawn on it."""
+    plt = _pyplot()
+    panel = analysis.measurement.panel
+    e1, e2 = panel.plane.basis()
+    uv = panel.mouths.uv[panel.on_panel] * 1e3
+    depth = panel.depth_m[panel.on_panel] * 1e3
+    fig, ax = plt.subplots(figsize=(8, 6))
+    size = max(1.0, 4e4 / max(len(uv), 1))
+    art = ax.scatter(uv[:, 0], uv[:, 1], c=depth, s=size, cmap="viridis_r", linewidths=0)
+    fig.colorbar(art, ax=ax, label="depth below the reference plane (mm)")
+    for i, b in enumerate(analysis.measurement.breaks):
+        rel = b.centerline_m - panel.plane.origin
+        line = np.column_stack([rel @ e1, rel @ e2]) * 1e3
+        ax.plot(line[:, 0], line[:, 1], color="red", lw=1.2)
+        ax.annotate(
+            f"B{i + 1} {b.width_median_m * 1e3:.2f} mm",
+            line[len(line) // 2],
+            color="red",
+            xytext=(6, 6),
+            textcoords="offset points",
+        )
+    ax.set_aspect("equal")
+    ax.set_xlabel("u on the reference plane (mm)")
+    ax.set_ylabel("v on the reference plane (mm)")
+    ax.set_title(
+        f"{len(analysis.measurement.breaks)} break(s), alpha {analysis.shape.alpha * 1e3:.1f} mm"
+    )
+    _save(fig, plt, path)

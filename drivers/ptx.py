@@ -134,9 +134,9 @@ def read_ptx_scans(path: str | Path) -> list[Scan]:
         data = path.read_bytes()
     except OSError as exc:
         raise ScanFormatError(path, f"cannot read the file: {exc.strerror}") from None
-    lines = _Lines.of(data)
-    if data.isspace() or not data:
+    if not data or data.isspace():
         raise ScanFormatError(path, "the file is empty; expected the number of columns", line=1)
+    lines = _Lines.of(data)
     _reject_lone_carriage_returns(path, data)
     time = dt.datetime.fromtimestamp(before.st_mtime, dt.UTC)
 

@@ -119,3 +119,27 @@ def test_errors_are_one_line_and_exit_nonzero(tmp_path: Path, capsys):
     assert code == 2 and "missing.ptx" in err
     code, _, err = run(capsys, "scan", "--backend", "nope", "--out", str(tmp_path / "x.ptx"))
     assert code == 2 and "unknown scanner backend 'nope'" in err
+
+
+def test_plots_are_png_files(tmp_path: Path, capsys):
+    ptx = tmp_path / "s.ptx"
+    assert run(capsys, "sim", "scan", "--step-mrad", "4", "--out", str(ptx))[0] == 0
+    png = tmp_path / "depth.png"
+    code, _, err = run(
+        capsys, "analyze", str(ptx), "--output", str(tmp_path / "r.json"), "--plot", str(png)
+    )
+    assert code == 0, err
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    state = tmp_path / "state"
+    run(capsys, "demo", "--state-dir", str(state), "--cycles", "2", "--interval-s", "0.5",
+        "--step-mrad", "5")  # fmt: skip
+    history_png = tmp_path / "history.png"
+    code, _, err = run(capsys, "history", "--state-dir", str(state), "--plot", str(history_png))
+    assert code == 0, err
+    assert history_png.read_bytes()[:4] == b"\x89PNG"
+    code, _, err = run(
+        capsys, "history", "--state-dir", str(state), "--break", "B99", "--plot",
+        str(tmp_path / "none.png"),
+    )  # fmt: skip
+    assert code == 2 and "nothing to plot" in err
+    assert not (tmp_path / "none.png").exists()

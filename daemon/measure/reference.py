@@ -52,11 +52,12 @@ class ReferencePlane:
         return (points - self.origin) @ self.normal
 
     def basis(self) -> tuple[FloatArray, FloatArray]:
-        """Two unit vectors spanning the plane, orthogonal to the normal."""
+        """Two unit vectors spanning the plane: seen from the scanner, right and up when
+        the normal is horizontal and z is up."""
         helper = np.eye(3)[int(np.argmin(np.abs(self.normal)))]
         e1 = np.cross(self.normal, helper)
         e1 /= np.linalg.norm(e1)
-        return e1, np.cross(self.normal, e1)
+        return e1, np.cross(e1, self.normal)
 
     def mouth(self, points: FloatArray, scanner_position: FloatArray) -> FloatArray:
         """(n, 3) where the beam from the scanner through each point crosses the plane."""

@@ -8,9 +8,9 @@ with WAL, and far fewer fsyncs per scan). Write transactions start with
 BEGIN IMMEDIATE so a read-then-write unit takes the write lock up front and
 waits on the busy timeout, instead of failing when it tries to upgrade.
 
-This module does not define tables (models.py) nor queries (record.py,
-history.py). Schema creation is `Store.create_all()` until Alembic migrations
-arrive; it creates missing tables and never alters existing ones.
+This module does not define tables (models.py), queries (record.py,
+history.py) nor migrations (migrate.py); `Store.create_all()` is kept as the
+name callers already use for "make the schema current", and runs them.
 """
 
 from __future__ import annotations
@@ -27,12 +27,11 @@ from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from crackwatch.daemon.store.models import Base
 from crackwatch.drivers.errors import StoreError
 
 DB_FILENAME = "crackwatch.sqlite"
 BUSY_TIMEOUT_MS = 5000
-_BEGIN_OPTION = "crackwatch_sqlite_begin"
+BEGIN_OPTION = "crackwatch_sqlite_begin"
 
 
 class Store:
@@ -47,7 +46,7 @@ class Store:
         self.location = location
         self._read_sessions = sessionmaker(engine, expire_on_commit=False)
         self._write_sessions = sessionmaker(
-            engine.execution_options(**{_BEGIN_OPTION: "IMMEDIATE"}), expire_on_commit=False
+            engine.execution_options(**{BEGIN_OPTION: "IMMEDIATE"}), expire_on_commit=False
         )
 
     @contextmanager
@@ -66,9 +65,10 @@ class Store:
             raise StoreError(f"{self.location}: {detail}") from exc
 
     def create_all(self) -> None:
-        """Create missing tables (a stand-in until Alembic migrations; alters nothing)."""
-        with self.translate_errors():
-            Base.metadata.create_all(self.engine)
+        """Bring the schema to the newest revision (`migrate.upgrade`); data is kept."""
+        from crackwatch.daemon.store.migrate import upgrade
+
+        upgrade(self)
 
     def close(self) -> None:
         self.engine.dispose()
@@ -149,5 +149,5 @@ def _configure_sqlite(engine: Engine) -> None:
 
     @event.listens_for(engine, "begin")
     def _on_begin(conn: Any) -> None:
-        mode = conn.get_execution_options().get(_BEGIN_OPTION, "")
+        mode = conn.get_execution_options().get(BEGIN_OPTION, "")
         conn.exec_driver_sql(f"BEGIN {mode}".strip())

@@ -1,11 +1,14 @@
 """The store's tables as SQLAlchemy 2.x typed declarative models.
 
-Targets (monitored panels), the scans kept for them, the breaks known on each
-target and one measurement per break per scan. Only portable column types, so
-the same models run on SQLite and PostgreSQL; times are timezone-aware UTC on
-the Python side whatever the database keeps.
+Targets (monitored panels), the scanners that scan them, the scans kept for
+them and their reconstructions, the breaks known on each target, one
+measurement per break per scan, and the alerts raised on breaks. Only portable
+column types, so the same models run on SQLite and PostgreSQL; times are
+timezone-aware UTC on the Python side whatever the database keeps.
 
-This module defines the schema only: no engine, no queries, no migrations.
+This module defines the schema at the newest migration only: no engine, no
+queries. Every change here needs a migration in migrations/versions/ (the
+tests compare the two).
 """
 
 from __future__ import annotations
@@ -32,6 +35,8 @@ from sqlalchemy.types import TypeDecorator
 from crackwatch.drivers.errors import InputError
 
 SCAN_STATUSES = ("kept", "processed", "failed")
+BREAK_STATUSES = ("active", "merged")
+ALERT_KINDS = ("width", "rate", "change")
 
 
 def as_utc(value: dt.datetime, what: str) -> dt.datetime:
@@ -46,6 +51,10 @@ def as_utc(value: dt.datetime, what: str) -> dt.datetime:
 def break_label(number: int) -> str:
     """The public name of a target's `number`-th break."""
     return f"B{number}"
+
+
+def _in(column: str, values: tuple[str, ...]) -> str:
+    return "{} IN ({})".format(column, ", ".join(f"'{v}'" for v in values))
 
 
 class UTCDateTime(TypeDecorator[dt.datetime]):
@@ -73,7 +82,7 @@ class UTCDateTime(TypeDecorator[dt.datetime]):
         return value.astimezone(dt.UTC)
 
 
-def _utc_now() -> dt.datetime:
+def utc_now() -> dt.datetime:
     return dt.datetime.now(dt.UTC)
 
 
@@ -90,48 +99,85 @@ class Target(Base):
     name: Mapped[str] = mapped_column(String(200), unique=True)
 
 
+class Scanner(Base):
+    """An instrument, by the line it identifies itself with (model and serial)."""
+
+    __tablename__ = "scanners"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(200), unique=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+
+
 class ScanRecord(Base):
     """One kept raw scan and how far its processing got.
 
     `path` is relative to the state directory, so a state directory can move.
+    `settings` is the scan's ScanSettings.to_json(); scans recorded before
+    revision 0002 have neither settings nor scanner.
     """
 
     __tablename__ = "scans"
     __table_args__ = (
         # Also the index for history's time filters: (target_id, time) leads.
         UniqueConstraint("target_id", "time", name="uq_scans_target_time"),
-        CheckConstraint(
-            "status IN ({})".format(", ".join(f"'{s}'" for s in SCAN_STATUSES)),
-            name="ck_scans_status",
-        ),
+        CheckConstraint(_in("status", SCAN_STATUSES), name="ck_scans_status"),
         # Recovery on start asks for the kept scans, oldest first.
         Index("ix_scans_status_time", "status", "time"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     target_id: Mapped[int] = mapped_column(ForeignKey("targets.id"))
+    scanner_id: Mapped[int | None] = mapped_column(
+        ForeignKey("scanners.id", name="fk_scans_scanner_id")
+    )
     time: Mapped[dt.datetime] = mapped_column(UTCDateTime())
     path: Mapped[str] = mapped_column(String(1024))
     sha256: Mapped[str] = mapped_column(String(64))
     n_points: Mapped[int] = mapped_column(Integer)
     step_rad: Mapped[float | None] = mapped_column(Float)
+    settings: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     status: Mapped[str] = mapped_column(String(16), default="kept")
     error: Mapped[str | None] = mapped_column(Text)
-    alpha: Mapped[float | None] = mapped_column(Float)
-    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=_utc_now)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+
+
+class Reconstruction(Base):
+    """The alpha-shape reconstruction of a scan: the alpha used, sizes, timings, mesh file.
+
+    Scans processed before revision 0002 have only `alpha` (moved from scans).
+    """
+
+    __tablename__ = "reconstructions"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"), unique=True)
+    alpha_m: Mapped[float] = mapped_column(Float)
+    n_points: Mapped[int | None] = mapped_column(Integer)
+    n_vertices: Mapped[int | None] = mapped_column(Integer)
+    n_faces: Mapped[int | None] = mapped_column(Integer)
+    # Stage name to seconds, e.g. {"detect": 0.1, "reconstruct": 2.3, "measure": 0.4}.
+    seconds: Mapped[dict[str, float] | None] = mapped_column(JSON)
+    mesh_path: Mapped[str | None] = mapped_column(String(1024))
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
 
 
 class Break(Base):
     """A break known on a target, followed from scan to scan under one label.
 
     `number` is kept next to `label` so the next label is a portable MAX()
-    rather than string parsing in SQL.
+    rather than string parsing in SQL. `centerline` and `width_m` are those of
+    the break's latest measurement (by scan time): what the next scan is
+    matched against, read without touching the measurements. A merged break
+    stops at its last measurement and `merged_into_id` names the break that
+    carries on; a break that split off another names it in `split_from_id`.
     """
 
     __tablename__ = "breaks"
     __table_args__ = (
         UniqueConstraint("target_id", "label", name="uq_breaks_target_label"),
         UniqueConstraint("target_id", "number", name="uq_breaks_target_number"),
+        CheckConstraint(_in("status", BREAK_STATUSES), name="ck_breaks_status"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -140,6 +186,15 @@ class Break(Base):
     label: Mapped[str] = mapped_column(String(16))
     first_seen: Mapped[dt.datetime] = mapped_column(UTCDateTime())
     last_seen: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    status: Mapped[str] = mapped_column(String(16), default="active", server_default="active")
+    merged_into_id: Mapped[int | None] = mapped_column(
+        ForeignKey("breaks.id", name="fk_breaks_merged_into_id")
+    )
+    split_from_id: Mapped[int | None] = mapped_column(
+        ForeignKey("breaks.id", name="fk_breaks_split_from_id")
+    )
+    centerline: Mapped[list[list[float]] | None] = mapped_column(JSON)
+    width_m: Mapped[float | None] = mapped_column(Float)
 
 
 class Measurement(Base):
@@ -166,3 +221,36 @@ class Measurement(Base):
     # (k, 3) metres as nested lists, and the (k,) width at each of those points.
     centerline: Mapped[list[list[float]]] = mapped_column(JSON)
     width_profile_m: Mapped[list[float]] = mapped_column(JSON)
+
+
+class Alert(Base):
+    """A threshold a break crossed beyond its measurement uncertainty.
+
+    One open alert per break and kind: while it is open (not acknowledged),
+    later scans that still cross the threshold update `value`, `uncertainty`
+    and `last_scan_id` instead of raising it again. Values are in mm (width,
+    change) or mm/day (rate), like the thresholds in the configuration.
+    """
+
+    __tablename__ = "alerts"
+    __table_args__ = (
+        CheckConstraint(_in("kind", ALERT_KINDS), name="ck_alerts_kind"),
+        # "Is there an open alert of this kind on this break" on every check.
+        Index("ix_alerts_break_kind", "break_id", "kind"),
+        # `crackwatch status` lists open alerts, newest first.
+        Index("ix_alerts_open", "acknowledged_at", "raised_at"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    target_id: Mapped[int] = mapped_column(ForeignKey("targets.id"))
+    break_id: Mapped[int] = mapped_column(ForeignKey("breaks.id"))
+    scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"))
+    last_scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"))
+    kind: Mapped[str] = mapped_column(String(16))
+    value: Mapped[float] = mapped_column(Float)
+    uncertainty: Mapped[float] = mapped_column(Float)
+    threshold: Mapped[float] = mapped_column(Float)
+    message: Mapped[str] = mapped_column(Text)
+    raised_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+    acknowledged_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())

@@ -1,37 +1,47 @@
-"""Writing to the store: kept scans, their processing state, and measured breaks.
+"""Writing to the store: kept scans, their processing state and reconstruction, measured breaks.
 
 A monitoring cycle records its raw scan as soon as the file is kept
 (`record_scan`, idempotent per target and scan time so a restarted daemon
 never records a cycle twice), then either its measurements
 (`record_measurements`, which also names the breaks and marks the scan
-processed, in one transaction) or a failure (`mark_scan`). `scans_to_process`
+processed, in one transaction) or a failure (`mark_scan`).
+`record_reconstruction` keeps what the alpha shape was. `scans_to_process`
 lists the scans a crash left kept but unprocessed.
 
-Naming breaks: a measured break takes the label of the known break of the same
-target whose latest centreline it lies along, else a new label. Labels are
-never reused: a break that is not seen in one scan keeps its label for when it
-comes back, and a new break gets one more than the highest number so far.
+Naming breaks follows identity.py: a break continuing a known break takes its
+label; a new break or one split off another gets one more than the highest
+number the target has had, so labels are never reused; a known break that
+merged into another is marked merged and matched no more. Matching reads each
+break's latest centreline from the break row itself, never the measurements.
 
-This module does not read history (history.py) nor measure anything.
+Writes go through SQLAlchemy Core statements with one executemany per table
+(no ORM object per measurement), since this runs once per break per scan for
+years.
+
+This module does not read history (history.py) nor check alerts (alerts.py).
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import func, select
+from sqlalchemy import bindparam, case, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store.db import Store, use_session
+from crackwatch.daemon.store.identity import MIN_MATCH_BUFFER_M, match_breaks
 from crackwatch.daemon.store.models import (
     SCAN_STATUSES,
     Break,
     Measurement,
+    Reconstruction,
+    Scanner,
     ScanRecord,
     Target,
     as_utc,
@@ -41,9 +51,13 @@ from crackwatch.drivers.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
 
-# Smallest distance at which a centreline still counts as the same break: the
-# scatter of a centreline between scans of a hairline crack is a few mm.
-MIN_MATCH_BUFFER_M = 0.005
+# Stored resolution: 1 um for centreline coordinates (as in the result JSON),
+# 0.1 um for widths; far below what a scanner resolves, and it halves the JSON.
+_CENTRELINE_DECIMALS = 6
+_WIDTH_DECIMALS = 7
+
+_breaks = Break.__table__
+_measurements = Measurement.__table__
 
 
 def record_scan(
@@ -54,11 +68,16 @@ def record_scan(
     sha256: str,
     n_points: int,
     step_rad: float | None,
+    *,
+    scanner: str | None = None,
+    settings: Mapping[str, Any] | None = None,
 ) -> int:
     """Record a kept raw scan (status "kept") and return its id.
 
-    The target is created on first use. Recording the same (target, time) again
-    returns the existing id; a different file content for that pair is refused.
+    The target, and the scanner (by its identification line) if given, are
+    created on first use. `settings` is kept as JSON (ScanSettings.to_json()).
+    Recording the same (target, time) again returns the existing id; a
+    different file content for that pair is refused.
     """
     if not target:
         raise InputError("target name must not be empty")
@@ -76,18 +95,23 @@ def record_scan(
                     f"with sha256 {existing.sha256}, not {sha256}"
                 )
             return int(existing.id)
-        scan = ScanRecord(
-            target_id=_target_id(session, target),
-            time=time,
-            path=path,
-            sha256=sha256,
-            n_points=n_points,
-            step_rad=step_rad,
-            status="kept",
+        scan_id = session.scalar(
+            insert(ScanRecord)
+            .values(
+                target_id=_get_or_create(session, Target, target),
+                scanner_id=None if scanner is None else _get_or_create(session, Scanner, scanner),
+                time=time,
+                path=path,
+                sha256=sha256,
+                n_points=n_points,
+                step_rad=step_rad,
+                settings=None if settings is None else dict(settings),
+                status="kept",
+            )
+            .returning(ScanRecord.id)
         )
-        session.add(scan)
-        session.flush()
-        return scan.id
+        assert scan_id is not None
+        return int(scan_id)
 
 
 def mark_scan(
@@ -98,15 +122,59 @@ def mark_scan(
     error: str | None = None,
     alpha: float | None = None,
 ) -> None:
-    """Set a scan's status; `error` replaces the previous one, `alpha` is kept unless given."""
+    """Set a scan's status; `error` replaces the previous one.
+
+    `alpha` (metres), when given, is recorded as the scan's reconstruction
+    (`record_reconstruction` keeps the rest of it).
+    """
     if status not in SCAN_STATUSES:
         raise InputError(f"scan status must be one of {', '.join(SCAN_STATUSES)}, got {status!r}")
     with use_session(store, write=True) as session:
-        scan = _scan(session, scan_id)
-        scan.status = status
-        scan.error = error
+        _scan_row(session, scan_id)
+        session.execute(
+            update(ScanRecord).where(ScanRecord.id == scan_id).values(status=status, error=error)
+        )
         if alpha is not None:
-            scan.alpha = alpha
+            record_reconstruction(session, scan_id, alpha)
+
+
+def record_reconstruction(
+    store: Store | Session,
+    scan_id: int,
+    alpha_m: float,
+    *,
+    n_points: int | None = None,
+    n_vertices: int | None = None,
+    n_faces: int | None = None,
+    seconds: Mapping[str, float] | None = None,
+    mesh_path: str | None = None,
+) -> None:
+    """Record (or replace) the reconstruction of a scan; `mesh_path` relative to the state dir."""
+    if not (math.isfinite(alpha_m) and alpha_m > 0):
+        raise InputError(
+            f"scan {scan_id}: alpha must be a positive radius in metres, got {alpha_m}"
+        )
+    values = {
+        "alpha_m": float(alpha_m),
+        "n_points": n_points,
+        "n_vertices": n_vertices,
+        "n_faces": n_faces,
+        "seconds": None if seconds is None else {k: float(v) for k, v in seconds.items()},
+        "mesh_path": mesh_path,
+    }
+    with use_session(store, write=True) as session:
+        _scan_row(session, scan_id)
+        existing = session.scalar(
+            select(Reconstruction.id).where(Reconstruction.scan_id == scan_id)
+        )
+        if existing is None:
+            session.execute(insert(Reconstruction).values(scan_id=scan_id, **values))
+        else:
+            # An alpha-only update (mark_scan) keeps the sizes recorded before it.
+            given = {k: v for k, v in values.items() if v is not None}
+            session.execute(
+                update(Reconstruction).where(Reconstruction.id == existing).values(**given)
+            )
 
 
 def scans_to_process(store: Store | Session) -> list[tuple[int, str, str]]:
@@ -122,7 +190,11 @@ def scans_to_process(store: Store | Session) -> list[tuple[int, str, str]]:
 
 
 def record_measurements(
-    store: Store | Session, scan_id: int, breaks: Sequence[MeasuredBreak]
+    store: Store | Session,
+    scan_id: int,
+    breaks: Sequence[MeasuredBreak],
+    *,
+    min_buffer_m: float = MIN_MATCH_BUFFER_M,
 ) -> list[str]:
     """Store the breaks measured in a scan, name them, mark the scan processed.
 
@@ -130,134 +202,124 @@ def record_measurements(
     either all of it is recorded or none.
     """
     centrelines = [_checked_centreline(b, i, scan_id) for i, b in enumerate(breaks)]
+    widths = [b.width_median_m for b in breaks]
     with use_session(store, write=True) as session:
-        scan = _scan(session, scan_id)
-        recorded = session.scalar(
-            select(func.count()).select_from(Measurement).where(Measurement.scan_id == scan_id)
-        )
-        if recorded:
+        target_id, scan_time = _scan_row(session, scan_id)
+        if session.scalar(select(Measurement.id).where(Measurement.scan_id == scan_id).limit(1)):
+            recorded = session.scalar(
+                select(func.count()).select_from(Measurement).where(Measurement.scan_id == scan_id)
+            )
             raise InputError(f"scan {scan_id} already has {recorded} measurements recorded")
 
-        known_breaks = {
-            b.id: b for b in session.scalars(select(Break).where(Break.target_id == scan.target_id))
-        }
-        known = _latest_centrelines(session, scan.target_id)
-        matches = match_breaks(
+        rows = session.execute(
+            select(
+                Break.id, Break.number, Break.label, Break.status, Break.centerline, Break.width_m
+            ).where(Break.target_id == target_id)
+        ).all()
+        next_number = 1 + max((r.number for r in rows), default=0)
+        # A break without a cached centreline has no measurement to match against.
+        known = [r for r in rows if r.status == "active" and r.centerline]
+        matching = match_breaks(
             centrelines,
-            [b.width_median_m for b in breaks],
-            [c for _, c, _ in known],
-            [w for _, _, w in known],
+            widths,
+            [np.asarray(r.centerline, dtype=np.float64) for r in known],
+            [r.width_m or 0.0 for r in known],
+            min_buffer_m=min_buffer_m,
         )
 
-        next_number = 1 + max((b.number for b in known_breaks.values()), default=0)
-        assigned: list[Break] = []
-        for match in matches:
-            if match is None:
-                brk = Break(
-                    target_id=scan.target_id,
+        stored_centrelines = [np.round(c, _CENTRELINE_DECIMALS).tolist() for c in centrelines]
+        break_ids: list[int] = []
+        labels: list[str] = []
+        for index, continued in enumerate(matching.continues):
+            if continued is not None:
+                break_ids.append(known[continued].id)
+                labels.append(known[continued].label)
+                continue
+            parent = matching.split_from[index]
+            new_id = session.scalar(
+                insert(Break)
+                .values(
+                    target_id=target_id,
                     number=next_number,
                     label=break_label(next_number),
-                    first_seen=scan.time,
-                    last_seen=scan.time,
+                    first_seen=scan_time,
+                    last_seen=scan_time,
+                    status="active",
+                    split_from_id=None if parent is None else known[parent].id,
+                    centerline=stored_centrelines[index],
+                    width_m=widths[index],
                 )
-                session.add(brk)
-                next_number += 1
-            else:
-                brk = known_breaks[known[match][0]]
-                # Recovery may process an older scan after a newer one.
-                brk.first_seen = min(brk.first_seen, scan.time)
-                brk.last_seen = max(brk.last_seen, scan.time)
-            assigned.append(brk)
-        session.flush()
-
-        session.add_all(
-            Measurement(
-                break_id=brk.id,
-                scan_id=scan_id,
-                width_median_m=b.width_median_m,
-                width_mean_m=b.width_mean_m,
-                width_max_m=b.width_max_m,
-                width_sigma_m=float(b.width_sigma_m),
-                length_m=float(b.length_m),
-                depth_m=float(b.depth_m),
-                n_points=int(b.n_points),
-                centerline=c.tolist(),
-                width_profile_m=np.asarray(b.width_profile_m, dtype=np.float64).tolist(),
+                .returning(Break.id)
             )
-            for brk, b, c in zip(assigned, breaks, centrelines, strict=True)
+            assert new_id is not None
+            break_ids.append(int(new_id))
+            labels.append(break_label(next_number))
+            next_number += 1
+
+        seen = [
+            {"b_id": break_ids[i], "b_time": scan_time, "b_line": stored_centrelines[i],
+             "b_width": widths[i]}
+            for i, j in enumerate(matching.continues)
+            if j is not None
+        ]  # fmt: skip
+        if seen:
+            when = bindparam("b_time", type_=_breaks.c.last_seen.type)
+            # The cached centreline follows the latest scan: recovery may record an older one.
+            newer = _breaks.c.last_seen <= when
+            session.connection().execute(
+                update(_breaks)
+                .where(_breaks.c.id == bindparam("b_id"))
+                .values(
+                    first_seen=case(
+                        (_breaks.c.first_seen > when, when), else_=_breaks.c.first_seen
+                    ),
+                    last_seen=case((newer, when), else_=_breaks.c.last_seen),
+                    centerline=case(
+                        (newer, bindparam("b_line", type_=_breaks.c.centerline.type)),
+                        else_=_breaks.c.centerline,
+                    ),
+                    width_m=case(
+                        (newer, bindparam("b_width", type_=_breaks.c.width_m.type)),
+                        else_=_breaks.c.width_m,
+                    ),
+                ),
+                seen,
+            )
+        if matching.merged:
+            session.connection().execute(
+                update(_breaks)
+                .where(_breaks.c.id == bindparam("b_id"))
+                .values(status="merged", merged_into_id=bindparam("b_into")),
+                [{"b_id": known[j].id, "b_into": break_ids[i]} for j, i in matching.merged],
+            )
+        if breaks:
+            session.connection().execute(
+                insert(_measurements),
+                [
+                    {
+                        "break_id": break_id,
+                        "scan_id": scan_id,
+                        "width_median_m": b.width_median_m,
+                        "width_mean_m": b.width_mean_m,
+                        "width_max_m": b.width_max_m,
+                        "width_sigma_m": float(b.width_sigma_m),
+                        "length_m": float(b.length_m),
+                        "depth_m": float(b.depth_m),
+                        "n_points": int(b.n_points),
+                        "centerline": line,
+                        "width_profile_m": np.round(
+                            np.asarray(b.width_profile_m, dtype=np.float64), _WIDTH_DECIMALS
+                        ).tolist(),
+                    }
+                    for break_id, b, line in zip(break_ids, breaks, stored_centrelines, strict=True)
+                ],
+            )
+        session.execute(
+            update(ScanRecord)
+            .where(ScanRecord.id == scan_id)
+            .values(status="processed", error=None)
         )
-        scan.status = "processed"
-        scan.error = None
-        return [brk.label for brk in assigned]
-
-
-def match_breaks(
-    new_centrelines: Sequence[FloatArray],
-    new_widths_m: Sequence[float],
-    known_centrelines: Sequence[FloatArray],
-    known_widths_m: Sequence[float],
-) -> list[int | None]:
-    """For each new break, the index of the known break it continues, or None.
-
-    A pair qualifies when the mean distance from the new centreline's points to
-    the known centreline (as a polyline) is below max(5 mm, the larger median
-    width of the two): a centreline moves by about a width between scans as the
-    break's edges are resampled. Pairs are taken greedily, closest first, and
-    each known break is used at most once.
-    """
-    n_new, n_known = len(new_centrelines), len(known_centrelines)
-    result: list[int | None] = [None] * n_new
-    if n_new == 0 or n_known == 0:
-        return result
-    buffer = np.maximum(
-        MIN_MATCH_BUFFER_M,
-        np.maximum(
-            np.asarray(new_widths_m, dtype=np.float64)[:, None],
-            np.asarray(known_widths_m, dtype=np.float64)[None, :],
-        ),
-    )
-    # A mean distance below the buffer needs some point within it, so pairs whose
-    # bounding boxes are further apart than the buffer cannot match: skip them.
-    new_lo, new_hi = _bounds(new_centrelines)
-    known_lo, known_hi = _bounds(known_centrelines)
-    gap = np.maximum(
-        0.0, np.maximum(known_lo[None] - new_hi[:, None], new_lo[:, None] - known_hi[None])
-    )
-    near = np.linalg.norm(gap, axis=2) < buffer
-    distance = np.full((n_new, n_known), np.inf)
-    for i, j in zip(*np.nonzero(near), strict=True):
-        distance[i, j] = mean_distance_to_polyline(new_centrelines[i], known_centrelines[j])
-    new_idx, known_idx = np.nonzero(distance < buffer)
-    order = np.argsort(distance[new_idx, known_idx], kind="stable")
-    taken: set[int] = set()
-    for i, j in zip(new_idx[order].tolist(), known_idx[order].tolist(), strict=True):
-        if result[i] is None and j not in taken:
-            result[i] = j
-            taken.add(j)
-    return result
-
-
-def mean_distance_to_polyline(points: FloatArray, polyline: FloatArray) -> float:
-    """Mean over `points` (k, 3) of the distance to the polyline through `polyline` (m, 3)."""
-    pts = np.asarray(points, dtype=np.float64)
-    line = np.asarray(polyline, dtype=np.float64)
-    if len(line) == 1:
-        return float(np.linalg.norm(pts - line[0], axis=1).mean())
-    start, seg = line[:-1], np.diff(line, axis=0)
-    seg_len2 = np.einsum("sj,sj->s", seg, seg)
-    rel = pts[:, None, :] - start[None, :, :]
-    along = np.einsum("ksj,sj->ks", rel, seg)
-    # Repeated centreline points give zero-length segments: their nearest point is the start.
-    t = np.clip(np.divide(along, seg_len2, out=np.zeros_like(along), where=seg_len2 > 0), 0, 1)
-    offset = rel - t[:, :, None] * seg[None, :, :]
-    return float(np.sqrt(np.einsum("ksj,ksj->ks", offset, offset).min(axis=1)).mean())
-
-
-def _bounds(centrelines: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray]:
-    """(n, 3) lower and upper corners of each centreline's bounding box."""
-    lo = np.array([np.min(c, axis=0) for c in centrelines]).reshape(-1, 3)
-    hi = np.array([np.max(c, axis=0) for c in centrelines]).reshape(-1, 3)
-    return lo, hi
+        return labels
 
 
 def _checked_centreline(b: MeasuredBreak, index: int, scan_id: int) -> FloatArray:
@@ -275,47 +337,24 @@ def _checked_centreline(b: MeasuredBreak, index: int, scan_id: int) -> FloatArra
     scalars = (b.width_sigma_m, b.length_m, b.depth_m)
     if not all(math.isfinite(float(v)) for v in scalars):
         raise InputError(f"{where}: width_sigma_m, length_m and depth_m must be finite")
+    if float(b.width_sigma_m) < 0 or float(np.min(profile)) < 0:
+        raise InputError(f"{where}: widths and width_sigma_m must not be negative")
     return centreline
 
 
-def _latest_centrelines(session: Session, target_id: int) -> list[tuple[int, FloatArray, float]]:
-    """(break_id, centreline, median width) from each break's latest measurement, by scan time."""
-    # Rank without the JSON column, so only the winners' centrelines are read from disk.
-    ranked = (
-        select(
-            Measurement.id,
-            func.row_number()
-            .over(
-                partition_by=Measurement.break_id,
-                order_by=(ScanRecord.time.desc(), ScanRecord.id.desc()),
-            )
-            .label("recency"),
-        )
-        .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
-        .where(ScanRecord.target_id == target_id)
-        .subquery()
-    )
-    rows = session.execute(
-        select(Measurement.break_id, Measurement.centerline, Measurement.width_median_m)
-        .join(ranked, ranked.c.id == Measurement.id)
-        .where(ranked.c.recency == 1)
-        .order_by(Measurement.break_id)
-    ).all()
-    return [(int(r[0]), np.asarray(r[1], dtype=np.float64), float(r[2])) for r in rows]
-
-
-def _target_id(session: Session, name: str) -> int:
-    found = session.scalar(select(Target.id).where(Target.name == name))
+def _get_or_create(session: Session, model: type[Target] | type[Scanner], name: str) -> int:
+    found = session.scalar(select(model.id).where(model.name == name))
     if found is not None:
-        return found
-    target = Target(name=name)
-    session.add(target)
-    session.flush()
-    return target.id
+        return int(found)
+    created = session.scalar(insert(model).values(name=name).returning(model.id))
+    assert created is not None
+    return int(created)
 
 
-def _scan(session: Session, scan_id: int) -> ScanRecord:
-    scan = session.get(ScanRecord, scan_id)
-    if scan is None:
+def _scan_row(session: Session, scan_id: int) -> tuple[int, dt.datetime]:
+    row = session.execute(
+        select(ScanRecord.target_id, ScanRecord.time).where(ScanRecord.id == scan_id)
+    ).first()
+    if row is None:
         raise InputError(f"no scan with id {scan_id} in the store")
-    return scan
+    return int(row[0]), row[1]

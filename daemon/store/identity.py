@@ -1,0 +1,188 @@
+"""Break identity: which known break each break measured in a new scan continues.
+
+Pure geometry on centrelines (no database). Two centrelines overlap where
+their points lie within a buffer distance of each other's polyline; the
+buffer is max(5 mm, the wider of the two median widths), since a centreline
+moves by about a width between scans as the break's edges are resampled.
+
+A new break and a known break are *linked* when at least half of either
+centreline lies within the buffer of the other: one-way coverage of the
+shorter one is enough, so a break that grows longer (or is seen only in part)
+still links. Links are then resolved, longest shared length first (ties:
+smaller mean distance), into:
+
+- continues: a one-to-one pairing; the new break takes the known break's label.
+- split: a new break linked only to known breaks already continued by another
+  new break; it gets a new label and remembers the break it split from.
+- merge: a known break linked only to new breaks that already continue other
+  known breaks; it is absorbed by the break that the new break with which it
+  shares the most length continues, and is not matched again.
+- new: a new break without links.
+- not seen: a known break without links keeps its label, unchanged, and is
+  matched against in later scans.
+
+This module does not name breaks (record.py gives labels, never reusing one).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+# The scatter of a centreline between scans of a hairline crack is a few mm.
+MIN_MATCH_BUFFER_M = 0.005
+# Fraction of a centreline within the buffer of the other that links the two.
+MIN_OVERLAP = 0.5
+
+
+@dataclass(frozen=True)
+class Matching:
+    """How the new breaks of a scan relate to the known breaks of the target.
+
+    Indices are into the sequences given to `match_breaks`.
+
+    Attributes:
+        continues: per new break, the known break it continues, or None.
+        split_from: per new break, the known break it split off (only where
+            `continues` is None), or None for a break with no link at all.
+        merged: (known break, new break) pairs: the known break is absorbed by
+            the break the new break continues.
+    """
+
+    continues: tuple[int | None, ...]
+    split_from: tuple[int | None, ...]
+    merged: tuple[tuple[int, int], ...]
+
+
+def match_breaks(
+    new_centrelines: Sequence[FloatArray],
+    new_widths_m: Sequence[float],
+    known_centrelines: Sequence[FloatArray],
+    known_widths_m: Sequence[float],
+    *,
+    min_buffer_m: float = MIN_MATCH_BUFFER_M,
+    min_overlap: float = MIN_OVERLAP,
+) -> Matching:
+    """Relate each new break to the known ones (module docstring for the rules)."""
+    n_new, n_known = len(new_centrelines), len(known_centrelines)
+    none: tuple[None, ...] = (None,) * n_new
+    if n_new == 0 or n_known == 0:
+        return Matching(continues=none, split_from=none, merged=())
+    buffer = np.maximum(
+        min_buffer_m,
+        np.maximum(
+            np.asarray(new_widths_m, dtype=np.float64)[:, None],
+            np.asarray(known_widths_m, dtype=np.float64)[None, :],
+        ),
+    )
+    new_lo, new_hi = _bounds(new_centrelines)
+    known_lo, known_hi = _bounds(known_centrelines)
+    # Boxes further apart than the buffer share no point within it: skip those pairs.
+    gap = np.maximum(
+        0.0, np.maximum(known_lo[None] - new_hi[:, None], new_lo[:, None] - known_hi[None])
+    )
+    pi, pj = np.nonzero(np.linalg.norm(gap, axis=2) < buffer)
+    if len(pi) == 0:
+        return Matching(continues=none, split_from=none, merged=())
+
+    new_pts, new_mask = _pad_points(new_centrelines)
+    known_pts, known_mask = _pad_points(known_centrelines)
+    new_seg = _segments(new_centrelines)
+    known_seg = _segments(known_centrelines)
+    # Distances of every point of one centreline of a pair to the other's polyline.
+    d_new = _distances(new_pts[pi], *(s[pj] for s in known_seg))
+    d_known = _distances(known_pts[pj], *(s[pi] for s in new_seg))
+    b = buffer[pi, pj][:, None]
+    m_new, m_known = new_mask[pi], known_mask[pj]
+    cov_new = ((d_new <= b) & m_new).sum(1) / m_new.sum(1)
+    cov_known = ((d_known <= b) & m_known).sum(1) / m_known.sum(1)
+    mean_new = np.where(m_new, d_new, 0.0).sum(1) / m_new.sum(1)
+    len_new = np.array([_length(c) for c in new_centrelines])[pi]
+    len_known = np.array([_length(c) for c in known_centrelines])[pj]
+    shared = 0.5 * (cov_new * len_new + cov_known * len_known)
+
+    linked = (cov_new >= min_overlap) | (cov_known >= min_overlap)
+    pi, pj, shared, mean_new = pi[linked], pj[linked], shared[linked], mean_new[linked]
+    order = np.lexsort((mean_new, -shared))
+    links = list(zip(pi[order].tolist(), pj[order].tolist(), strict=True))
+
+    continues: list[int | None] = [None] * n_new
+    continued_by: dict[int, int] = {}
+    for i, j in links:
+        if continues[i] is None and j not in continued_by:
+            continues[i] = j
+            continued_by[j] = i
+    split_from: list[int | None] = [None] * n_new
+    merged: list[tuple[int, int]] = []
+    absorbed: set[int] = set()
+    # Links come strongest first, so the first hit is the largest shared length.
+    for i, j in links:
+        if continues[i] is None and split_from[i] is None:
+            split_from[i] = j
+        elif j not in continued_by and j not in absorbed:
+            merged.append((j, i))
+            absorbed.add(j)
+    return Matching(continues=tuple(continues), split_from=tuple(split_from), merged=tuple(merged))
+
+
+def mean_distance_to_polyline(points: FloatArray, polyline: FloatArray) -> float:
+    """Mean over `points` (k, 3) of the distance to the polyline through `polyline` (m, 3)."""
+    pts = np.asarray(points, dtype=np.float64)[None]
+    starts, vectors, len2 = _segments([np.asarray(polyline, dtype=np.float64)])
+    return float(_distances(pts, starts, vectors, len2).mean())
+
+
+def _distances(
+    points: FloatArray, starts: FloatArray, vectors: FloatArray, len2: FloatArray
+) -> FloatArray:
+    """(p, k) distance of each of p sets of k points to the matching one of p polylines.
+
+    `starts`, `vectors` (p, s, 3) and `len2` (p, s) describe each polyline's
+    segments; zero-length segments (padding, repeated points) count as points.
+    """
+    rel = points[:, :, None, :] - starts[:, None, :, :]
+    along = np.einsum("pksj,psj->pks", rel, vectors)
+    l2 = np.broadcast_to(len2[:, None, :], along.shape)
+    t = np.clip(np.divide(along, l2, out=np.zeros_like(along), where=l2 > 0), 0.0, 1.0)
+    offset = rel - t[..., None] * vectors[:, None, :, :]
+    return np.sqrt(np.einsum("pksj,pksj->pks", offset, offset).min(axis=2))
+
+
+def _pad_points(lines: Sequence[FloatArray]) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """(n, K, 3) points, each line padded with its last point, and the (n, K) real-point mask."""
+    k = max(len(c) for c in lines)
+    lengths = np.array([len(c) for c in lines])
+    index = np.minimum(np.arange(k)[None, :], lengths[:, None] - 1)
+    stacked = np.concatenate(lines)
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return stacked[offsets[:, None] + index], np.arange(k)[None, :] < lengths[:, None]
+
+
+def _segments(lines: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Segment starts and vectors (n, S, 3) and squared lengths (n, S) of each polyline.
+
+    A one-point line is one zero-length segment; shorter lines are padded with
+    zero-length segments at their last point, which add no nearer point.
+    """
+    points, _ = _pad_points(lines)
+    if points.shape[1] == 1:
+        starts, vectors = points, np.zeros_like(points)
+    else:
+        starts, vectors = points[:, :-1], np.diff(points, axis=1)
+    return starts, vectors, np.einsum("nsj,nsj->ns", vectors, vectors)
+
+
+def _length(line: FloatArray) -> float:
+    return float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+
+
+def _bounds(centrelines: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray]:
+    """(n, 3) lower and upper corners of each centreline's bounding box."""
+    lo = np.array([np.min(c, axis=0) for c in centrelines]).reshape(-1, 3)
+    hi = np.array([np.max(c, axis=0) for c in centrelines]).reshape(-1, 3)
+    return lo, hi

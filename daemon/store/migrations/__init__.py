@@ -1,0 +1,1 @@
+"""Alembic environment of the store; see migrate.py for how it is run."""
