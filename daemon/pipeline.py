@@ -36,6 +36,9 @@ from crackwatch.drivers.scanner import Scanner
 log = logging.getLogger(__name__)
 
 SCANS_DIR = "scans"
+# Raw scans are named by their UTC time, so the name alone tells when a scan
+# was taken (recovery reads it back).
+SCAN_TIME_FORMAT = "%Y%m%dT%H%M%S.%fZ"
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,7 +112,7 @@ def keep_scan(scan: Scan, state_dir: Path, target: str) -> tuple[Path, str]:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise StoreError(f"cannot create the scan folder {folder}: {exc.strerror}") from None
-    path = folder / f"{scan.time.strftime('%Y%m%dT%H%M%S.%fZ')}.ptx"
+    path = folder / f"{scan.time.strftime(SCAN_TIME_FORMAT)}.ptx"
     write_ptx(path, scan)
     return path, sha256_of(path)
 

@@ -2,54 +2,80 @@
 
 The paper's four steps ("Building the Mesh 3D Model"):
 
-1. Delaunay tetrahedralization of the points (scipy / Qhull).
+1. Delaunay tetrahedralization of the points (`crackwatch.daemon.delaunay`: Qhull by
+   default, CGAL when the optional `diode` package is installed; same tetrahedra).
 2. The circumradius R of every tetrahedron and r of every triangular face; the interval
    [A, B] = [lam * r_min, mu * r_max].
 3. A tetrahedron is interior iff R <= alpha. A face between an interior and an exterior
    tetrahedron, or a convex-hull face of an interior tetrahedron, is a boundary face; the
-   boundary faces are the mesh, oriented outward.
+   boundary faces are the mesh, oriented outward (away from their interior tetrahedron).
 4. Automatic alpha: the paper lowers alpha while "the boundary triangles constitute the
-   surface" and raises it otherwise. Here that check is a predicate that can be tested in
-   linear time: every input point is a vertex of some interior tetrahedron (no point is left
-   outside the solid) and the interior tetrahedra form at most `max_components`
-   face-connected components. The search runs over the sorted distinct tetrahedron radii
-   (the filtration), so Delaunay and radii are computed once.
+   surface" and raises it otherwise. Here that is the predicate P(alpha), all of:
 
-What this module does not do: it does not repair the result. At the chosen alpha the
-boundary is closed (every edge has an even number of faces, since it is the boundary of a
-union of tetrahedra) but may be non-manifold where interior tetrahedra touch only along an
-edge or at a vertex; `AlphaShape.n_nonmanifold_edges` reports this, and `manifold=True`
-adds "no non-manifold edge" to the automatic-alpha predicate (it does not detect tetrahedra
-that meet at a single vertex). It does no I/O, knows
-nothing of scans, breaks or the store: arrays in, a trimesh out.
+   a. coverage: at most `max_outside` (a fraction) of the input points are left outside,
+      a point being inside when it is a vertex of an interior tetrahedron (a near
+      duplicate that the triangulator merged counts through the vertex it sits on);
+   b. the interior tetrahedra form at most `max_components` face-connected components;
+   c. only with `manifold=True`: no boundary edge is shared by more than two boundary faces.
+
+   The answer is the smallest filtration value (sorted distinct finite R) in [A, B] with
+   P. (a) is monotone, and the smallest alpha meeting it is read off the per-point alphas.
+   (b) is not monotone (a new tetrahedron can start a component), but the component count
+   of every alpha at once follows from one minimum spanning forest of the tetrahedra's face
+   adjacency weighted by max(R_u, R_v) (Kruskal: components(alpha) = #{R <= alpha} -
+   #{forest edges <= alpha}), so the smallest alpha meeting (a) and (b) is found exactly,
+   with a binary search in sorted arrays and no walk among the hull slivers at all. (c) is
+   evaluated by galloping and bisection over the candidates that meet (a) and (b), one
+   linear pass a step, never above `upper_m` (where only slivers still change class);
+   (c) is not monotone either, so its result is a transition (rejected at the preceding
+   candidate, accepted at the result), not always the smallest.
+
+Why (c) is optional: the boundary of a union of tetrahedra is always closed (every edge
+has an even number of faces) but at a covering alpha it is usually not manifold where
+interior tetrahedra touch only along an edge or at a vertex. Measurement only walks the
+mesh's edges (`edges_unique`), which a non-manifold edge does not disturb, while the
+larger alpha that (c) needs bridges narrow breaks; so the pipeline leaves it off.
+`AlphaShape.n_nonmanifold_edges` reports such edges; vertex-only contacts are not detected.
+
+What this module does not do: it does not repair the mesh, does no I/O, and knows nothing
+of scans, breaks or the store: arrays in, a trimesh out.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 import trimesh
 from scipy.sparse import csr_array
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import Delaunay, QhullError
+from scipy.sparse.csgraph import minimum_spanning_tree
 
+from crackwatch.daemon.delaunay import (
+    DEFAULT_QHULL_OPTIONS,
+    IndexArray,
+    resolve_backend,
+    tetrahedralize,
+)
 from crackwatch.drivers.errors import GeometryError, InputError
 
+__all__ = [
+    "DEFAULT_QHULL_OPTIONS",
+    "AlphaComplex",
+    "AlphaShape",
+    "SearchStep",
+    "alpha_complex",
+    "alpha_shape",
+]
+
 FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.intp]
+BoolArray = npt.NDArray[np.bool_]
 
-# Qhull always adds "Qt" (triangulated output) for Delaunay. "Qbb" scales the paraboloid
-# coordinate, which keeps nearly planar scans (z spread << x, y spread) well conditioned;
-# "Qc" reports the points Qhull drops (near duplicates) instead of losing them silently;
-# "Qz" adds a point at infinity so that cospherical inputs such as grids do not fail; "Q12"
-# accepts wide facets that thin slabs of scan points produce. No "QJ": it moves points.
-DEFAULT_QHULL_OPTIONS = "Qbb Qc Qz Q12"
-
-# Simplices per chunk when computing radii: bounds the (chunk, 3, 3) temporaries.
-CHUNK_SIMPLICES = 200_000
+# Simplices per chunk when computing radii: bounds the (chunk,) temporaries to a few
+# tens of MB whatever the size of the scan.
+CHUNK_SIMPLICES = 131_072
 
 # A tetrahedron with |6 V| below this times (longest edge from its first vertex)^3 is flat
 # to within float64 round-off of the circumcentre formula; its R is set to inf.
@@ -70,7 +96,7 @@ _FACES_BY_SIGN = np.stack([_FACES_POSITIVE, _FACES_POSITIVE[:, [0, 2, 1]]])
 
 
 class SearchStep(NamedTuple):
-    """One evaluation of the automatic-alpha predicate."""
+    """One evaluation of the automatic-alpha predicate: the alpha and why it passed or not."""
 
     alpha: float
     accepted: bool
@@ -82,7 +108,9 @@ class AlphaComplex:
     """The Delaunay tetrahedralization with its radii: everything alpha-independent.
 
     Build it once with `alpha_complex`, then call `shape(alpha)` or `auto(...)` as often as
-    needed; each call is linear in the number of tetrahedra.
+    needed; `shape` is linear in the number of tetrahedra. The per-point alphas, the
+    filtration and the spanning forest behind the component counts are computed on first
+    use only, so a fixed-alpha shape never pays for them.
 
     Attributes:
         points: (n, 3) the input points, metres, input order.
@@ -90,135 +118,217 @@ class AlphaComplex:
         neighbors: (m, 4) tetrahedron across the face opposite vertex k; -1 on the hull.
         tet_radius_m: (m,) circumradius R; inf for numerically flat tetrahedra.
         tet_positive: (m,) True where (v1-v0, v2-v0, v3-v0) is right-handed.
-        point_alpha_m: (n,) the smallest alpha at which the point is a vertex of an interior
-            tetrahedron; points that Qhull dropped as near duplicates take the value of
-            their nearest vertex.
-        dropped_points: (k,) indices of points that are in no tetrahedron (near duplicates).
+        dropped: (k, 2) rows (point, vertex): input points in no tetrahedron (near
+            duplicates) and the vertex each coincides with.
         r_min_m, r_max_m: smallest and largest finite radius over tetrahedra and faces.
-        upper_m: a meaningful upper end for the alpha search, see `alpha_complex`.
-        filtration_m: sorted distinct finite tetrahedron radii.
+        upper_m: a meaningful upper end for alpha, see `alpha_complex`.
+        backend: the Delaunay backend used, "qhull" or "cgal".
     """
 
     points: FloatArray
-    simplices: IntArray
-    neighbors: IntArray
+    simplices: IndexArray
+    neighbors: IndexArray
     tet_radius_m: FloatArray
-    tet_positive: npt.NDArray[np.bool_]
-    point_alpha_m: FloatArray
-    dropped_points: IntArray
+    tet_positive: BoolArray
+    dropped: IndexArray
     r_min_m: float
     r_max_m: float
     upper_m: float
-    filtration_m: FloatArray
-    # Face adjacency of tetrahedra, each interior face once (u < v).
-    _adj_u: IntArray
-    _adj_v: IntArray
+    backend: str
 
     def interval(self, lam: float = 0.6, mu: float = 1.3) -> tuple[float, float]:
         """The paper's interval [A, B] = [lam * r_min, mu * r_max], metres."""
         return (lam * self.r_min_m, mu * self.r_max_m)
 
-    def interior(self, alpha: float) -> npt.NDArray[np.bool_]:
+    @cached_property
+    def point_alpha_m(self) -> FloatArray:
+        """(n,) the smallest alpha at which each point is inside (see the module doc)."""
+        point_alpha = np.full(self.points.shape[0], np.inf)
+        np.minimum.at(point_alpha, self.simplices.ravel(), np.repeat(self.tet_radius_m, 4))
+        point_alpha[self.dropped[:, 0]] = point_alpha[self.dropped[:, 1]]
+        return point_alpha
+
+    @cached_property
+    def _sorted_radius_m(self) -> FloatArray:
+        r = self.tet_radius_m
+        return np.sort(r[np.isfinite(r)])
+
+    @cached_property
+    def filtration_m(self) -> FloatArray:
+        """The sorted distinct finite tetrahedron radii: where the alpha shape changes."""
+        s = self._sorted_radius_m
+        return s[np.r_[True, s[1:] != s[:-1]]]
+
+    @cached_property
+    def _forest_m(self) -> FloatArray:
+        """Sorted edge weights of a minimum spanning forest of the face adjacency.
+
+        Tetrahedra u, v sharing a face are joined at max(R_u, R_v), the alpha from which
+        both are interior. By Kruskal's construction, the forest edges of weight <= alpha
+        span every component of the interior tetrahedra at alpha, so components(alpha)
+        is #{R <= alpha} - #{forest edges <= alpha}.
+        """
+        r, nb = self.tet_radius_m, self.neighbors
+        u, k = np.nonzero(nb > np.arange(r.size, dtype=nb.dtype)[:, None])
+        v = nb[u, k]
+        del k
+        w = np.maximum(r[u], r[v])
+        keep = np.isfinite(w)
+        graph = csr_array((w[keep], (u[keep], v[keep])), shape=(r.size, r.size))
+        del u, v, w, keep
+        forest = minimum_spanning_tree(graph, overwrite=True)
+        return np.sort(forest.data)
+
+    def interior(self, alpha: float) -> BoolArray:
         """(m,) True for the interior tetrahedra at alpha (R <= alpha)."""
         return self.tet_radius_m <= alpha
 
-    def boundary_faces(self, alpha: float) -> IntArray:
+    def boundary_faces(self, alpha: float) -> IndexArray:
         """(f, 3) point indices of the boundary faces at alpha, oriented outward."""
-        inner = self.interior(alpha)
+        return self._faces(self.interior(alpha))
+
+    def _faces(self, inner: BoolArray) -> IndexArray:
         nb = self.neighbors
-        nb_inner = np.where(nb >= 0, inner[nb], False)
-        tet, local = np.nonzero(inner[:, None] & ~nb_inner)
-        order = _FACES_BY_SIGN[(~self.tet_positive[tet]).astype(np.intp), local]
+        # A hull face (nb == -1) reads inner[-1], the last tetrahedron: mask those after.
+        open_side = ~inner[nb] | (nb < 0)
+        open_side &= inner[:, None]
+        tet, local = np.nonzero(open_side)
+        order = _FACES_BY_SIGN[(~self.tet_positive[tet]).view(np.int8), local]
         return self.simplices[tet[:, None], order]
 
-    def n_components(self, inner: npt.NDArray[np.bool_]) -> int:
-        """Face-connected components among the tetrahedra selected by `inner`."""
-        n_inner = int(np.count_nonzero(inner))
-        if n_inner == 0:
-            return 0
-        keep = inner[self._adj_u] & inner[self._adj_v]
-        label = np.cumsum(inner) - 1
-        u = label[self._adj_u[keep]]
-        v = label[self._adj_v[keep]]
-        graph = csr_array((np.ones(u.size, dtype=np.int8), (u, v)), shape=(n_inner, n_inner))
-        n, _ = connected_components(graph, directed=False)
-        return int(n)
+    def n_components(self, alpha: float | FloatArray) -> npt.NDArray[np.intp]:
+        """Face-connected components of the interior tetrahedra at each alpha given."""
+        a = np.asarray(alpha, dtype=np.float64)
+        n_inner = np.searchsorted(self._sorted_radius_m, a, side="right")
+        return n_inner - np.searchsorted(self._forest_m, a, side="right")
 
-    def check(self, alpha: float, max_components: int = 1, manifold: bool = False) -> SearchStep:
-        """The automatic-alpha predicate at alpha, with the reason it fails, if it does.
+    def n_outside(self, alpha: float, inner: BoolArray | None = None) -> int:
+        """Input points that are inside no interior tetrahedron at alpha."""
+        inside = np.zeros(self.points.shape[0], dtype=bool)
+        inside[self.simplices[self.interior(alpha) if inner is None else inner].ravel()] = True
+        inside[self.dropped[:, 0]] = inside[self.dropped[:, 1]]
+        return int(inside.size - np.count_nonzero(inside))
 
-        With `manifold`, the boundary must also have no edge shared by more than two faces.
-        """
-        outside = self.point_alpha_m > alpha
-        n_out = int(np.count_nonzero(outside))
-        if n_out:
-            first = int(np.argmax(outside))
-            return SearchStep(
-                alpha, False, f"{n_out} points outside the solid (first: point {first})"
-            )
-        n_comp = self.n_components(self.interior(alpha))
+    def check(
+        self,
+        alpha: float,
+        max_components: int = 1,
+        manifold: bool = False,
+        max_outside: float = 0.0,
+    ) -> SearchStep:
+        """P(alpha) of the module doc evaluated directly, with the reason it fails if it does."""
+        allowed = _allowed_outside(max_outside, self.points.shape[0])
+        n_out = self.n_outside(alpha)
+        if n_out > allowed:
+            return SearchStep(alpha, False, _outside_reason(n_out, allowed))
+        n_comp = int(self.n_components(alpha))
         if n_comp > max_components:
-            return SearchStep(
-                alpha, False, f"{n_comp} components of interior tetrahedra > {max_components}"
-            )
+            return SearchStep(alpha, False, _components_reason(n_comp, max_components))
         if manifold:
-            n_bad = _count_nonmanifold_edges(self.boundary_faces(alpha), self.points.shape[0])
+            n_bad = _count_nonmanifold_edges(self.boundary_faces(alpha))
             if n_bad:
                 return SearchStep(alpha, False, f"{n_bad} non-manifold edges")
-        return SearchStep(alpha, True, f"all points inside, {n_comp} component(s)")
+        return SearchStep(alpha, True, _accepted_reason(n_out, n_comp, manifold))
 
     def auto(
-        self, lam: float = 0.6, mu: float = 1.3, max_components: int = 1, manifold: bool = False
+        self,
+        lam: float = 0.6,
+        mu: float = 1.3,
+        max_components: int = 1,
+        manifold: bool = False,
+        max_outside: float = 0.0,
     ) -> tuple[float, list[SearchStep]]:
-        """The automatic alpha and the search steps that found it.
+        """The automatic alpha (module doc, step 4) and the steps that found it.
 
-        The candidates are the filtration values inside [A, B]. No value below the largest
-        `point_alpha_m` can cover every point, so the search starts there; it then probes
-        upward with doubling strides until the predicate holds and bisects the last
-        bracket. The result satisfies the predicate and the preceding candidate does not.
-        Coverage is monotone in alpha but the component count is not (a new tetrahedron
-        can start a new component), so on rare clouds a smaller accepted alpha may exist
-        below an earlier rejected one; the search does not look for it.
+        The steps: the candidate just below the coverage alpha (rejected: points outside),
+        the candidate just below the first one with few enough components (rejected: its
+        count), then, with `manifold`, every non-manifold probe, and last the accepted one.
 
         Raises:
-            GeometryError: no candidate satisfies the predicate.
+            GeometryError: no candidate in [A, B] (for `manifold`, in [A, upper_m])
+                satisfies the predicate.
         """
         lo_m, hi_m = self.interval(lam, mu)
-        cand = self.filtration_m[(self.filtration_m >= lo_m) & (self.filtration_m <= hi_m)]
+        cand = self.filtration_m
+        cand = cand[np.searchsorted(cand, lo_m) : np.searchsorted(cand, hi_m, side="right")]
         if cand.size == 0:
             raise GeometryError(
                 f"no tetrahedron radius lies in the alpha interval [{lo_m}, {hi_m}]"
             )
+        n = self.points.shape[0]
+        allowed = _allowed_outside(max_outside, n)
+        # The smallest alpha leaving at most `allowed` points outside.
+        cover_m = float(np.partition(self.point_alpha_m, n - 1 - allowed)[n - 1 - allowed])
         steps: list[SearchStep] = []
-        cover_m = float(self.point_alpha_m.max())
         start = int(np.searchsorted(cand, cover_m, side="left"))
         if start > 0:
-            steps.append(self.check(float(cand[start - 1]), max_components, manifold))
+            below = float(cand[start - 1])
+            n_out = int(np.count_nonzero(self.point_alpha_m > below))
+            steps.append(SearchStep(below, False, _outside_reason(n_out, allowed)))
         if start == cand.size:
             raise GeometryError(
-                f"no alpha in [{lo_m}, {hi_m}] leaves every point inside: need {cover_m}"
+                f"no alpha in [{lo_m}, {hi_m}] leaves at most {allowed} points outside:"
+                f" that needs {cover_m} m"
             )
-        bad, probe, stride = start - 1, start, 1
-        while True:
-            step = self.check(float(cand[probe]), max_components, manifold)
-            steps.append(step)
-            if step.accepted:
-                break
-            if probe == cand.size - 1:
-                raise GeometryError(
-                    f"no alpha in [{lo_m}, {hi_m}] passes the reconstruction check: {step.reason}"
+        comp = self.n_components(cand[start:])
+        fits = comp <= max_components
+        if not fits.any():
+            raise GeometryError(
+                f"no alpha in [{lo_m}, {hi_m}] gives at most {max_components} components"
+                f" (fewest: {int(comp.min())})"
+            )
+        first = int(np.argmax(fits))
+        if first > 0:
+            steps.append(
+                SearchStep(
+                    float(cand[start + first - 1]),
+                    False,
+                    _components_reason(int(comp[first - 1]), max_components),
                 )
-            bad, probe, stride = probe, min(probe + stride, cand.size - 1), stride * 2
-        good = probe
+            )
+        if not manifold:
+            alpha = float(cand[start + first])
+            n_out = int(np.count_nonzero(self.point_alpha_m > alpha))
+            steps.append(SearchStep(alpha, True, _accepted_reason(n_out, int(comp[first]), False)))
+            return alpha, steps
+        pool = cand[start:][fits]
+        pool = pool[pool <= max(self.upper_m, float(pool[0]))]
+        return self._bisect_manifold(pool, steps, allowed)
+
+    def _bisect_manifold(
+        self, pool: FloatArray, steps: list[SearchStep], allowed: int
+    ) -> tuple[float, list[SearchStep]]:
+        """Gallop up `pool` (candidates meeting a and b) to a manifold one, then bisect."""
+
+        def probe(i: int) -> bool:
+            alpha = float(pool[i])
+            n_bad = _count_nonmanifold_edges(self.boundary_faces(alpha))
+            if n_bad:
+                steps.append(SearchStep(alpha, False, f"{n_bad} non-manifold edges"))
+                return False
+            n_out = int(np.count_nonzero(self.point_alpha_m > alpha))
+            n_comp = int(self.n_components(alpha))
+            steps.append(SearchStep(alpha, True, _accepted_reason(n_out, n_comp, True)))
+            return True
+
+        bad, good, stride = -1, 0, 1
+        while not probe(good):
+            if good == pool.size - 1:
+                raise GeometryError(
+                    f"no alpha up to {pool[-1]} m (the sliver-free upper end) gives a manifold"
+                    f" boundary: {steps[-1].reason}"
+                )
+            bad, good, stride = good, min(good + stride, pool.size - 1), stride * 2
+        accepted = steps.pop()
         while good - bad > 1:
             mid = (good + bad) // 2
-            step = self.check(float(cand[mid]), max_components, manifold)
-            steps.append(step)
-            if step.accepted:
+            if probe(mid):
+                accepted = steps.pop()
                 good = mid
             else:
                 bad = mid
-        return float(cand[good]), steps
+        steps.append(accepted)
+        return float(pool[good]), steps
 
     def shape(
         self,
@@ -227,26 +337,34 @@ class AlphaComplex:
         lam: float = 0.6,
         mu: float = 1.3,
         search: list[SearchStep] | None = None,
+        count_components: bool = False,
     ) -> AlphaShape:
-        """The alpha shape at a given alpha (metres)."""
+        """The alpha shape at a given alpha (metres).
+
+        `count_components` also fills `AlphaShape.n_components`, which costs a spanning
+        forest of all tetrahedra (about a tenth of the Delaunay time) the first time.
+        """
         inner = self.interior(alpha)
-        faces = self.boundary_faces(alpha)
+        faces = self._faces(inner)
         mesh = trimesh.Trimesh(vertices=self.points, faces=faces, process=False)
         n_points = self.points.shape[0]
-        covered = int(np.count_nonzero(self.point_alpha_m <= alpha))
         return AlphaShape(
             mesh=mesh,
             alpha=float(alpha),
             interval=self.interval(lam, mu),
-            search_interval=(float(self.point_alpha_m.max()), self.upper_m),
+            search_interval=(self._cover_alpha_m(), self.upper_m) if search else None,
             vertex_index=np.arange(n_points, dtype=np.intp),
             n_interior_tetrahedra=int(np.count_nonzero(inner)),
             n_tetrahedra=int(inner.size),
-            n_components=self.n_components(inner),
-            n_points_outside=n_points - covered,
-            n_nonmanifold_edges=_count_nonmanifold_edges(faces, n_points),
+            n_components=int(self.n_components(alpha)) if count_components else None,
+            n_points_outside=self.n_outside(alpha, inner),
+            n_nonmanifold_edges=_count_nonmanifold_edges(faces),
             search=[] if search is None else search,
+            backend=self.backend,
         )
+
+    def _cover_alpha_m(self) -> float:
+        return float(self.point_alpha_m.max())
 
 
 @dataclass(frozen=True, eq=False)
@@ -257,98 +375,89 @@ class AlphaShape:
         mesh: the boundary faces; `.vertices` are the input points in input order (points
             on no face stay as unreferenced vertices), faces oriented outward.
         alpha: the alpha used, metres.
-        interval: the paper's (A, B) = (lam * r_min, mu * r_max), metres.
-        search_interval: (smallest alpha that leaves no point outside, upper end), metres;
-            the useful range of alpha for this cloud, see `alpha_complex` for the upper end.
+        interval: the paper's (A, B) = (lam * r_min, mu * r_max), metres. B is set by
+            hull slivers and is kilometres on a scan: see `search_interval`.
+        search_interval: for alpha="auto", (smallest alpha that leaves no point outside,
+            upper_m), metres: the meaningful range of alpha for this cloud; else None.
         vertex_index: np.arange(n): mesh vertex i is input point i (the DESIGN.md contract).
         n_interior_tetrahedra, n_tetrahedra: counts at alpha.
-        n_components: face-connected components of the interior tetrahedra.
-        n_points_outside: points that are a vertex of no interior tetrahedron.
+        n_components: face-connected components of the interior tetrahedra; None where not
+            counted (a fixed alpha, unless asked for).
+        n_points_outside: points inside no interior tetrahedron.
         n_nonmanifold_edges: mesh edges shared by more than two faces (interior tetrahedra
             that meet only along an edge); the mesh is not repaired.
-        search: for alpha="auto", the predicate evaluations in order; empty otherwise.
+        search: for alpha="auto", the predicate evaluations (`AlphaComplex.auto`); else empty.
+        backend: the Delaunay backend used, "qhull" or "cgal".
     """
 
     mesh: trimesh.Trimesh
     alpha: float
     interval: tuple[float, float]
-    search_interval: tuple[float, float]
-    vertex_index: IntArray
+    search_interval: tuple[float, float] | None
+    vertex_index: npt.NDArray[np.intp]
     n_interior_tetrahedra: int
     n_tetrahedra: int
-    n_components: int
+    n_components: int | None
     n_points_outside: int
     n_nonmanifold_edges: int
     search: list[SearchStep]
+    backend: str
 
 
 def alpha_complex(
-    points: npt.ArrayLike, qhull_options: str = DEFAULT_QHULL_OPTIONS
+    points: npt.ArrayLike,
+    qhull_options: str = DEFAULT_QHULL_OPTIONS,
+    backend: str = "auto",
 ) -> AlphaComplex:
     """Steps 1 and 2: the Delaunay tetrahedralization and all radii.
 
-    The upper end of the search (`upper_m`): the paper's r_max is the largest radius of
-    all, and that belongs to a convex-hull sliver (four nearly coplanar hull points whose
-    circumsphere can be kilometres wide on a scan), so B = 1.3 r_max says nothing about the
-    object. Slivers are not only on the hull: on a noisy plane, four nearly cocircular
-    neighbours anywhere give a flat tetrahedron with a huge (hundreds of metres) but valid
+    The upper end (`upper_m`): the paper's r_max is the largest radius of all, and that
+    belongs to a convex-hull sliver (four nearly coplanar hull points whose circumsphere
+    can be kilometres wide on a scan), so B = 1.3 r_max says nothing about the object.
+    Slivers are not only on the hull: on a noisy plane, four nearly cocircular neighbours
+    anywhere give a flat tetrahedron with a huge (hundreds of metres) but valid
     circumsphere. So the upper end is the 99th percentile of the finite R of tetrahedra
     with no convex-hull face (of all finite R if every tetrahedron has one): above it only
-    the largest 1% of the inner tetrahedra, slivers, still change class. It is a scale for
-    callers (a slider, a sanity check of a given alpha); the automatic search does not
-    stop there, it walks up from the smallest alpha that covers every point.
+    the largest 1% of the inner tetrahedra, slivers, still change class. The manifold
+    search stops there; it is also a scale for callers (a slider, a sanity check).
+
+    `backend` is "auto" (CGAL when diode is installed, else Qhull), "qhull" or "cgal";
+    `qhull_options` applies to Qhull only.
 
     Raises:
-        InputError: points is not an (n, 3) numeric array.
+        InputError: points is not an (n, 3) numeric array; unknown or missing backend.
         GeometryError: fewer than 4 points, non-finite coordinates, planar or collinear
-            points, or Qhull fails.
+            points, or the triangulation fails.
     """
     pts = _validated_points(points)
-    # Relative coordinates keep Qhull's and the radii's round-off at the scale of the
-    # object, not of its distance from the scanner.
+    chosen = resolve_backend(backend)
+    # Relative coordinates keep the triangulator's and the radii's round-off at the scale
+    # of the object, not of its distance from the scanner.
     centred = pts - pts.mean(axis=0)
-    try:
-        tri = Delaunay(centred, qhull_options=qhull_options)
-    except QhullError as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else "no message"
-        raise GeometryError(f"Delaunay triangulation failed (Qhull: {first})") from exc
-    simplices = np.ascontiguousarray(tri.simplices, dtype=np.intp)
-    neighbors = np.ascontiguousarray(tri.neighbors, dtype=np.intp)
-    coplanar = np.asarray(tri.coplanar, dtype=np.intp).reshape(-1, 3)
-    del tri
-
-    radius, positive, face_min, face_max = _radii(centred, simplices)
-    finite = radius[np.isfinite(radius)]
-    if finite.size == 0:
+    tet = tetrahedralize(centred, chosen, qhull_options)
+    radius, positive, face_min, face_max = _radii(centred, tet.simplices)
+    del centred
+    finite = np.isfinite(radius)
+    if not finite.any():
         raise GeometryError("every Delaunay tetrahedron is flat: the points are (nearly) planar")
-    r_min = float(min(finite.min(), face_min))
-    r_max = float(max(finite.max(), face_max))
-
-    n = pts.shape[0]
-    point_alpha = np.full(n, np.inf)
-    np.minimum.at(point_alpha, simplices.ravel(), np.repeat(radius, 4))
-    # A point Qhull dropped sits on top of its nearest vertex: it is inside iff that is.
-    point_alpha[coplanar[:, 0]] = point_alpha[coplanar[:, 2]]
-
-    off_hull = ~(neighbors < 0).any(axis=1) & np.isfinite(radius)
-    upper = float(np.quantile(radius[off_hull] if off_hull.any() else finite, UPPER_QUANTILE))
-
-    tet_ids = np.arange(simplices.shape[0], dtype=np.intp)[:, None]
-    adj_t, adj_k = np.nonzero(neighbors > tet_ids)
+    r_min = float(min(radius.min(), face_min))
+    r_max = float(max(radius.max(where=finite, initial=0.0), face_max))
+    off_hull = (tet.neighbors >= 0).all(axis=1)
+    off_hull &= finite
+    upper = float(
+        np.quantile(radius[off_hull] if off_hull.any() else radius[finite], UPPER_QUANTILE)
+    )
     return AlphaComplex(
         points=pts,
-        simplices=simplices,
-        neighbors=neighbors,
+        simplices=tet.simplices,
+        neighbors=tet.neighbors,
         tet_radius_m=radius,
         tet_positive=positive,
-        point_alpha_m=point_alpha,
-        dropped_points=np.unique(coplanar[:, 0]),
+        dropped=tet.dropped,
         r_min_m=r_min,
         r_max_m=r_max,
         upper_m=upper,
-        filtration_m=np.unique(finite),
-        _adj_u=adj_t.astype(np.intp),
-        _adj_v=neighbors[adj_t, adj_k],
+        backend=tet.backend,
     )
 
 
@@ -360,17 +469,20 @@ def alpha_shape(
     mu: float = 1.3,
     max_components: int = 1,
     manifold: bool = False,
+    max_outside: float = 0.0,
+    backend: str = "auto",
     qhull_options: str = DEFAULT_QHULL_OPTIONS,
 ) -> AlphaShape:
     """The alpha shape of `points` ((n, 3), metres) at `alpha` (metres) or chosen by "auto".
 
     A given alpha is used as is, even outside the paper's interval [A, B] (below A the mesh
     is empty, above the largest finite radius it is the convex hull less flat slivers).
-    "auto" picks the smallest candidate radius found by `AlphaComplex.auto`: every point a
-    vertex of an interior tetrahedron and at most `max_components` components.
+    "auto" picks the smallest candidate with the predicate P of the module doc, set by
+    `max_outside` (fraction of points allowed outside), `max_components` and `manifold`.
 
     Raises:
-        InputError: bad alpha, lam, mu, max_components or points array shape.
+        InputError: bad alpha, lam, mu, max_components, max_outside, backend or points
+            array shape.
         GeometryError: see `alpha_complex`; for "auto" also when no alpha passes the check.
     """
     for name, value in (("lam", lam), ("mu", mu)):
@@ -380,6 +492,10 @@ def alpha_shape(
         raise InputError(f"alpha_shape: max_components must be an integer, got {max_components!r}")
     if max_components < 1:
         raise InputError(f"alpha_shape: max_components must be >= 1, got {max_components}")
+    if not (isinstance(max_outside, int | float) and 0.0 <= max_outside < 1.0):
+        raise InputError(
+            f"alpha_shape: max_outside must be a fraction in [0, 1), got {max_outside!r}"
+        )
     if isinstance(alpha, str):
         if alpha != "auto":
             raise InputError(f"alpha_shape: alpha must be 'auto' or metres, got {alpha!r}")
@@ -388,11 +504,28 @@ def alpha_shape(
     elif not (np.isfinite(alpha) and alpha > 0):
         raise InputError(f"alpha_shape: alpha must be positive and finite, got {alpha!r}")
 
-    cx = alpha_complex(points, qhull_options)
+    cx = alpha_complex(points, qhull_options, backend)
     if alpha == "auto":
-        chosen, steps = cx.auto(lam, mu, int(max_components), bool(manifold))
-        return cx.shape(chosen, lam=lam, mu=mu, search=steps)
+        chosen, steps = cx.auto(lam, mu, int(max_components), bool(manifold), float(max_outside))
+        return cx.shape(chosen, lam=lam, mu=mu, search=steps, count_components=True)
     return cx.shape(float(alpha), lam=lam, mu=mu)
+
+
+def _allowed_outside(max_outside: float, n_points: int) -> int:
+    return int(np.floor(max_outside * n_points))
+
+
+def _outside_reason(n_out: int, allowed: int) -> str:
+    return f"{n_out} points outside the solid > {allowed} allowed"
+
+
+def _components_reason(n_comp: int, max_components: int) -> str:
+    return f"{n_comp} components of interior tetrahedra > {max_components}"
+
+
+def _accepted_reason(n_out: int, n_comp: int, manifold: bool) -> str:
+    tail = ", manifold boundary" if manifold else ""
+    return f"{n_out} points outside, {n_comp} component(s){tail}"
 
 
 def _validated_points(points: npt.ArrayLike) -> FloatArray:
@@ -423,15 +556,13 @@ def _validated_points(points: npt.ArrayLike) -> FloatArray:
     return pts
 
 
-def _radii(
-    pts: FloatArray, simplices: IntArray
-) -> tuple[FloatArray, npt.NDArray[np.bool_], float, float]:
+def _radii(pts: FloatArray, simplices: IndexArray) -> tuple[FloatArray, BoolArray, float, float]:
     """Circumradius and orientation of every tetrahedron; min and max finite face radius.
 
     Works chunk by chunk on separate x, y, z arrays (contiguous, unlike the columns of a
-    (k, 3) array), in coordinates relative to each simplex's first vertex. A face shared by
-    two tetrahedra is evaluated twice, which leaves the min and max unchanged and is cheaper
-    than finding each face once.
+    (k, 3) array), in coordinates relative to each simplex's first vertex, so no
+    (m, 4, 3) gather is ever alive. A face shared by two tetrahedra is evaluated twice,
+    which leaves the min and max unchanged and is cheaper than finding each face once.
     """
     m = simplices.shape[0]
     radius = np.empty(m)
@@ -439,23 +570,22 @@ def _radii(
     face_min2, face_max2 = np.inf, 0.0
     xyz = np.ascontiguousarray(pts.T)
     for start in range(0, m, CHUNK_SIMPLICES):
-        s = simplices[start : start + CHUNK_SIMPLICES]
-        p0 = [coord[s[:, 0]] for coord in xyz]
-        a, b, c = (
-            [coord[s[:, j]] - o for coord, o in zip(xyz, p0, strict=True)] for j in (1, 2, 3)
-        )
+        s = simplices[start : start + CHUNK_SIMPLICES].T
+        p0 = [coord[s[0]] for coord in xyz]
+        a, b, c = ([coord[s[j]] - o for coord, o in zip(xyz, p0, strict=True)] for j in (1, 2, 3))
         del p0
         aa, bb, cc = _norm2(a), _norm2(b), _norm2(c)
         bxc, cxa, axb = _cross(b, c), _cross(c, a), _cross(a, b)
         det = _dot(a, bxc)
         num = [aa * x + bb * y + cc * z for x, y, z in zip(bxc, cxa, axb, strict=True)]
-        flat = np.abs(det) <= DEGENERATE_REL * np.maximum(np.maximum(aa, bb), cc) ** 1.5
+        longest = np.maximum(np.maximum(aa, bb), cc)
+        flat = np.abs(det) <= DEGENERATE_REL * longest * np.sqrt(longest)
         with np.errstate(divide="ignore", invalid="ignore"):
             r = np.sqrt(_norm2(num)) / (2.0 * np.abs(det))
         r[flat] = np.inf
-        radius[start : start + s.shape[0]] = r
-        positive[start : start + s.shape[0]] = det > 0
-        del num, r, flat
+        radius[start : start + r.size] = r
+        positive[start : start + r.size] = det > 0
+        del num, r, flat, longest
 
         # Triangle circumradius: r^2 = (product of squared edges) / (4 |normal|^2).
         # The face opposite v0 has normal (b-a) x (c-a) = bxc + cxa + axb.
@@ -496,12 +626,13 @@ def _cross(u: Vec, v: Vec) -> Vec:
     return [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
 
 
-def _count_nonmanifold_edges(faces: IntArray, n_points: int) -> int:
+def _count_nonmanifold_edges(faces: IndexArray) -> int:
     """Edges of the face set used by more than two faces."""
     if faces.shape[0] == 0:
         return 0
-    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
     e.sort(axis=1)
-    key = e[:, 0].astype(np.int64) * n_points + e[:, 1]
-    _, counts = np.unique(key, return_counts=True)
-    return int(np.count_nonzero(counts > 2))
+    key = np.sort((e[:, 0] << 32) | e[:, 1])
+    # In sorted order, a value used three or more times equals the one two places on.
+    triple = key[2:][key[2:] == key[:-2]]
+    return int(np.count_nonzero(np.r_[True, triple[1:] != triple[:-1]])) if triple.size else 0

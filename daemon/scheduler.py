@@ -13,7 +13,10 @@ after an upgrade), so there is nothing to go stale between versions.
   logged as failed; the schedule goes on. Nothing a cycle raises stops the daemon.
 - SIGTERM and SIGINT stop it after the running cycle.
 
-On start, scans that were kept but not processed (a crash) are finished first.
+On start, the state directory and the store are reconciled (`recovery.py`) and
+scans that were kept but not processed (a crash) are finished first.
+Each target's first run is its last recorded scan plus its interval, or at once
+when that is past (or there is none): a restart neither skips nor repeats a cycle.
 """
 
 from __future__ import annotations
@@ -32,7 +35,9 @@ from apscheduler.triggers.interval import IntervalTrigger
 
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.pipeline import process_pending, run_cycle
+from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
 from crackwatch.daemon.store import Store
+from crackwatch.daemon.store.status import last_scan_times
 from crackwatch.drivers.errors import CrackwatchError, ScannerError
 from crackwatch.drivers.scanner import Scanner, make_scanner
 
@@ -111,11 +116,23 @@ class Daemon:
 
     def start(self) -> None:
         """Finish pending scans, then schedule every target (each runs at once)."""
+        removed = remove_partial_writes(self.state_dir)
+        adopted = adopt_orphan_scans(self.store, self.state_dir)
         recovered = process_pending(self.store, self.state_dir)
-        if recovered:
-            log.info("finished %d kept scan(s) left by an earlier run", recovered)
+        if removed or adopted or recovered:
+            log.info(
+                "recovery: %d unfinished write(s) removed, %d unrecorded scan(s) adopted, "
+                "%d kept scan(s) processed",
+                removed, adopted, recovered,
+            )  # fmt: skip
         now = dt.datetime.now(dt.UTC)
+        last = last_scan_times(self.store)
         for target in self.config.targets:
+            # The schedule's truth is the configuration and the store's last scan:
+            # a cycle that is overdue runs once, at once; one that is not waits.
+            due = now
+            if target.name in last:
+                due = max(now, last[target.name] + dt.timedelta(seconds=target.interval_s))
             self._scheduler.add_job(
                 self._cycle,
                 IntervalTrigger(seconds=target.interval_s, timezone=dt.UTC),
@@ -125,7 +142,7 @@ class Daemon:
                 max_instances=1,
                 coalesce=True,
                 misfire_grace_time=max(1, int(target.interval_s)),
-                next_run_time=now,
+                next_run_time=due,
             )
         self._scheduler.start()
         log.info("daemon started: %d target(s)", len(self.config.targets))

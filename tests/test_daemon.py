@@ -122,3 +122,38 @@ def test_a_cycle_that_keeps_failing_is_counted_and_the_daemon_goes_on(
     daemon.run()
     assert daemon.failures == {"panel": 1}
     assert status(store)[0]["processed"] == 1
+
+
+def test_recovery_adopts_unrecorded_scans_and_removes_unfinished_writes(tmp_path, store, scene):
+    """The two crash windows: mid-write (a temp file) and after the rename, before the record."""
+    from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
+
+    with SimScanner(scene=scene, step_mrad=4.0) as scanner:
+        scan = scanner.scan()
+    path, digest = keep_scan(scan, tmp_path, "panel")
+    partial = path.parent / f".{path.name}.abc.tmp"
+    partial.write_text("7\n3\n0 0")
+    assert remove_partial_writes(tmp_path) == 1 and not partial.exists()
+    assert adopt_orphan_scans(store, tmp_path) == 1
+    assert adopt_orphan_scans(store, tmp_path) == 0, "adopted once only"
+    ((_, target, rel),) = scans_to_process(store)
+    assert (target, rel) == ("panel", str(path.relative_to(tmp_path)))
+    assert process_pending(store, tmp_path) == 1
+    rows = history(store)
+    assert rows and all(r.time == scan.time for r in rows)
+    assert sha256_of(path) == digest
+
+
+def test_a_restart_waits_for_the_next_due_cycle(tmp_path, store, scene):
+    """A cycle recorded just now: restarting does not run another one at once."""
+    with SimScanner(scene=scene, step_mrad=4.0) as scanner:
+        run_cycle(store, tmp_path, "panel", scanner)
+    config = Config(targets=(TargetConfig("panel", "sim", interval_s=3600),))
+    daemon = Daemon(config, tmp_path, store, max_cycles=1)
+    daemon.start()
+    try:
+        job = daemon._scheduler.get_job("panel")
+        assert job.next_run_time > dt.datetime.now(dt.UTC) + dt.timedelta(minutes=59)
+    finally:
+        daemon.stop()
+        daemon.wait()

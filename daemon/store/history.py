@@ -1,8 +1,14 @@
-"""Reading the store: the width history of breaks, and their growth rates.
+"""Reading the store: the width history of breaks, as records or as arrays, and their trends.
 
-`history` returns one row per measurement (the records that `crackwatch
-history` prints as a table, CSV or JSON), from a single joined SELECT.
-`growth_rates` fits a straight line of width against time per break.
+- `history` returns one `HistoryRow` per measurement: the records that
+  `crackwatch history` prints as a table, CSV or JSON.
+- `break_history` returns one break's measurements as a `BreakSeries` of
+  numpy arrays (one SELECT, no object per row): the API for analysis, plots
+  and long series.
+- `break_series` returns a BreakSeries per break of a target (or of all).
+- `growth_rates` and `BreakSeries.trend()` give the trend figures (trends.py).
+
+Every read is a single joined SELECT; the time window is `since <= t < until`.
 
 This module does not write to the store, format tables or plot.
 """
@@ -11,18 +17,25 @@ from __future__ import annotations
 
 import datetime as dt
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+import numpy.typing as npt
+from sqlalchemy import Select, String, select, type_coerce
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, Target, as_utc
+from crackwatch.daemon.store.trends import Trend, fit_trend
+from crackwatch.drivers.errors import InputError
 
-_SECONDS_PER_DAY = 86400.0
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+TimeArray = npt.NDArray[np.datetime64]
+
+_US_PER_DAY = 86400e6
 
 
 @dataclass(frozen=True)
@@ -52,20 +65,40 @@ class HistoryRow:
         }
 
 
-@dataclass(frozen=True)
-class Trend:
-    """A break's least-squares width trend.
+@dataclass(frozen=True, eq=False)
+class BreakSeries:
+    """One break's measurements, oldest first, as (n,) arrays.
 
-    `rate_mm_per_day` is None for a single measurement (or several at one
-    time); its standard error
-    needs a residual, so it is None below three measurements.
-    `change_mm` is the last width minus the first.
+    `time` is datetime64[us] in UTC (numpy keeps no zone); lengths in mm.
     """
 
-    rate_mm_per_day: float | None
-    rate_se_mm_per_day: float | None
-    n: int
-    change_mm: float
+    target: str
+    break_label: str
+    time: TimeArray
+    scan_id: IntArray
+    width_mm: FloatArray
+    width_sigma_mm: FloatArray
+    length_mm: FloatArray
+    depth_mm: FloatArray
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+    def days(self) -> FloatArray:
+        """Days since the first measurement."""
+        if len(self.time) == 0:
+            return np.zeros(0)
+        return (self.time - self.time[0]).astype(np.float64) / _US_PER_DAY
+
+    def datetimes(self) -> list[dt.datetime]:
+        """The times as aware UTC datetimes."""
+        return [t.replace(tzinfo=dt.UTC) for t in self.time.astype("datetime64[us]").tolist()]
+
+    def trend(self) -> Trend:
+        """Growth rate and changes over this series (trends.py); needs one measurement."""
+        if len(self) == 0:
+            raise InputError(f"{self.target} {self.break_label}: no measurements in the range")
+        return fit_trend(self.days(), self.width_mm, self.width_sigma_mm)
 
 
 def history(
@@ -76,25 +109,107 @@ def history(
     since: dt.datetime | None = None,
     until: dt.datetime | None = None,
 ) -> list[HistoryRow]:
-    """Measurements oldest first, then by target and break number.
-
-    Filters combine; the window is `since <= time < until`, both aware datetimes.
-    """
-    query = (
-        select(
-            Target.name,
-            Break.label,
-            ScanRecord.time,
-            ScanRecord.id,
-            Measurement.width_median_m,
-            Measurement.width_sigma_m,
-            Measurement.length_m,
-            Measurement.depth_m,
+    """Measurements oldest first, then by target and break number. Filters combine."""
+    query = _select(target, break_label, since, until, with_names=True).order_by(
+        ScanRecord.time, Target.name, Break.number
+    )
+    with use_session(store, write=False) as session:
+        rows = session.execute(query).all()
+    if not rows:
+        return []
+    names, labels, times, scans, width, sigma, length, depth = zip(*rows, strict=True)
+    return [
+        HistoryRow(n, b, t, s, w * 1e3, u * 1e3, le * 1e3, d * 1e3)
+        for n, b, t, s, w, u, le, d in zip(
+            names, labels, _datetimes(times), scans, width, sigma, length, depth, strict=True
         )
+    ]
+
+
+def break_history(
+    store: Store | Session,
+    target: str,
+    break_label: str,
+    *,
+    since: dt.datetime | None = None,
+    until: dt.datetime | None = None,
+) -> BreakSeries:
+    """One break's measurements in the window; InputError if the target has no such break."""
+    query = _select(target, break_label, since, until, with_names=False).order_by(
+        ScanRecord.time, ScanRecord.id
+    )
+    with use_session(store, write=False) as session:
+        rows = session.execute(query).all()
+        if not rows and not session.scalar(
+            select(Break.id)
+            .join(Target, Target.id == Break.target_id)
+            .where(Target.name == target, Break.label == break_label)
+        ):
+            raise InputError(f"target {target!r} has no break {break_label!r}")
+    return _series(target, break_label, rows)
+
+
+def break_series(
+    store: Store | Session,
+    *,
+    target: str | None = None,
+    since: dt.datetime | None = None,
+    until: dt.datetime | None = None,
+) -> list[BreakSeries]:
+    """A series per break with measurements in the window, by target name and break number."""
+    query = _select(target, None, since, until, with_names=True).order_by(
+        Target.name, Break.number, ScanRecord.time, ScanRecord.id
+    )
+    with use_session(store, write=False) as session:
+        rows = session.execute(query).all()
+    groups: dict[tuple[str, str], list[Sequence[Any]]] = {}
+    for row in rows:
+        groups.setdefault((row[0], row[1]), []).append(row[2:])
+    return [_series(name, label, group) for (name, label), group in groups.items()]
+
+
+def growth_rates(rows: Iterable[HistoryRow]) -> dict[tuple[str, str], Trend]:
+    """Per (target, break label), the trend of its rows (trends.py)."""
+    series: dict[tuple[str, str], list[HistoryRow]] = defaultdict(list)
+    for row in rows:
+        series[(row.target, row.break_label)].append(row)
+    trends = {}
+    for key, group in series.items():
+        group.sort(key=lambda r: r.time)
+        t0 = group[0].time
+        trends[key] = fit_trend(
+            np.array([(r.time - t0).total_seconds() / 86400.0 for r in group]),
+            np.array([r.width_mm for r in group]),
+            np.array([r.width_sigma_mm for r in group]),
+        )
+    return trends
+
+
+def _select(
+    target: str | None,
+    break_label: str | None,
+    since: dt.datetime | None,
+    until: dt.datetime | None,
+    *,
+    with_names: bool,
+) -> Select[Any]:
+    # The time as the driver gives it (ISO text on SQLite): parsed in bulk by numpy,
+    # rather than one datetime per row by the column type.
+    columns: list[Any] = [
+        type_coerce(ScanRecord.time, String()),
+        ScanRecord.id,
+        Measurement.width_median_m,
+        Measurement.width_sigma_m,
+        Measurement.length_m,
+        Measurement.depth_m,
+    ]
+    if with_names:
+        columns = [Target.name, Break.label, *columns]
+    query = (
+        select(*columns)
         .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
         .join(Break, Break.id == Measurement.break_id)
         .join(Target, Target.id == Break.target_id)
-        .order_by(ScanRecord.time, Target.name, Break.number)
     )
     if target is not None:
         query = query.where(Target.name == target)
@@ -104,46 +219,43 @@ def history(
         query = query.where(ScanRecord.time >= as_utc(since, "since"))
     if until is not None:
         query = query.where(ScanRecord.time < as_utc(until, "until"))
-    with use_session(store, write=False) as session:
-        rows = session.execute(query).all()
-    return [
-        HistoryRow(
-            target=name,
-            break_label=label,
-            time=time,
-            scan_id=scan_id,
-            width_mm=width * 1e3,
-            width_sigma_mm=sigma * 1e3,
-            length_mm=length * 1e3,
-            depth_mm=depth * 1e3,
+    return query
+
+
+def _series(target: str, label: str, rows: Sequence[Sequence[Any]]) -> BreakSeries:
+    if not rows:
+        empty = np.zeros(0)
+        return BreakSeries(
+            target, label, np.zeros(0, "datetime64[us]"), np.zeros(0, np.int64), *[empty] * 4
         )
-        for name, label, time, scan_id, width, sigma, length, depth in rows
-    ]
+    times, scans, width, sigma, length, depth = zip(*rows, strict=True)
+
+    def mm(values: tuple[float, ...]) -> FloatArray:
+        return np.array(values, dtype=np.float64) * 1e3
+
+    return BreakSeries(
+        target=target,
+        break_label=label,
+        time=_datetime64(times),
+        scan_id=np.array(scans, dtype=np.int64),
+        width_mm=mm(width),
+        width_sigma_mm=mm(sigma),
+        length_mm=mm(length),
+        depth_mm=mm(depth),
+    )
 
 
-def growth_rates(rows: Iterable[HistoryRow]) -> dict[tuple[str, str], Trend]:
-    """Per (target, break label), the least-squares slope of width against time."""
-    series: dict[tuple[str, str], list[HistoryRow]] = defaultdict(list)
-    for row in rows:
-        series[(row.target, row.break_label)].append(row)
-    return {key: _trend(group) for key, group in series.items()}
+def _datetime64(values: Sequence[Any]) -> TimeArray:
+    """UTC datetime64[us] from the driver's values: ISO text (SQLite) or datetimes."""
+    if isinstance(values[0], str):
+        return np.array(values, dtype="datetime64[us]")
+    return np.array(
+        [v.astimezone(dt.UTC).replace(tzinfo=None) if v.tzinfo else v for v in values],
+        dtype="datetime64[us]",
+    )
 
 
-def _trend(rows: list[HistoryRow]) -> Trend:
-    rows = sorted(rows, key=lambda r: r.time)
-    t0 = rows[0].time
-    days = np.array([(r.time - t0).total_seconds() / _SECONDS_PER_DAY for r in rows])
-    width = np.array([r.width_mm for r in rows])
-    n = len(rows)
-    change = float(width[-1] - width[0])
-    dt_days = days - days.mean()
-    sxx = float(dt_days @ dt_days)
-    # One measurement, or several at one instant, give no slope.
-    if n < 2 or sxx == 0.0:
-        return Trend(rate_mm_per_day=None, rate_se_mm_per_day=None, n=n, change_mm=change)
-    rate = float(dt_days @ (width - width.mean())) / sxx
-    se = None
-    if n >= 3:
-        residual = width - width.mean() - rate * dt_days
-        se = float(np.sqrt(float(residual @ residual) / (n - 2) / sxx))
-    return Trend(rate_mm_per_day=rate, rate_se_mm_per_day=se, n=n, change_mm=change)
+def _datetimes(values: Sequence[Any]) -> list[dt.datetime]:
+    if isinstance(values[0], str):
+        return [dt.datetime.fromisoformat(v).replace(tzinfo=dt.UTC) for v in values]
+    return [v.astimezone(dt.UTC) if v.tzinfo else v.replace(tzinfo=dt.UTC) for v in values]

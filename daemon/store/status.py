@@ -1,21 +1,28 @@
-"""The status of each target, from the store: scan counts by state, last scan, breaks.
+"""The status of each target, from the store: scan counts by state, last scan, breaks, alerts.
+
+The open alerts themselves are `alerts.open_alerts`.
 
 Read-only; works while the daemon writes (WAL readers do not wait).
 """
 
 from __future__ import annotations
 
+import datetime as dt
 from typing import Any
 
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
-from crackwatch.daemon.store.models import Break, ScanRecord, Target
+from crackwatch.daemon.store.models import Alert, Break, ScanRecord, Target, as_utc
 
 
 def status(store: Store | Session) -> list[dict[str, Any]]:
-    """One dict per target: scans, processed, failed, kept, last_scan, breaks, last_error."""
+    """One dict per target.
+
+    Keys: scans, processed, failed, kept, last_scan, breaks (active ones),
+    merged_breaks, open_alerts, last_error.
+    """
 
     def count(state: str) -> Any:
         return func.sum(case((ScanRecord.status == state, 1), else_=0))
@@ -33,14 +40,32 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
         .subquery()
     )
     breaks = (
-        select(Break.target_id, func.count(Break.id).label("breaks"))
+        select(
+            Break.target_id,
+            func.sum(case((Break.status == "active", 1), else_=0)).label("breaks"),
+            func.sum(case((Break.status == "merged", 1), else_=0)).label("merged_breaks"),
+        )
         .group_by(Break.target_id)
         .subquery()
     )
+    alerts = (
+        select(Alert.target_id, func.count(Alert.id).label("open_alerts"))
+        .where(Alert.acknowledged_at.is_(None))
+        .group_by(Alert.target_id)
+        .subquery()
+    )
     query = (
-        select(Target.id, Target.name, scans, breaks.c.breaks)
+        select(
+            Target.id,
+            Target.name,
+            scans,
+            breaks.c.breaks,
+            breaks.c.merged_breaks,
+            alerts.c.open_alerts,
+        )
         .outerjoin(scans, scans.c.target_id == Target.id)
         .outerjoin(breaks, breaks.c.target_id == Target.id)
+        .outerjoin(alerts, alerts.c.target_id == Target.id)
         .order_by(Target.name)
     )
     with use_session(store, write=False) as session:
@@ -61,7 +86,21 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
             "kept": r["kept"] or 0,
             "last_scan": None if r["last_scan"] is None else str(r["last_scan"]),
             "breaks": r["breaks"] or 0,
+            "merged_breaks": r["merged_breaks"] or 0,
+            "open_alerts": r["open_alerts"] or 0,
             "last_error": last_errors.get(r["id"]),
         }
         for r in rows
     ]
+
+
+def last_scan_times(store: Store | Session) -> dict[str, dt.datetime]:
+    """The time of each target's latest recorded scan (any status), UTC."""
+    query = (
+        select(Target.name, func.max(ScanRecord.time))
+        .join(ScanRecord, ScanRecord.target_id == Target.id)
+        .group_by(Target.name)
+    )
+    with use_session(store, write=False) as session:
+        rows = session.execute(query).all()
+    return {name: as_utc(t, "scan time") for name, t in rows if t is not None}

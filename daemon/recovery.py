@@ -1,0 +1,62 @@
+"""Recovery on start: make the state directory and the store agree after a crash.
+
+A cycle writes its raw scan atomically (temporary file, fsync, rename) and then
+records it. A kill can land anywhere, which leaves at most:
+
+- a temporary file of an unfinished write: removed (it never became a scan);
+- a complete scan file that was not yet recorded: recorded now (it is kept);
+- a recorded scan that was not yet processed: processed by
+  `pipeline.process_pending`.
+
+Nothing here deletes a complete scan.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+from pathlib import Path
+
+from sqlalchemy import select
+
+from crackwatch.daemon.pipeline import SCAN_TIME_FORMAT, SCANS_DIR, sha256_of
+from crackwatch.daemon.store import Store
+from crackwatch.daemon.store.models import ScanRecord
+from crackwatch.daemon.store.record import mark_scan, record_scan
+from crackwatch.drivers.errors import CrackwatchError
+from crackwatch.drivers.ptx import read_ptx_scans
+
+log = logging.getLogger(__name__)
+
+
+def remove_partial_writes(state_dir: Path) -> int:
+    """Delete temporary files left by interrupted scan writes; count them."""
+    removed = 0
+    for tmp in (state_dir / SCANS_DIR).glob("*/.*.tmp"):
+        tmp.unlink(missing_ok=True)
+        removed += 1
+    return removed
+
+
+def adopt_orphan_scans(store: Store, state_dir: Path) -> int:
+    """Record every complete scan file that the store does not know; count them."""
+    with store.session() as session:
+        known = set(session.scalars(select(ScanRecord.path)))
+    adopted = 0
+    for path in sorted((state_dir / SCANS_DIR).glob("*/*.ptx")):
+        rel = str(path.relative_to(state_dir))
+        if rel in known:
+            continue
+        target = path.parent.name
+        try:
+            time = dt.datetime.strptime(path.stem, SCAN_TIME_FORMAT).replace(tzinfo=dt.UTC)
+        except ValueError:
+            log.warning("ignoring %s: not a scan file name this daemon writes", path)
+            continue
+        scan_id = record_scan(store, target, time, rel, sha256_of(path), 0, None)
+        try:
+            read_ptx_scans(path)
+        except CrackwatchError as exc:
+            mark_scan(store, scan_id, "failed", error=str(exc))
+        adopted += 1
+    return adopted

@@ -1,0 +1,110 @@
+"""Trend figures of one break's width series: growth rate and changes, with uncertainties.
+
+- growth rate: ordinary least squares of width against time, its standard
+  error from the residuals, and the 95 % confidence interval from Student's t
+  with n - 2 degrees of freedom; also the rate's uncertainty propagated from
+  the measurements' own width_sigma (which the residuals miss when a few
+  points happen to line up);
+- change since the first and since the previous measurement, each with the
+  uncertainty sqrt(sigma_a^2 + sigma_b^2) of a difference of two independent
+  measurements.
+
+Plain numpy/scipy on arrays; no database, no formatting.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy import stats
+
+FloatArray = npt.NDArray[np.float64]
+
+CONFIDENCE = 0.95
+
+
+@dataclass(frozen=True)
+class Trend:
+    """A break's width trend over the measurements given (mm, days).
+
+    `rate_mm_per_day` is None for one measurement (or several at one time);
+    its standard error and confidence interval need a residual, so they are
+    None below three measurements. `change_mm` is the last width minus the
+    first; the `*_sigma_mm` are standard uncertainties.
+    """
+
+    n: int
+    rate_mm_per_day: float | None
+    rate_se_mm_per_day: float | None
+    rate_ci95_mm_per_day: tuple[float, float] | None
+    rate_sigma_mm_per_day: float | None
+    change_mm: float
+    change_sigma_mm: float
+    change_since_previous_mm: float | None
+    change_since_previous_sigma_mm: float | None
+
+    def rate_uncertainty_mm_per_day(self) -> float | None:
+        """The larger of the residual standard error and the propagated width uncertainty."""
+        if self.rate_se_mm_per_day is None:
+            return None
+        return max(self.rate_se_mm_per_day, self.rate_sigma_mm_per_day or 0.0)
+
+    def rate_lower_bound_mm_per_day(self) -> float | None:
+        """The lower end of the 95 % interval, with `rate_uncertainty_mm_per_day`."""
+        spread = self.rate_uncertainty_mm_per_day()
+        if self.rate_mm_per_day is None or spread is None:
+            return None
+        return self.rate_mm_per_day - t_quantile(self.n - 2) * spread
+
+
+def t_quantile(dof: int, confidence: float = CONFIDENCE) -> float:
+    """Two-sided Student's t factor for `dof` degrees of freedom."""
+    return float(stats.t.ppf(0.5 + confidence / 2, dof))
+
+
+def fit_trend(days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray) -> Trend:
+    """The trend of one break from (n,) times in days (any origin), widths and their sigmas.
+
+    The arrays are taken in time order (sorted here if they are not).
+    """
+    days = np.asarray(days, dtype=np.float64)
+    width = np.asarray(width_mm, dtype=np.float64)
+    sigma = np.asarray(sigma_mm, dtype=np.float64)
+    n = len(days)
+    if n == 0 or width.shape != (n,) or sigma.shape != (n,):
+        raise ValueError(f"fit_trend needs equal non-empty (n,) arrays, got {n}, {width.shape}")
+    if np.any(np.diff(days) < 0):
+        order = np.argsort(days, kind="stable")
+        days, width, sigma = days[order], width[order], sigma[order]
+
+    change = float(width[-1] - width[0])
+    change_sigma = math.hypot(float(sigma[-1]), float(sigma[0]))
+    previous = float(width[-1] - width[-2]) if n >= 2 else None
+    previous_sigma = math.hypot(float(sigma[-1]), float(sigma[-2])) if n >= 2 else None
+
+    centred = days - days.mean()
+    sxx = float(centred @ centred)
+    rate = se = ci = rate_sigma = None
+    # One measurement, or several at one instant, give no slope.
+    if n >= 2 and sxx > 0.0:
+        rate = float(centred @ (width - width.mean())) / sxx
+        rate_sigma = float(np.sqrt(np.sum((centred * sigma) ** 2))) / sxx
+        if n >= 3:
+            residual = width - width.mean() - rate * centred
+            se = math.sqrt(float(residual @ residual) / (n - 2) / sxx)
+            half = t_quantile(n - 2) * se
+            ci = (rate - half, rate + half)
+    return Trend(
+        n=n,
+        rate_mm_per_day=rate,
+        rate_se_mm_per_day=se,
+        rate_ci95_mm_per_day=ci,
+        rate_sigma_mm_per_day=rate_sigma,
+        change_mm=change,
+        change_sigma_mm=change_sigma,
+        change_since_previous_mm=previous,
+        change_since_previous_sigma_mm=previous_sigma,
+    )
