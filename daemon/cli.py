@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from crackwatch.daemon import report
+from crackwatch.daemon import logs, report
 from crackwatch.daemon.paths import ENV_STATE_DIR, resolve_state_dir
 from crackwatch.drivers.atomic import atomic_write, atomic_write_text
 from crackwatch.drivers.errors import CrackwatchError, InputError
@@ -74,9 +74,16 @@ def cmd_run(args: argparse.Namespace) -> int:
     from crackwatch.daemon.scheduler import Daemon
 
     config = load_config(args.config)
-    logging.getLogger().setLevel(config.log_level)
+    if not args.log_level:
+        logging.getLogger().setLevel(config.log_level)
     state_dir, store = _store(args, config.state_dir)
-    Daemon(config, state_dir, store, max_cycles=args.cycles).run()
+    Daemon(
+        config,
+        state_dir,
+        store,
+        max_cycles=args.cycles,
+        reloader=lambda: load_config(args.config),
+    ).run()
     return 0
 
 
@@ -182,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Unattended crack monitoring with terrestrial laser scanners.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log progress to stderr")
+    parser.add_argument(
+        "--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="log level on stderr"
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("demo", help="the daemon against the simulator, then the width history")
@@ -247,13 +257,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(
-        level=logging.INFO if args.verbose or args.command in ("run", "demo") else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
-    # APScheduler logs every job run at INFO; the daemon logs its own cycles.
-    logging.getLogger("apscheduler").setLevel(logging.WARNING)
+    if args.log_level:
+        level = args.log_level
+    elif args.verbose or args.command in ("run", "demo"):
+        level = "INFO"
+    else:
+        level = "WARNING"
+    logs.configure(level)
     try:
         return int(args.func(args))
     except CrackwatchError as exc:

@@ -28,7 +28,7 @@ from crackwatch.daemon.store.record import (
     record_scan,
     scans_to_process,
 )
-from crackwatch.drivers.errors import CrackwatchError, StoreError
+from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.drivers.scan import Scan
 from crackwatch.drivers.scanner import Scanner
@@ -113,7 +113,12 @@ def keep_scan(scan: Scan, state_dir: Path, target: str) -> tuple[Path, str]:
     except OSError as exc:
         raise StoreError(f"cannot create the scan folder {folder}: {exc.strerror}") from None
     path = folder / f"{scan.time.strftime(SCAN_TIME_FORMAT)}.ptx"
-    write_ptx(path, scan)
+    try:
+        write_ptx(path, scan)
+    except (OSError, InputError) as exc:
+        # The atomic write left nothing behind; what is missing is room or rights.
+        detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise StoreError(f"cannot keep the scan in {folder}: {detail}") from None
     return path, sha256_of(path)
 
 

@@ -11,7 +11,10 @@ after an upgrade), so there is nothing to go stale between versions.
   an interval still runs (APScheduler's default of 1 s would skip it).
 - Scanner errors are retried with backoff inside the cycle, then the cycle is
   logged as failed; the schedule goes on. Nothing a cycle raises stops the daemon.
-- SIGTERM and SIGINT stop it after the running cycle.
+- SIGTERM and SIGINT stop it after the running cycle; SIGHUP reloads the
+  configuration (a bad new one is logged and the old one kept).
+- A StoreError (state directory unwritable, disk full, database unusable)
+  stops acquisition: scanning on without keeping the scans would lose them.
 
 On start, the state directory and the store are reconciled (`recovery.py`) and
 scans that were kept but not processed (a crash) are finished first.
@@ -38,7 +41,7 @@ from crackwatch.daemon.pipeline import process_pending, run_cycle
 from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.status import last_scan_times
-from crackwatch.drivers.errors import CrackwatchError, ScannerError
+from crackwatch.drivers.errors import CrackwatchError, ScannerError, StoreError
 from crackwatch.drivers.scanner import Scanner, make_scanner
 
 log = logging.getLogger(__name__)
@@ -64,6 +67,7 @@ class Daemon:
         *,
         scanner_factory: ScannerFactory = _default_factory,
         max_cycles: int | None = None,
+        reloader: Callable[[], Config] | None = None,
     ) -> None:
         self.config = config
         self.state_dir = state_dir
@@ -72,6 +76,8 @@ class Daemon:
         self.max_cycles = max_cycles
         self.cycles: dict[str, int] = {t.name: 0 for t in config.targets}
         self.failures: dict[str, int] = {t.name: 0 for t in config.targets}
+        self.reloader = reloader
+        self.fatal: StoreError | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._scheduler = BackgroundScheduler(timezone=dt.UTC)
@@ -99,6 +105,12 @@ class Daemon:
             return
         try:
             self._acquire_and_process(target)
+        except StoreError as exc:
+            self.failures[target.name] += 1
+            self.fatal = exc
+            log.critical("stopping acquisition: cannot keep scans: %s", exc)
+            self._stop.set()
+            return
         except CrackwatchError as exc:
             self.failures[target.name] += 1
             log.error("target %s: cycle failed: %s", target.name, exc)
@@ -114,20 +126,17 @@ class Daemon:
             elif self.max_cycles is not None and self.cycles[target.name] >= self.max_cycles:
                 self._scheduler.remove_job(target.name)
 
-    def start(self) -> None:
-        """Finish pending scans, then schedule every target (each runs at once)."""
-        removed = remove_partial_writes(self.state_dir)
-        adopted = adopt_orphan_scans(self.store, self.state_dir)
-        recovered = process_pending(self.store, self.state_dir)
-        if removed or adopted or recovered:
-            log.info(
-                "recovery: %d unfinished write(s) removed, %d unrecorded scan(s) adopted, "
-                "%d kept scan(s) processed",
-                removed, adopted, recovered,
-            )  # fmt: skip
+    def _schedule(self, config: Config) -> None:
+        """(Re)create one job per target of `config`, dropping jobs of removed targets."""
         now = dt.datetime.now(dt.UTC)
         last = last_scan_times(self.store)
-        for target in self.config.targets:
+        wanted = {t.name for t in config.targets}
+        for job in self._scheduler.get_jobs():
+            if job.id not in wanted:
+                job.remove()
+        for target in config.targets:
+            self.cycles.setdefault(target.name, 0)
+            self.failures.setdefault(target.name, 0)
             # The schedule's truth is the configuration and the store's last scan:
             # a cycle that is overdue runs once, at once; one that is not waits.
             due = now
@@ -143,7 +152,34 @@ class Daemon:
                 coalesce=True,
                 misfire_grace_time=max(1, int(target.interval_s)),
                 next_run_time=due,
+                replace_existing=True,
             )
+        self.config = config
+
+    def reload(self, *_: Any) -> None:
+        """Re-read the configuration (SIGHUP); keep the running one if the new one is bad."""
+        if self.reloader is None:
+            return
+        try:
+            config = self.reloader()
+        except CrackwatchError as exc:
+            log.error("configuration not reloaded, keeping the running one: %s", exc)
+            return
+        self._schedule(config)
+        log.info("configuration reloaded: %d target(s)", len(config.targets))
+
+    def start(self) -> None:
+        """Finish pending scans, then schedule every target (each runs at once)."""
+        removed = remove_partial_writes(self.state_dir)
+        adopted = adopt_orphan_scans(self.store, self.state_dir)
+        recovered = process_pending(self.store, self.state_dir)
+        if removed or adopted or recovered:
+            log.info(
+                "recovery: %d unfinished write(s) removed, %d unrecorded scan(s) adopted, "
+                "%d kept scan(s) processed",
+                removed, adopted, recovered,
+            )  # fmt: skip
+        self._schedule(self.config)
         self._scheduler.start()
         log.info("daemon started: %d target(s)", len(self.config.targets))
 
@@ -158,9 +194,15 @@ class Daemon:
         log.info("daemon stopped")
 
     def run(self) -> None:
-        """Start, stop on SIGTERM or SIGINT, return when stopped."""
+        """Start; stop on SIGTERM or SIGINT, reload on SIGHUP; return when stopped.
+
+        Raises the StoreError that stopped acquisition, if one did.
+        """
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self.stop)
             signal.signal(signal.SIGINT, self.stop)
+            signal.signal(signal.SIGHUP, self.reload)
         self.start()
         self.wait()
+        if self.fatal is not None:
+            raise self.fatal

@@ -46,9 +46,16 @@ def test_sigkill_at_random_moments_loses_no_scan(tmp_path: Path):
     config.write_text(CONFIG)
     state = tmp_path / "state"
     rng = random.Random(7)
+    folder = state / "scans" / "panel"
     for _ in range(KILLS):
+        before = len(list(folder.glob("*.ptx")))
         proc = _start(config, state)
-        time.sleep(rng.uniform(0.8, 2.5))
+        # Kill only once the daemon is cycling (start-up takes a second or
+        # two), at a random moment within the next few cycles.
+        deadline = time.monotonic() + 30
+        while len(list(folder.glob("*.ptx"))) <= before and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(rng.uniform(0.0, 1.2))
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     # A last, clean run: recovery, a few cycles, then SIGTERM.
@@ -61,10 +68,10 @@ def test_sigkill_at_random_moments_loses_no_scan(tmp_path: Path):
     db = sqlite3.connect(state / "crackwatch.sqlite")
     assert db.execute("PRAGMA integrity_check").fetchone() == ("ok",)
     rows = db.execute("SELECT path, sha256, status, time FROM scans").fetchall()
-    files = sorted((state / "scans" / "panel").glob("*.ptx"))
+    files = sorted(folder.glob("*.ptx"))
     assert len(files) >= KILLS, "the daemon took scans between kills"
     assert {str(f.relative_to(state)) for f in files} == {r[0] for r in rows}
-    assert not list((state / "scans" / "panel").glob(".*.tmp")), "no unfinished write left"
+    assert not list(folder.glob(".*.tmp")), "no unfinished write left"
     for path, digest, status, _ in rows:
         assert sha256_of(state / path) == digest, f"{path} changed or truncated"
         assert read_ptx_scans(state / path)[0].points.size > 0

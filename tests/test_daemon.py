@@ -15,7 +15,7 @@ from crackwatch.daemon.store import open_store
 from crackwatch.daemon.store.history import history
 from crackwatch.daemon.store.record import record_scan, scans_to_process
 from crackwatch.daemon.store.status import status
-from crackwatch.drivers.errors import ScannerError
+from crackwatch.drivers.errors import ScannerError, StoreError
 from crackwatch.drivers.ptx import read_ptx
 from crackwatch.drivers.scanner import Scanner
 from crackwatch.sim.backend import SimScanner
@@ -157,3 +157,39 @@ def test_a_restart_waits_for_the_next_due_cycle(tmp_path, store, scene):
     finally:
         daemon.stop()
         daemon.wait()
+
+
+def test_an_unwritable_state_directory_stops_acquisition(tmp_path, store, scene):
+    (tmp_path / "scans").mkdir()
+    (tmp_path / "scans" / "panel").write_text("a file where the scan folder should be")
+    config = Config(targets=(TargetConfig("panel", "sim", interval_s=0.2),))
+    daemon = Daemon(
+        config, tmp_path, store,
+        scanner_factory=lambda t: SimScanner(scene=scene, step_mrad=5.0), max_cycles=5,
+    )  # fmt: skip
+    with pytest.raises(StoreError, match="cannot create the scan folder"):
+        daemon.run()
+    assert daemon.failures == {"panel": 1} and daemon.cycles == {"panel": 0}
+    assert status(store) == []
+
+
+def test_reload_adds_and_removes_targets_and_keeps_the_old_config_on_error(tmp_path, store):
+    from crackwatch.drivers.errors import InputError
+
+    first = Config(targets=(TargetConfig("a", "sim", interval_s=3600),))
+    second = Config(targets=(TargetConfig("b", "sim", interval_s=60), TargetConfig("c", "sim", 60)))
+    configs = [second]
+
+    def reloader() -> Config:
+        if not configs:
+            raise InputError("c.toml: target[0].interval_s: must be positive")
+        return configs.pop()
+
+    daemon = Daemon(first, tmp_path, store, reloader=reloader)
+    daemon._scheduler.start(paused=True)
+    daemon._schedule(first)
+    daemon.reload()
+    assert sorted(j.id for j in daemon._scheduler.get_jobs()) == ["b", "c"]
+    daemon.reload()
+    assert daemon.config is second
+    daemon._scheduler.shutdown(wait=False)
