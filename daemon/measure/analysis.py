@@ -25,6 +25,7 @@ from crackwatch.daemon.measure.segment import (
     connected_regions,
     detection_threshold_m,
     inside_outline,
+    merge_fragments,
 )
 from crackwatch.drivers.errors import GeometryError
 from crackwatch.drivers.scan import Scan
@@ -128,7 +129,9 @@ def measure_breaks(
     mouth = panel.mouths.xyz
     short = np.linalg.norm(mouth[mesh_edges[:, 0]] - mouth[mesh_edges[:, 1]], axis=1) <= longest
     edges = np.vstack([mesh_edges[short], panel.grid_edges])
-    regions = connected_regions(candidate, edges)
+    regions = merge_fragments(
+        connected_regions(candidate, edges), panel.mouths.uv, panel.mouths.spacing_m
+    )
     measured = [
         measure_region(
             r,

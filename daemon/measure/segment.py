@@ -83,3 +83,61 @@ def connected_regions(candidate: BoolArray, edges: IntArray) -> list[IntArray]:
         sort_idx[np.searchsorted(sorted_labels, i) : np.searchsorted(sorted_labels, i, "right")]
         for i in ids[order]
     ]
+
+
+# Fragments of one break line up: their axes agree to within this angle...
+MERGE_ANGLE_RAD = np.deg2rad(20.0)
+# ...and the gap between them along the line is at most this many spacings.
+MERGE_GAP_SPACINGS = 4.0
+
+
+def _line_of(uv: FloatArray) -> tuple[FloatArray, FloatArray, float, float, float]:
+    """Centroid, unit axis, extent along the axis (lo, hi) and half-width across, of 2D points."""
+    centre = uv.mean(axis=0)
+    if len(uv) < 2:
+        return centre, np.array([1.0, 0.0]), 0.0, 0.0, 0.0
+    axis = np.linalg.eigh(np.cov((uv - centre).T))[1][:, -1]
+    along = (uv - centre) @ axis
+    across = (uv - centre) @ np.array([-axis[1], axis[0]])
+    return centre, axis, float(along.min()), float(along.max()), float(np.abs(across).max())
+
+
+def merge_fragments(regions: list[IntArray], uv: FloatArray, spacing_m: float) -> list[IntArray]:
+    """Join regions that are pieces of one break: collinear, with a short gap between them.
+
+    A break narrower than the point spacing, crossing the grid at an angle,
+    shows as runs of beams separated by beams that miss it; the runs line up.
+    Two regions merge when their axes agree within MERGE_ANGLE_RAD, each one's
+    ends lie within the other's line (across: a spacing plus its half-width),
+    and the gap along the line is at most MERGE_GAP_SPACINGS spacings.
+    Loops over regions (tens), never over points.
+    """
+    lines = [_line_of(uv[r]) for r in regions]
+    parent = list(range(len(regions)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    gap_limit = MERGE_GAP_SPACINGS * spacing_m
+    for i, (ci, ai, lo_i, hi_i, half_i) in enumerate(lines):
+        for j in range(i + 1, len(lines)):
+            cj, aj, lo_j, hi_j, half_j = lines[j]
+            if abs(float(ai @ aj)) < np.cos(MERGE_ANGLE_RAD):
+                continue
+            normal = np.array([-ai[1], ai[0]])
+            offset = float((cj - ci) @ normal)
+            if abs(offset) > spacing_m + max(half_i, half_j):
+                continue
+            shift = float((cj - ci) @ ai)
+            a_lo, a_hi = shift + lo_j * np.sign(ai @ aj), shift + hi_j * np.sign(ai @ aj)
+            gap = max(min(a_lo, a_hi) - hi_i, lo_i - max(a_lo, a_hi), 0.0)
+            if gap <= gap_limit:
+                parent[root(j)] = root(i)
+    groups: dict[int, list[IntArray]] = {}
+    for i, r in enumerate(regions):
+        groups.setdefault(root(i), []).append(r)
+    merged = [np.concatenate(g) for g in groups.values()]
+    return sorted(merged, key=len, reverse=True)
