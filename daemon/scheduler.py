@@ -37,6 +37,7 @@ from apscheduler.schedulers.background import BackgroundScheduler
 from apscheduler.triggers.interval import IntervalTrigger
 
 from crackwatch.daemon.config import Config, TargetConfig
+from crackwatch.daemon.notify import notify, watchdog_interval_s
 from crackwatch.daemon.pipeline import process_pending, run_cycle
 from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
 from crackwatch.daemon.store import Store
@@ -48,6 +49,9 @@ log = logging.getLogger(__name__)
 
 SCANNER_ATTEMPTS = 3
 BACKOFF_S = 0.5
+# A cycle running longer than this is hung (a read without a timeout): the
+# systemd watchdog is no longer fed, so the service is restarted.
+STUCK_CYCLE_S = 3600.0
 
 ScannerFactory = Callable[[TargetConfig], Scanner]
 
@@ -78,6 +82,7 @@ class Daemon:
         self.failures: dict[str, int] = {t.name: 0 for t in config.targets}
         self.reloader = reloader
         self.fatal: StoreError | None = None
+        self._running: dict[str, float] = {}
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._scheduler = BackgroundScheduler(timezone=dt.UTC)
@@ -103,6 +108,7 @@ class Daemon:
     def _cycle(self, target: TargetConfig) -> None:
         if self._stop.is_set():
             return
+        self._running[target.name] = time.monotonic()
         try:
             self._acquire_and_process(target)
         except StoreError as exc:
@@ -117,6 +123,8 @@ class Daemon:
         except Exception:
             self.failures[target.name] += 1
             log.exception("target %s: unexpected error in cycle", target.name)
+        finally:
+            self._running.pop(target.name, None)
         with self._lock:
             self.cycles[target.name] += 1
             if self.max_cycles is not None and all(
@@ -181,15 +189,30 @@ class Daemon:
             )  # fmt: skip
         self._schedule(self.config)
         self._scheduler.start()
+        notify("READY=1")
         log.info("daemon started: %d target(s)", len(self.config.targets))
 
     def stop(self, *_: Any) -> None:
         self._stop.set()
 
+    def healthy(self) -> bool:
+        """No cycle has been running for longer than STUCK_CYCLE_S (a hung read)."""
+        now = time.monotonic()
+        return all(now - started < STUCK_CYCLE_S for started in self._running.values())
+
     def wait(self) -> None:
-        """Block until stopped (signal, `stop()` or max_cycles), then shut down."""
+        """Block until stopped (signal, `stop()` or max_cycles), then shut down.
+
+        Under systemd, pings the watchdog while healthy, so a hung cycle gets the
+        service restarted (recovery then finishes what it kept).
+        """
+        ping_s = watchdog_interval_s()
+        last_ping = 0.0
         while not self._stop.wait(0.2):
-            pass
+            if ping_s is not None and time.monotonic() - last_ping >= ping_s and self.healthy():
+                notify("WATCHDOG=1")
+                last_ping = time.monotonic()
+        notify("STOPPING=1")
         self._scheduler.shutdown(wait=True)
         log.info("daemon stopped")
 

@@ -193,3 +193,30 @@ def test_reload_adds_and_removes_targets_and_keeps_the_old_config_on_error(tmp_p
     daemon.reload()
     assert daemon.config is second
     daemon._scheduler.shutdown(wait=False)
+
+
+def test_systemd_notify_ready_watchdog_and_stopping(tmp_path, store, scene, monkeypatch):
+    import socket
+
+    address = str(tmp_path / "notify.sock")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(address)
+    server.settimeout(5)
+    monkeypatch.setenv("NOTIFY_SOCKET", address)
+    monkeypatch.setenv("WATCHDOG_USEC", "200000")
+    config = Config(targets=(TargetConfig("panel", "sim", interval_s=0.5),))
+    daemon = Daemon(
+        config, tmp_path, store,
+        scanner_factory=lambda t: SimScanner(scene=scene, step_mrad=5.0), max_cycles=2,
+    )  # fmt: skip
+    daemon.run()
+    messages = []
+    server.setblocking(False)
+    while True:
+        try:
+            messages.append(server.recv(64).decode())
+        except BlockingIOError:
+            break
+    server.close()
+    assert messages[0] == "READY=1" and messages[-1] == "STOPPING=1"
+    assert "WATCHDOG=1" in messages
