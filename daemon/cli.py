@@ -157,10 +157,42 @@ def cmd_history(args: argparse.Namespace) -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store.alerts import open_alerts
     from crackwatch.daemon.store.status import status
 
     state_dir, store = _store(args)
-    print(report.status_text(status(store), state_dir))
+    intervals = {}
+    if args.config:
+        from crackwatch.daemon.config import load_config
+
+        intervals = {t.name: t.interval_s for t in load_config(args.config).targets}
+    print(report.status_text(status(store), state_dir, open_alerts(store), intervals))
+    return 0
+
+
+def cmd_alerts(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store.alerts import acknowledge_alert, open_alerts
+
+    _, store = _store(args)
+    if args.ack is not None:
+        acknowledge_alert(store, args.ack)
+        print(f"alert {args.ack} acknowledged")
+        return 0
+    alerts = open_alerts(store, target=args.target)
+    if args.format == "json":
+        print(json.dumps([a.to_json() for a in alerts], indent=1))
+    else:
+        print(report.alerts_text(alerts))
+    return 0
+
+
+def cmd_db_upgrade(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store import open_store
+    from crackwatch.daemon.store.migrate import upgrade
+
+    state_dir = resolve_state_dir(args.state_dir)
+    revision = upgrade(open_store(state_dir))
+    print(f"{state_dir}: database at revision {revision}")
     return 0
 
 
@@ -240,7 +272,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("status", help="targets, last scans and failures from the store")
     _add_state_dir(p)
+    p.add_argument("--config", help="the daemon's configuration, to show each next run")
     p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("alerts", help="open alerts; acknowledge one with --ack ID")
+    _add_state_dir(p)
+    p.add_argument("--target", help="only this target")
+    p.add_argument("--ack", type=int, metavar="ID", help="acknowledge (close) alert ID")
+    p.add_argument("--format", choices=("table", "json"), default="table")
+    p.set_defaults(func=cmd_alerts)
+
+    p = sub.add_parser("db", help="the database")
+    dsub = p.add_subparsers(dest="db_command", required=True, metavar="ACTION")
+    d = dsub.add_parser("upgrade", help="migrate the database to this version's schema")
+    _add_state_dir(d)
+    d.set_defaults(func=cmd_db_upgrade)
 
     p = sub.add_parser("sim", help="the simulator")
     ssub = p.add_subparsers(dest="sim_command", required=True, metavar="ACTION")

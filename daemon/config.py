@@ -14,6 +14,12 @@ configuration from one line. The file looks like:
     [target.scanner]                        # options passed to the backend
     step_mrad = 7.0
 
+    [alerts]                                # optional; see daemon/store/alerts.py
+    width_mm = 10.0                         # fire when width - k sigma exceeds it
+    rate_mm_per_day = 0.05
+    change_mm = 1.0
+    command = ["/usr/local/bin/page-someone"]   # gets the alert as JSON on stdin
+
 This module reads and checks only; it starts nothing.
 """
 
@@ -24,6 +30,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from crackwatch.daemon.store.alerts import AlertThresholds, parse_alert_thresholds
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scanner import backend_options
 
@@ -52,9 +59,10 @@ class Config:
     targets: tuple[TargetConfig, ...]
     state_dir: Path | None = None
     log_level: str = "INFO"
+    alerts: AlertThresholds = field(default_factory=AlertThresholds)
 
 
-_TOP_KEYS = {"state_dir", "log_level", "target"}
+_TOP_KEYS = {"state_dir", "log_level", "target", "alerts"}
 _TARGET_KEYS = {"name", "backend", "interval_s", "alpha", "scanner"}
 
 
@@ -132,8 +140,12 @@ def load_config(path: str | Path) -> Config:
     state_dir = raw.get("state_dir")
     if state_dir is not None:
         _check_type(path, "state_dir", state_dir, (str,), "a path string")
+    alerts = raw.get("alerts", {})
+    if not isinstance(alerts, dict):
+        raise ConfigError(path, "alerts", "must be a table ([alerts])")
     return Config(
         targets=parsed,
         state_dir=None if state_dir is None else Path(state_dir).expanduser(),
         log_level=level,
+        alerts=parse_alert_thresholds(alerts, str(path)),
     )

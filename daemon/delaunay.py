@@ -123,48 +123,54 @@ def _cgal(centred: FloatArray) -> Tetrahedralization:
         raise GeometryError("Delaunay triangulation (CGAL) is not 3D: the points are planar")
     n = centred.shape[0]
     dtype = np.int32 if n < 2**31 else np.intp
+    raw = by_dim[3].astype(dtype)
+    del by_dim
+    used = np.zeros(n, dtype=bool)
+    used[raw.ravel()] = True
+    lost = np.flatnonzero(~used).astype(dtype)
+    dropped = np.empty((0, 2), dtype=dtype)
+    if lost.size:
+        # CGAL merges exact duplicates into one vertex; find the vertex each lost point
+        # joined (which one of a group is kept is the triangulator's choice, as in Qhull).
+        kept = np.flatnonzero(used).astype(dtype)
+        dropped = np.c_[lost, kept[KDTree(centred[kept]).query(centred[lost])[1]]]
     # Sorted rows make every face (the other three columns) a sorted triple, which is what
     # matching faces between tetrahedra needs; orientation is recomputed from coordinates.
-    simplices = np.sort(by_dim[3].astype(dtype), axis=1)
-    del by_dim
+    simplices = np.sort(raw, axis=1)
+    del raw
     neighbors = face_neighbors(simplices, n)
-    used = np.zeros(n, dtype=bool)
-    used[simplices.ravel()] = True
-    lost = np.flatnonzero(~used)
-    if lost.size:
-        # CGAL merges exact duplicates into one vertex; find the vertex each one joined.
-        kept = np.flatnonzero(used)
-        _, nearest = KDTree(centred[kept]).query(centred[lost])
-        dropped = np.c_[lost, kept[nearest]].astype(dtype)
-    else:
-        dropped = np.empty((0, 2), dtype=dtype)
     return Tetrahedralization(simplices, neighbors, dropped, "cgal")
 
 
 def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
     """(m, 4) the tetrahedron across the face opposite each vertex; -1 on the hull.
 
-    `sorted_simplices` rows must be sorted, so that every face is a sorted triple; the
-    faces are keyed to one int64 each (or lexsorted when n_points**3 overflows it), sorted
-    once, and equal neighbours in the sorted order are the two sides of an inner face.
+    `sorted_simplices` rows must be sorted, so that every face is a sorted triple; each
+    face is keyed to one int64 (or the triples are lexsorted when n_points**3 overflows
+    it), the keys are sorted once, and equal neighbours in that order are the two sides of
+    an inner face.
     """
     m = sorted_simplices.shape[0]
-    faces = sorted_simplices[:, _OPPOSITE].reshape(-1, 3).astype(np.int64)
     if n_points <= 2**21:
-        key = (faces[:, 0] * n_points + faces[:, 1]) * n_points + faces[:, 2]
-        del faces
-        order = np.argsort(key, kind="stable")
-        sk = key[order]
+        col = [sorted_simplices[:, j].astype(np.int64) for j in range(4)]
+        key = np.empty((m, 4), dtype=np.int64)
+        for k, (i, j, h) in enumerate(_OPPOSITE):
+            key[:, k] = (col[i] * n_points + col[j]) * n_points + col[h]
+        del col
+        key = key.reshape(-1)
+        order = np.argsort(key)
+        key = key[order]
+        same = key[1:] == key[:-1]
     else:
+        faces = sorted_simplices[:, _OPPOSITE].reshape(-1, 3)
         order = np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))
-        sk = faces[order]
-        del faces
-    same = sk[1:] == sk[:-1]
-    if same.ndim == 2:
-        same = same.all(axis=1)
+        faces = faces[order]
+        same = (faces[1:] == faces[:-1]).all(axis=1)
     first = np.flatnonzero(same)
     a, b = order[first], order[first + 1]
-    neighbors = np.full(4 * m, -1, dtype=sorted_simplices.dtype)
-    neighbors[a] = b // 4
-    neighbors[b] = a // 4
+    dtype = sorted_simplices.dtype
+    neighbors = np.full(4 * m, -1, dtype=dtype)
+    # Face slot 4 t + k belongs to tetrahedron t.
+    neighbors[a] = (b >> 2).astype(dtype)
+    neighbors[b] = (a >> 2).astype(dtype)
     return neighbors.reshape(m, 4)

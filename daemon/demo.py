@@ -13,9 +13,9 @@ import datetime as dt
 from pathlib import Path
 
 from crackwatch.daemon.config import Config, TargetConfig
-from crackwatch.daemon.report import history_table
+from crackwatch.daemon.report import alerts_text, history_table
 from crackwatch.daemon.scheduler import Daemon
-from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store import AlertThresholds, open_alerts, open_store
 from crackwatch.daemon.store.history import growth_rates, history
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.scene import Scene, default_scene
@@ -23,6 +23,9 @@ from crackwatch.sim.scene import Scene, default_scene
 DEMO_TARGET = "demo-panel"
 # Widening rates of the built-in scene's two breaks in the demo, metres per second.
 DEMO_RATES_M_PER_S = (1.0e-4, 0.5e-4)
+# B1 widens by 1 mm over the demo: an alert fires once its change since the
+# first scan exceeds 0.5 mm by more than twice its uncertainty.
+DEMO_ALERTS = AlertThresholds(change_mm=0.5)
 
 
 def demo_scene(start: dt.datetime) -> Scene:
@@ -53,6 +56,7 @@ def run_demo(state_dir: Path, *, cycles: int, interval_s: float, step_mrad: floa
     config = Config(
         targets=(TargetConfig(name=DEMO_TARGET, backend="sim", interval_s=interval_s),),
         state_dir=state_dir,
+        alerts=DEMO_ALERTS,
     )
     print(
         f"crackwatch demo: {cycles} cycles every {interval_s:g} s on the simulator "
@@ -73,4 +77,6 @@ def run_demo(state_dir: Path, *, cycles: int, interval_s: float, step_mrad: floa
     print()
     print("simulated truth at the same times:")
     print(truth_table(scene, sorted({r.time for r in rows})))
+    print()
+    print(alerts_text(open_alerts(store, target=DEMO_TARGET)))
     store.close()

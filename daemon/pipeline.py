@@ -22,9 +22,11 @@ import numpy as np
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
 from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
 from crackwatch.daemon.store import Store
+from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.record import (
     mark_scan,
     record_measurements,
+    record_reconstruction,
     record_scan,
     scans_to_process,
 )
@@ -122,16 +124,38 @@ def keep_scan(scan: Scan, state_dir: Path, target: str) -> tuple[Path, str]:
     return path, sha256_of(path)
 
 
-def process_scan(store: Store, scan_id: int, scan: Scan, alpha: float | str = "auto") -> list[str]:
-    """Reconstruct, measure and record a kept scan; a failure is recorded, not raised."""
+def process_scan(
+    store: Store,
+    scan_id: int,
+    scan: Scan,
+    alpha: float | str = "auto",
+    alerts: AlertThresholds | None = None,
+) -> list[str]:
+    """Reconstruct, measure and record a kept scan, then check the alert thresholds.
+
+    A processing failure is recorded on the scan, not raised.
+    """
     try:
         result = analyze(scan, alpha)
     except CrackwatchError as exc:
         log.warning("scan %d failed: %s", scan_id, exc)
         mark_scan(store, scan_id, "failed", error=str(exc))
         return []
+    record_reconstruction(
+        store,
+        scan_id,
+        result.shape.alpha,
+        n_points=len(scan.points),
+        n_vertices=int(np.unique(result.shape.mesh.faces).size),
+        n_faces=len(result.shape.mesh.faces),
+        seconds=result.seconds,
+    )
     labels = record_measurements(store, scan_id, result.measurement.breaks)
-    mark_scan(store, scan_id, "processed", alpha=result.shape.alpha)
+    if alerts is not None:
+        raised = check_alerts(store, scan_id, alerts)
+        for alert in raised:
+            log.warning("alert %s %s: %s", alert.target, alert.break_label, alert.message)
+        notify(raised, alerts)
     return labels
 
 
@@ -141,6 +165,7 @@ def run_cycle(
     target: str,
     scanner: Scanner,
     alpha: float | str = "auto",
+    alerts: AlertThresholds | None = None,
 ) -> tuple[int, list[str]]:
     """One monitoring cycle for `target`; returns the scan id and the break labels."""
     scan = scanner.scan()
@@ -153,13 +178,20 @@ def run_cycle(
         digest,
         len(scan.points),
         scan.settings.step_rad,
+        scanner=scan.settings.scanner,
+        settings=scan.settings.to_json(),
     )
-    labels = process_scan(store, scan_id, scan, alpha)
+    labels = process_scan(store, scan_id, scan, alpha, alerts)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
     return scan_id, labels
 
 
-def process_pending(store: Store, state_dir: Path, alpha: float | str = "auto") -> int:
+def process_pending(
+    store: Store,
+    state_dir: Path,
+    alpha: float | str = "auto",
+    alerts: AlertThresholds | None = None,
+) -> int:
     """Finish every scan that was kept but not processed (after a crash); count them."""
     pending = scans_to_process(store)
     for scan_id, target, rel_path in pending:
@@ -170,5 +202,5 @@ def process_pending(store: Store, state_dir: Path, alpha: float | str = "auto") 
             mark_scan(store, scan_id, "failed", error=str(exc))
             continue
         log.info("recovering kept scan %d of %s", scan_id, target)
-        process_scan(store, scan_id, scans[0], alpha)
+        process_scan(store, scan_id, scans[0], alpha, alerts)
     return len(pending)

@@ -6,11 +6,13 @@ Formatting only; the figures come from the store and the analysis.
 from __future__ import annotations
 
 import csv
+import datetime as dt
 import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from crackwatch.daemon.store.alerts import AlertRecord
 from crackwatch.daemon.store.history import HistoryRow, Trend
 
 CSV_FIELDS = (
@@ -31,10 +33,22 @@ def history_csv(rows: Sequence[HistoryRow]) -> str:
 def _trend_line(trend: Trend | None) -> str:
     if trend is None or trend.rate_mm_per_day is None:
         return "trend: too few measurements"
-    se = "" if trend.rate_se_mm_per_day is None else f" ± {trend.rate_se_mm_per_day:.4g}"
+    spread = trend.rate_uncertainty_mm_per_day()
+    se = "" if spread is None else f" ± {spread:.3g}"
+    ci = (
+        ""
+        if trend.rate_ci95_mm_per_day is None
+        else " (95 % CI {:.3g} to {:.3g})".format(*trend.rate_ci95_mm_per_day)
+    )
+    previous = (
+        ""
+        if trend.change_since_previous_mm is None
+        else f", since previous {trend.change_since_previous_mm:+.3f}"
+        f" ± {trend.change_since_previous_sigma_mm or 0:.3f} mm"
+    )
     return (
-        f"trend: {trend.rate_mm_per_day:.4g}{se} mm/day over {trend.n} measurements, "
-        f"change since first {trend.change_mm:+.3f} mm"
+        f"trend: {trend.rate_mm_per_day:.4g}{se} mm/day{ci} over {trend.n} measurements; "
+        f"change since first {trend.change_mm:+.3f} ± {trend.change_sigma_mm:.3f} mm{previous}"
     )
 
 
@@ -84,17 +98,47 @@ def analysis_summary(doc: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def status_text(status: Sequence[Mapping[str, Any]], state_dir: Path) -> str:
-    """The status page: one block per target."""
+def alerts_text(alerts: Sequence[AlertRecord]) -> str:
+    """One line per open alert, newest first."""
+    if not alerts:
+        return "no open alerts"
+    return "\n".join(
+        f"alert {a.id}: {a.target} {a.break_label} {a.kind}: {a.message} "
+        f"(raised {a.raised_at:%Y-%m-%d %H:%M:%S} UTC)"
+        for a in alerts
+    )
+
+
+def _disk_use_mb(folder: Path) -> float:
+    return sum(f.stat().st_size for f in folder.rglob("*") if f.is_file()) / 1e6
+
+
+def status_text(
+    status: Sequence[Mapping[str, Any]],
+    state_dir: Path,
+    alerts: Sequence[AlertRecord] = (),
+    intervals_s: Mapping[str, float] | None = None,
+) -> str:
+    """The status page: the state directory, one block per target, the open alerts.
+
+    With the targets' intervals (from the configuration) it shows each next run:
+    the last scan plus the interval, or "due now" when that has passed.
+    """
     if not status:
         return f"state directory {state_dir}: no targets yet"
-    lines = [f"state directory {state_dir}"]
+    lines = [f"state directory {state_dir}: {_disk_use_mb(state_dir):.1f} MB"]
     for t in status:
         lines.append(
             f"{t['target']}: {t['scans']} scans ({t['processed']} processed, "
             f"{t['failed']} failed, {t['kept']} waiting), last scan {t['last_scan'] or '-'}, "
             f"{t['breaks']} breaks"
         )
+        interval = (intervals_s or {}).get(t["target"])
+        if interval is not None and t["last_scan"]:
+            due = dt.datetime.fromisoformat(t["last_scan"]) + dt.timedelta(seconds=interval)
+            when = "due now" if due <= dt.datetime.now(dt.UTC) else due.isoformat()
+            lines.append(f"  next run: {when}")
         if t.get("last_error"):
             lines.append(f"  last failure: {t['last_error']}")
+    lines.append(alerts_text(alerts))
     return "\n".join(lines)

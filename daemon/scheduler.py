@@ -91,7 +91,14 @@ class Daemon:
         for attempt in range(1, SCANNER_ATTEMPTS + 1):
             try:
                 with self.scanner_factory(target) as scanner:
-                    run_cycle(self.store, self.state_dir, target.name, scanner, target.alpha)
+                    run_cycle(
+                        self.store,
+                        self.state_dir,
+                        target.name,
+                        scanner,
+                        target.alpha,
+                        self.config.alerts,
+                    )
                 return
             except ScannerError as exc:
                 log.warning(
@@ -180,7 +187,7 @@ class Daemon:
         """Finish pending scans, then schedule every target (each runs at once)."""
         removed = remove_partial_writes(self.state_dir)
         adopted = adopt_orphan_scans(self.store, self.state_dir)
-        recovered = process_pending(self.store, self.state_dir)
+        recovered = process_pending(self.store, self.state_dir, alerts=self.config.alerts)
         if removed or adopted or recovered:
             log.info(
                 "recovery: %d unfinished write(s) removed, %d unrecorded scan(s) adopted, "

@@ -143,3 +143,26 @@ def test_plots_are_png_files(tmp_path: Path, capsys):
     )  # fmt: skip
     assert code == 2 and "nothing to plot" in err
     assert not (tmp_path / "none.png").exists()
+
+
+def test_demo_raises_an_alert_that_status_shows_and_ack_closes(tmp_path: Path, capsys):
+    state = tmp_path / "state"
+    # B1 widens 0.1 mm/s: by the 7th cycle, 2 s apart, it has widened 1.2 mm, and the
+    # demo's 0.5 mm change alert fires once the change exceeds it by 2 sigma.
+    code, out, err = run(
+        capsys, "demo", "--state-dir", str(state), "--cycles", "7", "--interval-s", "2",
+        "--step-mrad", "3",
+    )  # fmt: skip
+    assert code == 0, err
+    code, out, _ = run(capsys, "alerts", "--state-dir", str(state), "--format", "json")
+    alerts = json.loads(out)
+    assert [a["break"] for a in alerts] == ["B1"] and alerts[0]["kind"] == "change"
+    config = tmp_path / "c.toml"
+    config.write_text('[[target]]\nname = "demo-panel"\nbackend = "sim"\ninterval_s = 3600\n')
+    code, out, _ = run(capsys, "status", "--state-dir", str(state), "--config", str(config))
+    assert "next run: 20" in out and f"alert {alerts[0]['id']}:" in out
+    assert run(capsys, "alerts", "--state-dir", str(state), "--ack", str(alerts[0]["id"]))[0] == 0
+    code, _, err = run(capsys, "alerts", "--state-dir", str(state), "--ack", str(alerts[0]["id"]))
+    assert code == 2 and "already acknowledged" in err
+    code, out, _ = run(capsys, "db", "upgrade", "--state-dir", str(state))
+    assert code == 0 and "revision" in out

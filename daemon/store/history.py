@@ -114,7 +114,7 @@ def history(
         ScanRecord.time, Target.name, Break.number
     )
     with use_session(store, write=False) as session:
-        rows = session.execute(query).all()
+        rows = _fetch(session, query)
     if not rows:
         return []
     names, labels, times, scans, width, sigma, length, depth = zip(*rows, strict=True)
@@ -139,7 +139,7 @@ def break_history(
         ScanRecord.time, ScanRecord.id
     )
     with use_session(store, write=False) as session:
-        rows = session.execute(query).all()
+        rows = _fetch(session, query)
         if not rows and not session.scalar(
             select(Break.id)
             .join(Target, Target.id == Break.target_id)
@@ -161,7 +161,7 @@ def break_series(
         Target.name, Break.number, ScanRecord.time, ScanRecord.id
     )
     with use_session(store, write=False) as session:
-        rows = session.execute(query).all()
+        rows = _fetch(session, query)
     groups: dict[tuple[str, str], list[Sequence[Any]]] = {}
     for row in rows:
         groups.setdefault((row[0], row[1]), []).append(row[2:])
@@ -183,6 +183,16 @@ def growth_rates(rows: Iterable[HistoryRow]) -> dict[tuple[str, str], Trend]:
             np.array([r.width_sigma_mm for r in group]),
         )
     return trends
+
+
+def _fetch(session: Session, query: Select[Any]) -> list[tuple[Any, ...]]:
+    """The rows as the driver's tuples: the columns need no conversion by SQLAlchemy
+    (floats, ints, text; times are converted in bulk), so no Row object is made per row."""
+    result = session.connection().execute(query)
+    try:
+        return result.cursor.fetchall()
+    finally:
+        result.close()
 
 
 def _select(

@@ -26,6 +26,7 @@ This module does not name breaks (record.py gives labels, never reusing one).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -38,6 +39,10 @@ FloatArray = npt.NDArray[np.float64]
 MIN_MATCH_BUFFER_M = 0.005
 # Fraction of a centreline within the buffer of the other that links the two.
 MIN_OVERLAP = 0.5
+# Centrelines are thinned to this many evenly picked vertices for matching: the
+# chord error of a 200 mm crack bent to a 100 mm radius is then 0.2 mm, far
+# inside the buffer, and the work per pair drops with the square of it.
+MAX_MATCH_POINTS = 16
 
 
 @dataclass(frozen=True)
@@ -80,8 +85,13 @@ def match_breaks(
             np.asarray(known_widths_m, dtype=np.float64)[None, :],
         ),
     )
-    new_lo, new_hi = _bounds(new_centrelines)
-    known_lo, known_hi = _bounds(known_centrelines)
+    new_centrelines = [_thin(c) for c in new_centrelines]
+    known_centrelines = [_thin(c) for c in known_centrelines]
+    # Padding repeats a line's last point, which changes neither its box nor its length.
+    new_pts, new_mask = _pad_points(new_centrelines)
+    known_pts, known_mask = _pad_points(known_centrelines)
+    new_lo, new_hi = new_pts.min(axis=1), new_pts.max(axis=1)
+    known_lo, known_hi = known_pts.min(axis=1), known_pts.max(axis=1)
     # Boxes further apart than the buffer share no point within it: skip those pairs.
     gap = np.maximum(
         0.0, np.maximum(known_lo[None] - new_hi[:, None], new_lo[:, None] - known_hi[None])
@@ -90,10 +100,8 @@ def match_breaks(
     if len(pi) == 0:
         return Matching(continues=none, split_from=none, merged=())
 
-    new_pts, new_mask = _pad_points(new_centrelines)
-    known_pts, known_mask = _pad_points(known_centrelines)
-    new_seg = _segments(new_centrelines)
-    known_seg = _segments(known_centrelines)
+    new_seg = _segments(new_pts)
+    known_seg = _segments(known_pts)
     # Distances of every point of one centreline of a pair to the other's polyline.
     d_new = _distances(new_pts[pi], *(s[pj] for s in known_seg))
     d_known = _distances(known_pts[pj], *(s[pi] for s in new_seg))
@@ -102,8 +110,8 @@ def match_breaks(
     cov_new = ((d_new <= b) & m_new).sum(1) / m_new.sum(1)
     cov_known = ((d_known <= b) & m_known).sum(1) / m_known.sum(1)
     mean_new = np.where(m_new, d_new, 0.0).sum(1) / m_new.sum(1)
-    len_new = np.array([_length(c) for c in new_centrelines])[pi]
-    len_known = np.array([_length(c) for c in known_centrelines])[pj]
+    len_new = np.sqrt(new_seg[2]).sum(axis=1)[pi]
+    len_known = np.sqrt(known_seg[2]).sum(axis=1)[pj]
     shared = 0.5 * (cov_new * len_new + cov_known * len_known)
 
     linked = (cov_new >= min_overlap) | (cov_known >= min_overlap)
@@ -133,7 +141,7 @@ def match_breaks(
 def mean_distance_to_polyline(points: FloatArray, polyline: FloatArray) -> float:
     """Mean over `points` (k, 3) of the distance to the polyline through `polyline` (m, 3)."""
     pts = np.asarray(points, dtype=np.float64)[None]
-    starts, vectors, len2 = _segments([np.asarray(polyline, dtype=np.float64)])
+    starts, vectors, len2 = _segments(_pad_points([np.asarray(polyline, dtype=np.float64)])[0])
     return float(_distances(pts, starts, vectors, len2).mean())
 
 
@@ -163,13 +171,12 @@ def _pad_points(lines: Sequence[FloatArray]) -> tuple[FloatArray, npt.NDArray[np
     return stacked[offsets[:, None] + index], np.arange(k)[None, :] < lengths[:, None]
 
 
-def _segments(lines: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Segment starts and vectors (n, S, 3) and squared lengths (n, S) of each polyline.
+def _segments(points: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Segment starts and vectors (n, S, 3) and squared lengths (n, S) of padded polylines.
 
-    A one-point line is one zero-length segment; shorter lines are padded with
-    zero-length segments at their last point, which add no nearer point.
+    A one-point line is one zero-length segment; the padding of shorter lines
+    gives zero-length segments at their last point, which add no nearer point.
     """
-    points, _ = _pad_points(lines)
     if points.shape[1] == 1:
         starts, vectors = points, np.zeros_like(points)
     else:
@@ -177,12 +184,12 @@ def _segments(lines: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray, Floa
     return starts, vectors, np.einsum("nsj,nsj->ns", vectors, vectors)
 
 
-def _length(line: FloatArray) -> float:
-    return float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+def _thin(line: FloatArray) -> FloatArray:
+    if len(line) <= MAX_MATCH_POINTS:
+        return line
+    return line[_thin_index(len(line))]
 
 
-def _bounds(centrelines: Sequence[FloatArray]) -> tuple[FloatArray, FloatArray]:
-    """(n, 3) lower and upper corners of each centreline's bounding box."""
-    lo = np.array([np.min(c, axis=0) for c in centrelines]).reshape(-1, 3)
-    hi = np.array([np.max(c, axis=0) for c in centrelines]).reshape(-1, 3)
-    return lo, hi
+@functools.cache
+def _thin_index(k: int) -> npt.NDArray[np.intp]:
+    return np.linspace(0, k - 1, MAX_MATCH_POINTS).round().astype(np.intp)

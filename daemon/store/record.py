@@ -24,13 +24,14 @@ This module does not read history (history.py) nor check alerts (alerts.py).
 from __future__ import annotations
 
 import datetime as dt
+import json
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import bindparam, case, func, insert, select, update
+from sqlalchemy import Text, bindparam, case, func, insert, select, type_coerce, update
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
@@ -57,7 +58,55 @@ _CENTRELINE_DECIMALS = 6
 _WIDTH_DECIMALS = 7
 
 _breaks = Break.__table__
-_measurements = Measurement.__table__
+# Statements built once: a year of hourly scans runs them tens of thousands of times.
+_EXISTING_SCAN = (
+    select(ScanRecord.id, ScanRecord.sha256)
+    .join(Target, Target.id == ScanRecord.target_id)
+    .where(Target.name == bindparam("target"), ScanRecord.time == bindparam("time"))
+)
+_SCAN_ROW = select(ScanRecord.target_id, ScanRecord.time).where(
+    ScanRecord.id == bindparam("scan_id")
+)
+_ANY_MEASUREMENT = (
+    select(Measurement.id).where(Measurement.scan_id == bindparam("scan_id")).limit(1)
+)
+_TARGET_BREAKS = select(
+    Break.id, Break.number, Break.label, Break.status, Break.centerline, Break.width_m
+).where(Break.target_id == bindparam("target_id"))
+_MARK_PROCESSED = (
+    update(ScanRecord)
+    .where(ScanRecord.id == bindparam("scan_id"))
+    .values(status="processed", error=None)
+)
+_WHEN = bindparam("b_time", type_=_breaks.c.last_seen.type)
+# The cached centreline follows the latest scan: recovery may record an older one.
+_NEWER = _breaks.c.last_seen <= _WHEN
+_UPDATE_SEEN = (
+    update(_breaks)
+    .where(_breaks.c.id == bindparam("b_id"))
+    .values(
+        first_seen=case((_breaks.c.first_seen > _WHEN, _WHEN), else_=_breaks.c.first_seen),
+        last_seen=case((_NEWER, _WHEN), else_=_breaks.c.last_seen),
+        centerline=case((_NEWER, bindparam("b_line", type_=Text())), else_=_breaks.c.centerline),
+        width_m=case(
+            (_NEWER, bindparam("b_width", type_=_breaks.c.width_m.type)), else_=_breaks.c.width_m
+        ),
+    )
+)
+# JSON columns get their text encoded here (once per centreline), so they bind as Text.
+_INSERT_MEASUREMENT = insert(Measurement.__table__).values(
+    break_id=bindparam("m_break"),
+    scan_id=bindparam("m_scan"),
+    width_median_m=bindparam("m_median"),
+    width_mean_m=bindparam("m_mean"),
+    width_max_m=bindparam("m_max"),
+    width_sigma_m=bindparam("m_sigma"),
+    length_m=bindparam("m_length"),
+    depth_m=bindparam("m_depth"),
+    n_points=bindparam("m_points"),
+    centerline=bindparam("m_line", type_=Text()),
+    width_profile_m=bindparam("m_profile", type_=Text()),
+)
 
 
 def record_scan(
@@ -83,11 +132,7 @@ def record_scan(
         raise InputError("target name must not be empty")
     time = as_utc(time, f"scan time of target {target!r}")
     with use_session(store, write=True) as session:
-        existing = session.execute(
-            select(ScanRecord.id, ScanRecord.sha256)
-            .join(Target, Target.id == ScanRecord.target_id)
-            .where(Target.name == target, ScanRecord.time == time)
-        ).first()
+        existing = session.execute(_EXISTING_SCAN, {"target": target, "time": time}).first()
         if existing is not None:
             if existing.sha256 != sha256:
                 raise InputError(
@@ -202,20 +247,17 @@ def record_measurements(
     either all of it is recorded or none.
     """
     centrelines = [_checked_centreline(b, i, scan_id) for i, b in enumerate(breaks)]
-    widths = [b.width_median_m for b in breaks]
+    profiles = [np.asarray(b.width_profile_m, dtype=np.float64) for b in breaks]
+    widths = [float(np.median(p)) for p in profiles]
     with use_session(store, write=True) as session:
         target_id, scan_time = _scan_row(session, scan_id)
-        if session.scalar(select(Measurement.id).where(Measurement.scan_id == scan_id).limit(1)):
+        if session.scalar(_ANY_MEASUREMENT, {"scan_id": scan_id}):
             recorded = session.scalar(
                 select(func.count()).select_from(Measurement).where(Measurement.scan_id == scan_id)
             )
             raise InputError(f"scan {scan_id} already has {recorded} measurements recorded")
 
-        rows = session.execute(
-            select(
-                Break.id, Break.number, Break.label, Break.status, Break.centerline, Break.width_m
-            ).where(Break.target_id == target_id)
-        ).all()
+        rows = session.execute(_TARGET_BREAKS, {"target_id": target_id}).all()
         next_number = 1 + max((r.number for r in rows), default=0)
         # A break without a cached centreline has no measurement to match against.
         known = [r for r in rows if r.status == "active" and r.centerline]
@@ -227,7 +269,10 @@ def record_measurements(
             min_buffer_m=min_buffer_m,
         )
 
-        stored_centrelines = [np.round(c, _CENTRELINE_DECIMALS).tolist() for c in centrelines]
+        # Encoded once: the measurement and the break's cache hold the same text.
+        stored_centrelines = [
+            json.dumps(np.round(c, _CENTRELINE_DECIMALS).tolist()) for c in centrelines
+        ]
         break_ids: list[int] = []
         labels: list[str] = []
         for index, continued in enumerate(matching.continues):
@@ -246,7 +291,7 @@ def record_measurements(
                     last_seen=scan_time,
                     status="active",
                     split_from_id=None if parent is None else known[parent].id,
-                    centerline=stored_centrelines[index],
+                    centerline=type_coerce(stored_centrelines[index], Text()),
                     width_m=widths[index],
                 )
                 .returning(Break.id)
@@ -263,28 +308,7 @@ def record_measurements(
             if j is not None
         ]  # fmt: skip
         if seen:
-            when = bindparam("b_time", type_=_breaks.c.last_seen.type)
-            # The cached centreline follows the latest scan: recovery may record an older one.
-            newer = _breaks.c.last_seen <= when
-            session.connection().execute(
-                update(_breaks)
-                .where(_breaks.c.id == bindparam("b_id"))
-                .values(
-                    first_seen=case(
-                        (_breaks.c.first_seen > when, when), else_=_breaks.c.first_seen
-                    ),
-                    last_seen=case((newer, when), else_=_breaks.c.last_seen),
-                    centerline=case(
-                        (newer, bindparam("b_line", type_=_breaks.c.centerline.type)),
-                        else_=_breaks.c.centerline,
-                    ),
-                    width_m=case(
-                        (newer, bindparam("b_width", type_=_breaks.c.width_m.type)),
-                        else_=_breaks.c.width_m,
-                    ),
-                ),
-                seen,
-            )
+            session.connection().execute(_UPDATE_SEEN, seen)
         if matching.merged:
             session.connection().execute(
                 update(_breaks)
@@ -294,31 +318,27 @@ def record_measurements(
             )
         if breaks:
             session.connection().execute(
-                insert(_measurements),
+                _INSERT_MEASUREMENT,
                 [
                     {
-                        "break_id": break_id,
-                        "scan_id": scan_id,
-                        "width_median_m": b.width_median_m,
-                        "width_mean_m": b.width_mean_m,
-                        "width_max_m": b.width_max_m,
-                        "width_sigma_m": float(b.width_sigma_m),
-                        "length_m": float(b.length_m),
-                        "depth_m": float(b.depth_m),
-                        "n_points": int(b.n_points),
-                        "centerline": line,
-                        "width_profile_m": np.round(
-                            np.asarray(b.width_profile_m, dtype=np.float64), _WIDTH_DECIMALS
-                        ).tolist(),
+                        "m_break": break_id,
+                        "m_scan": scan_id,
+                        "m_median": width,
+                        "m_mean": float(np.mean(profile)),
+                        "m_max": float(np.max(profile)),
+                        "m_sigma": float(b.width_sigma_m),
+                        "m_length": float(b.length_m),
+                        "m_depth": float(b.depth_m),
+                        "m_points": int(b.n_points),
+                        "m_line": line,
+                        "m_profile": json.dumps(np.round(profile, _WIDTH_DECIMALS).tolist()),
                     }
-                    for break_id, b, line in zip(break_ids, breaks, stored_centrelines, strict=True)
+                    for break_id, b, width, profile, line in zip(
+                        break_ids, breaks, widths, profiles, stored_centrelines, strict=True
+                    )
                 ],
             )
-        session.execute(
-            update(ScanRecord)
-            .where(ScanRecord.id == scan_id)
-            .values(status="processed", error=None)
-        )
+        session.execute(_MARK_PROCESSED, {"scan_id": scan_id})
         return labels
 
 
@@ -352,9 +372,7 @@ def _get_or_create(session: Session, model: type[Target] | type[Scanner], name: 
 
 
 def _scan_row(session: Session, scan_id: int) -> tuple[int, dt.datetime]:
-    row = session.execute(
-        select(ScanRecord.target_id, ScanRecord.time).where(ScanRecord.id == scan_id)
-    ).first()
+    row = session.execute(_SCAN_ROW, {"scan_id": scan_id}).first()
     if row is None:
         raise InputError(f"no scan with id {scan_id} in the store")
     return int(row[0]), row[1]
