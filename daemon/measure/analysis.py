@@ -140,6 +140,7 @@ def measure_breaks(
             panel.plane,
             panel.detection_m,
             panel.scanner_position,
+            panel.on_panel,
             settings,
         )
         for r in regions

@@ -26,6 +26,7 @@ class MeasuredBreak:
         length_m: length along the centreline, metres.
         depth_m: depth below the reference surface from the deepest reliable returns.
         n_points: scan points that make up the break.
+        shape: the fitted cross-section: "rect", "v" or "rounded".
     """
 
     centerline_m: FloatArray
@@ -34,6 +35,7 @@ class MeasuredBreak:
     length_m: float
     depth_m: float
     n_points: int
+    shape: str = "rect"
 
     @property
     def width_median_m(self) -> float:
@@ -62,4 +64,5 @@ class MeasuredBreak:
             "length_mm": round(self.length_m * 1e3, 2),
             "depth_mm": round(self.depth_m * 1e3, 3),
             "n_points": self.n_points,
+            "shape": self.shape,
         }

@@ -1,27 +1,25 @@
-"""One break's centreline, width profile, length and depth, from its points.
+"""One break's centreline, width profile, length and depth, from the beams across it.
 
-Widths are areas: the beams of a break stand for known areas of the reference
-plane (`footprint.py`), so the break's width over a stretch of its centreline is
-the area of its beams in that stretch divided by the stretch's length. This
-needs no edge to be located between two beams, and it is unbiased when the
-grid crosses the break at an angle, because the beams' positions across the
-break then cycle through every phase.
+Widths are integrals. Each beam stands for a known area of the reference plane
+(`footprint.py`) and returns a depth below it; across a break the integral of
+depth over the plane, divided by the section's depth D and fill factor (its
+area over width x depth: 1 for rectangular, 1/2 for V, pi/4 for rounded, from
+`section.py`), is the mouth width times the stretch's length. Blurring by the
+beam's footprint preserves that integral, so a beam straddling an edge (a
+mixed pixel, returning a depth between face and floor) counts for exactly the
+part of it that fell inside; no edge is located between two beams, and where
+the grid crosses the break at an angle the beams cycle through every phase.
 
-A beam belongs to the break's width when it returns from deeper than the
-surface noise explains: it entered the break's mouth, whether it then hit the
-floor or, at oblique incidence, a wall (counting only floor hits would lose a
-strip of width depth x tan(incidence) at the far wall). Beams that enter the
-mouth next to the far wall and hit it shallower than the detection threshold
-are lost all the same; for walls square to the face that strip is
-threshold x tan(incidence across the break), which is added back. A beam that straddles
-an edge (a mixed pixel, not simulated yet) counts whole here; weighting such
-beams by the fraction inside is the next step.
+At oblique incidence a beam entering the mouth next to the far wall hits that
+wall rather than the floor; for walls square to the face (rectangular and
+rounded sections) that loses D x tan(incidence across the break) / 2 of
+width, which is added back.
 
-Depth is the median depth of the beams deeper than half the break's deep
-level: the returns from the floor, not the reconstructed surface, which closes
-over the bottom (the paper's "lowest point" problem).
+Depth is the fitted section's D: the floor returns, not the reconstructed
+surface, which closes over the bottom (the paper's "lowest point" problem).
 
-The centreline is straight along the break's principal axis, displaced across
+The break is found by segmentation (`segment.py`): its points deeper than the
+noise. The centreline is straight along their principal axis, displaced across
 it station by station, so it follows a gently curved break; a strongly curved
 or branched break needs a skeleton (not done here).
 """
@@ -36,6 +34,7 @@ import numpy.typing as npt
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.footprint import Mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
+from crackwatch.daemon.measure.section import fit_section, footprint_sigma_m
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -48,6 +47,9 @@ WINDOW_SPACINGS = 4.0
 # noise spikes, and on the floor for any break at least a few beams wide.
 DEEP_QUANTILE = 0.9
 MIN_MEMBER_POINTS = 3
+# The section fit uses at most this many beams (evenly thinned): enough for
+# four parameters, and it bounds the fit's cost on fine scans.
+MAX_FIT_BEAMS = 3000
 
 
 @dataclass(frozen=True)
@@ -64,21 +66,26 @@ def _window_sums(sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: F
     return cumulative[i_hi] - cumulative[i_lo]
 
 
-def _edge_resolution_m(v_near: FloatArray, edges_v: tuple[float, float], spacing: float) -> float:
+def _edge_resolution_m(
+    v_near: FloatArray, edges_v: tuple[float, float], spacing: float, blur_m: float
+) -> float:
     """Standard uncertainty of the width from where the beams sample each edge, metres.
 
-    Across the break, the beams near an edge sit at a set of offsets; the
-    width can only change when the edge passes one of them, so each edge is
-    known to within the largest gap between those offsets (uniform error,
-    gap / sqrt(12)). A grid crossing the break at an irrational angle fills
-    the offsets densely; at a small-integer slope they repeat and leave gaps.
+    Across the break, the beams near an edge sit at a set of offsets. A sharp
+    edge is known to within the largest gap g between them (uniform error,
+    g / sqrt(12)): a grid crossing the break at an irrational angle fills the
+    offsets densely, at a small-integer slope they repeat and leave gaps. A
+    footprint blurred by sigma turns the edge into a ramp whose integral is
+    sampled far better: the sampling error's leading term falls by
+    exp(-2 pi^2 sigma^2 / g^2) (the comb's first harmonic through a Gaussian).
     """
     variances = []
     for edge in edges_v:
         near = np.sort(v_near[np.abs(v_near - edge) <= spacing])
         gaps = np.diff(near)
         largest = float(gaps.max()) if len(gaps) else 2.0 * spacing
-        variances.append(largest**2 / 12.0)
+        attenuation = np.exp(-2.0 * np.pi**2 * (blur_m / max(largest, 1e-9)) ** 2)
+        variances.append((largest * attenuation) ** 2 / 12.0)
     return float(np.sqrt(sum(variances)))
 
 
@@ -99,11 +106,13 @@ def measure_region(
     plane: ReferencePlane,
     detection_m: float,
     scanner_position: FloatArray,
+    on_panel: npt.NDArray[np.bool_],
     settings: ProfileSettings | None = None,
 ) -> MeasuredBreak | None:
     """Measure the break made of the points `region` (indices into the scan's points).
 
-    Returns None when too few of its points lie deep enough to measure.
+    `on_panel` marks the beams that may be integrated across it. Returns None
+    when too few of its points lie deep enough to measure.
     """
     settings = settings or ProfileSettings()
     d = depth_m[region]
@@ -112,6 +121,7 @@ def measure_region(
         return None
     deep_level = float(np.quantile(d, settings.deep_quantile))
     floor = region[d >= max(detection_m, 0.5 * deep_level)]
+    d_floor = float(np.median(depth_m[floor]))
     spacing = mouths.spacing_m
     uv = mouths.uv[members]
     area = mouths.area_m2[members]
@@ -136,10 +146,45 @@ def measure_region(
     hi = np.minimum(end, stations + window / 2)
     lo, hi = np.minimum(lo, end - window / 2), np.maximum(hi, start + window / 2)
     sums = _window_sums(u, np.column_stack([area, area * v]), lo, hi)
-    profile = sums[:, 0] / (hi - lo) + detection_m * _tan_incidence_across(
-        mouths.xyz[members], scanner_position, plane, axis
-    )
     offset = np.divide(sums[:, 1], sums[:, 0], out=np.zeros(len(stations)), where=sums[:, 0] > 0)
+    count_width = float(np.median(sums[:, 0] / (hi - lo)))
+
+    # The beams across the break: everything on the panel within the section's
+    # reach (half its width, three footprint sigmas, a spacing) of the centreline.
+    range_m = float(np.median(np.linalg.norm(mouths.xyz[members] - scanner_position, axis=1)))
+    sigma0 = footprint_sigma_m(range_m)
+    rel = mouths.uv - centre
+    along_all, across_all = rel @ axis, rel @ across
+    offset_all = across_all - np.interp(along_all, stations, offset)
+    reach = count_width / 2 + 3 * sigma0 + spacing
+    band = np.flatnonzero(
+        on_panel & (along_all >= start) & (along_all <= end) & (np.abs(offset_all) <= reach)
+    )
+    fit_sample = band[:: max(1, len(band) // MAX_FIT_BEAMS)]
+    fit = fit_section(
+        offset_all[fit_sample],
+        depth_m[fit_sample],
+        max(count_width, spacing / 4),
+        d_floor,
+        sigma0,
+    )
+
+    band = band[np.argsort(along_all[band])]
+    integral = _window_sums(
+        along_all[band], (mouths.area_m2[band] * depth_m[band])[:, None], lo, hi
+    )[:, 0]
+    # A rectangular floor is read from the beams that see it alone: two
+    # footprint sigmas inside both edges, clear of the far wall's shadow. On a
+    # break too narrow for that (or not rectangular) the fitted D is the depth.
+    tan_across = _tan_incidence_across(mouths.xyz[members], scanner_position, plane, axis)
+    depth = fit.depth_m
+    if fit.shape == "rect":
+        clear = fit.width_m / 2 - 2 * fit.sigma_m - fit.depth_m * tan_across
+        inner = band[np.abs(offset_all[band] - fit.centre_m) < clear]
+        if len(inner) >= MIN_MEMBER_POINTS:
+            depth = float(np.median(depth_m[inner]))
+    wall_loss = 0.0 if fit.shape == "v" else depth * tan_across / 2
+    profile = (integral / (hi - lo) + wall_loss * depth) / (depth * fit.fill)
 
     e1, e2 = plane.basis()
     line_uv = centre + stations[:, None] * axis + offset[:, None] * across
@@ -150,17 +195,13 @@ def measure_region(
     n_independent = max(1.0, length / window)
     spread = float(np.std(profile)) / np.sqrt(n_independent)
     half = float(np.median(profile)) / 2
-    all_uv = mouths.uv - centre
-    along_all, across_all = all_uv @ axis, all_uv @ across
-    band = (along_all >= u[0]) & (along_all <= u[-1]) & (np.abs(across_all) <= half + spacing)
-    phase = _edge_resolution_m(
-        across_all[band] - np.interp(along_all[band], stations, offset), (-half, half), spacing
-    )
+    phase = _edge_resolution_m(offset_all[band], (-half, half), spacing, fit.sigma_m)
     return MeasuredBreak(
         centerline_m=centerline,
         width_profile_m=profile,
         width_sigma_m=float(np.hypot(spread, phase)),
         length_m=length,
-        depth_m=float(np.median(depth_m[floor])),
+        depth_m=depth,
         n_points=len(region),
+        shape=fit.shape,
     )

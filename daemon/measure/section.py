@@ -1,0 +1,118 @@
+"""A break's cross-section: its shape, mouth width and depth, fitted to the beams across it.
+
+The beams near a break, collapsed onto one cross-section (offset from the
+centreline against depth below the reference plane), are compared with a
+model: the true section P (rectangular, V or rounded, of mouth width w and
+depth D) blurred by the beam's footprint, a Gaussian of standard deviation
+sigma across the break. Mixed pixels are what that blur predicts: a beam that
+straddles an edge returns the footprint-weighted depth, between the two
+surfaces.
+
+The fit gives the shape (the one that explains the beams best, rectangular
+unless another is clearly better), the section's fill factor (its area over
+w x D: 1, 1/2, pi/4) and D, which turn the integral of depth across the break
+into a width (`profile.py`). Blurring preserves that integral, so widths from
+it are unbiased by mixed pixels.
+
+The nominal footprint is the instrument's (the HDS 7000's 3.5 mm at 0.1 m
+growing by 0.3 mrad, read as a 1/e^2 diameter, so sigma = diameter / 4); the
+fit lets sigma range from 0 (an ideal beam) to twice that.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import least_squares
+from scipy.special import ndtr
+
+FloatArray = npt.NDArray[np.float64]
+
+FOOTPRINT_M = 3.5e-3
+FOOTPRINT_RANGE_M = 0.1
+DIVERGENCE_RAD = 0.3e-3
+FILL = {"rect": 1.0, "v": 0.5, "rounded": np.pi / 4}
+_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(48)
+
+
+def footprint_sigma_m(range_m: float) -> float:
+    """Nominal standard deviation of the beam's footprint across a break at `range_m`."""
+    diameter = FOOTPRINT_M + DIVERGENCE_RAD * max(range_m - FOOTPRINT_RANGE_M, 0.0)
+    return diameter / 4.0
+
+
+def section(shape: str, x: FloatArray) -> FloatArray:
+    """The section's depth as a fraction of D at x = offset / (w / 2), for |x| <= 1."""
+    if shape == "rect":
+        return np.ones_like(x)
+    if shape == "v":
+        return 1.0 - np.abs(x)
+    return np.sqrt(np.clip(1.0 - x**2, 0.0, None))
+
+
+def model_depth(
+    v: FloatArray, shape: str, width: float, depth: float, centre: float, sigma: float
+) -> FloatArray:
+    """(n,) modelled depth at offsets `v` across the break, metres."""
+    if shape == "rect":
+        if sigma <= 0:
+            return np.where(np.abs(v - centre) <= width / 2, depth, 0.0)
+        a = (v - centre + width / 2) / sigma
+        b = (v - centre - width / 2) / sigma
+        return depth * (ndtr(a) - ndtr(b))
+    half = width / 2
+    y = centre + half * _NODES
+    p = section(shape, _NODES)
+    if sigma <= 0:
+        return depth * np.interp(v, y, p, left=0.0, right=0.0)
+    z = (v[:, None] - y[None, :]) / sigma
+    kernel = np.exp(-0.5 * z**2) / (sigma * np.sqrt(2 * np.pi))
+    return depth * (kernel * (_WEIGHTS * p * half)[None, :]).sum(axis=1)
+
+
+@dataclass(frozen=True)
+class SectionFit:
+    shape: str
+    width_m: float
+    depth_m: float
+    centre_m: float
+    sigma_m: float
+    rms_m: float
+
+    @property
+    def fill(self) -> float:
+        return FILL[self.shape]
+
+
+def _fit(
+    shape: str, v: FloatArray, d: FloatArray, width0: float, depth0: float, sigma0: float
+) -> SectionFit:
+    def residual(p: FloatArray) -> FloatArray:
+        return model_depth(v, shape, p[0], p[1], p[2], p[3]) - d
+
+    lo = [1e-5, 1e-5, -width0, 0.0]
+    hi = [10 * width0 + 0.01, 10 * depth0 + 0.01, width0, 2 * sigma0 + 1e-6]
+    start = np.clip([width0, depth0, 0.0, sigma0], lo, hi)
+    sol = least_squares(residual, start, bounds=(lo, hi), x_scale="jac")
+    w, dd, c, s = sol.x
+    rms = float(np.sqrt(np.mean(sol.fun**2)))
+    return SectionFit(shape, float(w), float(dd), float(c), float(s), rms)
+
+
+def fit_section(
+    v: FloatArray, d: FloatArray, width0: float, depth0: float, sigma0: float
+) -> SectionFit:
+    """Fit every shape to offsets `v` and depths `d` (metres); keep the best.
+
+    Rectangular is kept unless another shape lowers the sum of squares by more
+    than chance does: three standard errors of a sum of n squared residuals,
+    3 x sqrt(2 / n) relative.
+    """
+    fits = {s: _fit(s, v, d, width0, depth0, sigma0) for s in FILL}
+    best = min(fits.values(), key=lambda f: f.rms_m)
+    margin = 3.0 * np.sqrt(2.0 / max(len(v), 1))
+    if best.shape != "rect" and best.rms_m**2 < fits["rect"].rms_m ** 2 * (1.0 - margin):
+        return best
+    return fits["rect"]
