@@ -6,7 +6,7 @@ measure, write the result JSON) beside scipy's bare Delaunay of the same
 points, and score the result against the ground truth with the buffer method
 (5 mm). Prints one table and a summary per step.
 
-    .venv/bin/python benchmarks/bench_measure.py [--steps 7,1] [--seed 0]
+    .venv/bin/python benchmarks/bench_measure.py [--steps 7,1] [--seed 0] [--beam hds7000|ideal]
 """
 
 from __future__ import annotations
@@ -26,8 +26,9 @@ from crackwatch.daemon.measure.evaluate import score, summarize
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.atomic import atomic_write_text
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
+from crackwatch.sim.backend import BEAMS
 from crackwatch.sim.instrument import simulate_scan
-from crackwatch.sim.scene import Groove, Scene, default_scene
+from crackwatch.sim.scene import Groove, Scene, builtin_scene, default_scene
 
 
 def _groove(centre, angle_deg, length, width, depth) -> Groove:
@@ -73,14 +74,27 @@ def scenes() -> dict[str, Scene]:
                 _groove((-0.02, -0.08), 13, 0.26, 0.006, 0.005),
             ),
         ),
+        "V 8 mm, rounded 6 mm": dataclasses.replace(
+            base,
+            grooves=(
+                dataclasses.replace(_groove((-0.05, 0.05), 28, 0.22, 0.008, 0.006), shape="v"),
+                dataclasses.replace(
+                    _groove((0.05, -0.07), 65, 0.15, 0.006, 0.004), shape="rounded"
+                ),
+            ),
+        ),
+        "paper scan 1": builtin_scene("paper-scan1"),
+        "paper scan 2": builtin_scene("paper-scan2"),
         "no break": dataclasses.replace(base, grooves=()),
     }
 
 
-def run(step_mrad: float, seed: int, folder: Path) -> list[dict]:
+def run(step_mrad: float, seed: int, beam: str, folder: Path) -> list[dict]:
     rows = []
     for name, scene in scenes().items():
-        scan, truth = simulate_scan(scene, scene.epoch, step_rad=step_mrad * 1e-3, seed=seed)
+        scan, truth = simulate_scan(
+            scene, scene.epoch, step_rad=step_mrad * 1e-3, seed=seed, beam=BEAMS[beam]
+        )
         ptx = folder / "scan.ptx"
         write_ptx(ptx, scan)
         t0 = time.perf_counter()
@@ -103,6 +117,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", default="7,1", help="angular steps in mrad, comma-separated")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--beam", choices=sorted(BEAMS), default="hds7000")
     args = parser.parse_args()
     header = (
         f"{'scene':<24} {'step':>5} {'points':>7} {'spacing':>7} {'compl':>6} {'corr':>6} "
@@ -112,7 +127,7 @@ def main() -> None:
     print(header)
     with tempfile.TemporaryDirectory() as tmp:
         for step in (float(x) for x in args.steps.split(",")):
-            rows = run(step, args.seed, Path(tmp))
+            rows = run(step, args.seed, args.beam, Path(tmp))
             for r in rows:
                 s = r["score"]
                 widths = " ".join(
@@ -134,7 +149,7 @@ def main() -> None:
             spacing = float(np.median([r["spacing_mm"] for r in rows]))
             ratio = sum(r["total"] for r in rows) / sum(r["bare"] for r in rows)
             print(
-                f"SUMMARY step {step:g} mrad: completeness {total['completeness']:.3f}, "
+                f"SUMMARY {args.beam} beam, step {step:g} mrad: completeness {total['completeness']:.3f}, "
                 f"correctness {total['correctness']:.3f}, quality {total['quality']:.3f}, "
                 f"median |width error| {total['median_abs_width_error_mm']:.3f} mm "
                 f"(spacing {spacing:.2f} mm, a quarter is {spacing / 4:.2f}), "

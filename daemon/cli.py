@@ -111,9 +111,9 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
 def cmd_analyze(args: argparse.Namespace) -> int:
     from crackwatch.daemon.pipeline import analyze
-    from crackwatch.drivers.ptx import read_ptx_scans
+    from crackwatch.drivers.formats import read_scan
 
-    scans = read_ptx_scans(args.scan)
+    scans = read_scan(args.scan)
     if len(scans) > 1 and args.index is None:
         raise InputError(f"{args.scan}: holds {len(scans)} scans; choose one with --index")
     index = args.index or 0
@@ -198,19 +198,37 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
 
 def cmd_sim_scan(args: argparse.Namespace) -> int:
     from crackwatch.drivers.ptx import write_ptx
+    from crackwatch.sim.backend import BEAMS
     from crackwatch.sim.instrument import simulate_scan
     from crackwatch.sim.scene import default_scene, load_scene
     from crackwatch.sim.truth import write_truth
 
     scene = load_scene(args.scene) if args.scene else default_scene()
     at = args.at or scene.epoch
-    scan, truth = simulate_scan(scene, at, step_rad=args.step_mrad * 1e-3, seed=args.seed)
+    scan, truth = simulate_scan(
+        scene, at, step_rad=args.step_mrad * 1e-3, seed=args.seed, beam=BEAMS[args.beam]
+    )
     write_ptx(args.out, scan)
     if args.truth:
         write_truth(args.truth, truth)
     print(
         f"{args.out}: {len(scan.points)} points, {scan.shape[0]}x{scan.shape[1]} grid, "
         f"at {at.isoformat()}"
+    )
+    return 0
+
+
+def cmd_sim_serve(args: argparse.Namespace) -> int:
+    from crackwatch.sim.virtual import parse_faults, serve
+
+    serve(
+        args.host,
+        args.port,
+        pty=args.pty,
+        faults=parse_faults(",".join(args.fault)),
+        scene=args.scene,
+        step_mrad=args.step_mrad,
+        seed=args.seed,
     )
     return 0
 
@@ -252,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_scan)
 
     p = sub.add_parser("analyze", help="reconstruct a scan file and measure its breaks")
-    p.add_argument("scan", help="PTX file")
+    p.add_argument("scan", help="scan file: PTX, XYZ/PTS, PLY, E57 or LAS/LAZ (by suffix)")
     p.add_argument("--output", required=True, help="result JSON to write")
     p.add_argument("--mesh", help="write the reconstructed surface (PLY)")
     p.add_argument("--alpha", type=_parse_alpha, default="auto", help="auto or metres")
@@ -297,7 +315,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="noise seed")
     s.add_argument("--out", required=True, help="PTX file to write")
     s.add_argument("--truth", help="ground truth JSON to write")
+    s.add_argument(
+        "--beam", choices=("ideal", "hds7000"), default="ideal",
+        help="ideal single ray, or the HDS 7000 footprint with mixed pixels",
+    )  # fmt: skip
     s.set_defaults(func=cmd_sim_scan)
+    s = ssub.add_parser("serve", help="the virtual HDS 7000 on a TCP port or a pty")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=0, help="TCP port (0: any free port)")
+    s.add_argument("--pty", action="store_true", help="serve on a pseudo-terminal instead")
+    s.add_argument("--scene", help="scene TOML or built-in name (default: the built-in scene)")
+    s.add_argument("--step-mrad", type=float, default=7.0)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--fault", action="append", default=[], metavar="KEY=VALUE",
+        help="inject a fault, e.g. corrupt_every=5 or latency_s=0.01 (repeatable)",
+    )  # fmt: skip
+    s.set_defaults(func=cmd_sim_serve)
     return parser
 
 

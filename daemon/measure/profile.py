@@ -147,7 +147,8 @@ def measure_region(
     lo, hi = np.minimum(lo, end - window / 2), np.maximum(hi, start + window / 2)
     sums = _window_sums(u, np.column_stack([area, area * v]), lo, hi)
     offset = np.divide(sums[:, 1], sums[:, 0], out=np.zeros(len(stations)), where=sums[:, 0] > 0)
-    count_width = float(np.median(sums[:, 0] / (hi - lo)))
+    count_profile = sums[:, 0] / (hi - lo)
+    count_width = float(np.median(count_profile))
 
     # The beams across the break: everything on the panel within the section's
     # reach (half its width, three footprint sigmas, a spacing) of the centreline.
@@ -161,12 +162,18 @@ def measure_region(
         on_panel & (along_all >= start) & (along_all <= end) & (np.abs(offset_all) <= reach)
     )
     fit_sample = band[:: max(1, len(band) // MAX_FIT_BEAMS)]
+    # One section for the whole break: each station's offsets scaled to the
+    # median width, so a break that narrows and widens still collapses to one
+    # shape (the local width from the deep beams' area is good enough to scale).
+    local = np.interp(along_all[fit_sample], stations, count_profile)
+    scale = count_width / np.clip(local, count_width / 4, None)
     fit = fit_section(
-        offset_all[fit_sample],
+        offset_all[fit_sample] * scale,
         depth_m[fit_sample],
         max(count_width, spacing / 4),
         d_floor,
         sigma0,
+        plane.noise_sigma_m,
     )
 
     band = band[np.argsort(along_all[band])]

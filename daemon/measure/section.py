@@ -9,14 +9,14 @@ straddles an edge returns the footprint-weighted depth, between the two
 surfaces.
 
 The fit gives the shape (the one that explains the beams best, rectangular
-unless another is clearly better), the section's fill factor (its area over
+unless another is better beyond the range noise), the section's fill factor (its area over
 w x D: 1, 1/2, pi/4) and D, which turn the integral of depth across the break
 into a width (`profile.py`). Blurring preserves that integral, so widths from
 it are unbiased by mixed pixels.
 
 The nominal footprint is the instrument's (the HDS 7000's 3.5 mm at 0.1 m
 growing by 0.3 mrad, read as a 1/e^2 diameter, so sigma = diameter / 4); the
-fit lets sigma range from 0 (an ideal beam) to twice that.
+fit lets sigma range from 0 (an ideal beam) to SIGMA_SLACK times that.
 """
 
 from __future__ import annotations
@@ -34,7 +34,12 @@ FOOTPRINT_M = 3.5e-3
 FOOTPRINT_RANGE_M = 0.1
 DIVERGENCE_RAD = 0.3e-3
 FILL = {"rect": 1.0, "v": 0.5, "rounded": np.pi / 4}
-_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(48)
+# The blur may be up to this much wider than the nominal footprint (range and
+# incidence spread it); wider, a blurred rectangle would pass for a V.
+SIGMA_SLACK = 1.25
+MAX_EVALUATIONS = 60
+SHAPE_CHI2 = 9.0
+_NODES, _WEIGHTS = np.polynomial.legendre.leggauss(32)
 
 
 def footprint_sigma_m(range_m: float) -> float:
@@ -93,26 +98,24 @@ def _fit(
         return model_depth(v, shape, p[0], p[1], p[2], p[3]) - d
 
     lo = [1e-5, 1e-5, -width0, 0.0]
-    hi = [10 * width0 + 0.01, 10 * depth0 + 0.01, width0, 2 * sigma0 + 1e-6]
+    hi = [10 * width0 + 0.01, 10 * depth0 + 0.01, width0, SIGMA_SLACK * sigma0 + 1e-6]
     start = np.clip([width0, depth0, 0.0, sigma0], lo, hi)
-    sol = least_squares(residual, start, bounds=(lo, hi), x_scale="jac")
+    sol = least_squares(residual, start, bounds=(lo, hi), x_scale="jac", max_nfev=MAX_EVALUATIONS)
     w, dd, c, s = sol.x
     rms = float(np.sqrt(np.mean(sol.fun**2)))
     return SectionFit(shape, float(w), float(dd), float(c), float(s), rms)
 
 
 def fit_section(
-    v: FloatArray, d: FloatArray, width0: float, depth0: float, sigma0: float
+    v: FloatArray, d: FloatArray, width0: float, depth0: float, sigma0: float, noise_m: float
 ) -> SectionFit:
     """Fit every shape to offsets `v` and depths `d` (metres); keep the best.
 
-    Rectangular is kept unless another shape lowers the sum of squares by more
-    than chance does: three standard errors of a sum of n squared residuals,
-    3 x sqrt(2 / n) relative.
+    Rectangular is kept unless another shape explains the beams better by more
+    than chance: its sum of squares lower by SHAPE_CHI2 times the range noise
+    variance `noise_m`^2 (a chi-square of one degree of freedom at about 3 sigma).
     """
     fits = {s: _fit(s, v, d, width0, depth0, sigma0) for s in FILL}
     best = min(fits.values(), key=lambda f: f.rms_m)
-    margin = 3.0 * np.sqrt(2.0 / max(len(v), 1))
-    if best.shape != "rect" and best.rms_m**2 < fits["rect"].rms_m ** 2 * (1.0 - margin):
-        return best
-    return fits["rect"]
+    gain = len(v) * (fits["rect"].rms_m ** 2 - best.rms_m**2) / max(noise_m, 1e-9) ** 2
+    return best if gain > SHAPE_CHI2 else fits["rect"]
