@@ -26,6 +26,7 @@ or branched break needs a skeleton (not done here).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -173,7 +174,7 @@ def measure_region(
         max(count_width, spacing / 4),
         d_floor,
         sigma0,
-        plane.noise_sigma_m,
+        spacing,
     )
 
     band = band[np.argsort(along_all[band])]
@@ -185,6 +186,11 @@ def measure_region(
     # break too narrow for that (or not rectangular) the fitted D is the depth.
     tan_across = _tan_incidence_across(mouths.xyz[members], scanner_position, plane, axis)
     depth = fit.depth_m
+    if not 0.5 * d_floor <= depth <= 2.0 * d_floor:
+        # The section did not fit (a junction of two breaks, too few beams):
+        # its D is not the break's; the floor beams are.
+        fit = dataclasses.replace(fit, shape="rect")
+        depth = d_floor
     if fit.shape == "rect":
         clear = fit.width_m / 2 - 2 * fit.sigma_m - fit.depth_m * tan_across
         inner = band[np.abs(offset_all[band] - fit.centre_m) < clear]

@@ -39,6 +39,7 @@ FILL = {"rect": 1.0, "v": 0.5, "rounded": np.pi / 4}
 SIGMA_SLACK = 1.25
 MAX_EVALUATIONS = 60
 SHAPE_CHI2 = 9.0
+RESOLVE_WIDTHS = 3.0
 _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(32)
 
 
@@ -107,15 +108,27 @@ def _fit(
 
 
 def fit_section(
-    v: FloatArray, d: FloatArray, width0: float, depth0: float, sigma0: float, noise_m: float
+    v: FloatArray,
+    d: FloatArray,
+    width0: float,
+    depth0: float,
+    sigma0: float,
+    spacing_m: float,
 ) -> SectionFit:
     """Fit every shape to offsets `v` and depths `d` (metres); keep the best.
 
-    Rectangular is kept unless another shape explains the beams better by more
-    than chance: its sum of squares lower by SHAPE_CHI2 times the range noise
-    variance `noise_m`^2 (a chi-square of one degree of freedom at about 3 sigma).
+    The shape is only told apart on a break wide enough to show it: at least
+    RESOLVE_WIDTHS footprint sigmas and point spacings across; a narrower one
+    is taken as rectangular (blurred, a narrow V and a narrower rectangle look
+    alike). There, another shape replaces the rectangle only when it explains
+    the beams better beyond chance: its sum of squares lower by SHAPE_CHI2 times
+    the best fit's residual variance (a chi-square of one degree of freedom at
+    about 3 sigma).
     """
-    fits = {s: _fit(s, v, d, width0, depth0, sigma0) for s in FILL}
+    fits = {"rect": _fit("rect", v, d, width0, depth0, sigma0)}
+    if width0 < RESOLVE_WIDTHS * max(sigma0, spacing_m):
+        return fits["rect"]
+    fits |= {s: _fit(s, v, d, width0, depth0, sigma0) for s in FILL if s != "rect"}
     best = min(fits.values(), key=lambda f: f.rms_m)
-    gain = len(v) * (fits["rect"].rms_m ** 2 - best.rms_m**2) / max(noise_m, 1e-9) ** 2
+    gain = len(v) * (fits["rect"].rms_m ** 2 - best.rms_m**2) / max(best.rms_m, 1e-9) ** 2
     return best if gain > SHAPE_CHI2 else fits["rect"]
