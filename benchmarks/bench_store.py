@@ -1,0 +1,299 @@
+"""Benchmark of the store on real SQLite files, the Python API next to raw sqlite3.
+
+1. History: one break with 100,000 measurements (another break shares the
+   scans, so the index has to pick the right rows): `break_history` (arrays)
+   and `history` (one record per row) against the equivalent raw sqlite3
+   SELECT on the same file. Best of 5 runs each.
+2. Recording: a year of hourly scans of 20 breaks (175,200 measurements,
+   40-point centrelines that wander by ~0.3 mm from scan to scan) through
+   `record_scan` + `record_measurements` (with break matching), against raw
+   executemany of the same rows (JSON encoding included) in one transaction
+   per scan, as the daemon commits, and in a single transaction. Bytes per
+   measurement of the resulting database file.
+
+Not a test: run it by hand, `python benchmarks/bench_store.py [--scans N] [--keep DIR]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import sqlite3
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.store import (
+    DB_FILENAME,
+    AlertThresholds,
+    break_history,
+    check_alerts,
+    history,
+    open_store,
+    record_measurements,
+    record_scan,
+)
+
+T0 = dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
+HOUR = dt.timedelta(hours=1)
+N_BREAKS = 20
+K_POINTS = 40
+
+
+def best_of(fn: Callable[[], Any], runs: int = 5) -> tuple[float, Any]:
+    best, out = float("inf"), None
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def sql_time(when: dt.datetime) -> str:
+    """A time as the store keeps it on SQLite (UTC text)."""
+    return when.astimezone(dt.UTC).strftime("%Y-%m-%d %H:%M:%S.%f")
+
+
+def fill_history(state: Path, n: int) -> None:
+    """n scans of one target, each measuring B1 and B2 (setup, by raw inserts)."""
+    store = open_store(state)
+    store.create_all()
+    store.close()
+    conn = sqlite3.connect(state / DB_FILENAME)
+    line = json.dumps([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
+    with conn:
+        conn.execute("INSERT INTO targets (id, name) VALUES (1, 'panel-a')")
+        for number in (1, 2):
+            conn.execute(
+                "INSERT INTO breaks (id, target_id, number, label, first_seen, last_seen, status)"
+                " VALUES (?, 1, ?, ?, ?, ?, 'active')",
+                (number, number, f"B{number}", sql_time(T0), sql_time(T0 + (n - 1) * HOUR)),
+            )
+        conn.executemany(
+            "INSERT INTO scans (id, target_id, time, path, sha256, n_points, status, created_at)"
+            " VALUES (?, 1, ?, ?, ?, 1000, 'processed', ?)",
+            (
+                (i + 1, sql_time(T0 + i * HOUR), f"s{i}.ptx", "0" * 64, sql_time(T0))
+                for i in range(n)
+            ),
+        )
+        rng = np.random.default_rng(1)
+        widths = 0.002 + 1e-8 * np.arange(n) + rng.normal(0, 5e-5, n)
+        conn.executemany(
+            "INSERT INTO measurements (break_id, scan_id, width_median_m, width_mean_m,"
+            " width_max_m, width_sigma_m, length_m, depth_m, n_points, centerline,"
+            " width_profile_m) VALUES (?, ?, ?, ?, ?, 1e-4, 0.2, 0.004, 300, ?, '[0.002]')",
+            (
+                (b, i + 1, float(w), float(w), float(w) * 1.2, line)
+                for i, w in enumerate(widths.tolist())
+                for b in (1, 2)
+            ),
+        )
+    conn.close()
+
+
+RAW_HISTORY = """
+SELECT s.time, s.id, m.width_median_m, m.width_sigma_m, m.length_m, m.depth_m
+FROM measurements m
+JOIN scans s ON s.id = m.scan_id
+JOIN breaks b ON b.id = m.break_id
+JOIN targets t ON t.id = b.target_id
+WHERE t.name = ? AND b.label = ?
+ORDER BY s.time, s.id
+"""
+
+
+def bench_history(root: Path, n: int) -> None:
+    state = root / "history"
+    t0 = time.perf_counter()
+    fill_history(state, n)
+    print(
+        f"history: {n} measurements of B1 (and of B2) written in {time.perf_counter() - t0:.1f} s"
+    )
+
+    raw = sqlite3.connect(state / DB_FILENAME)
+    t_raw, rows = best_of(lambda: raw.execute(RAW_HISTORY, ("panel-a", "B1")).fetchall())
+    raw.close()
+    store = open_store(state)
+    t_api, series = best_of(lambda: break_history(store, "panel-a", "B1"))
+    t_rows, records = best_of(lambda: history(store, target="panel-a", break_label="B1"))
+    store.close()
+    assert len(rows) == len(series) == len(records) == n
+    print(f"  raw sqlite3 SELECT ... fetchall      {t_raw * 1e3:8.1f} ms")
+    print(
+        f"  break_history (numpy arrays)         {t_api * 1e3:8.1f} ms   "
+        f"{t_api / t_raw:.2f}x raw (target <= 2x)"
+    )
+    print(
+        f"  history (one HistoryRow per row)     {t_rows * 1e3:8.1f} ms   {t_rows / t_raw:.2f}x raw"
+    )
+
+
+def year_of_breaks(n_scans: int, seed: int = 2) -> list[list[MeasuredBreak]]:
+    """n_scans hourly scans of N_BREAKS parallel 200 mm breaks 20 mm apart."""
+    rng = np.random.default_rng(seed)
+    x = np.linspace(0.0, 0.2, K_POINTS)
+    scans = []
+    for i in range(n_scans):
+        jitter = rng.normal(0.0, 3e-4, (N_BREAKS, K_POINTS, 3))
+        profile = 0.002 + 1e-7 * i + rng.normal(0.0, 5e-5, (N_BREAKS, K_POINTS))
+        breaks = []
+        for b in range(N_BREAKS):
+            line = np.column_stack([x, np.full(K_POINTS, 0.02 * b), np.zeros(K_POINTS)])
+            breaks.append(
+                MeasuredBreak(
+                    centerline_m=line + jitter[b],
+                    width_profile_m=profile[b],
+                    width_sigma_m=1e-4,
+                    length_m=0.2,
+                    depth_m=0.004,
+                    n_points=300,
+                )
+            )
+        scans.append(breaks)
+    return scans
+
+
+def record_api(state: Path, scans: list[list[MeasuredBreak]]) -> None:
+    store = open_store(state)
+    store.create_all()
+    for i, breaks in enumerate(scans):
+        scan_id = record_scan(
+            store, "panel-a", T0 + i * HOUR, f"scans/{i}.ptx", f"{i:064x}", 100_000, 7e-3
+        )
+        record_measurements(store, scan_id, breaks)
+    store.close()
+
+
+def measurement_rows(scan_id: int, breaks: list[MeasuredBreak]) -> list[tuple[Any, ...]]:
+    return [
+        (
+            b_number + 1,
+            scan_id,
+            b.width_median_m,
+            b.width_mean_m,
+            b.width_max_m,
+            b.width_sigma_m,
+            b.length_m,
+            b.depth_m,
+            b.n_points,
+            json.dumps(np.round(b.centerline_m, 6).tolist()),
+            json.dumps(np.round(b.width_profile_m, 7).tolist()),
+        )
+        for b_number, b in enumerate(breaks)
+    ]
+
+
+INSERT_SCAN = (
+    "INSERT INTO scans (id, target_id, time, path, sha256, n_points, step_rad, status,"
+    " created_at) VALUES (?, 1, ?, ?, ?, 100000, 0.007, 'processed', ?)"
+)
+INSERT_MEASUREMENT = (
+    "INSERT INTO measurements (break_id, scan_id, width_median_m, width_mean_m, width_max_m,"
+    " width_sigma_m, length_m, depth_m, n_points, centerline, width_profile_m)"
+    " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
+)
+
+
+def raw_schema(state: Path) -> sqlite3.Connection:
+    store = open_store(state)
+    store.create_all()
+    store.close()
+    conn = sqlite3.connect(state / DB_FILENAME, isolation_level=None)
+    conn.execute("PRAGMA synchronous = NORMAL")
+    conn.execute("INSERT INTO targets (id, name) VALUES (1, 'panel-a')")
+    conn.executemany(
+        "INSERT INTO breaks (id, target_id, number, label, first_seen, last_seen, status)"
+        " VALUES (?, 1, ?, ?, ?, ?, 'active')",
+        [(b, b, f"B{b}", sql_time(T0), sql_time(T0)) for b in range(1, N_BREAKS + 1)],
+    )
+    return conn
+
+
+def record_raw_per_scan(state: Path, scans: list[list[MeasuredBreak]]) -> None:
+    conn = raw_schema(state)
+    for i, breaks in enumerate(scans):
+        when = sql_time(T0 + i * HOUR)
+        conn.execute("BEGIN IMMEDIATE")
+        conn.execute(INSERT_SCAN, (i + 1, when, f"scans/{i}.ptx", f"{i:064x}", when))
+        conn.executemany(INSERT_MEASUREMENT, measurement_rows(i + 1, breaks))
+        conn.execute("COMMIT")
+    conn.close()
+
+
+def record_raw_single(state: Path, scans: list[list[MeasuredBreak]]) -> None:
+    conn = raw_schema(state)
+    conn.execute("BEGIN IMMEDIATE")
+    conn.executemany(
+        INSERT_SCAN,
+        [
+            (i + 1, sql_time(T0 + i * HOUR), f"scans/{i}.ptx", f"{i:064x}", sql_time(T0))
+            for i in range(len(scans))
+        ],
+    )
+    conn.executemany(
+        INSERT_MEASUREMENT,
+        [row for i, breaks in enumerate(scans) for row in measurement_rows(i + 1, breaks)],
+    )
+    conn.execute("COMMIT")
+    conn.close()
+
+
+def file_bytes(state: Path) -> int:
+    conn = sqlite3.connect(state / DB_FILENAME)
+    conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    conn.close()
+    return (state / DB_FILENAME).stat().st_size
+
+
+def bench_recording(root: Path, n_scans: int) -> None:
+    scans = year_of_breaks(n_scans)
+    n = n_scans * N_BREAKS
+    print(f"recording: {n_scans} hourly scans x {N_BREAKS} breaks = {n} measurements")
+    results = {}
+    for name, fn in (
+        ("raw executemany, one transaction per scan", record_raw_per_scan),
+        ("raw executemany, one transaction", record_raw_single),
+        ("record_scan + record_measurements", record_api),
+    ):
+        state = root / name.split(",")[0].replace(" ", "_") / name.rsplit(" ", 1)[-1]
+        t0 = time.perf_counter()
+        fn(state, scans)
+        results[name] = (time.perf_counter() - t0, file_bytes(state))
+    store = open_store(root / "record_scan_+_record_measurements" / "record_measurements")
+    labels = {r.break_label for r in history(store, since=T0, until=T0 + HOUR)}
+    assert len(labels) == N_BREAKS and len(break_history(store, "panel-a", "B1")) == n_scans
+    # The alert check reads the whole history of the scan's breaks: its cost at the end.
+    limits = AlertThresholds(width_mm=10.0, rate_mm_per_day=1.0, change_mm=1.0)
+    t_alerts, _ = best_of(lambda: check_alerts(store, n_scans, limits), runs=3)
+    store.close()
+    api_s = results["record_scan + record_measurements"][0]
+    for name, (seconds, size) in results.items():
+        print(
+            f"  {name:<44} {seconds:7.2f} s  {seconds / n * 1e6:6.1f} us/measurement  "
+            f"{size / n:6.0f} bytes/measurement  (API {api_s / seconds:.2f}x this)"
+        )
+    print("  target: API within 3x the raw executemany")
+    print(f"  check_alerts on the last scan ({n} measurements read): {t_alerts * 1e3:.0f} ms")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--history", type=int, default=100_000, help="measurements of B1")
+    parser.add_argument("--scans", type=int, default=8760, help="hourly scans to record")
+    parser.add_argument("--keep", type=Path, help="keep the databases in this directory")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.keep or Path(tmp)
+        bench_history(root, args.history)
+        bench_recording(root, args.scans)
+
+
+if __name__ == "__main__":
+    main()
