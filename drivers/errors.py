@@ -37,6 +37,34 @@ class ScannerTimeout(ScannerError):
     """The scanner did not answer in time."""
 
 
+class LinkError(ScannerError):
+    """The link to the scanner cannot be opened or used (port, cable, socket)."""
+
+
+class Disconnected(LinkError):
+    """The link dropped while in use and could not be brought back."""
+
+
+class ProtocolError(ScannerError):
+    """Bytes or replies that make no sense: bad framing, checksum, or an unexpected answer."""
+
+
+class DeviceError(ScannerError):
+    """The instrument itself reports an error; `code` is its error number, if any."""
+
+    def __init__(self, message: str, code: int | None = None) -> None:
+        self.code = code
+        super().__init__(message)
+
+
+class DeviceBusy(DeviceError):
+    """The instrument stayed busy for longer than the driver was willing to wait."""
+
+
+class IncompleteScan(ScannerError):
+    """A scan whose transfer was interrupted and could not be resumed; never half-returned."""
+
+
 class GeometryError(CrackwatchError):
     """A point cloud that the geometry cannot work with (too few points, planar...)."""
 

@@ -33,11 +33,18 @@ How a file maps onto a `Scan`:
 - `settings.step_rad` is estimated from the beams (`estimate_step_rad`);
   `settings.scanner` is "ptx".
 
+Blank lines among the points, between scans and at the end carry nothing and
+are skipped, as numpy.loadtxt skips them; a file must start with its header and
+a lone CR (without LF) is refused. Every other flaw raises `ScanFormatError`
+naming the file and the 1-based line; a scan is returned complete or not at all.
+numpy.loadtxt parses the point lines: a flawless single-scan file straight from
+its path (the fast path), anything else scan by scan from the file's bytes; a
+slow line-by-line pass runs only to find the line of a flaw.
+
 The writer formats x y z with 6 decimals (1 µm) and intensity with 4, the header
 with the shortest exact repr of each float, so the same scans always give the
 same bytes; it writes through `crackwatch.drivers.atomic` (temp file, fsync,
-rename). Every problem in a file raises `ScanFormatError` naming the file and
-the 1-based line; a scan is returned complete or not at all.
+rename).
 
 Not here: other formats, compressed files, streaming of files larger than memory.
 """
@@ -45,11 +52,13 @@ Not here: other formats, compressed files, streaming of files larger than memory
 from __future__ import annotations
 
 import datetime as dt
+import io
 import os
 import re
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 import numpy.typing as npt
@@ -131,47 +140,92 @@ def read_ptx_scans(path: str | Path) -> list[Scan]:
     path = Path(path)
     try:
         before = os.stat(path)
-        data = path.read_bytes()
+        time = dt.datetime.fromtimestamp(before.st_mtime, dt.UTC)
+        scans = _read_single_scan(path, time)
+        if scans is None:
+            scans = _read_checked(path, path.read_bytes(), time)
+        after = os.stat(path)
     except OSError as exc:
-        raise ScanFormatError(path, f"cannot read the file: {exc.strerror}") from None
-    if not data or data.isspace():
-        raise ScanFormatError(path, "the file is empty; expected the number of columns", line=1)
-    lines = _Lines.of(data)
-    _reject_lone_carriage_returns(path, data)
-    time = dt.datetime.fromtimestamp(before.st_mtime, dt.UTC)
-
-    scans: list[Scan] = []
-    at = 0
-    while at < len(lines):
-        header = _parse_header(path, lines, at, len(scans) + 1)
-        values = _read_points(path, lines, at, header, len(scans) + 1)
-        scans.append(_to_scan(header, values, time))
-        at += HEADER_LINES + header.columns * header.rows
-        # Blank lines between scans and at the end carry nothing and are let pass.
-        while at < len(lines) and not lines[at].strip():
-            at += 1
-
-    after = os.stat(path)
+        raise ScanFormatError(path, f"cannot read the file: {exc.strerror or exc}") from None
     if (before.st_ino, before.st_size, before.st_mtime_ns) != (
         after.st_ino,
         after.st_size,
         after.st_mtime_ns,
-    ) or len(data) != before.st_size:
+    ):
         raise ScanFormatError(path, "the file changed while it was being read")
     return scans
 
 
-def _reject_lone_carriage_returns(path: Path, data: bytes) -> None:
-    # numpy's text reader would take a lone CR as a line break and lose step with
-    # the line numbers used here, so such a file is refused rather than misread.
+def _read_single_scan(path: Path, time: dt.datetime) -> list[Scan] | None:
+    """The common case at full speed: one scan whose every point line parses.
+
+    Returns None for anything else (several scans, any flaw in the points);
+    `_read_checked` then reads the file scan by scan and names the flaw's line.
+    """
+    with path.open("rb") as f:
+        head = b"".join(f.readline() for _ in range(HEADER_LINES))
+    lines = _Lines.of(head)
+    if len(lines) < HEADER_LINES or not head.endswith(b"\n") or _lone_cr_line(head) is not None:
+        return None
+    header = _parse_header(path, lines, 0, 1)
+    values = _load_points(os.fspath(path), HEADER_LINES)
+    if values is None or values.shape[0] != header.columns * header.rows:
+        return None
+    if _bad_point_rows(values).any():
+        return None
+    return [_to_scan(header, values, time)]
+
+
+def _read_checked(path: Path, data: bytes, time: dt.datetime) -> list[Scan]:
+    """Read any PTX file, or raise ScanFormatError at the first flaw."""
+    if not data or data.isspace():
+        raise ScanFormatError(path, "the file is empty; expected the number of columns", line=1)
+    bad_cr = _lone_cr_line(data)
+    if bad_cr is not None:
+        raise ScanFormatError(path, "carriage return inside a line (CR without LF)", line=bad_cr)
+    lines = _Lines.of(data)
+    # Point lines are the non-blank lines after a header, as numpy.loadtxt counts them.
+    filled = np.flatnonzero(~_blank_lines(lines))
+    scans: list[Scan] = []
+    position = 0  # into `filled`: a later scan starts at the next non-blank line
+    while position < len(filled):
+        at = int(filled[position]) if scans else 0
+        header = _parse_header(path, lines, at, len(scans) + 1)
+        body_start = int(np.searchsorted(filled, at + HEADER_LINES))
+        body = filled[body_start : body_start + header.columns * header.rows]
+        values = _read_points(path, lines, at, header, body, len(scans) + 1)
+        scans.append(_to_scan(header, values, time))
+        position = body_start + len(body)
+    return scans
+
+
+def _lone_cr_line(data: bytes) -> int | None:
+    """The 1-based line of the first CR not followed by LF, or None."""
+    # numpy's text reader takes a lone CR as a line break, which would put it out of
+    # step with the line numbers here, so such a file is refused rather than misread.
     if b"\r" not in data:
-        return
+        return None
     buf = np.frombuffer(data, dtype=np.uint8)
     cr = _positions(buf, ord("\r"))
     lone = cr[(cr + 1 >= len(buf)) | (buf[np.minimum(cr + 1, len(buf) - 1)] != ord("\n"))]
-    if lone.size:
-        line = int(np.count_nonzero(buf[: lone[0]] == ord("\n"))) + 1
-        raise ScanFormatError(path, "carriage return inside a line (CR without LF)", line=line)
+    if lone.size == 0:
+        return None
+    return int(np.count_nonzero(buf[: lone[0]] == ord("\n"))) + 1
+
+
+def _blank_lines(lines: _Lines) -> npt.NDArray[np.bool_]:
+    """Which lines are empty or whitespace only."""
+    # Only a line that is empty, or both starts and ends with whitespace, can be
+    # blank; `ends - 1` of an empty first line is -1, which still reads a byte.
+    buf = np.frombuffer(lines.data, dtype=np.uint8)
+    blank = lines.ends == lines.starts
+    maybe = np.flatnonzero(
+        ~blank
+        & (buf[np.minimum(lines.starts, len(buf) - 1)] <= ord(" "))
+        & (buf[lines.ends - 1] <= ord(" "))
+    )
+    blank[maybe] = [not lines[int(i)].strip() for i in maybe]
+    return blank
 
 
 def _parse_header(path: Path, lines: _Lines, at: int, scan_no: int) -> _Header:
@@ -241,50 +295,41 @@ def _parse_numbers(path: Path, lines: _Lines, index: int, count: int, what: str)
     return values
 
 
-def _read_points(path: Path, lines: _Lines, at: int, header: _Header, scan_no: int) -> FloatArray:
-    """The (n, 4 or 7) point values of one scan, every line checked."""
-    first = at + HEADER_LINES
-    count = header.columns * header.rows
-    present = len(lines) - first
-    if present < count:
-        raise ScanFormatError(
-            path,
-            f"scan {scan_no}: header declares {header.columns} columns x {header.rows} rows = "
-            f"{count} points, but the file ends after {max(present, 0)} point lines "
-            f"(line {len(lines)})",
-            line=at + 1,
-        )
-    _reject_blank_lines(path, lines, first, count)
+def _load_points(source: str | IO[bytes], skip_lines: int = 0) -> FloatArray | None:
+    """numpy.loadtxt of every point line in `source` after `skip_lines`, or None if it fails.
+
+    It skips blank lines. From a path it reads in C, faster than from a stream;
+    a file changed between two reads is caught by the stat check of the caller.
+    """
     try:
-        # loadtxt reads from the path in C, faster than from any in-memory stream;
-        # a changed file between the two reads is caught by the caller's stat check.
-        values = np.loadtxt(
-            os.fspath(path),
+        return np.loadtxt(
+            source,
             dtype=np.float64,
             comments=None,
-            skiprows=first,
-            max_rows=count,
+            skiprows=skip_lines,
             ndmin=2,
             encoding="latin1",
         )
-    except ValueError as exc:
-        raise _diagnose(path, lines, first, count, str(exc)) from None
-    except OSError as exc:
-        raise ScanFormatError(path, f"cannot read the file: {exc}") from None
-    width = values.shape[1]
-    if width not in (4, 7) or values.shape[0] != count:
-        raise _diagnose(path, lines, first, count, f"unexpected shape {values.shape}")
+    except ValueError:
+        return None
+
+
+def _bad_point_rows(values: FloatArray) -> npt.NDArray[np.bool_]:
+    """Rows with a NaN or infinity or, with RGB, a colour outside 0..255; also wrong widths."""
+    if values.shape[1] not in (4, 7):
+        return np.ones(len(values), dtype=bool)
     # A NaN or infinity anywhere makes the sum non-finite; only a sum that overflows
-    # needs the element-wise test. The per-line search runs only on failure.
+    # needs the element-wise test, and only a flawed block the per-row one.
     with np.errstate(over="ignore"):
         total = values.sum()
-    finite = bool(np.isfinite(total)) or bool(np.isfinite(values).all())
-    if finite and (width == 4 or _rgb_in_range(values).all()):
-        return values
+    if (np.isfinite(total) or np.isfinite(values).all()) and (
+        values.shape[1] == 4 or _rgb_in_range(values).all()
+    ):
+        return np.zeros(len(values), dtype=bool)
     bad = ~np.isfinite(values).all(axis=1)
-    if width == 7:
+    if values.shape[1] == 7:
         bad |= ~_rgb_in_range(values)
-    raise _diagnose(path, lines, first + int(np.argmax(bad)), 1, "bad values")
+    return bad
 
 
 def _rgb_in_range(values: FloatArray) -> npt.NDArray[np.bool_]:
@@ -292,31 +337,43 @@ def _rgb_in_range(values: FloatArray) -> npt.NDArray[np.bool_]:
     return ((rgb >= 0) & (rgb <= 255)).all(axis=1)
 
 
-def _reject_blank_lines(path: Path, lines: _Lines, first: int, count: int) -> None:
-    # loadtxt skips blank lines, which would shift every later line by one. Only a
-    # line that is empty or both starts and ends with whitespace can be blank, and
-    # body lines are never the first line, so `ends - 1` stays inside the file.
-    buf = np.frombuffer(lines.data, dtype=np.uint8)
-    starts = lines.starts[first : first + count]
-    ends = lines.ends[first : first + count]
-    candidates = np.flatnonzero((buf[starts] <= ord(" ")) | (ends == starts))
-    candidates = candidates[buf[ends[candidates] - 1] <= ord(" ")]
-    for i in candidates:
-        if not lines[first + int(i)].strip():
-            raise ScanFormatError(
-                path,
-                "blank line where a point (x y z intensity) was expected",
-                line=first + int(i) + 1,
-            )
+def _read_points(
+    path: Path,
+    lines: _Lines,
+    at: int,
+    header: _Header,
+    body: npt.NDArray[np.intp],
+    scan_no: int,
+) -> FloatArray:
+    """The (n, 4 or 7) point values of the scan whose header is at line index `at`;
+    `body` holds the indices of its point lines (the non-blank lines after the header)."""
+    count = header.columns * header.rows
+    if len(body) < count:
+        raise ScanFormatError(
+            path,
+            f"scan {scan_no}: header declares {header.columns} columns x {header.rows} rows = "
+            f"{count} points, but the file ends after {len(body)} point lines "
+            f"(line {len(lines)})",
+            line=at + 1,
+        )
+    # the bytes of exactly this scan's point lines, blank lines between them included
+    block = lines.data[lines.starts[body[0]] : lines.ends[body[-1]]]
+    values = _load_points(io.BytesIO(block))
+    if values is None or len(values) != count:
+        raise _diagnose(path, lines, body)
+    bad = _bad_point_rows(values)
+    if bad.any():
+        raise _diagnose(path, lines, body[int(np.argmax(bad)) :][:1])
+    return values
 
 
-def _diagnose(path: Path, lines: _Lines, first: int, count: int, detail: str) -> ScanFormatError:
-    """Find the first bad point line in lines[first:first+count]: the slow, error-only path."""
+def _diagnose(path: Path, lines: _Lines, body: npt.NDArray[np.intp]) -> ScanFormatError:
+    """The error for the first bad line among `body`: the slow, error-only path."""
     reference_width: int | None = None
-    reference_line = first + 1
-    for index in range(first, first + count):
-        tokens = lines[index].split()
-        line = index + 1
+    reference_line = int(body[0]) + 1
+    for index in body:
+        tokens = lines[int(index)].split()
+        line = int(index) + 1
         if len(tokens) not in (4, 7):
             return ScanFormatError(
                 path,
@@ -341,7 +398,7 @@ def _diagnose(path: Path, lines: _Lines, first: int, count: int, detail: str) ->
         if len(tokens) == 7 and ((values[4:] < 0) | (values[4:] > 255)).any():
             return ScanFormatError(path, "r g b must lie in 0..255", line=line)
     return ScanFormatError(
-        path, f"cannot read the point lines {first + 1}..{first + count}: {detail}", line=first + 1
+        path, f"cannot read the point lines from line {reference_line}", line=reference_line
     )
 
 

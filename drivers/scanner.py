@@ -65,7 +65,11 @@ ScannerFactory = Callable[..., Scanner]
 _REGISTRY: dict[str, ScannerFactory] = {}
 # Where a backend that is not yet registered lives; imported on first use so that
 # `drivers` never imports `sim` at module import time.
-_PROVIDERS: dict[str, str] = {"sim": "crackwatch.sim.backend"}
+_PROVIDERS: dict[str, str] = {
+    "sim": "crackwatch.sim.backend",
+    "hds7000": "crackwatch.drivers.hds7000.driver",
+    "folder": "crackwatch.drivers.folder",
+}
 
 
 def register_backend(name: str, factory: ScannerFactory) -> None:

@@ -2,7 +2,10 @@
 
 Importing this module registers the backend as "sim". Each `scan()` simulates the scene
 at the time the clock gives, so a fake clock makes a growing groove grow; the truth of
-the last scan is kept in `last_truth`. No serial link, no timing of a real scan.
+the last scan is kept in `last_truth`. The `beam` option picks the beam model: "ideal"
+(one exact ray per beam, the default) or "hds7000" (the card's Gaussian footprint with
+16 sub-rays, mixed pixels, power-dependent noise and dropouts). No serial link, no timing
+of a real scan (the virtual instrument on a pty or TCP port is another module).
 """
 
 from __future__ import annotations
@@ -16,11 +19,14 @@ from typing import Any
 from crackwatch.drivers.errors import InputError, ScannerError
 from crackwatch.drivers.scan import Scan
 from crackwatch.drivers.scanner import Scanner, register_backend
-from crackwatch.sim.instrument import simulate_scan
+from crackwatch.sim.instrument import HDS7000, simulate_scan
+from crackwatch.sim.optics import BeamProfile
 from crackwatch.sim.scene import Scene, default_scene, load_scene
 from crackwatch.sim.truth import Truth
 
 IDENTITY = "crackwatch simulated Leica HDS 7000"
+# Beam models by name; None is the ideal single ray.
+BEAMS: dict[str, BeamProfile | None] = {"ideal": None, "hds7000": HDS7000.beam}
 
 
 def _utc_now() -> dt.datetime:
@@ -30,9 +36,10 @@ def _utc_now() -> dt.datetime:
 class SimScanner(Scanner):
     """A simulated HDS 7000.
 
-    Options: `scene` (a Scene, a TOML path, or None for the default scene), `step_mrad`
-    (angular step), `seed` (noise; combined with each scan's time), `clock` (returns the
-    current timezone-aware UTC time).
+    Options: `scene` (a Scene, a TOML path or built-in scene name, or None for the default
+    scene), `step_mrad` (angular step) or `preset` (a named step of the HDS 7000 profile,
+    which wins), `seed` (noise; combined with each scan's time), `clock` (returns the
+    current timezone-aware UTC time), `beam` ("ideal", "hds7000" or a `BeamProfile`).
     """
 
     def __init__(
@@ -41,6 +48,8 @@ class SimScanner(Scanner):
         step_mrad: float = 7.0,
         seed: int = 0,
         clock: Callable[[], dt.datetime] = _utc_now,
+        beam: str | BeamProfile | None = "ideal",
+        preset: str | None = None,
     ) -> None:
         if scene is None:
             scene = default_scene()
@@ -50,7 +59,8 @@ class SimScanner(Scanner):
         self.seed = int(seed)
         self.clock = clock
         self.window_rad: tuple[float, float, float, float] | None = None
-        self.step_rad = _step_rad(step_mrad)
+        self.step_rad = HDS7000.step_rad(preset) if preset is not None else _step_rad(step_mrad)
+        self.beam = _beam(beam)
         self.last_truth: Truth | None = None
         self._connected = False
 
@@ -64,14 +74,20 @@ class SimScanner(Scanner):
         return {"ready": self._connected, "simulated": True}
 
     def configure(self, **settings: Any) -> None:
-        """Accepts `step_mrad` and `window_rad` (az_min, az_max, el_min, el_max or None)."""
-        unknown = set(settings) - {"step_mrad", "window_rad"}
+        """Accepts `step_mrad`, `preset` and `window_rad` (az_min, az_max, el_min, el_max
+        or None; within the HDS 7000's field of view)."""
+        unknown = set(settings) - {"step_mrad", "preset", "window_rad"}
         if unknown:
             raise InputError(f"sim scanner: unknown setting(s) {', '.join(sorted(unknown))}")
         if "step_mrad" in settings:
             self.step_rad = _step_rad(settings["step_mrad"])
+        if "preset" in settings:
+            self.step_rad = HDS7000.step_rad(settings["preset"])
         if "window_rad" in settings:
-            self.window_rad = settings["window_rad"]
+            window = settings["window_rad"]
+            if window is not None:
+                HDS7000.check_window(window)
+            self.window_rad = window
 
     def scan(self) -> Scan:
         if not self._connected:
@@ -80,7 +96,12 @@ class SimScanner(Scanner):
         if not isinstance(at, dt.datetime) or at.tzinfo is None:
             raise ScannerError(f"sim scanner: clock returned {at!r}, not an aware datetime")
         scan, self.last_truth = simulate_scan(
-            self.scene, at, step_rad=self.step_rad, window_rad=self.window_rad, seed=self.seed
+            self.scene,
+            at,
+            step_rad=self.step_rad,
+            window_rad=self.window_rad,
+            seed=self.seed,
+            beam=self.beam,
         )
         return scan
 
@@ -94,6 +115,15 @@ def _step_rad(step_mrad: Any) -> float:
     if not (math.isfinite(step_mrad) and step_mrad > 0):
         raise InputError(f"sim scanner: step_mrad must be positive, got {step_mrad}")
     return float(step_mrad) * 1e-3
+
+
+def _beam(beam: Any) -> BeamProfile | None:
+    if beam is None or isinstance(beam, BeamProfile):
+        return beam
+    try:
+        return BEAMS[beam]
+    except (KeyError, TypeError):
+        raise InputError(f"sim scanner: unknown beam {beam!r}; known: {', '.join(BEAMS)}") from None
 
 
 register_backend("sim", SimScanner)

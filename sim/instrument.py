@@ -1,25 +1,40 @@
-"""The virtual HDS 7000: an organized grid of beams cast into a scene, with range noise.
+"""The virtual HDS 7000: an organized grid of beams cast into a scene, with noise.
 
 `simulate_scan` lays beams at exactly `step_rad` in azimuth and elevation over a window
-(by default the panel's angular extent plus a margin), casts them exactly, adds Gaussian
-range noise along each beam and a simple intensity, and returns the `Scan` with the
-`Truth` of the grooves at the scan time.
+(by default the panel's angular extent plus a margin) and returns the `Scan` with the
+`Truth` of the breaks at the scan time. Two beam models:
 
-Not modelled yet: beam divergence and footprint, mixed pixels, range-dependent noise,
-angular jitter, the instrument's scan pattern timing.
+- `beam=None`, the ideal instrument: one exact ray per beam, Gaussian range noise of the
+  scene's constant sigma along the beam, intensity = reflectance x |cos incidence|.
+- `beam=BeamProfile(...)` (e.g. `HDS7000.beam`): each beam is sampled by sub-rays over its
+  Gaussian footprint (`crackwatch.sim.optics`), mixed into one power-weighted range, with
+  range noise and dropouts that depend on the returned power (`crackwatch.sim.noise`),
+  and the truth flags the mixed pixels.
+
+The noise comes from `seed` and the microsecond of the scan time only, so equal seed and
+time give identical scans; the work is split into chunks of beams, which changes nothing
+in the result. Not modelled: the instrument's scan timing (every beam is taken at the
+same instant), angular jitter, tilt compensation, the 360 degree panorama (a window
+only).
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import math
+import os
+from collections.abc import Mapping
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
 
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scan import Scan, ScanSettings
-from crackwatch.sim.raycast import Surface, cast_detailed
+from crackwatch.sim.noise import dropout_probability, range_sigma_m
+from crackwatch.sim.optics import BeamProfile, combine, reflectance_of, sub_rays
+from crackwatch.sim.raycast import Surface, cast_detailed, cast_rays
 from crackwatch.sim.scene import Scene
 from crackwatch.sim.truth import Truth, truth_at
 
@@ -28,10 +43,67 @@ FloatArray = npt.NDArray[np.float64]
 SCANNER_NAME = "sim-hds7000"
 MARGIN_STEPS = 3
 MAX_BEAMS = 20_000_000
-# Reflectance factors of the intensity model (intensity = factor * |cos incidence|).
-WOOD_REFLECTANCE = 0.8
-WALL_REFLECTANCE = 0.35
+# Sub-rays cast at once: bounds the memory (about 1 kB per sub-ray in temporaries).
+CHUNK_SUB_RAYS = 1 << 17
+MAX_THREADS = 4
 _UNIX_EPOCH = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+
+
+@dataclass(frozen=True)
+class InstrumentProfile:
+    """A scanner model: its beam, its named angular steps and its field of view."""
+
+    name: str
+    beam: BeamProfile
+    presets_rad: Mapping[str, float]
+    default_preset: str
+    elevation_limits_rad: tuple[float, float]
+
+    def step_rad(self, preset: str | None = None) -> float:
+        """The angular step of a preset (the default preset for None)."""
+        name = self.default_preset if preset is None else preset
+        try:
+            return self.presets_rad[name]
+        except KeyError:
+            raise InputError(
+                f"{self.name}: unknown resolution preset {name!r}; known: "
+                f"{', '.join(self.presets_rad)}"
+            ) from None
+
+    def check_window(self, window_rad: tuple[float, float, float, float]) -> None:
+        """Refuse a window (az_min, az_max, el_min, el_max) outside the field of view."""
+        try:
+            az_min, az_max, el_min, el_max = (float(v) for v in window_rad)
+        except (TypeError, ValueError):
+            raise InputError(f"window_rad must be four numbers, got {window_rad!r}") from None
+        low, high = self.elevation_limits_rad
+        if not (low <= el_min < el_max <= high):
+            raise InputError(
+                f"{self.name}: elevation window ({el_min:.4f}, {el_max:.4f}) rad must lie in "
+                f"its field of view ({low:.4f}, {high:.4f}) rad"
+            )
+        if not (az_min < az_max and az_max - az_min <= 2 * math.pi):
+            raise InputError(
+                f"azimuth window ({az_min}, {az_max}) must be increasing, at most 2 pi"
+            )
+
+
+# The card's 7 mrad step and finer ones by halving; the names are the simulator's, not
+# Leica's resolution table. The vertical field of view is the HDS 7000's 320 degrees
+# (Leica datasheet): 70 degrees below the horizon up to the zenith.
+HDS7000 = InstrumentProfile(
+    name="hds7000",
+    beam=BeamProfile(),
+    presets_rad={
+        "card": 7e-3,
+        "middle": 3.5e-3,
+        "high": 1.75e-3,
+        "super": 0.875e-3,
+        "ultra": 0.4375e-3,
+    },
+    default_preset="card",
+    elevation_limits_rad=(-math.radians(70.0), math.radians(90.0)),
+)
 
 
 def simulate_scan(
@@ -41,12 +113,13 @@ def simulate_scan(
     step_rad: float = 7e-3,
     window_rad: tuple[float, float, float, float] | None = None,
     seed: int = 0,
+    beam: BeamProfile | None = None,
 ) -> tuple[Scan, Truth]:
     """One simulated scan of `scene` at time `at` (timezone-aware).
 
     `window_rad` is (az_min, az_max, el_min, el_max); columns start at az_min and rows at
-    el_max, stepping by exactly `step_rad` while inside the window. The noise comes from
-    `seed` and the microsecond of `at`, so equal seed and time give identical scans.
+    el_max, stepping by exactly `step_rad` while inside the window. `beam` None is the
+    ideal single-ray instrument, a `BeamProfile` the footprint model.
     """
     if at.tzinfo is None:
         raise InputError("scan time must be timezone-aware (UTC)")
@@ -58,19 +131,34 @@ def simulate_scan(
     el, az = np.meshgrid(elevation_rad, azimuth_rad, indexing="ij")
     cos_el = np.cos(el)
     directions = np.stack([cos_el * np.sin(az), cos_el * np.cos(az), np.sin(el)], -1)
+    directions = directions.reshape(-1, 3)
     rows, cols = el.shape
-
-    hits = cast_detailed(directions.reshape(-1, 3), scene, at)
-    valid = hits.surface != Surface.NONE
     rng = np.random.default_rng([seed % 2**64, _micros(at) % 2**64])
-    noisy_range = hits.range_m + scene.range_noise_m * rng.standard_normal(hits.range_m.shape)
-    xyz = directions.reshape(-1, 3) * noisy_range[:, None]
+
+    if beam is None:
+        hits = cast_detailed(directions, scene, at)
+        valid = hits.surface != Surface.NONE
+        noisy_range = hits.range_m + scene.range_noise_m * rng.standard_normal(rows * cols)
+        intensity = np.clip(reflectance_of(hits, scene) * hits.cos_incidence, 0.0, 1.0)
+        mixed = np.zeros(rows * cols, dtype=bool)
+    else:
+        range_m, power, mixed = _beam_returns(directions, scene, at, beam)
+        # Both draws cover every beam, so a beam's noise does not depend on the others.
+        gauss = rng.standard_normal(rows * cols)
+        uniform = rng.random(rows * cols)
+        returned = power > 0.0
+        safe_power = np.where(returned, power, 1.0)
+        valid = returned & (uniform >= dropout_probability(safe_power, beam))
+        noisy_range = range_m + range_sigma_m(safe_power, scene.range_noise_m, beam) * gauss
+        intensity = np.clip(power, 0.0, 1.0)
+        mixed &= valid
+    xyz = directions * noisy_range[:, None]
     xyz[~valid] = np.nan
-    reflectance = np.where(hits.surface == Surface.BACKGROUND, WALL_REFLECTANCE, WOOD_REFLECTANCE)
-    intensity = np.where(valid, np.clip(reflectance * hits.cos_incidence, 0.0, 1.0), 0.0)
+    intensity = np.where(valid, intensity, 0.0)
 
     settings = ScanSettings(
         step_rad=step_rad,
+        quality="ideal" if beam is None else f"footprint-{beam.sub_rays}",
         azimuth_window_rad=(float(azimuth_rad[0]), float(azimuth_rad[-1])),
         elevation_window_rad=(float(elevation_rad[-1]), float(elevation_rad[0])),
         scanner=SCANNER_NAME,
@@ -82,7 +170,34 @@ def simulate_scan(
         time=at,
         settings=settings,
     )
-    return scan, truth_at(scene, at)
+    truth = replace(truth_at(scene, at), mixed=mixed.reshape(rows, cols))
+    return scan, truth
+
+
+def _beam_returns(
+    directions: FloatArray, scene: Scene, at: dt.datetime, beam: BeamProfile
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    """Mixed range, power and mixed flag of each beam, in chunks of beams."""
+    n = directions.shape[0]
+    range_m = np.empty(n)
+    power = np.empty(n)
+    mixed = np.empty(n, dtype=bool)
+    per_chunk = max(1, CHUNK_SUB_RAYS // beam.sub_rays)
+
+    def run(start: int) -> None:
+        part = slice(start, min(n, start + per_chunk))
+        origins, rays = sub_rays(directions[part], beam)
+        hits = cast_rays(origins, rays, scene, at)
+        returns = combine(hits, reflectance_of(hits, scene), beam)
+        range_m[part] = returns.range_m
+        power[part] = returns.power
+        mixed[part] = returns.mixed
+
+    # numpy releases the GIL in its loops, so threads share the cores; every chunk
+    # writes its own slice, so the result does not depend on the order they finish in.
+    with ThreadPoolExecutor(max_workers=min(MAX_THREADS, os.cpu_count() or 1)) as pool:
+        list(pool.map(run, range(0, n, per_chunk)))
+    return range_m, power, mixed
 
 
 def default_window(scene: Scene, step_rad: float) -> tuple[float, float, float, float]:

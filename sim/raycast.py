@@ -1,19 +1,28 @@
-"""Exact ray casting from the scanner origin into a `Scene`.
+"""Exact ray casting from the scanner into a `Scene`: panel face, breaks, edges, background.
 
-The panel is a box and every groove a box cut into its face, so each ray needs only
-slab intersections: the panel box first; a ray entering through the face inside a
-groove's mouth travels on inside that groove's box and hits where it leaves it (floor,
-side wall or end wall), which is solid wood because grooves lie inside the face and do
-not overlap. Rays that miss the panel hit the background wall or return nothing.
+The panel is a box whose face is a height field: the face's roughness plus, inside each
+break, its cross-section (rect, V or rounded) of the width and depth interpolated along
+the centreline. A ray's first hit is the first point, inside the box, that is at or
+below that height field. Rays near no break hit the plain face: directly, or by a
+fixed-point iteration on the roughness that converges to machine precision. Rays near a
+break are marched in steps finer than a quarter of the narrowest break until they are in
+the wood, then bisected to below 1e-10 m; where the surface is smooth a last secant
+step lands exactly on it, where it jumps (a vertical wall) the first point in the wood
+is the hit. A broad-phase grid over the face keeps the break tests to the few segments
+near each ray. Rays that miss the panel (or pass through a break that runs off its edge)
+hit the background wall or return nothing.
 
-This module is geometry only: no noise, no beam footprint (every beam is a single ray),
-no mixed pixels and no intensity model.
+Limits: a solid sliver thinner than the march step (a quarter of the narrowest break,
+at most 0.25 mm) can be stepped over; the incidence inside breaks comes from a central
+difference of the height field. No noise, no footprint, no intensity here.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import enum
+import functools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,10 +32,15 @@ from crackwatch.drivers.errors import InputError
 from crackwatch.sim.scene import Scene
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
 
 
 class Surface(enum.IntEnum):
-    """What a ray hit; the values are the int8 codes of `cast`."""
+    """What a ray hit; the values are the int8 codes of `cast`.
+
+    GROOVE_FLOOR is the deepest part of a break's cross-section (the flat floor of a rect
+    break, the apex line of a V or rounded one); the rest of a break is GROOVE_WALL.
+    """
 
     NONE = 0
     FACE = 1
@@ -36,25 +50,41 @@ class Surface(enum.IntEnum):
     BACKGROUND = 5
 
 
-# Slab axis 2 is depth in both the panel and the groove frame.
+_SHAPE_CODES = {"rect": 0, "v": 1, "rounded": 2}
 _DEPTH_AXIS = 2
+# Bracket width (metres along the ray) at which bisection hands over to exact steps.
+_BRACKET_TOL_M = 1e-9
+_SECANT_STEPS = 2
+# Over the final bracket a smooth surface changes g = depth of ray - depth of surface by
+# less than this many times the bracket (the steepest slope of a V or rounded wall plus
+# one); more is a vertical wall.
+_JUMP_SLOPE = 1000.0
+_GRADIENT_STEP_M = 1e-6
+_VOID_TOL_M = 1e-12
+_FLOOR_MARGIN_M = 1e-6
+_MAX_MARCH_STEP_M = 2.5e-4
+_MAX_GRID_CELLS = 250_000
+_NEWTON_ITERATIONS = 12
+_NEWTON_TOL_M = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
 class Hits:
-    """Per-ray results of `cast_detailed`.
+    """Per-ray results of `cast_detailed` / `cast_rays`.
 
     Attributes:
-        range_m: (n,) distance from the origin to the hit, NaN where nothing was hit.
+        range_m: (n,) distance from the ray's origin to the hit, NaN where nothing was hit.
         surface: (n,) int8 `Surface` codes.
         groove: (n,) int16 index of the groove hit (wall or floor), -1 elsewhere.
         cos_incidence: (n,) |cos| of the angle between ray and surface normal, 0 for no hit.
+        face_ab_m: (n, 2) face coordinates (a, b) of panel hits, NaN elsewhere.
     """
 
     range_m: FloatArray
     surface: npt.NDArray[np.int8]
     groove: npt.NDArray[np.int16]
     cos_incidence: FloatArray
+    face_ab_m: FloatArray
 
 
 def cast(
@@ -62,70 +92,568 @@ def cast(
 ) -> tuple[FloatArray, npt.NDArray[np.int8]]:
     """Range (metres, NaN for no return) and `Surface` code of each ray from the origin.
 
-    `directions` is (n, 3), any non-zero length (normalized here); groove widths are
-    taken at time `at`.
+    `directions` is (n, 3), any non-zero length (normalized here); breaks are taken as
+    they are at time `at`.
     """
     hits = cast_detailed(directions, scene, at)
     return hits.range_m, hits.surface
 
 
 def cast_detailed(directions: npt.ArrayLike, scene: Scene, at: dt.datetime) -> Hits:
-    """`cast` plus the groove index and the incidence of each hit."""
+    """`cast` plus the groove index, the incidence and the face point of each hit."""
     d = _unit_directions(directions)
-    n_rays = d.shape[0]
+    return cast_rays(np.zeros_like(d), d, scene, at)
+
+
+def cast_rays(origins: FloatArray, directions: FloatArray, scene: Scene, at: dt.datetime) -> Hits:
+    """Cast rays `origins + t directions` (both (n, 3), scanner frame, unit directions)."""
     scene.validate_at(at)
-    panel, frame = scene.panel, scene.frame
+    n_rays = directions.shape[0]
+    frame, panel = scene.frame, scene.panel
+    rotation = frame.rotation
+    o_p = _rotate(origins - frame.origin_m, rotation)
+    d_p = _rotate(directions, rotation)
 
     range_m = np.full(n_rays, np.nan)
     surface = np.zeros(n_rays, dtype=np.int8)
-    groove_index = np.full(n_rays, -1, dtype=np.int16)
+    groove = np.full(n_rays, -1, dtype=np.int16)
     cos_inc = np.zeros(n_rays)
+    face_ab = np.full((n_rays, 2), np.nan)
 
-    rotation = frame.rotation
-    o_p = rotation @ (-frame.origin_m)
-    d_p = d @ rotation.T
-    half_a, half_b = panel.width_m / 2.0, panel.height_m / 2.0
-    lo = np.array([-half_a, -half_b, 0.0])
-    hi = np.array([half_a, half_b, panel.thickness_m])
-    t_in, t_out, axis_in, _ = _slab(o_p, d_p, lo, hi)
-    on_panel = (t_in <= t_out) & (t_out > 0.0)
+    rough = scene.roughness
+    z_top = -rough.bound_m if rough is not None else 0.0
+    half = scene.face_half_m
+    lo = np.array([-half[0], -half[1], z_top])
+    hi = np.array([half[0], half[1], panel.thickness_m])
+    t_in, t_out, axis_in = _slab(o_p, d_p, lo, hi)
+    on_box = np.flatnonzero((t_in <= t_out) & (t_out > 0.0))
+    o, d = o_p[on_box], d_p[on_box]
+    t_in, t_out, axis_in = t_in[on_box], t_out[on_box], axis_in[on_box]
+    if np.any(o[:, _DEPTH_AXIS] >= z_top):
+        raise InputError("a ray starts inside the panel or behind its face")
 
-    side = on_panel & (axis_in != _DEPTH_AXIS)
-    face = np.flatnonzero(on_panel & (axis_in == _DEPTH_AXIS))
-    range_m[on_panel] = t_in[on_panel]
-    surface[side] = Surface.PANEL_SIDE
-    surface[face] = Surface.FACE
-    cos_inc[on_panel] = np.abs(np.take_along_axis(d_p[on_panel], axis_in[on_panel, None], 1)[:, 0])
-
-    face_ab = o_p[:2] + t_in[face, None] * d_p[face, :2]
-    for k, (g, width_m) in enumerate(zip(scene.grooves, scene.widths_at(at), strict=True)):
-        start = np.array(g.start_m)
-        along = (np.array(g.end_m) - start) / g.length_m
-        # Rows map panel-frame vectors to (u along, v across, depth) of the groove.
-        to_groove = np.array([[along[0], along[1], 0.0], [-along[1], along[0], 0.0], [0, 0, 1]])
-        uv = (face_ab - start) @ to_groove[:2, :2].T
-        mouth = (uv[:, 0] >= 0.0) & (uv[:, 0] <= g.length_m) & (np.abs(uv[:, 1]) <= width_m / 2)
-        rays = face[mouth]
-        if rays.size == 0:
-            continue
-        o_g = to_groove @ (o_p - np.array([start[0], start[1], 0.0]))
-        d_g = d_p[rays] @ to_groove.T
-        g_lo = np.array([0.0, -width_m / 2, 0.0])
-        g_hi = np.array([g.length_m, width_m / 2, g.depth_m])
-        _, t_exit, _, axis_out = _slab(o_g, d_g, g_lo, g_hi)
-        range_m[rays] = t_exit
-        surface[rays] = np.where(
-            axis_out == _DEPTH_AXIS, Surface.GROOVE_FLOOR, Surface.GROOVE_WALL
-        ).astype(np.int8)
-        groove_index[rays] = k
-        cos_inc[rays] = np.abs(np.take_along_axis(d_g, axis_out[:, None], 1)[:, 0])
+    # Where each ray meets the panel if it had no breaks: the side it enters through, or
+    # the (rough) face; rays meeting the face inside a break's mouth are cast on into it.
+    t_hit, code, normal = _face_or_side(o, d, t_in, t_out, axis_in, scene)
+    hit_groove = np.full(on_box.size, -1, dtype=np.int16)
+    table = _segment_table(scene, at)
+    if table is not None:
+        into = _into_breaks(o, d, t_in, t_out, t_hit, code, z_top, table, scene, at)
+        if into is not None:
+            rays, res = into
+            t_hit[rays] = res.t
+            code[rays] = res.surface
+            normal[rays] = res.normal
+            hit_groove[rays] = res.groove
+    hit = code != Surface.NONE
+    idx = on_box[hit]
+    range_m[idx] = t_hit[hit]
+    surface[idx] = code[hit]
+    groove[idx] = hit_groove[hit]
+    cos_inc[idx] = np.abs(np.einsum("ij,ij->i", d[hit], normal[hit]))
+    face_ab[idx] = o[hit, :2] + t_hit[hit, None] * d[hit, :2]
 
     if scene.background_distance_m is not None:
-        wall = ~on_panel & (d[:, 1] > 0.0)
-        range_m[wall] = scene.background_distance_m / d[wall, 1]
+        wall = (surface == Surface.NONE) & (directions[:, 1] > 0.0)
+        range_m[wall] = (scene.background_distance_m - origins[wall, 1]) / directions[wall, 1]
         surface[wall] = Surface.BACKGROUND
-        cos_inc[wall] = d[wall, 1]
-    return Hits(range_m=range_m, surface=surface, groove=groove_index, cos_incidence=cos_inc)
+        cos_inc[wall] = directions[wall, 1]
+    return Hits(
+        range_m=range_m, surface=surface, groove=groove, cos_incidence=cos_inc, face_ab_m=face_ab
+    )
+
+
+# --- the face and the sides -----------------------------------------------------------------
+
+
+def _face_or_side(
+    o: FloatArray,
+    d: FloatArray,
+    t_in: FloatArray,
+    t_out: FloatArray,
+    axis_in: IntArray,
+    scene: Scene,
+) -> tuple[FloatArray, npt.NDArray[np.int8], FloatArray]:
+    """Hit parameter, code and unit normal of rays in the box against the breakless panel:
+    its side where they enter through one into wood, else its rough face."""
+    n = o.shape[0]
+    rough = scene.roughness
+    code = np.full(n, Surface.FACE, dtype=np.int8)
+    side = axis_in != _DEPTH_AXIS
+    if rough is not None and side.any():
+        # A ray can enter the box enlarged by the roughness through a side above the face.
+        entry = o[side] + t_in[side, None] * d[side]
+        side[side] = entry[:, 2] + rough.height_m(entry[:, :2]) >= 0.0
+    code[side] = Surface.PANEL_SIDE
+    normal = np.zeros((n, 3))
+    normal[side, axis_in[side]] = 1.0
+    face = np.flatnonzero(~side)
+    t = t_in.copy()
+    oz, dz = o[face, 2], d[face, 2]
+    t_face = -oz / dz
+    if rough is not None and face.size:
+        # Newton on z(t) + h(a(t), b(t)) = 0 from the nominal plane. The face is nearly
+        # flat, so it converges quadratically: the error after a step is at most
+        # |f''| / (2 f') x step^2, and iterating stops once that is below a picometre.
+        o_ab, d_ab = o[face, :2], d[face, :2]
+        # Per ray, so that a ray's result never depends on the others cast with it.
+        curvature = 0.5 * rough.curvature_bound_per_m * (1.0 + np.sum(d_ab**2, axis=1) / dz**2)
+        active = np.arange(face.size)
+        slope = np.zeros((face.size, 2))
+        for _ in range(_NEWTON_ITERATIONS):
+            ab = o_ab[active] + t_face[active, None] * d_ab[active]
+            h, grad = rough.height_and_gradient(ab)
+            slope[active] = grad
+            f = oz[active] + t_face[active] * dz[active] + h
+            df = dz[active] + np.einsum("ij,ij->i", grad, d_ab[active])
+            step = f / df
+            t_face[active] -= step
+            active = active[curvature[active] * step * step > _NEWTON_TOL_M]
+            if active.size == 0:
+                break
+        tilt = np.column_stack([-slope, -np.ones(face.size)])
+        normal[face] = tilt / np.linalg.norm(tilt, axis=1, keepdims=True)
+    else:
+        normal[face, _DEPTH_AXIS] = -1.0
+    t[face] = t_face
+    code[face[t_face > t_out[face]]] = Surface.NONE
+    return t, code, normal
+
+
+# --- breaks ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class _Segments:
+    """The breaks at one time as straight segments, each with linear width and depth."""
+
+    start: FloatArray  # (s, 2)
+    tangent: FloatArray  # (s, 2) unit
+    length: FloatArray  # (s,)
+    width0: FloatArray
+    width1: FloatArray
+    depth0: FloatArray
+    depth1: FloatArray
+    shape: IntArray
+    square_start: npt.NDArray[np.bool_]  # the segment starts a break: its end is cut square
+    square_end: npt.NDArray[np.bool_]
+    groove: IntArray
+
+    @property
+    def depth(self) -> FloatArray:
+        return np.maximum(self.depth0, self.depth1)
+
+
+@functools.lru_cache(maxsize=8)
+def _segment_table(scene: Scene, at: dt.datetime) -> _Segments | None:
+    rows: list[tuple[float, ...]] = []
+    for k, g in enumerate(scene.grooves):
+        vertices, widths, depths = g.profile_at(at)
+        last = len(vertices) - 2
+        for i in range(len(vertices) - 1):
+            step = vertices[i + 1] - vertices[i]
+            length = float(np.hypot(*step))
+            rows.append(
+                (
+                    *vertices[i],
+                    *(step / length),
+                    length,
+                    widths[i],
+                    widths[i + 1],
+                    depths[i],
+                    depths[i + 1],
+                    _SHAPE_CODES[g.shape],
+                    i == 0,
+                    i == last,
+                    k,
+                )
+            )
+    if not rows:
+        return None
+    a = np.array(rows, dtype=np.float64)
+    return _Segments(
+        start=a[:, 0:2],
+        tangent=a[:, 2:4],
+        length=a[:, 4],
+        width0=a[:, 5],
+        width1=a[:, 6],
+        depth0=a[:, 7],
+        depth1=a[:, 8],
+        shape=a[:, 9].astype(np.intp),
+        square_start=a[:, 10] > 0.5,
+        square_end=a[:, 11] > 0.5,
+        groove=a[:, 12].astype(np.intp),
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _segment_table(scene: Scene, at: dt.datetime) -> _Segments | None:
+    rows: list[tuple[float, ...]] = []
+    for k, g in enumerate(scene.grooves):
+        vertices, widths, depths = g.profile_at(at)
+        last = len(vertices) - 2
+        for i in range(len(vertices) - 1):
+            step = vertices[i + 1] - vertices[i]
+            length = float(np.hypot(*step))
+            rows.append(
+                (
+                    *vertices[i],
+                    *(step / length),
+                    length,
+                    widths[i],
+                    widths[i + 1],
+                    depths[i],
+                    depths[i + 1],
+                    _SHAPE_CODES[g.shape],
+                    i == 0,
+                    i == last,
+                    k,
+                )
+            )
+    if not rows:
+        return None
+    a = np.array(rows, dtype=np.float64)
+    return _Segments(
+        start=a[:, 0:2],
+        tangent=a[:, 2:4],
+        length=a[:, 4],
+        width0=a[:, 5],
+        width1=a[:, 6],
+        depth0=a[:, 7],
+        depth1=a[:, 8],
+        shape=a[:, 9].astype(np.intp),
+        square_start=a[:, 10] > 0.5,
+        square_end=a[:, 11] > 0.5,
+        groove=a[:, 12].astype(np.intp),
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _slot_grid(scene: Scene, at: dt.datetime, margin_mm: int) -> tuple[float, int, int, IntArray]:
+    """A grid over the face: cell size, cells along a and b, and per cell the (cells, m)
+    indices (-1 padded) of the segments whose mouth lies within `margin_mm` of it."""
+    table = _segment_table(scene, at)
+    assert table is not None
+    half = scene.face_half_m
+    margin_m = margin_mm * 1e-3
+    cell = max(2e-3, math.sqrt(4 * half[0] * half[1] / _MAX_GRID_CELLS))
+    n_a = math.ceil(2 * half[0] / cell)
+    n_b = math.ceil(2 * half[1] / cell)
+    ca = (np.arange(n_a) + 0.5) * cell - half[0]
+    cb = (np.arange(n_b) + 0.5) * cell - half[1]
+    centres = np.stack(np.meshgrid(ca, cb, indexing="ij"), -1).reshape(-1, 2)
+    reach = margin_m + cell * math.sqrt(0.5)
+    near = np.zeros((table.length.size, centres.shape[0]), dtype=bool)
+    for s in range(table.length.size):
+        rel = centres - table.start[s]
+        u = np.clip(
+            rel[:, 0] * table.tangent[s, 0] + rel[:, 1] * table.tangent[s, 1], 0.0, table.length[s]
+        )
+        gap = np.hypot(*(rel - u[:, None] * table.tangent[s]).T)
+        near[s] = gap <= 0.5 * max(table.width0[s], table.width1[s]) + reach
+    count = near.sum(0)
+    slots = np.full((centres.shape[0], max(int(count.max()), 1)), -1, dtype=np.intp)
+    filled = np.zeros(centres.shape[0], dtype=np.intp)
+    for s in range(table.length.size):
+        cells = np.flatnonzero(near[s])
+        slots[cells, filled[cells]] = s
+        filled[cells] += 1
+    return cell, n_a, n_b, slots
+
+
+@dataclass(frozen=True, eq=False)
+class _InBreak:
+    """Hits of rays cast on inside breaks (NaN t and code NONE for rays that left)."""
+
+    t: FloatArray
+    surface: npt.NDArray[np.int8]
+    groove: npt.NDArray[np.int16]
+    normal: FloatArray
+
+
+def _into_breaks(
+    o: FloatArray,
+    d: FloatArray,
+    t_in: FloatArray,
+    t_out: FloatArray,
+    t_hit: FloatArray,
+    code: npt.NDArray[np.int8],
+    z_top: float,
+    table: _Segments,
+    scene: Scene,
+    at: dt.datetime,
+) -> tuple[IntArray, _InBreak] | None:
+    """The rays whose breakless hit lies in a break's void, cast on into the break."""
+    half = scene.face_half_m
+    # Past the deepest break floor by a margin, so that rounding cannot keep a ray that
+    # reached the floor "in the void".
+    z_bot = float(table.depth.max()) - z_top + _FLOOR_MARGIN_M
+    t_bot = (z_bot - o[:, 2]) / d[:, 2]
+    # The grid cell of a ray's breakless hit must list every segment along the rest of
+    # its way down, which runs at most `reach` sideways.
+    reach = (np.minimum(t_out, t_bot) - t_in) * np.hypot(d[:, 0], d[:, 1])
+    # Rounded up to whole millimetres so that the chunks of one scan share one grid.
+    margin_mm = math.ceil(float(reach.max(initial=0.0)) * 1e3)
+    cell, n_a, n_b, slots = _slot_grid(scene, at, margin_mm)
+    hit = np.flatnonzero(code != Surface.NONE)
+    ab = o[hit, :2] + t_hit[hit, None] * d[hit, :2]
+    ia = np.clip(((ab[:, 0] + half[0]) / cell).astype(np.intp), 0, n_a - 1)
+    ib = np.clip(((ab[:, 1] + half[1]) / cell).astype(np.intp), 0, n_b - 1)
+    ray_slots = slots[ia * n_b + ib]
+    near = ray_slots[:, 0] >= 0
+    hit, ab, ray_slots = hit[near], ab[near], ray_slots[near]
+    depth = _break_depth(ab, ray_slots, table)[0]
+    z = o[hit, 2] + t_hit[hit] * d[hit, 2]
+    rough = scene.roughness.height_m(ab) if scene.roughness is not None else 0.0
+    # In a void: the wood below this face point lies deeper than the ray is (by more than
+    # the rounding of the face hit, so that face hits beside a break stay face hits).
+    void = depth - rough > z + _VOID_TOL_M
+    rays = hit[void]
+    if rays.size == 0:
+        return None
+    t_end = np.minimum(t_out[rays], t_bot[rays])
+    return rays, _cast_in_breaks(
+        o[rays], d[rays], t_hit[rays], t_end, ray_slots[void], table, scene
+    )
+
+
+def _break_depth(
+    ab: FloatArray, slots: IntArray, table: _Segments
+) -> tuple[FloatArray, IntArray, FloatArray]:
+    """Depth of the deepest break at face points (n, 2) among their slot segments, the
+    slot column giving it, and that segment's local full depth (for the floor test)."""
+    n = ab.shape[0]
+    depth, col, full = np.zeros(n), np.zeros(n, dtype=np.intp), np.zeros(n)
+    # Most points have one segment near them; only those near a joint need the rest.
+    several = slots[:, 1] >= 0 if slots.shape[1] > 1 else np.zeros(n, dtype=bool)
+    one = np.flatnonzero(~several)
+    d1, f1 = _segment_depths(ab[one], slots[one, :1], table)
+    depth[one], full[one] = d1[:, 0], f1[:, 0]
+    many = np.flatnonzero(several)
+    if many.size:
+        dm, fm = _segment_depths(ab[many], slots[many], table)
+        cm = np.argmax(dm, axis=1)
+        rows = np.arange(many.size)
+        depth[many], col[many], full[many] = dm[rows, cm], cm, fm[rows, cm]
+    return depth, col, full
+
+
+def _segment_depths(
+    ab: FloatArray, slots: IntArray, table: _Segments
+) -> tuple[FloatArray, FloatArray]:
+    """(n, m) depth of each slot segment's void at face points (n, 2), and the segment's
+    full depth there."""
+    valid = slots >= 0
+    s = np.where(valid, slots, 0)
+    rel_a = ab[:, 0, None] - table.start[s, 0]
+    rel_b = ab[:, 1, None] - table.start[s, 1]
+    ta, tb = table.tangent[s, 0], table.tangent[s, 1]
+    length = table.length[s]
+    u_raw = rel_a * ta + rel_b * tb
+    u = np.clip(u_raw, 0.0, length)
+    v = np.hypot(rel_a - u * ta, rel_b - u * tb)
+    f = u / length
+    half_w = 0.5 * (table.width0[s] + f * (table.width1[s] - table.width0[s]))
+    full = table.depth0[s] + f * (table.depth1[s] - table.depth0[s])
+    x = v / half_w
+    shape = table.shape[s]
+    profile = np.where(
+        shape == 0,
+        np.where(x <= 1.0, 1.0, 0.0),
+        np.where(shape == 1, np.maximum(1.0 - x, 0.0), np.sqrt(np.maximum(1.0 - x * x, 0.0))),
+    )
+    cut = (
+        (table.square_start[s] & (u_raw < 0.0)) | (table.square_end[s] & (u_raw > length)) | ~valid
+    )
+    return np.where(cut, 0.0, full * profile), full
+
+
+def _height(ab: FloatArray, slots: IntArray, table: _Segments, scene: Scene) -> FloatArray:
+    """Depth of the surface below the nominal face at face points (n, 2)."""
+    depth = _break_depth(ab, slots, table)[0]
+    if scene.roughness is not None:
+        depth = depth - scene.roughness.height_m(ab)
+    return depth
+
+
+def _cast_in_breaks(
+    o: FloatArray,
+    d: FloatArray,
+    t_start: FloatArray,
+    t_end: FloatArray,
+    slots: IntArray,
+    table: _Segments,
+    scene: Scene,
+) -> _InBreak:
+    """March rays that are in a break's void at `t_start` until they are in wood (by
+    `t_end` they are deeper than any break, unless they left the box), then bisect."""
+    n = o.shape[0]
+
+    def g(t: FloatArray, idx: IntArray) -> FloatArray:
+        p = o[idx] + t[:, None] * d[idx]
+        return p[:, 2] - _height(p[:, :2], slots[idx], table, scene)
+
+    lo = t_start.copy()
+    hi = np.full(n, np.nan)
+    narrowest = float(np.minimum(table.width0, table.width1).min())
+    step_m = min(_MAX_MARCH_STEP_M, narrowest / 4.0)
+    lateral = (t_end - t_start) * np.hypot(d[:, 0], d[:, 1])
+    # Steps and bisections per ray, so that a ray's result never depends on the others.
+    n_steps = np.clip(np.ceil(lateral / step_m), 4, 4096)
+    active = np.arange(n)
+    j = 0
+    while active.size:
+        j += 1
+        t = t_start[active] + (t_end[active] - t_start[active]) * (j / n_steps[active])
+        inside = g(t, active) >= 0.0
+        hi[active[inside]] = t[inside]
+        lo[active[~inside]] = t[~inside]
+        # Rays still in a void after their last step left the box through a side inside
+        # a break: no panel hit.
+        active = active[~inside & (j < n_steps[active])]
+    bracket = np.flatnonzero(np.isfinite(hi))
+    blo, bhi = lo[bracket], hi[bracket]
+    active = np.flatnonzero(bhi - blo > _BRACKET_TOL_M)
+    while active.size:
+        mid = 0.5 * (blo[active] + bhi[active])
+        inside = g(mid, bracket[active]) >= 0.0
+        bhi[active[inside]] = mid[inside]
+        blo[active[~inside]] = mid[~inside]
+        active = active[bhi[active] - blo[active] > _BRACKET_TOL_M]
+    g_lo, g_hi = g(blo, bracket), g(bhi, bracket)
+    jump = (g_hi - g_lo) > _JUMP_SLOPE * (bhi - blo)
+    # Smooth surfaces: secant steps that keep the bracket converge to rounding.
+    smooth = np.flatnonzero(~jump)
+    for _ in range(_SECANT_STEPS):
+        t_s = _secant(blo[smooth], bhi[smooth], g_lo[smooth], g_hi[smooth])
+        g_s = g(t_s, bracket[smooth])
+        wood = g_s >= 0.0
+        bhi[smooth[wood]], g_hi[smooth[wood]] = t_s[wood], g_s[wood]
+        blo[smooth[~wood]], g_lo[smooth[~wood]] = t_s[~wood], g_s[~wood]
+    t_hit = bhi.copy()
+    t_hit[smooth] = _secant(blo[smooth], bhi[smooth], g_lo[smooth], g_hi[smooth])
+    # Vertical walls: the exact crossing of the wall of the break the ray was in.
+    walls = np.flatnonzero(jump)
+    pb = o[bracket[walls]] + blo[walls, None] * d[bracket[walls]]
+    _, col_b, _ = _break_depth(pb[:, :2], slots[bracket[walls]], table)
+    wall_seg = slots[bracket[walls], col_b]
+    t_wall = _wall_crossing(o[bracket[walls]], d[bracket[walls]], bhi[walls], wall_seg, table)
+    good = (t_wall >= blo[walls] - _BRACKET_TOL_M) & (t_wall <= bhi[walls] + _BRACKET_TOL_M)
+    t_hit[walls[good]] = t_wall[good]
+
+    p = o[bracket] + t_hit[:, None] * d[bracket]
+    sl = slots[bracket]
+    depth_h, col_h, full_h = _break_depth(p[:, :2], sl, table)
+    seg = sl[np.arange(bracket.size), col_h]
+    seg[walls] = wall_seg
+    floor = ~jump & (depth_h > 0.0) & (depth_h >= full_h * (1.0 - 1e-9))
+    # A ray can leave a shallow void over its rim and land on the (rough) face beyond.
+    on_face = ~jump & (depth_h <= 0.0)
+    code = np.where(floor, Surface.GROOVE_FLOOR, Surface.GROOVE_WALL)
+    surface = np.zeros(n, dtype=np.int8)
+    surface[bracket] = np.where(on_face, Surface.FACE, code)
+    groove = np.full(n, -1, dtype=np.int16)
+    groove[bracket] = np.where(on_face, -1, table.groove[seg])
+    normal = np.zeros((n, 3))
+    normal[bracket] = _surface_normals(p, sl, seg, jump, table, scene)
+    t_all = np.full(n, np.nan)
+    t_all[bracket] = t_hit
+    return _InBreak(t=t_all, surface=surface, groove=groove, normal=normal)
+
+
+def _secant(lo: FloatArray, hi: FloatArray, g_lo: FloatArray, g_hi: FloatArray) -> FloatArray:
+    """The secant root of g over brackets [lo, hi] (g_lo < 0 <= g_hi), kept inside them."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = lo - g_lo * (hi - lo) / (g_hi - g_lo)
+    return np.where(np.isfinite(t), np.clip(t, lo, hi), hi)
+
+
+def _wall_crossing(
+    o: FloatArray, d: FloatArray, t_near: FloatArray, seg: IntArray, table: _Segments
+) -> FloatArray:
+    """Where rays leave the void of segment `seg` through a vertical wall near `t_near`:
+    its side (a plane, the width being linear along the segment), its square end (a
+    plane) or, at a joint, the round end (a vertical cylinder)."""
+    start, tangent, length = table.start[seg], table.tangent[seg], table.length[seg]
+    across = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    rel = o[:, :2] - start
+    u0, ud = np.einsum("ij,ij->i", rel, tangent), np.einsum("ij,ij->i", d[:, :2], tangent)
+    v0, vd = np.einsum("ij,ij->i", rel, across), np.einsum("ij,ij->i", d[:, :2], across)
+    u_near, v_near = u0 + t_near * ud, v0 + t_near * vd
+    half0, half1 = table.width0[seg] / 2, table.width1[seg] / 2
+    sign = np.where(v_near >= 0.0, 1.0, -1.0)
+    taper = (half1 - half0) / length
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (sign * (half0 + taper * u0) - v0) / (vd - sign * taper * ud)
+        before, after = u_near < 0.0, u_near > length
+        t = np.where(before & table.square_start[seg], -u0 / ud, t)
+        t = np.where(after & table.square_end[seg], (length - u0) / ud, t)
+        for end, round_end in (
+            (0, before & ~table.square_start[seg]),
+            (1, after & ~table.square_end[seg]),
+        ):
+            centre_u = np.where(end, length, 0.0)
+            radius = np.where(end, half1, half0)
+            cu = u0 - centre_u
+            a = ud * ud + vd * vd
+            b = cu * ud + v0 * vd
+            c = cu * cu + v0 * v0 - radius * radius
+            # The ray goes out of the round end: the larger root.
+            exit_t = (-b + np.sqrt(np.maximum(b * b - a * c, 0.0))) / a
+            t = np.where(round_end, exit_t, t)
+    return t
+
+
+def _surface_normals(
+    p: FloatArray,
+    slots: IntArray,
+    seg: IntArray,
+    is_jump: npt.NDArray[np.bool_],
+    table: _Segments,
+    scene: Scene,
+) -> FloatArray:
+    """Unit normals at hits inside breaks: a vertical wall's, or the height field's from
+    its gradient (central differences)."""
+    n = p.shape[0]
+    normal = np.zeros((n, 3))
+    smooth = ~is_jump
+    if smooth.any():
+        ab = p[smooth, :2]
+        sl = slots[smooth]
+        step_a = np.array([_GRADIENT_STEP_M, 0.0])
+        step_b = np.array([0.0, _GRADIENT_STEP_M])
+        grad_a = (
+            _height(ab + step_a, sl, table, scene) - _height(ab - step_a, sl, table, scene)
+        ) / (2 * _GRADIENT_STEP_M)
+        grad_b = (
+            _height(ab + step_b, sl, table, scene) - _height(ab - step_b, sl, table, scene)
+        ) / (2 * _GRADIENT_STEP_M)
+        normal[smooth] = np.column_stack([grad_a, grad_b, -np.ones(grad_a.size)])
+    wall = np.flatnonzero(is_jump)
+    if wall.size:
+        s = seg[wall]
+        rel = p[wall, :2] - table.start[s]
+        tangent = table.tangent[s]
+        u_raw = np.einsum("ij,ij->i", rel, tangent)
+        u = np.clip(u_raw, 0.0, table.length[s])
+        radial = rel - u[:, None] * tangent
+        end_wall = (table.square_start[s] & (u_raw <= 0.0)) | (
+            table.square_end[s] & (u_raw >= table.length[s])
+        )
+        normal[wall, :2] = np.where(end_wall[:, None], tangent, radial)
+    return normal / np.linalg.norm(normal, axis=1, keepdims=True)
+
+
+# --- helpers --------------------------------------------------------------------------------
+
+
+def _rotate(x: FloatArray, rotation: FloatArray) -> FloatArray:
+    """x @ rotation.T for (n, 3) x, by broadcasting (BLAS threads do not pay off here)."""
+    return (
+        x[:, 0, None] * rotation[:, 0]
+        + x[:, 1, None] * rotation[:, 1]
+        + x[:, 2, None] * rotation[:, 2]
+    )
 
 
 def _unit_directions(directions: npt.ArrayLike) -> FloatArray:
@@ -140,9 +668,9 @@ def _unit_directions(directions: npt.ArrayLike) -> FloatArray:
 
 def _slab(
     origin: FloatArray, d: FloatArray, lo: FloatArray, hi: FloatArray
-) -> tuple[FloatArray, FloatArray, npt.NDArray[np.intp], npt.NDArray[np.intp]]:
-    """Entry and exit parameters of rays `origin + t d` through the box [lo, hi], with the
-    axis of the entry and exit slabs; entry > exit means a miss."""
+) -> tuple[FloatArray, FloatArray, IntArray]:
+    """Entry and exit parameters of rays `origin + t d` (both (n, 3)) through the box
+    [lo, hi], with the axis of the entry slab; entry > exit means a miss."""
     with np.errstate(divide="ignore", invalid="ignore"):
         t1 = (lo - origin) / d
         t2 = (hi - origin) / d
@@ -154,7 +682,6 @@ def _slab(
     t_near = np.where(parallel, np.where(inside, -np.inf, np.inf), t_near)
     t_far = np.where(parallel, np.where(inside, np.inf, -np.inf), t_far)
     axis_in = np.argmax(t_near, axis=1)
-    axis_out = np.argmin(t_far, axis=1)
     t_in = np.take_along_axis(t_near, axis_in[:, None], 1)[:, 0]
-    t_out = np.take_along_axis(t_far, axis_out[:, None], 1)[:, 0]
-    return t_in, t_out, axis_in, axis_out
+    t_out = t_far.min(axis=1)
+    return t_in, t_out, axis_in

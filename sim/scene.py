@@ -1,9 +1,11 @@
-"""Scenes for the simulator: a wooden panel with straight grooves (breaks), in front of a wall.
+"""Scenes for the simulator: a wooden panel with breaks cut into its face, before a wall.
 
-A scene is plain, validated geometry: a `Panel` (a box), its `Groove`s (boxes cut into the
-panel's face, widening linearly over time), an optional background wall and the range noise.
-`load_scene` reads one from TOML; `default_scene` is the packaged example. The panel frame
-(`PanelFrame`) maps face coordinates (a, b, depth) to the scanner frame and back.
+A scene is plain, validated geometry: a `Panel` (a box; pose by distance, centre, yaw and
+roll), its breaks (`Groove`: a polyline centreline with a width and a depth profile along
+it, a cross-section shape, optional branch of another break, growth over time), the face's
+roughness and grain, an optional background wall and the range noise. `load_scene` reads
+one from TOML (or names a built-in scene); `default_scene` is the packaged example. The
+panel frame (`PanelFrame`) maps face coordinates (a, b, depth) to the scanner frame.
 
 This module does no ray casting and no I/O besides reading scene files.
 """
@@ -11,6 +13,7 @@ This module does no ray casting and no I/O besides reading scene files.
 from __future__ import annotations
 
 import datetime as dt
+import itertools
 import math
 import tomllib
 from collections.abc import Callable, Mapping
@@ -23,25 +26,47 @@ import numpy as np
 import numpy.typing as npt
 
 from crackwatch.drivers.errors import InputError
+from crackwatch.sim.growth import extend_tip, grown
+from crackwatch.sim.texture import Roughness, grain_reflectance, make_roughness
 
 FloatArray = npt.NDArray[np.float64]
 
-GROOVE_SHAPES = ("rect",)
+# Cross-sections across the centreline: rectangular (vertical walls, flat floor), V (two
+# planes meeting at the depth) and rounded (a half ellipse of the width and the depth).
+GROOVE_SHAPES = ("rect", "v", "rounded")
+# Built-in scenes: name -> packaged TOML file.
+BUILTIN_SCENES = {
+    "default": "default.toml",
+    "paper-scan1": "paper_scan1.toml",
+    "paper-scan2": "paper_scan2.toml",
+}
 
 
 @dataclass(frozen=True)
 class Groove:
-    """A straight break cut into the panel's face, with a rectangular cross-section.
+    """A break cut into the panel's face.
 
     Attributes:
         start_m, end_m: centreline endpoints in face coordinates (a, b), metres; a along
             the panel's width, b along its height, origin at the face centre.
-        width_m: width across the centreline at `epoch`.
-        depth_m: depth below the face.
-        width_rate_m_per_s: linear widening rate (negative closes the groove).
-        shape: cross-section; only "rect" exists so far.
-        epoch: when the groove has `width_m`; None means the scene's epoch, which
-            `Scene` fills in.
+        width_m: nominal width across the centreline at `epoch`; the width at a centreline
+            vertex is this times its `width_profile` factor.
+        depth_m: nominal depth below the face (times the `depth_profile` factor).
+        width_rate_m_per_s, width_accel_m_per_s2: growth of the nominal width (negative
+            closes the break); the whole width profile scales with it.
+        shape: cross-section, one of GROOVE_SHAPES.
+        epoch: when the break has `width_m` and its epoch length; None means the scene's
+            epoch, which `Scene` fills in.
+        via_m: interior centreline vertices between start and end (a deformed break).
+        width_profile, depth_profile: one factor per vertex (start, via..., end), linear
+            in between along the centreline; empty means all 1.
+        length_rate_m_per_s, length_accel_m_per_s2: growth of the length; the end tip moves
+            along the last segment.
+        parent: index of the break this one branches off (its start lies in the parent's
+            mouth), or None.
+
+    The ends of the centreline are cut square (an end wall across the break); the break
+    may run past the panel's edge, where it opens the panel's side.
     """
 
     start_m: tuple[float, float]
@@ -51,13 +76,29 @@ class Groove:
     width_rate_m_per_s: float = 0.0
     shape: str = "rect"
     epoch: dt.datetime | None = None
+    via_m: tuple[tuple[float, float], ...] = ()
+    width_profile: tuple[float, ...] = ()
+    depth_profile: tuple[float, ...] = ()
+    width_accel_m_per_s2: float = 0.0
+    length_rate_m_per_s: float = 0.0
+    length_accel_m_per_s2: float = 0.0
+    parent: int | None = None
 
     def __post_init__(self) -> None:
         start = _pair(self.start_m, "start_m")
         end = _pair(self.end_m, "end_m")
+        via = tuple(_pair(v, f"via_m[{i}]") for i, v in enumerate(self.via_m))
         object.__setattr__(self, "start_m", start)
         object.__setattr__(self, "end_m", end)
-        for name in ("width_m", "depth_m", "width_rate_m_per_s"):
+        object.__setattr__(self, "via_m", via)
+        for name in (
+            "width_m",
+            "depth_m",
+            "width_rate_m_per_s",
+            "width_accel_m_per_s2",
+            "length_rate_m_per_s",
+            "length_accel_m_per_s2",
+        ):
             if not math.isfinite(getattr(self, name)):
                 raise InputError(f"groove {name} must be finite, got {getattr(self, name)}")
         if self.shape not in GROOVE_SHAPES:
@@ -68,31 +109,76 @@ class Groove:
             raise InputError(f"groove width_m must be positive, got {self.width_m}")
         if self.depth_m <= 0.0:
             raise InputError(f"groove depth_m must be positive, got {self.depth_m}")
-        if self.length_m <= 0.0:
+        n_vertices = len(via) + 2
+        for name in ("width_profile", "depth_profile"):
+            factors = tuple(float(f) for f in getattr(self, name))
+            if factors and len(factors) != n_vertices:
+                raise InputError(
+                    f"groove {name} has {len(factors)} factors for {n_vertices} vertices"
+                )
+            if not all(math.isfinite(f) and f > 0.0 for f in factors):
+                raise InputError(f"groove {name} factors must be positive, got {factors}")
+            object.__setattr__(self, name, factors)
+        steps = np.diff(self.vertices_m, axis=0)
+        if np.any(np.hypot(steps[:, 0], steps[:, 1]) <= 0.0):
             raise InputError(f"groove start_m and end_m must differ, both are {start}")
         if self.epoch is not None and self.epoch.tzinfo is None:
             raise InputError("groove epoch must be timezone-aware (UTC)")
+        if self.parent is not None and (isinstance(self.parent, bool) or self.parent < 0):
+            raise InputError(f"groove parent must be a break index >= 0, got {self.parent}")
+
+    @property
+    def vertices_m(self) -> FloatArray:
+        """(k, 2) centreline vertices at the epoch: start, via..., end."""
+        return np.array([self.start_m, *self.via_m, self.end_m], dtype=np.float64)
 
     @property
     def length_m(self) -> float:
-        return math.dist(self.start_m, self.end_m)
+        """Centreline length at the epoch."""
+        steps = np.diff(self.vertices_m, axis=0)
+        return float(np.hypot(steps[:, 0], steps[:, 1]).sum())
 
-    def width_at(self, t: dt.datetime) -> float:
-        """Width at time `t` (timezone-aware), linear in time from the epoch."""
-        if self.width_rate_m_per_s == 0.0:
-            return self.width_m
+    def _elapsed_s(self, t: dt.datetime, moving: bool) -> float:
+        if not moving:
+            return 0.0
         if self.epoch is None:
-            raise InputError("groove has a width rate but no epoch; put it in a Scene")
+            raise InputError("groove has a growth rate but no epoch; put it in a Scene")
         if t.tzinfo is None:
             raise InputError("time must be timezone-aware (UTC)")
-        return self.width_m + self.width_rate_m_per_s * (t - self.epoch).total_seconds()
+        return (t - self.epoch).total_seconds()
+
+    def width_at(self, t: dt.datetime) -> float:
+        """Nominal width at time `t` (timezone-aware)."""
+        moving = self.width_rate_m_per_s != 0.0 or self.width_accel_m_per_s2 != 0.0
+        elapsed = self._elapsed_s(t, moving)
+        return grown(self.width_m, self.width_rate_m_per_s, self.width_accel_m_per_s2, elapsed)
+
+    def length_at(self, t: dt.datetime) -> float:
+        """Centreline length at time `t`."""
+        moving = self.length_rate_m_per_s != 0.0 or self.length_accel_m_per_s2 != 0.0
+        elapsed = self._elapsed_s(t, moving)
+        return grown(self.length_m, self.length_rate_m_per_s, self.length_accel_m_per_s2, elapsed)
+
+    def profile_at(self, t: dt.datetime) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Centreline vertices (k, 2), widths (k,) and depths (k,) at time `t`."""
+        vertices = extend_tip(self.vertices_m, self.length_at(t) - self.length_m)
+        k = vertices.shape[0]
+        widths = self.width_at(t) * (
+            np.array(self.width_profile) if self.width_profile else np.ones(k)
+        )
+        depths = self.depth_m * (np.array(self.depth_profile) if self.depth_profile else np.ones(k))
+        return vertices, widths, depths
+
+    @property
+    def max_depth_m(self) -> float:
+        return self.depth_m * (max(self.depth_profile) if self.depth_profile else 1.0)
 
     def corners_m(self, width_m: float) -> FloatArray:
-        """(4, 2) face coordinates of the mouth's corners for a given width."""
+        """(4, 2) face coordinates of the mouth's corners of a straight break of `width_m`."""
         start = np.array(self.start_m)
-        along = (np.array(self.end_m) - start) / self.length_m
+        along = (np.array(self.end_m) - start) / math.dist(self.start_m, self.end_m)
         across = np.array([-along[1], along[0]]) * (width_m / 2.0)
-        end = start + along * self.length_m
+        end = np.array(self.end_m)
         return np.array([start - across, end - across, end + across, start + across])
 
 
@@ -100,9 +186,9 @@ class Groove:
 class PanelFrame:
     """The panel's face frame in the scanner frame.
 
-    Origin at the face centre; `e_a` along the width, `e_b` along the height (up), `n` the
-    face normal pointing toward the scanner; (e_a, e_b, n) is right-handed. Depth is
-    measured along -n, into the panel.
+    Origin at the face centre; `e_a` along the width, `e_b` along the height (up when the
+    panel is not rolled), `n` the face normal pointing toward the scanner; (e_a, e_b, n) is
+    right-handed. Depth is measured along -n, into the panel.
     """
 
     origin_m: FloatArray
@@ -133,7 +219,9 @@ class Panel:
 
     The face centre is at (center_x_m, distance_m, center_z_m). `yaw_rad` turns the panel
     about the vertical axis through the face centre; positive yaw moves its right edge
-    (+a) away from the scanner, giving oblique incidence.
+    (+a) away from the scanner, giving oblique incidence. `roll_rad` turns the panel in
+    its own plane (about the face normal), so breaks running along a can be laid across
+    or along the scanner's vertical scan lines (the paper's Scan 1 and Scan 2).
     """
 
     width_m: float
@@ -143,13 +231,14 @@ class Panel:
     yaw_rad: float = 0.0
     center_z_m: float = 0.0
     center_x_m: float = 0.0
+    roll_rad: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("width_m", "height_m", "thickness_m", "distance_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise InputError(f"panel {name} must be positive and finite, got {value}")
-        for name in ("yaw_rad", "center_z_m", "center_x_m"):
+        for name in ("yaw_rad", "center_z_m", "center_x_m", "roll_rad"):
             if not math.isfinite(getattr(self, name)):
                 raise InputError(f"panel {name} must be finite, got {getattr(self, name)}")
         if abs(self.yaw_rad) >= math.pi / 2:
@@ -157,10 +246,13 @@ class Panel:
 
     def frame(self) -> PanelFrame:
         c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
+        e_a = np.array([c, s, 0.0])
+        e_b = np.array([0.0, 0.0, 1.0])
+        cr, sr = math.cos(self.roll_rad), math.sin(self.roll_rad)
         return PanelFrame(
             origin_m=np.array([self.center_x_m, self.distance_m, self.center_z_m]),
-            e_a=np.array([c, s, 0.0]),
-            e_b=np.array([0.0, 0.0, 1.0]),
+            e_a=cr * e_a + sr * e_b,
+            e_b=-sr * e_a + cr * e_b,
             n=np.array([s, -c, 0.0]),
         )
 
@@ -177,9 +269,15 @@ class Panel:
 
 @dataclass(frozen=True)
 class Scene:
-    """A panel with grooves, a background wall at y = background_distance_m (None: no
-    return where the panel is missed), the time origin of groove growth, and the
-    Gaussian range noise (sigma along the beam, metres).
+    """A panel with breaks, a background wall at y = background_distance_m (None: no
+    return where the panel is missed), the time origin of growth, and the surfaces.
+
+    `range_noise_m` is the Gaussian range sigma: constant for the ideal single-ray model,
+    and the sigma of a reference return (see `crackwatch.sim.noise`) for the beam model.
+    The face has RMS roughness `roughness_m` with correlation length `roughness_length_m`;
+    wood reflects `wood_reflectance` modulated by grain stripes of relative amplitude
+    `grain_contrast`, `grain_period_m` apart; the wall reflects `background_reflectance`.
+    `texture_seed` fixes roughness and grain (they are the scene, not the noise).
 
     Grooves without an epoch of their own get this one when the scene is built; a later
     `dataclasses.replace(scene, epoch=...)` therefore leaves the grooves' epochs alone.
@@ -190,7 +288,15 @@ class Scene:
     background_distance_m: float | None
     epoch: dt.datetime
     range_noise_m: float = 0.0003
+    roughness_m: float = 0.0
+    roughness_length_m: float = 0.003
+    grain_contrast: float = 0.0
+    grain_period_m: float = 0.004
+    wood_reflectance: float = 0.8
+    background_reflectance: float = 0.35
+    texture_seed: int = 0
     frame: PanelFrame = field(init=False, repr=False, compare=False)
+    roughness: Roughness | None = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.epoch.tzinfo is None:
@@ -201,8 +307,25 @@ class Scene:
         )
         object.__setattr__(self, "grooves", grooves)
         object.__setattr__(self, "frame", self.panel.frame())
-        if not (math.isfinite(self.range_noise_m) and self.range_noise_m >= 0.0):
-            raise InputError(f"range_noise_m must be >= 0, got {self.range_noise_m}")
+        for name in ("range_noise_m", "roughness_m", "grain_contrast"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InputError(f"{name} must be >= 0, got {value}")
+        for name in ("roughness_length_m", "grain_period_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InputError(f"{name} must be positive, got {value}")
+        for name in ("wood_reflectance", "background_reflectance"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 < value <= 1.0):
+                raise InputError(f"{name} must be in (0, 1], got {value}")
+        if self.grain_contrast >= 1.0:
+            raise InputError(f"grain_contrast must be below 1, got {self.grain_contrast}")
+        object.__setattr__(
+            self,
+            "roughness",
+            make_roughness(self.roughness_m, self.roughness_length_m, self.texture_seed),
+        )
         if float(self.frame.origin_m @ self.frame.n) >= 0.0:
             raise InputError("the scanner must be in front of the panel's face")
         if self.background_distance_m is not None:
@@ -213,48 +336,140 @@ class Scene:
                     f"panel (its farthest corner is at y = {far_y:.4f} m)"
                 )
         for i, g in enumerate(self.grooves):
-            if g.depth_m >= self.panel.thickness_m:
+            if g.max_depth_m >= self.panel.thickness_m:
                 raise InputError(
-                    f"groove[{i}]: depth {g.depth_m} m must be less than the panel thickness "
-                    f"{self.panel.thickness_m} m"
+                    f"groove[{i}]: depth {g.max_depth_m} m must be less than the panel "
+                    f"thickness {self.panel.thickness_m} m"
                 )
+            if g.parent is not None and not (0 <= g.parent < len(self.grooves) and g.parent != i):
+                raise InputError(f"groove[{i}]: parent {g.parent} is not another break")
         self.validate_at(self.epoch)
 
+    @property
+    def face_half_m(self) -> FloatArray:
+        """(2,) half width and half height of the face."""
+        return np.array([self.panel.width_m, self.panel.height_m]) / 2.0
+
     def widths_at(self, t: dt.datetime) -> tuple[float, ...]:
+        """Nominal width of every groove at time `t`."""
         return tuple(g.width_at(t) for g in self.grooves)
 
+    def wood_reflectance_at(self, ab: FloatArray) -> FloatArray:
+        """Reflectance (n,) of the wood at face points (n, 2), grain included."""
+        return grain_reflectance(
+            ab, self.wood_reflectance, self.grain_contrast, self.grain_period_m, self.texture_seed
+        )
+
     def validate_at(self, t: dt.datetime) -> None:
-        """Check that at time `t` every groove has a positive width, lies inside the face
-        and overlaps no other groove (growth can break what held at the epoch)."""
-        half = np.array([self.panel.width_m, self.panel.height_m]) / 2.0
-        corners = []
-        for i, (g, width_m) in enumerate(zip(self.grooves, self.widths_at(t), strict=True)):
+        """Check that at time `t` every groove has a positive width, a tip that has not
+        shrunk past its last vertex, some part on the face, a branch start in its parent's
+        mouth, and no overlap with an unrelated groove (growth can break what held at the
+        epoch)."""
+        half = self.face_half_m
+        profiles = []
+        for i, g in enumerate(self.grooves):
+            width_m = g.width_at(t)
             if width_m <= 0.0:
                 raise InputError(f"groove[{i}]: width at {t.isoformat()} is {width_m} m (<= 0)")
-            c = g.corners_m(width_m)
-            if np.any(np.abs(c) > half * (1.0 + 1e-12)):
+            last = math.dist(g.vertices_m[-2], g.vertices_m[-1])
+            if g.length_at(t) - g.length_m <= -last:
+                raise InputError(
+                    f"groove[{i}]: length at {t.isoformat()} shrinks past its last vertex"
+                )
+            vertices, widths, _ = g.profile_at(t)
+            if not clip_to_face(vertices, half):
                 raise InputError(
                     f"groove[{i}]: runs outside the panel face at {t.isoformat()} "
-                    f"(corners {np.round(c, 4).tolist()} m, face half-size {half.tolist()} m)"
+                    f"(vertices {np.round(vertices, 4).tolist()} m, face half-size "
+                    f"{half.tolist()} m)"
                 )
-            corners.append(c)
-        for i in range(len(corners)):
-            for j in range(i + 1, len(corners)):
-                if _rectangles_overlap(corners[i], corners[j]):
+            profiles.append((vertices, widths))
+        for i, g in enumerate(self.grooves):
+            if g.parent is None:
+                continue
+            vertices, widths = profiles[g.parent]
+            gap, width = _distance_to_polyline(profiles[i][0][0], vertices, widths)
+            if gap > width / 2.0:
+                raise InputError(
+                    f"groove[{i}]: branch start is {gap * 1e3:.2f} mm from the centreline of "
+                    f"its parent groove[{g.parent}], outside its mouth"
+                )
+        for i in range(len(profiles)):
+            for j in range(i + 1, len(profiles)):
+                if self.grooves[j].parent == i or self.grooves[i].parent == j:
+                    continue
+                if _polylines_overlap(profiles[i], profiles[j]):
                     raise InputError(f"groove[{i}] and groove[{j}] overlap at {t.isoformat()}")
 
 
-def _rectangles_overlap(p: FloatArray, q: FloatArray) -> bool:
-    """Separating-axis test for two rectangles given as (4, 2) corners in order;
-    touching rectangles do not overlap."""
-    for rect in (p, q):
-        for k in range(2):
-            edge = rect[k + 1] - rect[k]
-            axis = np.array([-edge[1], edge[0]])
-            pp, qq = p @ axis, q @ axis
-            if pp.max() <= qq.min() or qq.max() <= pp.min():
-                return False
-    return True
+def clip_to_face(vertices_m: FloatArray, half_m: FloatArray) -> list[tuple[int, float, float]]:
+    """The parts of a polyline (k, 2) on the face |a|, |b| <= half, as (segment, u0, u1):
+    segment i from vertex i to i + 1 lies on the face for parameters u0 < u <= u1 in [0, 1]."""
+    pieces = []
+    for i, (p, q) in enumerate(itertools.pairwise(vertices_m)):
+        d = q - p
+        lo, hi = 0.0, 1.0
+        for axis in (0, 1):
+            if d[axis] == 0.0:
+                if abs(p[axis]) > half_m[axis]:
+                    lo, hi = 1.0, 0.0
+                continue
+            t1 = (-half_m[axis] - p[axis]) / d[axis]
+            t2 = (half_m[axis] - p[axis]) / d[axis]
+            lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
+        if hi > lo:
+            pieces.append((i, float(lo), float(hi)))
+    return pieces
+
+
+def _distance_to_polyline(
+    point: FloatArray, vertices: FloatArray, widths: FloatArray
+) -> tuple[float, float]:
+    """Distance from `point` to the polyline and the interpolated width at the nearest point."""
+    p, q = vertices[:-1], vertices[1:]
+    d = q - p
+    u = np.clip(np.einsum("ij,ij->i", point - p, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
+    gaps = np.linalg.norm(p + u[:, None] * d - point, axis=1)
+    k = int(np.argmin(gaps))
+    return float(gaps[k]), float(widths[k] + u[k] * (widths[k + 1] - widths[k]))
+
+
+def _segment_distance(p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatArray) -> float:
+    """Smallest distance between two segments in the plane (0 where they cross)."""
+
+    def cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
+
+    if (cross(p0, p1, q0) * cross(p0, p1, q1) < 0.0) and (
+        cross(q0, q1, p0) * cross(q0, q1, p1) < 0.0
+    ):
+        return 0.0
+
+    def to_segment(x: FloatArray, a: FloatArray, b: FloatArray) -> float:
+        ab = b - a
+        u = min(max(float((x - a) @ ab / (ab @ ab)), 0.0), 1.0)
+        return float(np.linalg.norm(a + u * ab - x))
+
+    return min(
+        to_segment(p0, q0, q1),
+        to_segment(p1, q0, q1),
+        to_segment(q0, p0, p1),
+        to_segment(q1, p0, p1),
+    )
+
+
+def _polylines_overlap(
+    first: tuple[FloatArray, FloatArray], second: tuple[FloatArray, FloatArray]
+) -> bool:
+    """Whether two breaks' mouths may overlap: some pair of segments closer than the sum of
+    their largest half-widths (conservative at square ends); touching does not overlap."""
+    (pv, pw), (qv, qw) = first, second
+    for i in range(len(pv) - 1):
+        for j in range(len(qv) - 1):
+            reach = (max(pw[i], pw[i + 1]) + max(qw[j], qw[j + 1])) / 2.0
+            if _segment_distance(pv[i], pv[i + 1], qv[j], qv[j + 1]) < reach:
+                return True
+    return False
 
 
 def _pair(value: Any, name: str) -> tuple[float, float]:
@@ -269,42 +484,79 @@ def _pair(value: Any, name: str) -> tuple[float, float]:
 
 # TOML schema. Users write a unit in each key (width_mm or width_m); each field has a
 # kind, and the kind lists the accepted unit suffixes with their factor to SI.
+_DAY_S = 86400.0
 _UNITS: dict[str, dict[str, float]] = {
     "length": {"_m": 1.0, "_mm": 1e-3},
+    "profile": {"_m": 1.0, "_mm": 1e-3},
     "angle": {"_rad": 1.0, "_deg": math.pi / 180.0},
-    "rate": {"_m_per_s": 1.0, "_mm_per_day": 1e-3 / 86400.0, "_mm_per_hour": 1e-3 / 3600.0},
+    "rate": {"_m_per_s": 1.0, "_mm_per_day": 1e-3 / _DAY_S, "_mm_per_hour": 1e-3 / 3600.0},
+    "accel": {"_m_per_s2": 1.0, "_mm_per_day2": 1e-3 / _DAY_S**2},
     "point": {"_m": 1.0, "_mm": 1e-3},
+    "points": {"_m": 1.0, "_mm": 1e-3},
 }
-# field -> (kind, required); kind None means a unitless value taken as is.
+# field -> (kind, required); kinds without units are keys taken as they are.
 _PANEL_FIELDS: dict[str, tuple[str, bool]] = {
     "width": ("length", True),
     "height": ("length", True),
     "thickness": ("length", True),
     "distance": ("length", True),
     "yaw": ("angle", False),
+    "roll": ("angle", False),
     "center_x": ("length", False),
     "center_z": ("length", False),
 }
 _GROOVE_FIELDS: dict[str, tuple[str, bool]] = {
-    "start": ("point", True),
-    "end": ("point", True),
-    "width": ("length", True),
-    "depth": ("length", True),
+    "start": ("point", False),
+    "end": ("point", False),
+    "points": ("points", False),
+    "width": ("profile", True),
+    "depth": ("profile", True),
     "width_rate": ("rate", False),
+    "width_accel": ("accel", False),
+    "length_rate": ("rate", False),
+    "length_accel": ("accel", False),
     "shape": ("string", False),
     "epoch": ("datetime", False),
+    "parent": ("integer", False),
 }
 _SCENE_FIELDS: dict[str, tuple[str, bool]] = {
     "epoch": ("datetime", True),
     "background_distance": ("length", False),
     "range_noise": ("length", False),
+    "roughness": ("length", False),
+    "roughness_length": ("length", False),
+    "grain_contrast": ("number", False),
+    "grain_period": ("length", False),
+    "wood_reflectance": ("number", False),
+    "background_reflectance": ("number", False),
+    "texture_seed": ("integer", False),
 }
 _SCENE_TABLES = ("panel", "groove")
 
 
+def scene_names() -> list[str]:
+    """The names of the built-in scenes."""
+    return sorted(BUILTIN_SCENES)
+
+
+def builtin_scene(name: str) -> Scene:
+    """A packaged scene by name (see `scene_names`)."""
+    try:
+        filename = BUILTIN_SCENES[name]
+    except KeyError:
+        raise InputError(
+            f"unknown built-in scene {name!r}; known: {', '.join(scene_names())}"
+        ) from None
+    ref = resources.files("crackwatch.sim").joinpath(f"scenes/{filename}")
+    return _scene_from_toml(ref.read_text(encoding="utf-8"), f"crackwatch.sim:scenes/{filename}")
+
+
 def load_scene(path: str | Path) -> Scene:
-    """Read a scene from a TOML file; every error names the file and the key."""
+    """Read a scene from a TOML file, or a built-in scene by name (when no such file
+    exists); every error names the file and the key."""
     path = Path(path)
+    if str(path) in BUILTIN_SCENES and not path.exists():
+        return builtin_scene(str(path))
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
@@ -313,9 +565,8 @@ def load_scene(path: str | Path) -> Scene:
 
 
 def default_scene() -> Scene:
-    """The packaged example: a 0.4 m x 0.3 m panel at 1 m with two grooves."""
-    ref = resources.files("crackwatch.sim").joinpath("scenes/default.toml")
-    return _scene_from_toml(ref.read_text(encoding="utf-8"), "crackwatch.sim:scenes/default.toml")
+    """The packaged example: a 0.4 m x 0.3 m panel at 1 m with two straight grooves."""
+    return builtin_scene("default")
 
 
 def _scene_from_toml(text: str, where: str) -> Scene:
@@ -333,7 +584,8 @@ def _scene_from_toml(text: str, where: str) -> Scene:
         raise InputError(f"{where}: 'groove' must be an array of tables ([[groove]])")
     panel_values = _read_fields(panel_doc, _PANEL_FIELDS, "panel.", where)
     groove_values = [
-        _read_fields(g, _GROOVE_FIELDS, f"groove[{i}].", where) for i, g in enumerate(grooves_doc)
+        _groove_kwargs(_read_fields(g, _GROOVE_FIELDS, f"groove[{i}].", where), f"groove[{i}]")
+        for i, g in enumerate(grooves_doc)
     ]
     try:
         grooves = []
@@ -342,15 +594,43 @@ def _scene_from_toml(text: str, where: str) -> Scene:
                 grooves.append(Groove(**fields))
             except InputError as e:
                 raise InputError(f"groove[{i}]: {e}") from None
+        background = values.pop("background_distance_m", None)
         return Scene(
             panel=Panel(**panel_values),
             grooves=tuple(grooves),
-            background_distance_m=values.get("background_distance_m"),
-            epoch=values["epoch"],
-            **({"range_noise_m": values["range_noise_m"]} if "range_noise_m" in values else {}),
+            background_distance_m=background,
+            **values,
         )
     except InputError as e:
         raise InputError(f"{where}: {e}") from None
+
+
+def _groove_kwargs(fields: dict[str, Any], name: str) -> dict[str, Any]:
+    """Groove keyword arguments from TOML fields: points or start/end, and profiles given
+    as arrays become a nominal value (the largest) times per-vertex factors."""
+    points = fields.pop("points_m", None)
+    if points is not None:
+        if "start_m" in fields or "end_m" in fields:
+            raise InputError(f"{name}: give points or start and end, not both")
+        if len(points) < 2:
+            raise InputError(f"{name}.points: needs at least two points")
+        fields["start_m"], fields["end_m"] = points[0], points[-1]
+        fields["via_m"] = tuple(points[1:-1])
+    elif "start_m" not in fields or "end_m" not in fields:
+        raise InputError(f"{name}: missing key start_mm and end_mm (or points_mm)")
+    n_vertices = len(fields.get("via_m", ())) + 2
+    for key, profile in (("width_m", "width_profile"), ("depth_m", "depth_profile")):
+        value = fields[key]
+        if isinstance(value, tuple):
+            if len(value) != n_vertices or min(value) <= 0.0:
+                raise InputError(
+                    f"{name}: {key[:-2]} array must have one positive value per centreline "
+                    f"point ({n_vertices}), got {list(value)}"
+                )
+            nominal = max(value)
+            fields[key] = nominal
+            fields[profile] = tuple(v / nominal for v in value)
+    return fields
 
 
 def _read_fields(
@@ -382,11 +662,16 @@ def _read_fields(
 
 _SI_SUFFIX = {
     "length": "_m",
+    "profile": "_m",
     "angle": "_rad",
     "rate": "_m_per_s",
+    "accel": "_m_per_s2",
     "point": "_m",
+    "points": "_m",
     "string": "",
     "datetime": "",
+    "number": "",
+    "integer": "",
 }
 
 
@@ -415,10 +700,34 @@ def _number(raw: Any, factor: float) -> float:
     return float(raw) * factor
 
 
+def _integer(raw: Any, factor: float) -> int:
+    if isinstance(raw, bool) or not isinstance(raw, int):
+        raise _WrongType("an integer")
+    return raw
+
+
+def _profile(raw: Any, factor: float) -> float | tuple[float, ...]:
+    try:
+        if isinstance(raw, list):
+            return tuple(_number(v, factor) for v in raw)
+        return _number(raw, factor)
+    except _WrongType:
+        raise _WrongType("a number or an array of numbers") from None
+
+
 def _point(raw: Any, factor: float) -> tuple[float, float]:
     if not (isinstance(raw, list) and len(raw) == 2):
         raise _WrongType("an array of two numbers [a, b]")
     return (_number(raw[0], factor), _number(raw[1], factor))
+
+
+def _points(raw: Any, factor: float) -> list[tuple[float, float]]:
+    if not isinstance(raw, list):
+        raise _WrongType("an array of points [[a, b], ...]")
+    try:
+        return [_point(p, factor) for p in raw]
+    except _WrongType:
+        raise _WrongType("an array of points [[a, b], ...]") from None
 
 
 def _string(raw: Any, factor: float) -> str:
@@ -441,9 +750,14 @@ def _toml_type(raw: Any) -> str:
 
 _CONVERTERS: dict[str, Callable[[Any, float], Any]] = {
     "length": _number,
+    "profile": _profile,
     "angle": _number,
     "rate": _number,
+    "accel": _number,
     "point": _point,
+    "points": _points,
     "string": _string,
     "datetime": _datetime,
+    "number": _number,
+    "integer": _integer,
 }

@@ -20,9 +20,9 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 
-# Few waves keep the height field cheap to evaluate on millions of sub-rays; six already
-# give a random-looking, nearly Gaussian height distribution.
-ROUGHNESS_WAVES = 6
+# Few waves keep the height field cheap to evaluate on millions of sub-rays (its cosines
+# are most of the cost of a scan); four already look random at the scale of a footprint.
+ROUGHNESS_WAVES = 4
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,19 +41,35 @@ class Roughness:
         """An upper bound of |h| anywhere."""
         return float(np.abs(self.amplitude_m).sum())
 
+    @property
+    def curvature_bound_per_m(self) -> float:
+        """An upper bound of |second derivative| of h along any unit direction."""
+        k2 = np.einsum("ij,ij->i", self.wavevector_per_m, self.wavevector_per_m)
+        return float(np.abs(self.amplitude_m) @ k2)
+
+    def _phase(self, ab: FloatArray) -> FloatArray:
+        # (waves, n), one contiguous row per wave, by broadcasting rather than a matrix
+        # product: BLAS threads on an inner dimension of 2 cost more than they bring.
+        k = self.wavevector_per_m
+        return (
+            np.multiply.outer(k[:, 0], ab[:, 0])
+            + np.multiply.outer(k[:, 1], ab[:, 1])
+            + self.phase_rad[:, None]
+        )
+
     def height_m(self, ab: FloatArray) -> FloatArray:
         """h at face points (n, 2)."""
-        out = np.zeros(ab.shape[0])
-        for amp, k, phase in zip(self.amplitude_m, self.wavevector_per_m, self.phase_rad, strict=True):
-            out += amp * np.cos(ab @ k + phase)
-        return out
+        return (self.amplitude_m[:, None] * np.cos(self._phase(ab))).sum(axis=0)
 
-    def gradient(self, ab: FloatArray) -> FloatArray:
-        """(n, 2) gradient of h at face points (n, 2)."""
-        out = np.zeros_like(ab)
-        for amp, k, phase in zip(self.amplitude_m, self.wavevector_per_m, self.phase_rad, strict=True):
-            out -= (amp * np.sin(ab @ k + phase))[:, None] * k
-        return out
+    def height_and_gradient(self, ab: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """h (n,) and its gradient (n, 2) at face points (n, 2)."""
+        phase = self._phase(ab)
+        slope = -(self.amplitude_m[:, None] * np.sin(phase))
+        k = self.wavevector_per_m
+        gradient = np.stack(
+            [(k[:, 0, None] * slope).sum(axis=0), (k[:, 1, None] * slope).sum(axis=0)], -1
+        )
+        return (self.amplitude_m[:, None] * np.cos(phase)).sum(axis=0), gradient
 
 
 def make_roughness(rms_m: float, length_m: float, seed: int) -> Roughness | None:

@@ -179,6 +179,18 @@ def test_blank_lines_between_and_after_scans_are_allowed(tmp_path: Path) -> None
     assert len(scans) == 2
 
 
+@pytest.mark.parametrize("scans", [1, 2])
+def test_blank_lines_among_points_are_skipped(tmp_path: Path, scans: int) -> None:
+    lines = list(GOOD_LINES)
+    lines[12:12] = ["", "  \t "]  # like numpy.loadtxt, a blank line is no point
+    read = read_ptx_scans(write_text(tmp_path, "\n".join(lines * scans) + "\n"))
+    assert len(read) == scans
+    for scan in read:
+        np.testing.assert_array_equal(scan.xyz[2, 0], [1.0, 0.2, 2.0])
+        np.testing.assert_array_equal(scan.xyz[0, 1], [1.1, 0.0, 2.0])
+        np.testing.assert_array_equal(scan.intensity[:, 1], [0.4, 0.5, 0.6])
+
+
 def test_huge_but_finite_values_are_accepted(tmp_path: Path) -> None:
     lines = list(GOOD_LINES)
     lines[10] = "1e308 0.0 2.0 0.1"
@@ -426,8 +438,11 @@ MALFORMED = {
     "infinite intensity": (_set(15, "1.0 0.1 2.0 inf"), 16, "non-finite"),
     "mixed column counts": (_set(12, "1.0 0.2 2.0 0.3 1 2 3"), 13, "mixed column counts"),
     "rgb out of range": (_rgb_everywhere_then(14, "1.1 0.1 2.0 0.5 1 256 3"), 15, "0..255"),
-    "blank line in body": (lambda ls: ls.insert(12, ""), 13, "blank line"),
-    "whitespace line in body": (lambda ls: ls.insert(11, "   \t "), 12, "blank line"),
+    "bad line after a blank one": (
+        lambda ls: ls.__setitem__(slice(12, 13), ["", "1 2"]),
+        14,
+        "4 or 7 values",
+    ),
     "lone carriage return": (_set(12, "1.0 0.2\r2.0 0.3"), 13, "carriage return"),
     "truncated body": (lambda ls: ls.__delitem__(slice(14, None)), 1, "ends after 4 point"),
     "truncated mid-line": (_set(15, "1.1 0.2"), 16, "4 or 7 values"),
@@ -456,6 +471,16 @@ def test_error_in_second_scan_counts_lines_from_the_file_start(tmp_path: Path) -
     with pytest.raises(ScanFormatError, match="4 or 7 values") as caught:
         read_ptx(path)
     assert caught.value.line == 16 + 14
+
+
+def test_bad_value_after_blank_lines_in_second_scan(tmp_path: Path) -> None:
+    second = list(GOOD_LINES)
+    second[15] = "1.1 0.2 2.0 nan"
+    second[11:11] = ["", ""]  # two blank lines shift the bad one down to line 18 of 18
+    path = write_text(tmp_path, "\n".join(GOOD_LINES + second) + "\n")
+    with pytest.raises(ScanFormatError, match="non-finite") as caught:
+        read_ptx(path)
+    assert caught.value.line == 16 + 18
 
 
 def test_truncated_second_scan_points_at_its_header(tmp_path: Path) -> None:

@@ -339,11 +339,26 @@ def test_wider_groove_catches_proportionally_more_beams_and_truth_follows() -> N
     assert truths[1].grooves[0].width_m == pytest.approx(0.014)
 
 
-def test_growth_past_the_panel_edge_is_refused_at_scan_time() -> None:
-    scene = groove_scene(width_rate_m_per_s=0.1 / 86400)  # 100 mm a day
-    simulate_scan(scene, EPOCH + dt.timedelta(days=1))
+def test_a_break_may_run_off_the_panel_edge_and_opens_its_side() -> None:
+    scene = quiet(groove_scene(start_m=(0.0, 0.0), end_m=(0.3, 0.0)))  # the face ends at 0.2
+    panel = scene.panel
+    # A ray at the side, inside the groove's cross-section, enters the notch and lands on
+    # the floor (the plane 5 mm deep) just inside; beside the notch it hits the side.
+    shifted = replace(scene, panel=replace(panel, center_x_m=-0.5))
+    notch = panel_point(shifted.panel, 0.2, 0.0, 0.002)
+    beside = panel_point(shifted.panel, 0.2, 0.01, 0.002)
+    range_m, surface = cast(np.stack([notch, beside]), shifted, AT)
+    assert surface.tolist() == [Surface.GROOVE_FLOOR, Surface.PANEL_SIDE]
+    centre, _, _, n = face_axes(shifted.panel)
+    unit = notch / np.linalg.norm(notch)
+    floor_range = ((centre - 0.005 * n) @ n) / (unit @ n)
+    assert range_m[0] == pytest.approx(floor_range, abs=1e-12)
+    assert panel_coords(shifted.panel, floor_range * unit)[0] < 0.2
+    truth = simulate_scan(scene, AT, step_rad=7e-3)[1].grooves[0]
+    assert truth.length_m == pytest.approx(0.2, abs=1e-12)  # the part on the face
+    assert panel_coords(panel, truth.end_m) == pytest.approx([0.2, 0.0, 0.0], abs=1e-12)
     with pytest.raises(InputError, match=r"groove\[0\].*outside"):
-        simulate_scan(scene, EPOCH + dt.timedelta(days=4))
+        groove_scene(start_m=(0.25, 0.0), end_m=(0.3, 0.0))
 
 
 def test_truth_endpoints_on_the_face_and_json(tmp_path: Path) -> None:
@@ -386,7 +401,11 @@ def test_load_scene_reads_units(tmp_path: Path) -> None:
     ("old", "new", "message"),
     [
         ("yaw_rad = 0.1", "yaw_rad = 0.1\ncolour = 3", r"panel\.colour: unknown key"),
-        ("width_mm = 4.0", 'width_mm = "4"', r"groove\[1\]\.width_mm: expected a number, got str"),
+        (
+            "width_mm = 4.0",
+            'width_mm = "4"',
+            r"groove\[1\]\.width_mm: expected a number or an array of numbers, got str",
+        ),
         ("distance_m = 1.0", "", r"missing key panel\.distance_m or panel\.distance_mm"),
         ("yaw_rad = 0.1", "yaw_rad = 0.1\nyaw_deg = 5", r"panel\.yaw_deg: yaw already given"),
         ("start_mm = [95.0, -115.0]", "start_mm = 95.0", r"groove\[1\]\.start_mm: expected an"),
@@ -416,7 +435,7 @@ def test_missing_scene_file_is_an_input_error(tmp_path: Path) -> None:
 def test_scene_validation() -> None:
     groove_scene()  # the baseline is valid
     with pytest.raises(InputError, match=r"groove\[0\]: runs outside the panel face"):
-        groove_scene(end_m=(0.25, 0.0))
+        groove_scene(start_m=(0.21, 0.0), end_m=(0.25, 0.0))
     with pytest.raises(InputError, match=r"groove\[0\]: depth .* less than the panel thickness"):
         groove_scene(depth_m=0.03)
     with pytest.raises(InputError, match="width_m must be positive"):

@@ -27,8 +27,9 @@ from crackwatch.daemon.store import (
     record_scan,
     scans_to_process,
 )
-from crackwatch.daemon.store.models import Break, Measurement, ScanRecord
-from crackwatch.daemon.store.record import match_breaks, mean_distance_to_polyline
+from crackwatch.daemon.store.identity import match_breaks, mean_distance_to_polyline
+from crackwatch.daemon.store.models import Break, Measurement, Reconstruction, ScanRecord
+from crackwatch.daemon.store.status import status
 from crackwatch.drivers.errors import InputError, StoreError
 
 T0 = dt.datetime(2026, 12, 12, 10, 0, tzinfo=dt.UTC)
@@ -95,7 +96,9 @@ def test_scans_to_process_and_mark_scan(store: Store) -> None:
     with store.session() as s:
         failed, processed = s.get(ScanRecord, middle), s.get(ScanRecord, done)
         assert (failed.status, failed.error) == ("failed", "GeometryError: too few points")
-        assert (processed.status, processed.alpha) == ("processed", 0.012)
+        assert processed.status == "processed"
+        recon = s.scalars(select(Reconstruction)).one()
+        assert (recon.scan_id, recon.alpha_m, recon.n_faces) == (done, 0.012, None)
     with pytest.raises(InputError, match="status"):
         mark_scan(store, early, "done")
     with pytest.raises(InputError, match="no scan with id 999"):
@@ -163,32 +166,48 @@ def test_a_drifting_break_is_followed_by_its_latest_centreline(store: Store) -> 
         assert (b1.first_seen, b1.last_seen) == (T0 - DAY, T0 + 4 * DAY)
 
 
-def test_matching_is_greedy_and_one_to_one() -> None:
+def test_matching_prefers_the_closest_and_splits_the_other() -> None:
     known = [crack(0.0).centerline_m]
     new = [crack(0.003).centerline_m, crack(0.001).centerline_m]
-    assert match_breaks(new, [0.002, 0.002], known, [0.002]) == [None, 0]
-    assert match_breaks([], [], known, [0.002]) == []
-    assert match_breaks(new, [0.002, 0.002], [], []) == [None, None]
+    # Both cover all of B1; the closer one continues it, the other is a split-off.
+    m = match_breaks(new, [0.002, 0.002], known, [0.002])
+    assert (m.continues, m.split_from, m.merged) == ((None, 0), (0, None), ())
+    assert match_breaks([], [], known, [0.002]).continues == ()
+    assert match_breaks(new, [0.002, 0.002], [], []).continues == (None, None)
 
 
-def test_matching_agrees_with_all_pairs_greedy() -> None:
-    # match_breaks skips pairs by bounding box; an all-pairs greedy must agree.
+def test_matching_agrees_with_all_pairs_coverage() -> None:
+    # match_breaks pads, batches and skips pairs by bounding box; a plain
+    # all-pairs greedy on the coverage rule must agree on the continuations.
     rng = np.random.default_rng(7)
     for _ in range(100):
         new = [rng.normal(scale=0.01, size=(rng.integers(1, 8), 3)).cumsum(0) for _ in range(4)]
         known = [rng.normal(scale=0.01, size=(rng.integers(1, 8), 3)).cumsum(0) for _ in range(3)]
         new_w, known_w = rng.uniform(0, 0.02, 4), rng.uniform(0, 0.02, 3)
-        pairs = sorted(
-            (mean_distance_to_polyline(p, q), i, j)
-            for i, p in enumerate(new)
-            for j, q in enumerate(known)
-            if mean_distance_to_polyline(p, q) < max(0.005, new_w[i], known_w[j])
-        )
+
+        def cover(p: np.ndarray, q: np.ndarray, b: float) -> float:
+            return float(np.mean([mean_distance_to_polyline(x[None], q) <= b for x in p]))
+
+        def length(c: np.ndarray) -> float:
+            return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum())
+
+        links = []
+        for i, p in enumerate(new):
+            for j, q in enumerate(known):
+                b = max(0.005, new_w[i], known_w[j])
+                cn, ck = cover(p, q, b), cover(q, p, b)
+                if cn >= 0.5 or ck >= 0.5:
+                    shared = 0.5 * (cn * length(p) + ck * length(q))
+                    links.append((-shared, mean_distance_to_polyline(p, q), i, j))
         expected: list[int | None] = [None] * 4
-        for _, i, j in pairs:
+        for *_, i, j in sorted(links):
             if expected[i] is None and j not in expected:
                 expected[i] = j
-        assert match_breaks(new, list(new_w), known, list(known_w)) == expected
+        got = match_breaks(new, list(new_w), known, list(known_w))
+        assert list(got.continues) == expected
+        linked = {(i, j) for *_, i, j in links}
+        for i, j in enumerate(got.split_from):
+            assert j is None or (got.continues[i] is None and (i, j) in linked)
 
 
 def test_mean_distance_to_polyline_by_hand() -> None:
@@ -317,7 +336,12 @@ def test_sqlite_settings(store: Store, tmp_path: Path) -> None:
         assert s.execute(text("PRAGMA foreign_keys")).scalar() == 1
         assert s.execute(text("PRAGMA synchronous")).scalar() == 1  # NORMAL
     with pytest.raises(StoreError, match=DB_FILENAME), store.session(write=True) as s:
-        s.execute(text("INSERT INTO breaks VALUES (1, 99, 1, 'B1', '2026-01-01', '2026-01-01')"))
+        s.execute(
+            text(
+                "INSERT INTO breaks (target_id, number, label, first_seen, last_seen) "
+                "VALUES (99, 1, 'B1', '2026-01-01', '2026-01-01')"
+            )
+        )
     raw = sqlite3.connect(tmp_path / "state" / DB_FILENAME)
     try:
         assert raw.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
@@ -397,3 +421,40 @@ def test_store_error_for_a_corrupt_database(tmp_path: Path) -> None:
     (state / DB_FILENAME).write_bytes(b"this is no sqlite file " * 200)
     with pytest.raises(StoreError, match=str(state / DB_FILENAME)):
         open_store(state)
+
+
+def test_reader_queries_while_the_daemon_writes(tmp_path: Path) -> None:
+    # Two stores on one file, as `crackwatch history` next to a running daemon.
+    writer = open_store(tmp_path / "state")
+    writer.create_all()
+    reader = open_store(tmp_path / "state")
+    errors: list[BaseException] = []
+    n_scans = 40
+
+    def daemon() -> None:
+        try:
+            for day in range(n_scans):
+                scan = add_scan(writer, day)
+                record_measurements(writer, scan, [crack(0.0), crack(0.1), crack(0.2)])
+        except BaseException as exc:  # reported by the main thread
+            errors.append(exc)
+
+    thread = threading.Thread(target=daemon)
+    thread.start()
+    counts = []
+    while thread.is_alive() or not counts:
+        rows = history(reader)
+        # A scan's measurements appear together or not at all.
+        assert len(rows) % 3 == 0
+        assert {r.break_label for r in rows} <= {"B1", "B2", "B3"}
+        counts.append(len(rows))
+        status_rows = status(reader)
+        assert len(status_rows) <= 1
+    thread.join()
+    assert errors == []
+    assert counts == sorted(counts)
+    assert len(history(reader)) == 3 * n_scans
+    # The reader saw the writer's progress, not only the end.
+    assert len(set(counts)) > 2
+    writer.close()
+    reader.close()

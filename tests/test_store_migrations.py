@@ -1,0 +1,230 @@
+"""Schema migrations on real SQLite files: the first release's database upgrades with its data."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+from alembic.autogenerate import compare_metadata
+from alembic.runtime.migration import MigrationContext
+from sqlalchemy import select, text
+
+from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.store import (
+    DB_FILENAME,
+    current_revision,
+    head_revision,
+    history,
+    open_store,
+    record_measurements,
+    record_scan,
+    scans_to_process,
+    upgrade,
+)
+from crackwatch.daemon.store.models import Base, Break, Reconstruction, Scanner, ScanRecord
+from crackwatch.drivers.errors import StoreError
+
+# The DDL that `Base.metadata.create_all` of the first release (git 0ae30ce,
+# before migrations) wrote, frozen here so the test keeps checking that
+# upgrade path whatever the models become.
+FIRST_SCHEMA = """
+CREATE TABLE targets (
+	id INTEGER NOT NULL,
+	name VARCHAR(200) NOT NULL,
+	PRIMARY KEY (id),
+	UNIQUE (name)
+);
+CREATE TABLE scans (
+	id INTEGER NOT NULL,
+	target_id INTEGER NOT NULL,
+	time DATETIME NOT NULL,
+	path VARCHAR(1024) NOT NULL,
+	sha256 VARCHAR(64) NOT NULL,
+	n_points INTEGER NOT NULL,
+	step_rad FLOAT,
+	status VARCHAR(16) NOT NULL,
+	error TEXT,
+	alpha FLOAT,
+	created_at DATETIME NOT NULL,
+	PRIMARY KEY (id),
+	CONSTRAINT uq_scans_target_time UNIQUE (target_id, time),
+	CONSTRAINT ck_scans_status CHECK (status IN ('kept', 'processed', 'failed')),
+	FOREIGN KEY(target_id) REFERENCES targets (id)
+);
+CREATE INDEX ix_scans_status_time ON scans (status, time);
+CREATE TABLE breaks (
+	id INTEGER NOT NULL,
+	target_id INTEGER NOT NULL,
+	number INTEGER NOT NULL,
+	label VARCHAR(16) NOT NULL,
+	first_seen DATETIME NOT NULL,
+	last_seen DATETIME NOT NULL,
+	PRIMARY KEY (id),
+	CONSTRAINT uq_breaks_target_label UNIQUE (target_id, label),
+	CONSTRAINT uq_breaks_target_number UNIQUE (target_id, number),
+	FOREIGN KEY(target_id) REFERENCES targets (id)
+);
+CREATE TABLE measurements (
+	id INTEGER NOT NULL,
+	break_id INTEGER NOT NULL,
+	scan_id INTEGER NOT NULL,
+	width_median_m FLOAT NOT NULL,
+	width_mean_m FLOAT NOT NULL,
+	width_max_m FLOAT NOT NULL,
+	width_sigma_m FLOAT NOT NULL,
+	length_m FLOAT NOT NULL,
+	depth_m FLOAT NOT NULL,
+	n_points INTEGER NOT NULL,
+	centerline JSON NOT NULL,
+	width_profile_m JSON NOT NULL,
+	PRIMARY KEY (id),
+	CONSTRAINT uq_measurements_break_scan UNIQUE (break_id, scan_id),
+	FOREIGN KEY(break_id) REFERENCES breaks (id),
+	FOREIGN KEY(scan_id) REFERENCES scans (id)
+);
+CREATE INDEX ix_measurements_scan ON measurements (scan_id);
+"""
+
+
+def line(y_m: float) -> list[list[float]]:
+    return [[x, y_m, 0.0] for x in np.linspace(0.0, 0.2, 11).tolist()]
+
+
+def first_release_database(state: Path) -> None:
+    """A database as the first release left it: 3 scans (one failed, one kept), 2 breaks."""
+    state.mkdir(parents=True)
+    conn = sqlite3.connect(state / DB_FILENAME)
+    conn.executescript(FIRST_SCHEMA)
+    day = "2026-12-1{} 10:00:00.000000"
+    with conn:
+        conn.execute("INSERT INTO targets VALUES (1, 'panel-a')")
+        conn.executemany(
+            "INSERT INTO scans SELECT ?1, 1, ?2, ?3, ?4, 1000, 0.007, ?5, ?6, ?7, ?2",
+            [
+                (1, day.format(2), "scans/1.ptx", "a" * 64, "processed", None, 0.011),
+                (2, day.format(3), "scans/2.ptx", "b" * 64, "processed", None, 0.012),
+                (3, day.format(4), "scans/3.ptx", "c" * 64, "failed", "GeometryError: x", None),
+                (4, day.format(5), "scans/4.ptx", "d" * 64, "kept", None, None),
+            ],
+        )
+        conn.executemany(
+            "INSERT INTO breaks VALUES (?, 1, ?, ?, ?, ?)",
+            [
+                (1, 1, "B1", day.format(2), day.format(3)),
+                (2, 2, "B2", day.format(3), day.format(3)),
+            ],
+        )
+        conn.executemany(
+            "INSERT INTO measurements VALUES (?, ?, ?, ?, ?, ?, 1e-4, 0.2, 0.004, 300, ?, ?)",
+            [
+                (1, 1, 1, 0.0020, 0.0020, 0.0024, json.dumps(line(0.0)), "[0.002]"),
+                (2, 1, 2, 0.0021, 0.0021, 0.0025, json.dumps(line(0.001)), "[0.0021]"),
+                (3, 2, 2, 0.0030, 0.0030, 0.0031, json.dumps(line(0.1)), "[0.003]"),
+            ],
+        )
+    conn.close()
+
+
+def crack(y_m: float) -> MeasuredBreak:
+    c = np.array(line(y_m))
+    return MeasuredBreak(c, np.full(len(c), 0.0022), 1e-4, 0.2, 0.004, 300)
+
+
+def schema_diff(store) -> list:
+    with store.engine.connect() as conn:
+        return compare_metadata(MigrationContext.configure(conn), Base.metadata)
+
+
+def test_first_release_database_upgrades_with_its_data(tmp_path: Path) -> None:
+    state = tmp_path / "state"
+    first_release_database(state)
+    store = open_store(state)
+    before = [r.to_json() for r in history(store)]
+    assert current_revision(store) is None
+    assert upgrade(store) == head_revision() == current_revision(store)
+    assert schema_diff(store) == []
+
+    # Every record is still there, and answers the same.
+    assert [r.to_json() for r in history(store)] == before
+    assert [r["width_mm"] for r in before] == [2.0, 2.1, 3.0]
+    assert scans_to_process(store) == [(4, "panel-a", "scans/4.ptx")]
+    with store.session() as s:
+        scans = {r.id: r for r in s.scalars(select(ScanRecord))}
+        assert scans[3].status == "failed" and scans[3].error == "GeometryError: x"
+        assert scans[1].time == dt.datetime(2026, 12, 12, 10, tzinfo=dt.UTC)
+        assert scans[1].settings is None
+        # The alpha moved from the scans to their reconstructions.
+        recon = {r.scan_id: r.alpha_m for r in s.scalars(select(Reconstruction))}
+        assert recon == {1: 0.011, 2: 0.012}
+        # Each break got its latest centreline (B1: scan 2's, not scan 1's).
+        breaks = {b.label: b for b in s.scalars(select(Break))}
+        assert breaks["B1"].centerline == line(0.001)
+        assert breaks["B1"].width_m == 0.0021
+        assert {b.status for b in breaks.values()} == {"active"}
+        # Constraints survive the table copies of batch mode.
+        fk = s.execute(text("PRAGMA foreign_key_list(measurements)")).fetchall()
+        assert {row[2] for row in fk} == {"breaks", "scans"}
+    with pytest.raises(StoreError, match="CHECK constraint"), store.session(write=True) as s:
+        s.execute(text("UPDATE scans SET status = 'lost' WHERE id = 1"))
+
+    # The daemon carries on where the first release stopped: labels continue.
+    when = dt.datetime(2026, 12, 16, 10, tzinfo=dt.UTC)
+    settings = {"quality": "high"}
+    scan = record_scan(
+        store, "panel-a", when, "s5.ptx", "e" * 64, 1000, 0.007, scanner="sim", settings=settings
+    )
+    assert record_measurements(store, scan, [crack(0.1), crack(0.0015), crack(0.3)]) == [
+        "B2",
+        "B1",
+        "B3",
+    ]
+    with store.session() as s:
+        recorded = s.get(ScanRecord, scan)
+        assert recorded.settings == settings
+        assert s.get(Scanner, recorded.scanner_id).name == "sim"
+    assert upgrade(store) == head_revision()  # again: nothing to do
+    store.close()
+
+
+def test_revisions_from_empty_build_the_models_schema(tmp_path: Path) -> None:
+    store = open_store(tmp_path / "state")
+    assert upgrade(store, "0001") == "0001"
+    with store.session() as s:
+        assert "alpha" in {row[1] for row in s.execute(text("PRAGMA table_info(scans)"))}
+    assert upgrade(store) == head_revision()
+    assert schema_diff(store) == []
+    # A fresh database takes the create_all shortcut; it must be the same schema.
+    fresh = open_store(tmp_path / "fresh")
+    fresh.create_all()
+    assert current_revision(fresh) == head_revision()
+    assert schema_diff(fresh) == []
+    store.close()
+    fresh.close()
+
+
+def test_unknown_databases_are_refused(tmp_path: Path) -> None:
+    newer = open_store(tmp_path / "newer")
+    newer.create_all()
+    with newer.session(write=True) as s:
+        s.execute(text("UPDATE alembic_version SET version_num = '9999'"))
+    with pytest.raises(StoreError, match="9999"):
+        upgrade(newer)
+    newer.close()
+
+    other = tmp_path / "other"
+    other.mkdir()
+    conn = sqlite3.connect(other / DB_FILENAME)
+    conn.execute("CREATE TABLE photos (id INTEGER)")
+    conn.close()
+    store = open_store(other)
+    with pytest.raises(StoreError, match="not a crackwatch database"):
+        upgrade(store)
+    # Nothing was changed (the upgrade is one transaction).
+    with store.session() as s:
+        names = {r[0] for r in s.execute(text("SELECT name FROM sqlite_master WHERE type='table'"))}
+    assert names == {"photos"}
+    store.close()
