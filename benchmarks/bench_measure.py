@@ -149,7 +149,8 @@ def main() -> None:
             spacing = float(np.median([r["spacing_mm"] for r in rows]))
             ratio = sum(r["total"] for r in rows) / sum(r["bare"] for r in rows)
             print(
-                f"SUMMARY {args.beam} beam, step {step:g} mrad: completeness {total['completeness']:.3f}, "
+                f"SUMMARY {args.beam} beam, step {step:g} mrad: "
+                f"completeness {total['completeness']:.3f}, "
                 f"correctness {total['correctness']:.3f}, quality {total['quality']:.3f}, "
                 f"median |width error| {total['median_abs_width_error_mm']:.3f} mm "
                 f"(spacing {spacing:.2f} mm, a quarter is {spacing / 4:.2f}), "

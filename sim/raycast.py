@@ -287,48 +287,6 @@ def _segment_table(scene: Scene, at: dt.datetime) -> _Segments | None:
 
 
 @functools.lru_cache(maxsize=8)
-def _segment_table(scene: Scene, at: dt.datetime) -> _Segments | None:
-    rows: list[tuple[float, ...]] = []
-    for k, g in enumerate(scene.grooves):
-        vertices, widths, depths = g.profile_at(at)
-        last = len(vertices) - 2
-        for i in range(len(vertices) - 1):
-            step = vertices[i + 1] - vertices[i]
-            length = float(np.hypot(*step))
-            rows.append(
-                (
-                    *vertices[i],
-                    *(step / length),
-                    length,
-                    widths[i],
-                    widths[i + 1],
-                    depths[i],
-                    depths[i + 1],
-                    _SHAPE_CODES[g.shape],
-                    i == 0,
-                    i == last,
-                    k,
-                )
-            )
-    if not rows:
-        return None
-    a = np.array(rows, dtype=np.float64)
-    return _Segments(
-        start=a[:, 0:2],
-        tangent=a[:, 2:4],
-        length=a[:, 4],
-        width0=a[:, 5],
-        width1=a[:, 6],
-        depth0=a[:, 7],
-        depth1=a[:, 8],
-        shape=a[:, 9].astype(np.intp),
-        square_start=a[:, 10] > 0.5,
-        square_end=a[:, 11] > 0.5,
-        groove=a[:, 12].astype(np.intp),
-    )
-
-
-@functools.lru_cache(maxsize=8)
 def _slot_grid(scene: Scene, at: dt.datetime, margin_mm: int) -> tuple[float, int, int, IntArray]:
     """A grid over the face: cell size, cells along a and b, and per cell the (cells, m)
     indices (-1 padded) of the segments whose mouth lies within `margin_mm` of it."""

@@ -4,13 +4,25 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 
+from crackwatch.daemon.store import Store, open_store
 from crackwatch.drivers.scan import Scan
 from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Scene, default_scene
 from crackwatch.sim.truth import Truth
+
+
+@pytest.fixture
+def store(tmp_path: Path) -> Iterator[Store]:
+    """An empty store in a fresh state directory (real SQLite file)."""
+    s = open_store(tmp_path / "state")
+    s.create_all()
+    yield s
+    s.close()
 
 
 @pytest.fixture(scope="session")

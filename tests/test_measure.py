@@ -156,8 +156,8 @@ def test_collinear_fragments_merge_and_parallel_breaks_stay_apart():
     spacing = 0.007
     t = np.arange(0, 0.05, spacing)
     run = np.column_stack([t, 0.3 * t])
-    line_a = np.vstack([run, run + [0.07, 0.021]])  # two runs of one line, a 20 mm gap
-    line_b = line_a + [0.0, 0.08]  # a parallel break 80 mm away
+    line_a = np.vstack([run, run + np.array([0.07, 0.021])])  # two runs, a 20 mm gap
+    line_b = line_a + np.array([0.0, 0.08])  # a parallel break 80 mm away
     uv = np.vstack([line_a, line_b])
     n = len(run)
     regions = [np.arange(i * n, (i + 1) * n) for i in range(4)]
@@ -168,5 +168,5 @@ def test_collinear_fragments_merge_and_parallel_breaks_stay_apart():
     ]
     far = [regions[0], regions[1] + 0]
     uv_far = uv.copy()
-    uv_far[n : 2 * n] += [0.1, 0.03]  # the same line, but 100 mm further along: no merge
+    uv_far[n : 2 * n] += np.array([0.1, 0.03])  # the same line, but 100 mm further along: no merge
     assert len(merge_fragments(far, uv_far, spacing)) == 2

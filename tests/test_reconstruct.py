@@ -2,7 +2,8 @@
 
 The oracle triangulates with scipy's Delaunay itself (random points are in general
 position, so the triangulation is unique), solves the 4x4 circumsphere system for each
-tetrahedron in a Python loop, and classifies faces by counting them in a dict.
+tetrahedron in a Python loop, and classifies faces by counting them in a dict. Tests that
+take a `backend` run on Qhull and, where the diode package is installed, on CGAL.
 """
 
 from __future__ import annotations
@@ -18,10 +19,16 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.spatial import ConvexHull, Delaunay
 
+from crackwatch.daemon.delaunay import cgal_available, face_neighbors
 from crackwatch.daemon.reconstruct import alpha_complex, alpha_shape
 from crackwatch.drivers.errors import GeometryError, InputError
 
 Face = tuple[int, int, int]
+
+needs_cgal = pytest.mark.skipif(
+    not cgal_available(), reason="CGAL backend not installed (pip install 'crackwatch[cgal]')"
+)
+BACKENDS = ["qhull", pytest.param("cgal", marks=needs_cgal)]
 
 
 class Oracle:
@@ -107,11 +114,13 @@ def between_radii(radius: npt.NDArray[np.float64]) -> list[float]:
     return [float(m) for m in mids[:: max(1, len(mids) // 8)]]
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("seed,n", [(0, 20), (1, 35), (2, 60)])
-def test_radii_and_boundary_faces_match_oracle(seed: int, n: int) -> None:
+def test_radii_and_boundary_faces_match_oracle(seed: int, n: int, backend: str) -> None:
     pts = cloud(seed, n)
     oracle = Oracle(pts)
-    cx = alpha_complex(pts)
+    cx = alpha_complex(pts, backend=backend)
+    assert cx.backend == backend
     mine = {
         tuple(sorted(int(v) for v in s)): r
         for s, r in zip(cx.simplices, cx.tet_radius_m, strict=True)
@@ -121,9 +130,10 @@ def test_radii_and_boundary_faces_match_oracle(seed: int, n: int) -> None:
     for key, r in theirs.items():
         assert mine[key] == pytest.approx(r, rel=1e-8)
     for alpha in between_radii(oracle.radius):
-        shape = alpha_shape(pts, alpha)
+        shape = cx.shape(alpha, count_components=True)
         assert face_set(shape.mesh.faces) == oracle.boundary(alpha)
         assert shape.n_interior_tetrahedra == len(oracle.interior(alpha))
+        assert shape.n_components == oracle.n_components(alpha)
         assert shape.mesh.volume == pytest.approx(oracle.volume(alpha), rel=1e-9, abs=1e-12)
 
 
@@ -290,27 +300,32 @@ def test_torus_auto_is_one_component_and_closed() -> None:
     assert winding_number(tight.mesh, np.array([1.0, 0.0, 0.0])) == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("max_components", [1, 3])
-def test_auto_alpha_is_a_transition_of_the_oracle_predicate(max_components: int) -> None:
+def test_auto_alpha_is_the_smallest_that_passes_the_oracle_predicate(
+    max_components: int, backend: str
+) -> None:
     pts = sphere(150, 0.02, 9)
     oracle = Oracle(pts)
-    shape = alpha_shape(pts, max_components=max_components)
+    shape = alpha_shape(pts, max_components=max_components, backend=backend)
     filtration = np.unique(oracle.radius)
-    at = int(np.searchsorted(filtration, shape.alpha))
+    # Evaluate the oracle between its own filtration values, away from round-off ties.
+    mids = (filtration + np.r_[filtration[1:], 2 * filtration[-1]]) / 2
+
+    def holds(i: int) -> bool:
+        return oracle.covered(mids[i]) and oracle.n_components(mids[i]) <= max_components
+
+    at = int(np.searchsorted(filtration, shape.alpha * (1 - 1e-10)))
     assert filtration[at] == pytest.approx(shape.alpha, rel=1e-9)
-
-    def holds(engine_alpha: float) -> bool:
-        # Evaluate the oracle between its own filtration values, away from round-off ties.
-        i = int(np.searchsorted(filtration, engine_alpha * (1 - 1e-10)))
-        upper = filtration[i + 1] if i + 1 < filtration.size else 2 * filtration[i]
-        alpha = float((filtration[i] + upper) / 2)
-        return oracle.covered(alpha) and oracle.n_components(alpha) <= max_components
-
-    assert holds(shape.alpha)
-    assert not holds(float(filtration[at - 1]))
+    assert holds(at)
+    assert not any(holds(i) for i in range(at))
+    assert shape.n_components is not None and shape.n_components <= max_components
     rejected = [s for s in shape.search if not s.accepted]
     assert rejected and all(s.reason for s in rejected)
-    assert all(holds(s.alpha) == s.accepted for s in shape.search)
+    assert shape.search[-1].accepted and shape.search[-1].alpha == shape.alpha
+    for step in shape.search:
+        i = int(np.searchsorted(filtration, step.alpha * (1 - 1e-10)))
+        assert holds(i) == step.accepted
 
 
 def test_duplicate_points_stay_vertices_and_count_as_inside() -> None:
@@ -357,6 +372,9 @@ def test_degenerate_clouds_raise_geometry_error(pts: npt.NDArray[np.float64]) ->
         {"mu": float("nan")},
         {"max_components": 0},
         {"max_components": 1.5},
+        {"max_outside": 1.0},
+        {"max_outside": -0.1},
+        {"backend": "magic"},
     ],
 )
 def test_bad_arguments_raise_input_error(kwargs: dict[str, object]) -> None:
@@ -375,9 +393,16 @@ def test_upper_end_ignores_hull_slivers_on_a_noisy_plane() -> None:
     g = np.stack(np.meshgrid(np.arange(40), np.arange(40)), -1).reshape(-1, 2) * 0.002
     pts = np.c_[g + rng.normal(0, 3e-4, g.shape), rng.normal(0, 5e-4, len(g))]
     cx = alpha_complex(pts)
-    shape = cx.shape(cx.auto()[0])
+    alpha, steps = cx.auto()
+    shape = cx.shape(alpha, search=steps)
     assert cx.r_max_m > 100 * cx.upper_m
+    assert shape.search_interval is not None
     assert shape.search_interval[0] <= shape.alpha <= shape.search_interval[1]
+    # No step of the search was spent among the slivers above the upper end.
+    assert all(s.alpha <= cx.upper_m for s in steps)
+    tight_alpha, tight_steps = cx.auto(manifold=True)
+    assert all(s.alpha <= cx.upper_m for s in tight_steps)
+    assert tight_alpha >= alpha
 
 
 def test_faces_of_all_tetrahedra_account_for_r_min() -> None:
@@ -394,3 +419,83 @@ def test_faces_of_all_tetrahedra_account_for_r_min() -> None:
     assert cx.r_min_m == pytest.approx(min(r), rel=1e-9)
     assert cx.r_max_m == pytest.approx(max(max(r), cx.tet_radius_m.max()), rel=1e-9)
     assert alpha_shape(pts, 1.0).interval == pytest.approx((0.6 * min(r), 1.3 * cx.r_max_m))
+
+
+def test_face_neighbors_match_a_brute_force_face_count() -> None:
+    pts = cloud(14, 60)
+    simplices = np.sort(Delaunay(pts).simplices, axis=1)
+    neighbors = face_neighbors(simplices, len(pts))
+    owners: dict[Face, list[int]] = {}
+    for t, tet in enumerate(simplices.tolist()):
+        for k in range(4):
+            owners.setdefault(tuple(v for j, v in enumerate(tet) if j != k), []).append(t)
+    for t, tet in enumerate(simplices.tolist()):
+        for k in range(4):
+            others = [u for u in owners[tuple(v for j, v in enumerate(tet) if j != k)] if u != t]
+            assert neighbors[t, k] == (others[0] if others else -1)
+
+
+def scan_like(side: int, seed: int) -> npt.NDArray[np.float64]:
+    """A jittered 2 mm grid on a noisy plane with a 5 mm step, 10 m from the origin."""
+    rng = np.random.default_rng(seed)
+    ij = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)
+    xy = ij * 2e-3 + rng.normal(0.0, 3e-4, ij.shape)
+    z = rng.normal(0.0, 5e-4, len(xy)) + np.where(xy[:, 0] > side * 1e-3, 5e-3, 0.0)
+    return np.c_[xy, z] + np.array([2.0, 10.0, 1.5])
+
+
+def coordinate_faces(points: npt.NDArray[np.float64], faces: npt.NDArray[np.intp]) -> set[object]:
+    """Faces as sets of vertex coordinates: equal for duplicates whichever index is kept."""
+    return {frozenset(map(tuple, points[f].tolist())) for f in faces}
+
+
+@needs_cgal
+def test_cgal_backend_gives_the_qhull_face_set() -> None:
+    pts = scan_like(50, 15)
+    # Exact duplicates: each backend keeps one point of a group, not always the same one.
+    pts = np.vstack([pts, pts[[7, 300, 7]]])
+    qhull = alpha_complex(pts, backend="qhull")
+    cgal = alpha_complex(pts, backend="cgal")
+    assert (cgal.backend, qhull.backend) == ("cgal", "qhull")
+    assert coordinate_faces(pts, cgal.simplices) == coordinate_faces(pts, qhull.simplices)
+    for alpha in (0.002, 0.004, 0.01):
+        mine, theirs = cgal.shape(alpha).mesh.faces, qhull.shape(alpha).mesh.faces
+        assert coordinate_faces(pts, mine) == coordinate_faces(pts, theirs)
+    (a_q, _), (a_c, _) = qhull.auto(), cgal.auto()
+    assert a_c == pytest.approx(a_q, rel=1e-9)
+    shape = cgal.shape(a_c)
+    assert coordinate_faces(pts, shape.mesh.faces) == coordinate_faces(
+        pts, qhull.shape(a_q).mesh.faces
+    )
+    assert shape.n_points_outside == 0
+    assert {tuple(r) for r in pts[cgal.dropped[:, 0]].tolist()} == {
+        tuple(r) for r in pts[[7, 300]].tolist()
+    }
+    np.testing.assert_array_equal(pts[cgal.dropped[:, 0]], pts[cgal.dropped[:, 1]])
+
+
+def test_backend_auto_prefers_cgal_when_installed() -> None:
+    assert alpha_complex(cloud(16, 30)).backend == ("cgal" if cgal_available() else "qhull")
+
+
+def test_fixed_alpha_skips_the_component_count_and_auto_reports_it() -> None:
+    pts = cloud(17, 40)
+    assert alpha_shape(pts, 0.5).n_components is None
+    assert alpha_shape(pts, 0.5).search_interval is None
+    shape = alpha_shape(pts)
+    assert shape.n_components == 1
+    assert shape.search_interval is not None
+
+
+def test_max_outside_lets_a_stray_point_stay_outside() -> None:
+    # A flying point 4 m from a unit sphere: covering it takes a huge alpha.
+    pts = np.vstack([sphere(600, 0.01, 18), [[5.0, 0.0, 0.0]]])
+    strict = alpha_shape(pts)
+    loose = alpha_shape(pts, max_outside=0.005)
+    alone = alpha_shape(pts[:-1])
+    assert strict.n_points_outside == 0
+    assert strict.alpha > 1.5
+    assert loose.alpha == pytest.approx(alone.alpha, rel=1e-9)
+    assert loose.n_points_outside == 1
+    assert loose.n_components == 1
+    assert any("allowed" in s.reason for s in loose.search if not s.accepted)

@@ -7,7 +7,6 @@ import math
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -34,14 +33,6 @@ from crackwatch.drivers.errors import InputError, StoreError
 
 T0 = dt.datetime(2026, 12, 12, 10, 0, tzinfo=dt.UTC)
 DAY = dt.timedelta(days=1)
-
-
-@pytest.fixture
-def store(tmp_path: Path) -> Iterator[Store]:
-    s = open_store(tmp_path / "state")
-    s.create_all()
-    yield s
-    s.close()
 
 
 def crack(

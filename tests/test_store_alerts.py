@@ -8,7 +8,6 @@ import logging
 import math
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +25,6 @@ from crackwatch.daemon.store import (
     history,
     notify,
     open_alerts,
-    open_store,
     parse_alert_thresholds,
     record_measurements,
     record_scan,
@@ -37,14 +35,6 @@ from crackwatch.drivers.errors import InputError
 
 T0 = dt.datetime(2027, 5, 1, 6, 0, tzinfo=dt.UTC)
 DAY = dt.timedelta(days=1)
-
-
-@pytest.fixture
-def store(tmp_path: Path) -> Iterator[Store]:
-    s = open_store(tmp_path / "state")
-    s.create_all()
-    yield s
-    s.close()
 
 
 def crack(y_m: float, width_mm: float, sigma_mm: float = 0.1) -> MeasuredBreak:

@@ -3,18 +3,14 @@
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Iterator
-from pathlib import Path
 
 import numpy as np
-import pytest
 from sqlalchemy import select
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
     Store,
     break_history,
-    open_store,
     record_measurements,
     record_scan,
 )
@@ -24,14 +20,6 @@ from crackwatch.daemon.store.status import status
 
 T0 = dt.datetime(2027, 3, 1, 8, 0, tzinfo=dt.UTC)
 DAY = dt.timedelta(days=1)
-
-
-@pytest.fixture
-def store(tmp_path: Path) -> Iterator[Store]:
-    s = open_store(tmp_path / "state")
-    s.create_all()
-    yield s
-    s.close()
 
 
 def crack(
