@@ -186,16 +186,16 @@ def measure_region(
     # break too narrow for that (or not rectangular) the fitted D is the depth.
     tan_across = _tan_incidence_across(mouths.xyz[members], scanner_position, plane, axis)
     depth = fit.depth_m
-    if not 0.5 * d_floor <= depth <= 2.0 * d_floor:
-        # The section did not fit (a junction of two breaks, too few beams):
-        # its D is not the break's; the floor beams are.
-        fit = dataclasses.replace(fit, shape="rect")
-        depth = d_floor
     if fit.shape == "rect":
         clear = fit.width_m / 2 - 2 * fit.sigma_m - fit.depth_m * tan_across
         inner = band[np.abs(offset_all[band] - fit.centre_m) < clear]
         if len(inner) >= MIN_MEMBER_POINTS:
             depth = float(np.median(depth_m[inner]))
+    if not 0.5 * d_floor <= depth <= 2.0 * d_floor:
+        # The section did not fit (a junction of two breaks, a bend, too few
+        # beams): its D is not the break's; the floor beams' is.
+        fit = dataclasses.replace(fit, shape="rect")
+        depth = d_floor
     wall_loss = 0.0 if fit.shape == "v" else depth * tan_across / 2
     profile = (integral / (hi - lo) + wall_loss * depth) / (depth * fit.fill)
 

@@ -85,34 +85,52 @@ def connected_regions(candidate: BoolArray, edges: IntArray) -> list[IntArray]:
     ]
 
 
-# Fragments of one break line up: their axes agree to within this angle...
-MERGE_ANGLE_RAD = np.deg2rad(20.0)
-# ...and the gap between them along the line is at most this many spacings.
-MERGE_GAP_SPACINGS = 4.0
+# Fragments of one break line up end to end: the gap between an end of one and
+# an end of the other is at most this many spacings...
+MERGE_GAP_SPACINGS = 6.0
+# ...and the step across the gap keeps within this angle of both ends' directions.
+MERGE_ANGLE_RAD = np.deg2rad(30.0)
+# An end's direction is read from the points within this many spacings of it.
+END_SPACINGS = 4.0
 
 
-def _line_of(uv: FloatArray) -> tuple[FloatArray, FloatArray, float, float, float]:
-    """Centroid, unit axis, extent along the axis (lo, hi) and half-width across, of 2D points."""
+def _ends(uv: FloatArray, spacing_m: float) -> list[tuple[FloatArray, FloatArray | None]]:
+    """The two ends of a fragment: position and outward unit direction (None if unknown)."""
     centre = uv.mean(axis=0)
-    if len(uv) < 2:
-        return centre, np.array([1.0, 0.0]), 0.0, 0.0, 0.0
+    if len(uv) < 3:
+        return [(centre, None)]
     axis = np.linalg.eigh(np.cov((uv - centre).T))[1][:, -1]
-    along = (uv - centre) @ axis
-    across = (uv - centre) @ np.array([-axis[1], axis[0]])
-    return centre, axis, float(along.min()), float(along.max()), float(np.abs(across).max())
+    t = (uv - centre) @ axis
+    out = []
+    for sign, index in ((-1.0, int(np.argmin(t))), (1.0, int(np.argmax(t)))):
+        near = uv[np.abs(t - t[index]) <= END_SPACINGS * spacing_m]
+        position = uv[index]
+        direction = axis * sign
+        if len(near) >= 3 and np.ptp(near @ axis) > spacing_m:
+            local = np.linalg.eigh(np.cov((near - near.mean(axis=0)).T))[1][:, -1]
+            direction = local if local @ direction > 0 else -local
+        out.append((position, direction))
+    return out
+
+
+def _aligned(step: FloatArray, direction: FloatArray | None) -> bool:
+    if direction is None:
+        return True
+    norm = float(np.linalg.norm(step))
+    return norm == 0 or float(step @ direction) / norm >= np.cos(MERGE_ANGLE_RAD)
 
 
 def merge_fragments(regions: list[IntArray], uv: FloatArray, spacing_m: float) -> list[IntArray]:
-    """Join regions that are pieces of one break: collinear, with a short gap between them.
+    """Join regions that are pieces of one break: end to end, in line, with a short gap.
 
-    A break narrower than the point spacing, crossing the grid at an angle,
-    shows as runs of beams separated by beams that miss it; the runs line up.
-    Two regions merge when their axes agree within MERGE_ANGLE_RAD, each one's
-    ends lie within the other's line (across: a spacing plus its half-width),
-    and the gap along the line is at most MERGE_GAP_SPACINGS spacings.
-    Loops over regions (tens), never over points.
+    A break narrower than the footprint and the spacing, or a V whose shallow
+    sides do not pass the threshold, shows as runs of beams separated by beams
+    that miss it; the runs follow one line, possibly curved. Two regions merge
+    when an end of one lies within MERGE_GAP_SPACINGS spacings of an end of the
+    other and the step between them keeps within MERGE_ANGLE_RAD of both ends'
+    outward directions. Loops over regions (tens), never over points.
     """
-    lines = [_line_of(uv[r]) for r in regions]
+    ends = [_ends(uv[r], spacing_m) for r in regions]
     parent = list(range(len(regions)))
 
     def root(i: int) -> int:
@@ -122,20 +140,15 @@ def merge_fragments(regions: list[IntArray], uv: FloatArray, spacing_m: float) -
         return i
 
     gap_limit = MERGE_GAP_SPACINGS * spacing_m
-    for i, (ci, ai, lo_i, hi_i, half_i) in enumerate(lines):
-        for j in range(i + 1, len(lines)):
-            cj, aj, lo_j, hi_j, half_j = lines[j]
-            if abs(float(ai @ aj)) < np.cos(MERGE_ANGLE_RAD):
-                continue
-            normal = np.array([-ai[1], ai[0]])
-            offset = float((cj - ci) @ normal)
-            if abs(offset) > spacing_m + max(half_i, half_j):
-                continue
-            shift = float((cj - ci) @ ai)
-            a_lo, a_hi = shift + lo_j * np.sign(ai @ aj), shift + hi_j * np.sign(ai @ aj)
-            gap = max(min(a_lo, a_hi) - hi_i, lo_i - max(a_lo, a_hi), 0.0)
-            if gap <= gap_limit:
-                parent[root(j)] = root(i)
+    for i in range(len(regions)):
+        for j in range(i + 1, len(regions)):
+            for p_a, dir_a in ends[i]:
+                for p_b, dir_b in ends[j]:
+                    step = p_b - p_a
+                    if np.linalg.norm(step) > gap_limit:
+                        continue
+                    if _aligned(step, dir_a) and _aligned(-step, dir_b):
+                        parent[root(j)] = root(i)
     groups: dict[int, list[IntArray]] = {}
     for i, r in enumerate(regions):
         groups.setdefault(root(i), []).append(r)
