@@ -220,3 +220,38 @@ def test_systemd_notify_ready_watchdog_and_stopping(tmp_path, store, scene, monk
     server.close()
     assert messages[0] == "READY=1" and messages[-1] == "STOPPING=1"
     assert "WATCHDOG=1" in messages
+
+
+def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
+    tmp_path, store, scene, monkeypatch, caplog
+):
+    """The virtual instrument on a pty loses its scan mid-transfer once (a restart)."""
+    from crackwatch.drivers.hds7000.driver import HDS7000Scanner
+    from crackwatch.sim.virtual import Faults, PtyServer, VirtualInstrument, running
+
+    monkeypatch.setattr("crackwatch.daemon.scheduler.BACKOFF_S", 0.01)
+    instrument = VirtualInstrument(
+        SimScanner(scene=scene, step_mrad=3.0),
+        Faults(disconnect_after_blocks=3, forget_on_disconnect=True),
+        1024,
+    )
+    interval_s = 2.0
+    config = Config(targets=(TargetConfig("panel", "hds7000", interval_s=interval_s),))
+    with running(PtyServer(instrument)) as server:
+        daemon = Daemon(
+            config, tmp_path, store,
+            scanner_factory=lambda t: HDS7000Scanner(server.url, timeout_s=2.0, retries=1,
+                                                     backoff_s=0.01),
+            max_cycles=2,
+        )  # fmt: skip
+        daemon.run()
+    assert instrument.injected["disconnects"] == 1, "the fault really happened"
+    retries = [r for r in caplog.records if "scanner error (attempt 1/3)" in r.getMessage()]
+    assert len(retries) == 1 and "after 3 of" in retries[0].getMessage()
+    assert daemon.failures == {"panel": 0} and daemon.cycles == {"panel": 2}
+    rows = history(store, target="panel", break_label="B1")
+    assert len(rows) == 2
+    # Scan times are the instrument's; the second cycle was due one interval after
+    # the first started, and the retry inside the first did not push it back.
+    gap_s = (rows[1].time - rows[0].time).total_seconds()
+    assert interval_s - 0.5 < gap_s < interval_s + 1.0
