@@ -86,14 +86,16 @@ def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
         "--step-mrad", "3",
     )  # fmt: skip
     assert code == 0, err
-    assert "measured width history" in out and "simulated truth" in out
+    assert "measured width history of demo-panel" in out and "simulated truth" in out
+    assert "measured width history of demo-wire" in out
+    assert "lost 1 scan(s) mid-transfer; failed cycles: 0" in out
     code, out, _ = run(capsys, "history", "--state-dir", str(state), "--format", "json")
     assert code == 0
     records = json.loads(out)
     keys = {"target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm",
             "depth_mm"}  # fmt: skip
     assert records and all(set(r) == keys for r in records)
-    b1 = [r for r in records if r["break"] == "B1"]
+    b1 = [r for r in records if r["break"] == "B1" and r["target"] == "demo-panel"]
     assert len(b1) == 3
     assert [r["time"] for r in b1] == sorted(r["time"] for r in b1)
     # The demo widens B1 by 0.1 mm/s; three cycles a second apart widen it by 0.2 mm.
@@ -106,6 +108,7 @@ def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     assert len(out.splitlines()) == len(records) + 1
     code, out, _ = run(capsys, "status", "--state-dir", str(state))
     assert code == 0 and "demo-panel: 3 scans (3 processed" in out
+    assert "demo-wire: 3 scans (3 processed" in out
 
 
 def test_errors_are_one_line_and_exit_nonzero(tmp_path: Path, capsys):
@@ -156,7 +159,10 @@ def test_demo_raises_an_alert_that_status_shows_and_ack_closes(tmp_path: Path, c
     assert code == 0, err
     code, out, _ = run(capsys, "alerts", "--state-dir", str(state), "--format", "json")
     alerts = json.loads(out)
-    assert [a["break"] for a in alerts] == ["B1"] and alerts[0]["kind"] == "change"
+    assert sorted((a["target"], a["break"], a["kind"]) for a in alerts) == [
+        ("demo-panel", "B1", "change"),
+        ("demo-wire", "B1", "change"),
+    ]
     config = tmp_path / "c.toml"
     config.write_text('[[target]]\nname = "demo-panel"\nbackend = "sim"\ninterval_s = 3600\n')
     code, out, _ = run(capsys, "status", "--state-dir", str(state), "--config", str(config))
