@@ -158,6 +158,7 @@ def cmd_history(args: argparse.Namespace) -> int:
 
 def cmd_status(args: argparse.Namespace) -> int:
     from crackwatch.daemon.store.alerts import open_alerts
+    from crackwatch.daemon.store.cycles import cycle_counts
     from crackwatch.daemon.store.status import status
 
     state_dir, store = _store(args)
@@ -166,7 +167,11 @@ def cmd_status(args: argparse.Namespace) -> int:
         from crackwatch.daemon.config import load_config
 
         intervals = {t.name: t.interval_s for t in load_config(args.config).targets}
-    print(report.status_text(status(store), state_dir, open_alerts(store), intervals))
+    print(
+        report.status_text(
+            status(store), state_dir, open_alerts(store), intervals, cycle_counts(store)
+        )
+    )
     return 0
 
 

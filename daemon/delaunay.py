@@ -4,8 +4,8 @@ Every backend returns the same `Tetrahedralization`: the tetrahedra as point ind
 tetrahedron across each face, and the input points that are a vertex of no tetrahedron
 (near duplicates) paired with the vertex they sit on. Qhull ships with scipy and is the
 default of a fresh install; CGAL's Delaunay (the `diode` package, the optional `cgal` extra,
-built against the system's CGAL) is about 2.8x faster and is picked by `backend="auto"`
-whenever it imports.
+built against the system's CGAL) is 2-2.5x faster (benchmarks/README-reconstruct.md) and is
+picked by `backend="auto"` whenever it imports.
 
 What this module does not do: no radii, no classification, no validation of the points
 beyond what the triangulator itself rejects (`reconstruct` checks shape, finiteness and
@@ -61,7 +61,10 @@ class Tetrahedralization:
 
 def cgal_available() -> bool:
     """True when the CGAL backend (the `diode` package) can be imported."""
-    return importlib.util.find_spec("diode") is not None
+    try:
+        return importlib.util.find_spec("diode") is not None
+    except (ImportError, ValueError):  # ValueError: a diode module without a spec
+        return False
 
 
 def resolve_backend(backend: str) -> str:

@@ -23,6 +23,7 @@ from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, me
 from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
+from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle
 from crackwatch.daemon.store.record import (
     mark_scan,
     record_measurements,
@@ -71,6 +72,8 @@ class Analysis:
                 "vertices": int(np.unique(mesh.faces).size),
                 "faces": len(mesh.faces),
                 "watertight": bool(mesh.is_watertight),
+                "nonmanifold_edges": int(self.shape.n_nonmanifold_edges),
+                "backend": self.shape.backend,
             },
             "reference": self.measurement.to_json(),
             "timings_s": {k: round(v, 4) for k, v in self.seconds.items()},
@@ -130,17 +133,22 @@ def process_scan(
     scan: Scan,
     alpha: float | str = "auto",
     alerts: AlertThresholds | None = None,
+    cycle_id: int | None = None,
 ) -> list[str]:
     """Reconstruct, measure and record a kept scan, then check the alert thresholds.
 
-    A processing failure is recorded on the scan, not raised.
+    A processing failure is recorded on the scan (and its cycle), not raised.
     """
     try:
         result = analyze(scan, alpha)
     except CrackwatchError as exc:
         log.warning("scan %d failed: %s", scan_id, exc)
         mark_scan(store, scan_id, "failed", error=str(exc))
+        if cycle_id is not None:
+            fail_cycle(store, cycle_id, f"processing failed: {exc}", attempts=1)
         return []
+    if cycle_id is not None:
+        advance_cycle(store, cycle_id, "measured")
     record_reconstruction(
         store,
         scan_id,
@@ -151,6 +159,8 @@ def process_scan(
         seconds=result.seconds,
     )
     labels = record_measurements(store, scan_id, result.measurement.breaks)
+    if cycle_id is not None:
+        advance_cycle(store, cycle_id, "recorded")
     if alerts is not None:
         raised = check_alerts(store, scan_id, alerts)
         for alert in raised:
@@ -166,8 +176,12 @@ def run_cycle(
     scanner: Scanner,
     alpha: float | str = "auto",
     alerts: AlertThresholds | None = None,
+    cycle_id: int | None = None,
 ) -> tuple[int, list[str]]:
-    """One monitoring cycle for `target`; returns the scan id and the break labels."""
+    """One monitoring cycle for `target`; returns the scan id and the break labels.
+
+    With `cycle_id`, the cycle's state in the store follows each stage.
+    """
     scan = scanner.scan()
     path, digest = keep_scan(scan, state_dir, target)
     scan_id = record_scan(
@@ -181,7 +195,9 @@ def run_cycle(
         scanner=scan.settings.scanner,
         settings=scan.settings.to_json(),
     )
-    labels = process_scan(store, scan_id, scan, alpha, alerts)
+    if cycle_id is not None:
+        advance_cycle(store, cycle_id, "kept", scan_id=scan_id)
+    labels = process_scan(store, scan_id, scan, alpha, alerts, cycle_id)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
     return scan_id, labels
 

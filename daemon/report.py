@@ -118,6 +118,7 @@ def status_text(
     state_dir: Path,
     alerts: Sequence[AlertRecord] = (),
     intervals_s: Mapping[str, float] | None = None,
+    cycles: Mapping[str, Mapping[str, int]] | None = None,
 ) -> str:
     """The status page: the state directory, one block per target, the open alerts.
 
@@ -133,6 +134,11 @@ def status_text(
             f"{t['failed']} failed, {t['kept']} waiting), last scan {t['last_scan'] or '-'}, "
             f"{t['breaks']} breaks"
         )
+        states = (cycles or {}).get(t["target"])
+        if states:
+            lines.append(
+                "  cycles: " + ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
+            )
         interval = (intervals_s or {}).get(t["target"])
         if interval is not None and t["last_scan"]:
             due = dt.datetime.fromisoformat(t["last_scan"]) + dt.timedelta(seconds=interval)

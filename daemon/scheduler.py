@@ -24,6 +24,7 @@ when that is past (or there is none): a restart neither skips nor repeats a cycl
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import logging
 import signal
@@ -41,6 +42,12 @@ from crackwatch.daemon.notify import notify, watchdog_interval_s
 from crackwatch.daemon.pipeline import process_pending, run_cycle
 from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
 from crackwatch.daemon.store import Store
+from crackwatch.daemon.store.cycles import (
+    advance_cycle,
+    fail_cycle,
+    settle_interrupted_cycles,
+    start_cycle,
+)
 from crackwatch.daemon.store.status import last_scan_times
 from crackwatch.drivers.errors import CrackwatchError, ScannerError, StoreError
 from crackwatch.drivers.scanner import Scanner, make_scanner
@@ -88,7 +95,9 @@ class Daemon:
         self._scheduler = BackgroundScheduler(timezone=dt.UTC)
 
     def _acquire_and_process(self, target: TargetConfig) -> None:
+        cycle_id = start_cycle(self.store, target.name)
         for attempt in range(1, SCANNER_ATTEMPTS + 1):
+            advance_cycle(self.store, cycle_id, "acquiring", attempts=attempt)
             try:
                 with self.scanner_factory(target) as scanner:
                     run_cycle(
@@ -98,6 +107,7 @@ class Daemon:
                         scanner,
                         target.alpha,
                         self.config.alerts,
+                        cycle_id,
                     )
                 return
             except ScannerError as exc:
@@ -109,8 +119,13 @@ class Daemon:
                     exc,
                 )
                 if attempt == SCANNER_ATTEMPTS:
+                    fail_cycle(self.store, cycle_id, str(exc), attempts=attempt)
                     raise
                 time.sleep(BACKOFF_S * 2 ** (attempt - 1))
+            except StoreError as exc:
+                with contextlib.suppress(StoreError):
+                    fail_cycle(self.store, cycle_id, str(exc), attempts=attempt)
+                raise
 
     def _cycle(self, target: TargetConfig) -> None:
         if self._stop.is_set():
@@ -188,11 +203,12 @@ class Daemon:
         removed = remove_partial_writes(self.state_dir)
         adopted = adopt_orphan_scans(self.store, self.state_dir)
         recovered = process_pending(self.store, self.state_dir, alerts=self.config.alerts)
-        if removed or adopted or recovered:
+        settled = settle_interrupted_cycles(self.store)
+        if removed or adopted or recovered or settled:
             log.info(
                 "recovery: %d unfinished write(s) removed, %d unrecorded scan(s) adopted, "
-                "%d kept scan(s) processed",
-                removed, adopted, recovered,
+                "%d kept scan(s) processed, %d interrupted cycle(s) settled",
+                removed, adopted, recovered, settled,
             )  # fmt: skip
         self._schedule(self.config)
         self._scheduler.start()

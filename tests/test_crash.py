@@ -80,4 +80,15 @@ def test_sigkill_at_random_moments_loses_no_scan(tmp_path: Path):
     assert len(times) == len(set(times)), "no cycle recorded twice"
     n_measured = db.execute("SELECT COUNT(DISTINCT scan_id) FROM measurements").fetchone()[0]
     assert n_measured == len(rows)
+    cycles = db.execute(
+        "SELECT c.state, c.error, s.status FROM cycles c LEFT JOIN scans s ON s.id = c.scan_id"
+    ).fetchall()
+    assert cycles and {state for state, _, _ in cycles} <= {"recorded", "failed"}
+    for state, error, scan_status in cycles:
+        if state == "recorded":
+            assert scan_status == "processed"
+        else:
+            assert error, "a failed cycle says why"
+    recorded = sum(state == "recorded" for state, _, _ in cycles)
+    assert recorded <= len(rows), "no cycle recorded twice"
     os.sync()

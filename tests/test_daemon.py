@@ -74,6 +74,19 @@ def test_kept_but_unprocessed_scans_are_finished_on_start(tmp_path, store, scene
     assert {r.break_label for r in history(store)} == {"B1", "B2"}
 
 
+def _cycles(store) -> list[tuple[str, int, str | None]]:
+    """(state, attempts, error) of every recorded cycle, oldest first."""
+    from sqlalchemy import select
+
+    from crackwatch.daemon.store.models import Cycle
+
+    with store.session() as session:
+        rows = session.execute(
+            select(Cycle.state, Cycle.attempts, Cycle.error).order_by(Cycle.id)
+        ).all()
+    return [tuple(r) for r in rows]
+
+
 class FlakyScanner(Scanner):
     """Fails its first `failures` scans with a ScannerError, then delegates."""
 
@@ -106,6 +119,7 @@ def test_daemon_retries_scanner_faults_and_keeps_its_schedule(tmp_path, store, s
     assert daemon.cycles == {"panel": 2} and daemon.failures == {"panel": 0}
     (s,) = status(store)
     assert s["scans"] == 2 and s["processed"] == 2
+    assert _cycles(store) == [("recorded", 3, None), ("recorded", 1, None)]
 
 
 def test_a_cycle_that_keeps_failing_is_counted_and_the_daemon_goes_on(
@@ -122,6 +136,7 @@ def test_a_cycle_that_keeps_failing_is_counted_and_the_daemon_goes_on(
     daemon.run()
     assert daemon.failures == {"panel": 1}
     assert status(store)[0]["processed"] == 1
+    assert _cycles(store) == [("failed", 3, "link dropped"), ("recorded", 1, None)]
 
 
 def test_recovery_adopts_unrecorded_scans_and_removes_unfinished_writes(tmp_path, store, scene):
@@ -170,7 +185,9 @@ def test_an_unwritable_state_directory_stops_acquisition(tmp_path, store, scene)
     with pytest.raises(StoreError, match="cannot create the scan folder"):
         daemon.run()
     assert daemon.failures == {"panel": 1} and daemon.cycles == {"panel": 0}
-    assert status(store) == []
+    assert status(store)[0]["scans"] == 0
+    ((state, attempts, error),) = _cycles(store)
+    assert (state, attempts) == ("failed", 1) and "cannot create the scan folder" in error
 
 
 def test_reload_adds_and_removes_targets_and_keeps_the_old_config_on_error(tmp_path, store):

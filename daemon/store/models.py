@@ -37,6 +37,8 @@ from crackwatch.drivers.errors import InputError
 SCAN_STATUSES = ("kept", "processed", "failed")
 BREAK_STATUSES = ("active", "merged")
 ALERT_KINDS = ("width", "rate", "change")
+# A monitoring cycle's states, in order; "failed" may follow any of them.
+CYCLE_STATES = ("acquiring", "kept", "reconstructed", "measured", "recorded", "failed")
 
 
 def as_utc(value: dt.datetime, what: str) -> dt.datetime:
@@ -254,3 +256,30 @@ class Alert(Base):
     raised_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
     acknowledged_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+
+
+class Cycle(Base):
+    """One scheduled monitoring cycle of a target, as a recorded state machine.
+
+    acquiring -> kept (the raw scan written and recorded) -> reconstructed ->
+    measured -> recorded, or failed with the reason; `attempts` counts the
+    acquisitions tried. A cycle a crash left in "acquiring" is failed on the
+    next start; one left after "kept" is finished with its scan.
+    """
+
+    __tablename__ = "cycles"
+    __table_args__ = (
+        CheckConstraint(_in("state", CYCLE_STATES), name="ck_cycles_state"),
+        # status: each target's latest cycles; recovery: unfinished cycles.
+        Index("ix_cycles_target_started", "target_id", "started_at"),
+        Index("ix_cycles_state", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    target_id: Mapped[int] = mapped_column(ForeignKey("targets.id"))
+    started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+    state: Mapped[str] = mapped_column(String(16), default="acquiring")
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    error: Mapped[str | None] = mapped_column(Text)
+    scan_id: Mapped[int | None] = mapped_column(ForeignKey("scans.id"))
