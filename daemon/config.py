@@ -25,6 +25,7 @@ This module reads and checks only; it starts nothing.
 
 from __future__ import annotations
 
+import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +33,7 @@ from typing import Any
 
 from crackwatch.daemon.store.alerts import AlertThresholds, parse_alert_thresholds
 from crackwatch.drivers.errors import InputError
-from crackwatch.drivers.scanner import backend_options
+from crackwatch.drivers.scanner import backend_options, make_scanner, required_backend_options
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
@@ -71,6 +72,22 @@ def _check_type(path: Path, key: str, value: Any, types: tuple[type, ...], what:
         raise ConfigError(path, key, f"must be {what}, got {type(value).__name__} {value!r}")
 
 
+def _check_backend(path: Path, where: str, backend: str, options: dict[str, Any]) -> None:
+    """Build the backend (which checks its option values, touching no device) and check
+    that a watch folder can be read; the daemon connects only when a cycle runs."""
+    try:
+        make_scanner(backend, **options).close()
+    except (InputError, TypeError, ValueError) as exc:
+        raise ConfigError(path, f"{where}.scanner", str(exc)) from None
+    folder = options.get("folder")
+    if folder is not None:
+        folder_path = Path(str(folder)).expanduser()
+        if not folder_path.is_dir() or not os.access(folder_path, os.R_OK | os.X_OK):
+            raise ConfigError(
+                path, f"{where}.scanner.folder", f"{folder_path} is not a readable folder"
+            )
+
+
 def _target(path: Path, i: int, raw: Any) -> TargetConfig:
     where = f"target[{i}]"
     if not isinstance(raw, dict):
@@ -105,6 +122,14 @@ def _target(path: Path, i: int, raw: Any) -> TargetConfig:
             f"{where}.scanner.{sorted(unknown_options)[0]}",
             f"not an option of backend {raw['backend']!r} (options: {', '.join(sorted(accepted))})",
         )
+    missing_options = required_backend_options(raw["backend"]) - set(scanner)
+    if missing_options:
+        raise ConfigError(
+            path,
+            f"{where}.scanner.{sorted(missing_options)[0]}",
+            f"missing: backend {raw['backend']!r} needs it",
+        )
+    _check_backend(path, where, raw["backend"], scanner)
     return TargetConfig(
         name=raw["name"],
         backend=raw["backend"],

@@ -99,6 +99,16 @@ def backend_options(name: str) -> set[str]:
     return {p.name for p in parameters if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
 
 
+def required_backend_options(name: str) -> set[str]:
+    """The options backend `name` cannot do without (keyword parameters with no default)."""
+    parameters = inspect.signature(_factory(name)).parameters.values()
+    return {
+        p.name
+        for p in parameters
+        if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.default is p.empty
+    }
+
+
 def make_scanner(name: str, **options: Any) -> Scanner:
     """Build the backend called `name` with its options."""
     factory = _factory(name)

@@ -50,6 +50,12 @@ def test_a_good_configuration_loads(tmp_path):
         ('log_level = "INFO"\n', "target", "at least one"),
         (GOOD + GOOD.replace('log_level = "DEBUG"', ""), "target.name", "used twice"),
         ("[[target]\n", "syntax", ""),
+        (GOOD.replace('backend = "sim"', 'backend = "hds7000"').replace("step_mrad = 3.0", ""),
+         "target[0].scanner.port", "missing: backend 'hds7000' needs it"),
+        (GOOD.replace('backend = "sim"', 'backend = "folder"').replace(
+            "step_mrad = 3.0", 'folder = "/nonexistent/scans"'),
+         "target[0].scanner.folder", "not a readable folder"),
+        (GOOD.replace("step_mrad = 3.0", "step_mrad = -3.0"), "target[0].scanner", "step"),
     ],
 )  # fmt: skip
 def test_bad_configurations_name_key_and_problem(tmp_path, text, key, problem):
