@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -82,7 +84,7 @@ def test_analyze_reads_a_ptx_written_by_another_program(tmp_path: Path, capsys):
 def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     state = tmp_path / "state"
     code, out, err = run(
-        capsys, "demo", "--state-dir", str(state), "--cycles", "3", "--interval-s", "1",
+        capsys, "demo", "--state-dir", str(state), "--cycles", "3", "--interval-s", "2",
         "--step-mrad", "3",
     )  # fmt: skip
     assert code == 0, err
@@ -98,8 +100,14 @@ def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     b1 = [r for r in records if r["break"] == "B1" and r["target"] == "demo-panel"]
     assert len(b1) == 3
     assert [r["time"] for r in b1] == sorted(r["time"] for r in b1)
-    # The demo widens B1 by 0.1 mm/s; three cycles a second apart widen it by 0.2 mm.
-    assert b1[-1]["width_mm"] > b1[0]["width_mm"]
+    # The demo widens B1 by 0.1 mm/s: the measured change between the first and the
+    # last scan matches it within three standard uncertainties of the two widths.
+    seconds = (
+        dt.datetime.fromisoformat(b1[-1]["time"]) - dt.datetime.fromisoformat(b1[0]["time"])
+    ).total_seconds()
+    change = b1[-1]["width_mm"] - b1[0]["width_mm"]
+    sigma = math.hypot(b1[0]["width_sigma_mm"], b1[-1]["width_sigma_mm"])
+    assert abs(change - 0.1 * seconds) < 3 * sigma
     assert len(list((state / "scans" / "demo-panel").glob("*.ptx"))) == 3
     code, out, _ = run(capsys, "history", "--state-dir", str(state), "--format", "csv")
     assert out.splitlines()[0] == (
