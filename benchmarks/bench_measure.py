@@ -89,7 +89,7 @@ def scenes() -> dict[str, Scene]:
     }
 
 
-def run(step_mrad: float, seed: int, beam: str, folder: Path) -> list[dict]:
+def run(step_mrad: float, seed: int, beam: str, backend: str, folder: Path) -> list[dict]:
     rows = []
     for name, scene in scenes().items():
         scan, truth = simulate_scan(
@@ -99,7 +99,7 @@ def run(step_mrad: float, seed: int, beam: str, folder: Path) -> list[dict]:
         write_ptx(ptx, scan)
         t0 = time.perf_counter()
         (read,) = read_ptx_scans(ptx)
-        result = analyze(read)
+        result = analyze(read, backend=backend)
         doc = result.to_json(source=str(ptx))
         atomic_write_text(folder / "result.json", json.dumps(doc))
         total = time.perf_counter() - t0
@@ -118,6 +118,10 @@ def main() -> None:
     parser.add_argument("--steps", default="7,1", help="angular steps in mrad, comma-separated")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--beam", choices=sorted(BEAMS), default="hds7000")
+    parser.add_argument(
+        "--backend", choices=("auto", "qhull", "cgal"), default="qhull",
+        help="the engine's Delaunay backend (the bare Delaunay timed is always scipy's)",
+    )  # fmt: skip
     args = parser.parse_args()
     header = (
         f"{'scene':<24} {'step':>5} {'points':>7} {'spacing':>7} {'compl':>6} {'corr':>6} "
@@ -127,7 +131,7 @@ def main() -> None:
     print(header)
     with tempfile.TemporaryDirectory() as tmp:
         for step in (float(x) for x in args.steps.split(",")):
-            rows = run(step, args.seed, args.beam, Path(tmp))
+            rows = run(step, args.seed, args.beam, args.backend, Path(tmp))
             for r in rows:
                 s = r["score"]
                 widths = " ".join(
@@ -149,7 +153,7 @@ def main() -> None:
             spacing = float(np.median([r["spacing_mm"] for r in rows]))
             ratio = sum(r["total"] for r in rows) / sum(r["bare"] for r in rows)
             print(
-                f"SUMMARY {args.beam} beam, step {step:g} mrad: "
+                f"SUMMARY {args.beam} beam, {args.backend} backend, step {step:g} mrad: "
                 f"completeness {total['completeness']:.3f}, "
                 f"correctness {total['correctness']:.3f}, quality {total['quality']:.3f}, "
                 f"median |width error| {total['median_abs_width_error_mm']:.3f} mm "

@@ -81,12 +81,15 @@ class Analysis:
         }
 
 
-def analyze(scan: Scan, alpha: float | str = "auto") -> Analysis:
-    """Find the panel in `scan`, reconstruct it with alpha shapes, measure its breaks."""
+def analyze(scan: Scan, alpha: float | str = "auto", backend: str = "auto") -> Analysis:
+    """Find the panel in `scan`, reconstruct it with alpha shapes, measure its breaks.
+
+    `backend` is the Delaunay backend ("auto": CGAL when installed, else Qhull).
+    """
     t0 = time.perf_counter()
     panel = detect_panel(scan)
     t1 = time.perf_counter()
-    shape = alpha_shape(scan.points[panel.on_panel], alpha)
+    shape = alpha_shape(scan.points[panel.on_panel], alpha, backend=backend)
     t2 = time.perf_counter()
     measurement = measure_breaks(panel, shape.mesh)
     t3 = time.perf_counter()
