@@ -161,7 +161,18 @@ def process_scan(
         n_faces=len(result.shape.mesh.faces),
         seconds=result.seconds,
     )
-    labels = record_measurements(store, scan_id, result.measurement.breaks)
+    try:
+        labels = record_measurements(store, scan_id, result.measurement.breaks)
+    except StoreError:
+        raise
+    except CrackwatchError as exc:
+        # Measurements the store refuses must not make the scan a poison pill that
+        # fails again at every start: the scan is kept and marked failed, with why.
+        log.error("scan %d: measurements not recorded: %s", scan_id, exc)
+        mark_scan(store, scan_id, "failed", error=f"measurements not recorded: {exc}")
+        if cycle_id is not None:
+            fail_cycle(store, cycle_id, f"measurements not recorded: {exc}", attempts=1)
+        return []
     if cycle_id is not None:
         advance_cycle(store, cycle_id, "recorded")
     if alerts is not None:

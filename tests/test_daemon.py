@@ -272,3 +272,23 @@ def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
     # the first started, and the retry inside the first did not push it back.
     gap_s = (rows[1].time - rows[0].time).total_seconds()
     assert interval_s - 0.5 < gap_s < interval_s + 1.0
+
+
+def test_measurements_the_store_refuses_fail_the_scan_not_the_daemon(
+    tmp_path, store, scene, monkeypatch
+):
+    """A scan whose measurements cannot be recorded is marked failed with the reason,
+    so recovery does not trip over it again at every start."""
+    from crackwatch.daemon import pipeline
+    from crackwatch.drivers.errors import InputError
+
+    def refuse(*_args, **_kwargs):
+        raise InputError("break 1 of scan 1: widths and width_sigma_m must not be negative")
+
+    monkeypatch.setattr(pipeline, "record_measurements", refuse)
+    with SimScanner(scene=scene, step_mrad=4.0) as scanner:
+        scan_id, labels = run_cycle(store, tmp_path, "panel", scanner)
+    assert labels == []
+    (s,) = status(store)
+    assert s["failed"] == 1 and "measurements not recorded" in s["last_error"]
+    assert process_pending(store, tmp_path) == 0

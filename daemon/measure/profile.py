@@ -197,7 +197,11 @@ def measure_region(
         fit = dataclasses.replace(fit, shape="rect")
         depth = d_floor
     wall_loss = 0.0 if fit.shape == "v" else depth * tan_across / 2
-    profile = (integral / (hi - lo) + wall_loss * depth) / (depth * fit.fill)
+    # Surface noise integrates to either sign; a width is never negative, and a
+    # region whose median width is not positive was noise, not a break.
+    profile = np.maximum((integral / (hi - lo) + wall_loss * depth) / (depth * fit.fill), 0.0)
+    if not np.median(profile) > 0:
+        return None
 
     e1, e2 = plane.basis()
     line_uv = centre + stations[:, None] * axis + offset[:, None] * across
