@@ -287,7 +287,7 @@ def test_measurements_the_store_refuses_fail_the_scan_not_the_daemon(
 
     monkeypatch.setattr(pipeline, "record_measurements", refuse)
     with SimScanner(scene=scene, step_mrad=4.0) as scanner:
-        scan_id, labels = run_cycle(store, tmp_path, "panel", scanner)
+        _, labels = run_cycle(store, tmp_path, "panel", scanner)
     assert labels == []
     (s,) = status(store)
     assert s["failed"] == 1 and "measurements not recorded" in s["last_error"]
