@@ -92,8 +92,9 @@ __all__ = ["DEFAULT_MAX_TILE_POINTS", "TilePlan", "owner_tiles", "plan_tiles", "
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-# Core points per tile for tiles="auto": a Qhull tile then needs about 250 MB.
-DEFAULT_MAX_TILE_POINTS = 100_000
+# Core points per tile for tiles="auto": a worker then peaks near 210 MB (Qhull), and at 1M
+# points 50k tiles ran 8% faster than 100k ones (smaller Delaunays, ~9% margin points).
+DEFAULT_MAX_TILE_POINTS = 50_000
 
 # Region slack relative to the margin; see the module doc.
 SELECT_SLACK = 1e-3
@@ -249,7 +250,9 @@ def tiled_alpha_shape(
     input order, faces outward, the same face set (module doc for the rules). `tiles` is
     "auto" (see `plan_tiles`), (nx, ny), or a `TilePlan` made for this alpha. Tiles run in
     this process (`workers=1`), in a process pool of `workers` (default os.cpu_count()), or,
-    with `dask_address` (a scheduler address or a `distributed.Client`), on Dask.
+    with `dask_address` (a scheduler address or a `distributed.Client`), on Dask. Pool
+    workers start from a forkserver, which imports the caller's main module: a script
+    calling this with workers > 1 needs the `if __name__ == "__main__":` guard.
 
     Differences from the untiled result: `interval` is (0.6 r_min, 1.3 r_max) over the
     tiles' own triangulations (tile hulls have slivers as the cloud's hull has);
@@ -454,17 +457,17 @@ def _run_pool(
         pending: dict[Future[_TileResult], npt.NDArray[np.intp]] = {}
         for idx, tile_pts, bounds, axes in jobs:
             pending[pool.submit(_tile_task, tile_pts, bounds, axes, *args)] = idx
-            del tile_pts
             while len(pending) >= limit:
-                yield from _drain(pending, FIRST_COMPLETED)
+                yield from _drain(pending)
         while pending:
-            yield from _drain(pending, FIRST_COMPLETED)
+            yield from _drain(pending)
 
 
 def _drain(
-    pending: dict[Future[_TileResult], npt.NDArray[np.intp]], how: str
+    pending: dict[Future[_TileResult], npt.NDArray[np.intp]],
 ) -> Iterator[tuple[npt.NDArray[np.intp], _TileResult]]:
-    done, _ = wait(pending, return_when=how)
+    """The results of the futures done first, removed from `pending`."""
+    done, _ = wait(pending, return_when=FIRST_COMPLETED)
     for fut in done:
         yield pending.pop(fut), fut.result()
 

@@ -1,0 +1,278 @@
+"""Tests of crackwatch.daemon.tiles: tiled alpha shapes equal the untiled engine's, exactly.
+
+The reference is `reconstruct.alpha_shape` on the same points and alpha (itself tested
+against a brute-force oracle in test_reconstruct.py). Faces are compared as oriented
+triangles (rotated to start at their smallest vertex), so both the face set and the
+outward orientation must agree. Alphas are taken between consecutive tetrahedron radii,
+away from float64 ties between R and alpha (module doc of tiles).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+
+import numpy as np
+import numpy.typing as npt
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from crackwatch.daemon.delaunay import cgal_available
+from crackwatch.daemon.reconstruct import AlphaShape, alpha_complex, alpha_shape
+from crackwatch.daemon.tiles import (
+    TilePlan,
+    _circumcentres,
+    owner_tiles,
+    plan_tiles,
+    tiled_alpha_shape,
+)
+from crackwatch.drivers.errors import InputError
+
+Face = tuple[int, int, int]
+
+needs_cgal = pytest.mark.skipif(
+    not cgal_available(), reason="CGAL backend not installed (pip install 'crackwatch[cgal]')"
+)
+BACKENDS = ["qhull", pytest.param("cgal", marks=needs_cgal)]
+
+
+def oriented(faces: npt.NDArray[np.integer]) -> set[Face]:
+    """Each face rotated (not reflected) to start at its smallest vertex: keeps orientation."""
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    shift = np.argmin(f, axis=1)
+    rows = np.take_along_axis(f, (shift[:, None] + np.arange(3)) % 3, axis=1)
+    return {(int(a), int(b), int(c)) for a, b, c in rows}
+
+
+def cloud(seed: int, n: int) -> npt.NDArray[np.float64]:
+    return np.random.default_rng(seed).uniform(0.0, 1.0, (n, 3)) + np.array([5.0, -3.0, 2.0])
+
+
+def scan_like(seed: int, side: int, spacing_m: float = 2e-3) -> npt.NDArray[np.float64]:
+    """A jittered grid on a noisy plane with a 3 mm step, metres from the scanner."""
+    rng = np.random.default_rng(seed)
+    ij = np.stack(np.meshgrid(np.arange(side), np.arange(side)), -1).reshape(-1, 2)
+    xy = ij * spacing_m + rng.normal(0.0, 0.15 * spacing_m, ij.shape)
+    z = rng.normal(0.0, 0.5e-3, len(xy)) + np.where(xy[:, 0] > side * spacing_m / 2, 3e-3, 0.0)
+    return np.c_[xy, z] + np.array([2.0, 10.0, 1.5])
+
+
+def between_radii(pts: npt.NDArray[np.float64], quantile: float) -> float:
+    """An alpha halfway between two consecutive finite tetrahedron radii near `quantile`."""
+    r = np.unique(alpha_complex(pts).tet_radius_m)
+    r = r[np.isfinite(r)]
+    i = min(int(quantile * (r.size - 1)), r.size - 2)
+    return float((r[i] + r[i + 1]) / 2.0)
+
+
+def assert_same_shape(tiled: AlphaShape, untiled: AlphaShape, pts: npt.NDArray[np.float64]) -> None:
+    assert oriented(tiled.mesh.faces) == oriented(untiled.mesh.faces)
+    assert len(tiled.mesh.faces) == len(untiled.mesh.faces)
+    assert tiled.n_interior_tetrahedra == untiled.n_interior_tetrahedra
+    assert tiled.n_points_outside == untiled.n_points_outside
+    assert tiled.n_nonmanifold_edges == untiled.n_nonmanifold_edges
+    np.testing.assert_array_equal(tiled.mesh.vertices, pts)
+    np.testing.assert_array_equal(tiled.vertex_index, np.arange(len(pts)))
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(20, 250),
+    nx=st.integers(1, 4),
+    ny=st.integers(1, 4),
+    quantile=st.floats(0.05, 0.95),
+    extra_margin=st.sampled_from([0.0, 0.0, 0.3, 1.0]),
+)
+def test_random_clouds_tiled_equal_untiled(
+    seed: int, n: int, nx: int, ny: int, quantile: float, extra_margin: float
+) -> None:
+    pts = cloud(seed, n)
+    alpha = between_radii(pts, quantile)
+    # extra_margin 0 is margin == alpha exactly (the default), drawn twice as often.
+    margin = alpha * (1.0 + extra_margin) if extra_margin else None
+    tiled = tiled_alpha_shape(pts, alpha, tiles=(nx, ny), margin_m=margin, workers=1)
+    assert_same_shape(tiled, alpha_shape(pts, alpha, backend="qhull"), pts)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("tiles", [(2, 2), (3, 1), (4, 3)])
+@pytest.mark.parametrize("alpha", [0.0021, 0.004, 0.01])
+def test_scan_like_clouds_tiled_equal_untiled(
+    tiles: tuple[int, int], alpha: float, backend: str
+) -> None:
+    pts = scan_like(1, 60)
+    untiled = alpha_shape(pts, alpha, backend=backend)
+    tiled = tiled_alpha_shape(pts, alpha, tiles=tiles, workers=1, backend=backend)
+    assert len(untiled.mesh.faces) > 0
+    assert tiled.backend == backend
+    assert_same_shape(tiled, untiled, pts)
+
+
+def test_margin_equal_to_alpha_is_accepted_and_smaller_is_refused() -> None:
+    pts = scan_like(2, 40)
+    alpha = 0.005
+    plan = plan_tiles(pts, alpha, (3, 3), margin_m=alpha)
+    assert plan.margin_m == alpha
+    tiled = tiled_alpha_shape(pts, alpha, tiles=(3, 3), margin_m=alpha, workers=1)
+    assert_same_shape(tiled, alpha_shape(pts, alpha), pts)
+    with pytest.raises(InputError, match="margin_m must be finite and >= alpha"):
+        tiled_alpha_shape(pts, alpha, tiles=(3, 3), margin_m=0.999 * alpha, workers=1)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_whole_columns_of_points_exactly_on_tile_borders(backend: str) -> None:
+    rng = np.random.default_rng(3)
+    # x (the widest axis) on an exact 1/32 m lattice: the edges, taken at point coordinates,
+    # then pass through whole columns of points.
+    pts = np.c_[rng.integers(0, 64, 3000) / 32.0, rng.uniform(0, 1, (3000, 2))]
+    alpha = between_radii(pts, 0.6)
+    plan = plan_tiles(pts, alpha, (4, 3))
+    u = pts[:, plan.axes[0]] - plan.mean[plan.axes[0]]
+    on_border = np.isin(u, plan.u_edges[1:-1])
+    assert on_border.sum() > 100
+    tiled = tiled_alpha_shape(pts, alpha, tiles=plan, workers=1, backend=backend)
+    assert_same_shape(tiled, alpha_shape(pts, alpha, backend=backend), pts)
+
+
+def test_circumcentre_exactly_on_a_border_is_owned_by_the_upper_tile() -> None:
+    pts = cloud(4, 400)
+    alpha = between_radii(pts, 0.5)
+    cx = alpha_complex(pts)
+    inner = np.flatnonzero(cx.interior(alpha))
+    centred = pts - pts.mean(axis=0)
+    centres = _circumcentres(centred, np.sort(cx.simplices[inner], axis=1))
+    base = plan_tiles(pts, alpha, (2, 2))
+    # Put the strip border through the circumcentre of one interior tetrahedron, and the
+    # tile border of each strip through another's: exactly, in the tiles' own arithmetic.
+    ax_u, ax_v = base.axes
+    pick = centres[np.argsort(np.abs(centres[:, ax_u]))[:2]]
+    plan = dataclasses.replace(
+        base,
+        u_edges=np.array([-np.inf, pick[0, ax_u], np.inf]),
+        v_edges=np.array([[-np.inf, pick[1, ax_v], np.inf]] * 2),
+    )
+    owners = owner_tiles(plan, pick)
+    assert owners[0] // 2 == 1  # u exactly on the strip edge: the upper strip
+    assert owners[1] % 2 == 1  # v exactly on the tile edge: the upper tile
+    tiled = tiled_alpha_shape(pts, alpha, tiles=plan, workers=1)
+    assert_same_shape(tiled, alpha_shape(pts, alpha), pts)
+
+
+def test_owner_rule_is_half_open_with_open_ended_outer_tiles() -> None:
+    plan = TilePlan(
+        axes=(0, 1),
+        mean=np.zeros(3),
+        u_edges=np.array([-np.inf, 0.0, 1.0, np.inf]),
+        v_edges=np.array([[-np.inf, 0.5, np.inf]] * 3),
+        alpha=0.1,
+        margin_m=0.1,
+    )
+    centres = np.array(
+        [[0.0, 0.5, 0], [-0.0, 0.49, 0], [1.0, 0.5, 0], [-1e9, -1e9, 0], [1e9, 1e9, 0]]
+    )
+    np.testing.assert_array_equal(owner_tiles(plan, centres), [3, 2, 5, 0, 5])
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_exact_duplicates_map_to_their_lowest_index_copy(backend: str) -> None:
+    base = scan_like(5, 40)
+    rng = np.random.default_rng(6)
+    copies = base[rng.choice(len(base), 80, replace=False)]
+    pts = np.vstack([base, copies])[rng.permutation(len(base) + 80)]
+    alpha = 0.004
+    _, first, inverse = np.unique(pts, axis=0, return_index=True, return_inverse=True)
+    lowest = first[inverse.ravel()]
+    untiled = alpha_shape(pts, alpha, backend=backend)
+    tiled = tiled_alpha_shape(pts, alpha, tiles=(3, 2), workers=1, backend=backend)
+    assert oriented(tiled.mesh.faces) == oriented(lowest[untiled.mesh.faces])
+    assert set(np.unique(tiled.mesh.faces)) <= set(first)
+    assert tiled.n_points_outside == untiled.n_points_outside
+    assert tiled.n_interior_tetrahedra == untiled.n_interior_tetrahedra
+    np.testing.assert_array_equal(tiled.mesh.vertices, pts)
+
+
+@needs_cgal
+def test_exact_lattice_with_cgal_tiles_equals_untiled_cgal() -> None:
+    # Every cube of the lattice is a degenerate (cospherical) Delaunay cell; CGAL's
+    # symbolic perturbation picks the same tetrahedra in every tile as in the whole.
+    g = np.arange(9) * 0.25
+    pts = np.stack(np.meshgrid(g, g, g[:5]), -1).reshape(-1, 3) + np.array([3.0, 1.0, 0.5])
+    alpha = 0.25 * np.sqrt(3) / 2 * 1.01  # above a cube's R, away from the tie
+    untiled = alpha_shape(pts, alpha, backend="cgal")
+    tiled = tiled_alpha_shape(pts, alpha, tiles=(3, 2), workers=1, backend="cgal")
+    assert len(untiled.mesh.faces) > 0
+    assert_same_shape(tiled, untiled, pts)
+
+
+def test_process_pool_with_two_workers_gives_the_same_faces() -> None:
+    pts = scan_like(7, 70)
+    alpha = 0.005
+    inline = tiled_alpha_shape(pts, alpha, tiles=(3, 2), workers=1)
+    pooled = tiled_alpha_shape(pts, alpha, tiles=(3, 2), workers=2)
+    assert_same_shape(pooled, inline, pts)
+    assert_same_shape(pooled, alpha_shape(pts, alpha), pts)
+
+
+def test_dask_local_cluster_gives_the_same_faces_as_the_pool() -> None:
+    distributed = pytest.importorskip(
+        "distributed", reason="dask.distributed not installed (pip install 'dask[distributed]')"
+    )
+    pts = scan_like(8, 50)
+    alpha = 0.005
+    pooled = tiled_alpha_shape(pts, alpha, tiles=(2, 2), workers=2)
+    with (
+        distributed.LocalCluster(
+            n_workers=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        on_dask = tiled_alpha_shape(pts, alpha, tiles=(2, 2), dask_address=client)
+        by_address = tiled_alpha_shape(
+            pts, alpha, tiles=(2, 2), dask_address=cluster.scheduler_address
+        )
+    assert_same_shape(on_dask, pooled, pts)
+    assert_same_shape(by_address, pooled, pts)
+
+
+def test_dask_requested_without_dask_is_a_clear_input_error(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.setitem(sys.modules, "distributed", None)  # import then raises ImportError
+    with pytest.raises(InputError, match=r"dask\[distributed\]"):
+        tiled_alpha_shape(cloud(9, 50), 0.3, tiles=(2, 1), dask_address="tcp://127.0.0.1:1")
+
+
+def test_auto_tiles_bound_the_points_per_tile() -> None:
+    pts = scan_like(10, 100)
+    alpha = 0.004
+    plan = plan_tiles(pts, alpha, "auto", max_tile_points=1500)
+    nx, ny = plan.shape
+    assert nx * ny >= len(pts) / 1500
+    counts = np.bincount(owner_tiles(plan, pts - plan.mean), minlength=nx * ny)
+    assert counts.sum() == len(pts)
+    assert counts.max() <= 1500
+    tiled = tiled_alpha_shape(pts, alpha, max_tile_points=1500, workers=1)
+    assert_same_shape(tiled, alpha_shape(pts, alpha), pts)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"alpha": "auto"}, "alpha must be metres"),
+        ({"alpha": -1.0}, "alpha must be positive"),
+        ({"alpha": float("nan")}, "alpha must be positive"),
+        ({"tiles": (0, 2)}, "tiles must be 'auto' or"),
+        ({"tiles": (2,)}, "tiles must be 'auto' or"),
+        ({"workers": 0}, "workers must be >= 1"),
+        ({"margin_m": float("inf")}, "margin_m must be finite"),
+        ({"max_tile_points": 2}, "max_tile_points must be >= 4"),
+        ({"backend": "gpu"}, "backend must be"),
+    ],
+)
+def test_bad_arguments_raise_input_error(kwargs: dict[str, object], message: str) -> None:
+    args: dict[str, object] = {"alpha": 0.3, "workers": 1, **kwargs}
+    alpha = args.pop("alpha")
+    with pytest.raises(InputError, match=message):
+        tiled_alpha_shape(cloud(11, 30), alpha, **args)  # type: ignore[arg-type]
