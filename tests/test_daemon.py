@@ -106,16 +106,23 @@ class FlakyScanner(Scanner):
         return self.inner.scan()
 
 
-def test_daemon_retries_scanner_faults_and_keeps_its_schedule(tmp_path, store, scene, monkeypatch):
-    monkeypatch.setattr("crackwatch.daemon.scheduler.BACKOFF_S", 0.01)
-    failures = [2]  # two faults: the first cycle succeeds on its third attempt
-    config = Config(targets=(TargetConfig("panel", "sim", interval_s=0.5),))
+def _run_flaky(tmp_path, store, scene, faults: int, interval_s: float) -> Daemon:
+    """Two cycles of a daemon whose scanner fails its first `faults` scans."""
+    failures = [faults]
+    config = Config(targets=(TargetConfig("panel", "sim", interval_s=interval_s),))
     daemon = Daemon(
         config, tmp_path, store,
         scanner_factory=lambda t: FlakyScanner(SimScanner(scene=scene, step_mrad=4.0), failures),
         max_cycles=2,
     )  # fmt: skip
     daemon.run()
+    return daemon
+
+
+def test_daemon_retries_scanner_faults_and_keeps_its_schedule(tmp_path, store, scene, monkeypatch):
+    monkeypatch.setattr("crackwatch.daemon.scheduler.BACKOFF_S", 0.01)
+    # Two faults: the first cycle succeeds on its third attempt.
+    daemon = _run_flaky(tmp_path, store, scene, faults=2, interval_s=0.5)
     assert daemon.cycles == {"panel": 2} and daemon.failures == {"panel": 0}
     (s,) = status(store)
     assert s["scans"] == 2 and s["processed"] == 2
@@ -126,14 +133,8 @@ def test_a_cycle_that_keeps_failing_is_counted_and_the_daemon_goes_on(
     tmp_path, store, scene, monkeypatch
 ):
     monkeypatch.setattr("crackwatch.daemon.scheduler.BACKOFF_S", 0.01)
-    failures = [3]  # the whole first cycle fails; the second succeeds
-    config = Config(targets=(TargetConfig("panel", "sim", interval_s=0.3),))
-    daemon = Daemon(
-        config, tmp_path, store,
-        scanner_factory=lambda t: FlakyScanner(SimScanner(scene=scene, step_mrad=4.0), failures),
-        max_cycles=2,
-    )  # fmt: skip
-    daemon.run()
+    # Three faults: the whole first cycle fails; the second succeeds.
+    daemon = _run_flaky(tmp_path, store, scene, faults=3, interval_s=0.3)
     assert daemon.failures == {"panel": 1}
     assert status(store)[0]["processed"] == 1
     assert _cycles(store) == [("failed", 3, "link dropped"), ("recorded", 1, None)]
