@@ -180,3 +180,18 @@ def test_demo_raises_an_alert_that_status_shows_and_ack_closes(tmp_path: Path, c
     assert code == 2 and "already acknowledged" in err
     code, out, _ = run(capsys, "db", "upgrade", "--state-dir", str(state))
     assert code == 0 and "revision" in out
+
+
+def test_analyze_with_a_fixed_alpha(tmp_path: Path, capsys):
+    ptx = tmp_path / "s.ptx"
+    assert run(capsys, "sim", "scan", "--step-mrad", "4", "--out", str(ptx))[0] == 0
+    result = tmp_path / "r.json"
+    code, _, err = run(capsys, "analyze", str(ptx), "--output", str(result), "--alpha", "0.03")
+    assert code == 0, err
+    doc = json.loads(result.read_text())
+    assert doc["alpha"] == pytest.approx(0.03)
+    assert len(doc["breaks"]) == 2
+    with pytest.raises(SystemExit) as exit_info:
+        main(["analyze", str(ptx), "--output", str(result), "--alpha", "-1"])
+    assert exit_info.value.code == 2
+    assert "alpha must be positive" in capsys.readouterr().err
