@@ -99,7 +99,10 @@ def cmd_scan(args: argparse.Namespace) -> int:
     from crackwatch.drivers.ptx import write_ptx
     from crackwatch.drivers.scanner import make_scanner
 
-    options = json.loads(args.options) if args.options else {}
+    try:
+        options = json.loads(args.options) if args.options else {}
+    except json.JSONDecodeError as exc:
+        raise InputError(f"--options: not JSON ({exc.msg} at column {exc.colno})") from None
     if not isinstance(options, dict):
         raise InputError("--options must be a JSON object")
     with make_scanner(args.backend, **options) as scanner:
@@ -353,6 +356,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(args.func(args))
     except CrackwatchError as exc:
         print(f"crackwatch {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
+    except OSError as exc:
+        # A file or device the command was pointed at: name it, no traceback.
+        where = f" {exc.filename}" if exc.filename else ""
+        print(f"crackwatch {args.command}: error:{where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_ERROR
     except KeyboardInterrupt:
         return 130

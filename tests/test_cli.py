@@ -130,6 +130,10 @@ def test_errors_are_one_line_and_exit_nonzero(tmp_path: Path, capsys):
     assert code == 2 and "missing.ptx" in err
     code, _, err = run(capsys, "scan", "--backend", "nope", "--out", str(tmp_path / "x.ptx"))
     assert code == 2 and "unknown scanner backend 'nope'" in err
+    code, _, err = run(capsys, "scan", "--options", "{bad", "--out", str(tmp_path / "x.ptx"))
+    assert code == 2 and "--options: not JSON" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run(capsys, "scan", "--out", str(tmp_path / "no" / "such" / "dir" / "x.ptx"))
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "x.ptx" in err
 
 
 def test_plots_are_png_files(tmp_path: Path, capsys):
