@@ -59,7 +59,9 @@ class ProfileSettings:
     deep_quantile: float = DEEP_QUANTILE
 
 
-def _window_sums(sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: FloatArray):
+def _window_sums(
+    sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: FloatArray
+) -> FloatArray:
     """Sums of `values` (k, m) of points with sorted_u in [lo, hi), per station."""
     cumulative = np.vstack([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
     i_lo = np.searchsorted(sorted_u, lo, side="left")
