@@ -28,7 +28,6 @@ import datetime as dt
 import importlib
 import io
 import os
-import re
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -38,15 +37,12 @@ from typing import Any
 import numpy as np
 
 from crackwatch.drivers.errors import ScanFormatError
-from crackwatch.drivers.ptx import read_ptx_scans
+from crackwatch.drivers.ptx import NUMBER_TOKEN, read_ptx_scans, show_token
 from crackwatch.drivers.scan import FloatArray, Scan, ScanSettings
 
 Reader = Callable[[Path], list[Scan]]
 
 # What numpy.loadtxt accepts as a float; the diagnosis must agree with the fast path.
-_FLOAT = re.compile(
-    rb"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)", re.IGNORECASE
-)
 _XYZ_WIDTHS = (3, 4, 6, 7)
 _PTS_WIDTHS = (4, 7)
 _INTENSITY_NAMES = ("intensity", "scalar_intensity", "scalar_Intensity", "reflectance")
@@ -133,7 +129,7 @@ def _diagnose(path: Path, data: bytes, widths: tuple[int, ...], skip_lines: int)
                 line=number,
             )
         for token in tokens:
-            if not _FLOAT.fullmatch(token):
+            if not NUMBER_TOKEN.fullmatch(token):
                 return ScanFormatError(path, f"not a number: {_show(token)}", line=number)
         if not np.isfinite([float(t) for t in tokens]).all():
             return ScanFormatError(path, "non-finite value (NaN or infinity)", line=number)
@@ -143,8 +139,7 @@ def _diagnose(path: Path, data: bytes, widths: tuple[int, ...], skip_lines: int)
 
 
 def _show(token: bytes) -> str:
-    text = token.decode("latin1")
-    return repr(text if len(text) <= 40 else text[:37] + "...")
+    return show_token(token, width=40)
 
 
 def _cloud(xyz: FloatArray, intensity: FloatArray | None, time: dt.datetime, kind: str) -> Scan:

@@ -71,7 +71,8 @@ HEADER_LINES = 10
 _INT_TOKEN = re.compile(rb"[+-]?\d+")
 _HEADER_FLOAT = re.compile(rb"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
 # What numpy.loadtxt accepts for a point value; the diagnostic pass must agree with it.
-_BODY_FLOAT = re.compile(
+# One numeric field of a text scan file (also used by drivers/formats.py).
+NUMBER_TOKEN = re.compile(
     rb"[+-]?(?:(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|nan|inf|infinity)", re.IGNORECASE
 )
 _POINT_FMT = "%.6f %.6f %.6f %.4f\n"
@@ -268,7 +269,7 @@ def _parse_count(path: Path, lines: _Lines, index: int, what: str, scan_no: int)
         raise ScanFormatError(
             path,
             f"scan {scan_no}: expected the number of {what} (one integer), got "
-            f"{_show(text)}{hint if scan_no > 1 else ''}",
+            f"{show_token(text)}{hint if scan_no > 1 else ''}",
             line=index + 1,
         )
     value = int(tokens[0])
@@ -288,7 +289,9 @@ def _parse_numbers(path: Path, lines: _Lines, index: int, count: int, what: str)
         )
     for token in tokens:
         if not _HEADER_FLOAT.fullmatch(token):
-            raise ScanFormatError(path, f"{what}: not a number: {_show(token)}", line=index + 1)
+            raise ScanFormatError(
+                path, f"{what}: not a number: {show_token(token)}", line=index + 1
+            )
     values = np.array([float(t) for t in tokens])
     if not np.isfinite(values).all():
         raise ScanFormatError(path, f"{what}: number out of range", line=index + 1)
@@ -390,8 +393,8 @@ def _diagnose(path: Path, lines: _Lines, body: npt.NDArray[np.intp]) -> ScanForm
                 line=line,
             )
         for token in tokens:
-            if not _BODY_FLOAT.fullmatch(token):
-                return ScanFormatError(path, f"not a number: {_show(token)}", line=line)
+            if not NUMBER_TOKEN.fullmatch(token):
+                return ScanFormatError(path, f"not a number: {show_token(token)}", line=line)
         values = np.array([float(t) for t in tokens])
         if not np.isfinite(values).all():
             return ScanFormatError(path, "non-finite value (NaN or infinity)", line=line)
@@ -402,9 +405,10 @@ def _diagnose(path: Path, lines: _Lines, body: npt.NDArray[np.intp]) -> ScanForm
     )
 
 
-def _show(text: bytes) -> str:
+def show_token(text: bytes, width: int = 60) -> str:
+    """A file's bytes quoted for an error message, cut to `width` characters."""
     shown = text.decode("latin1")
-    return repr(shown if len(shown) <= 60 else shown[:57] + "...")
+    return repr(shown if len(shown) <= width else shown[: width - 3] + "...")
 
 
 def _to_scan(header: _Header, values: FloatArray, time: dt.datetime) -> Scan:
