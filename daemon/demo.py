@@ -1,8 +1,9 @@
 """`crackwatch demo`: the daemon against the simulator, then the width history.
 
-Two targets on a fast schedule, both the built-in scene with its breaks widening
-fast (tenths of a millimetre per second) so that a few cycles a few seconds
-apart show growth:
+Two targets on a fast schedule, both the built-in scene with its first break
+widening fast (0.2 mm per second) so that a few cycles a few seconds apart show
+growth, and its second break stable, so that the demo also shows a break that
+raises no alert:
 
 - `demo-panel` through the simulator backend in-process;
 - `demo-wire` through the real HDS 7000 driver, over a pseudo-terminal, to the
@@ -34,9 +35,12 @@ from crackwatch.sim.virtual import Faults, PtyServer, VirtualInstrument, running
 DEMO_TARGET = "demo-panel"
 WIRE_TARGET = "demo-wire"
 # Widening rates of the built-in scene's two breaks in the demo, metres per second.
-DEMO_RATES_M_PER_S = (1.0e-4, 0.5e-4)
-# B1 widens by 1 mm over the demo: an alert fires once its change since the
-# first scan exceeds 0.5 mm by more than twice its uncertainty.
+DEMO_RATES_M_PER_S = (2.0e-4, 0.0)
+# B1 widens by 2 mm over six cycles 2 s apart: an alert fires once its change
+# since the first scan exceeds 0.5 mm by more than twice its uncertainty (about
+# 0.25 mm a scan), which it does by the fourth scan with a wide margin, even when
+# a loaded machine delays or loses a cycle. B2's change stays within noise, far
+# (about 3.5 sigma) from its alert.
 DEMO_ALERTS = AlertThresholds(change_mm=0.5)
 # The virtual instrument restarts inside the third point block of its first
 # scan and forgets it: the driver reports the scan incomplete, the daemon retries.

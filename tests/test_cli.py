@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from crackwatch.daemon.cli import main
+from crackwatch.daemon.demo import DEMO_RATES_M_PER_S
 from crackwatch.drivers.ptx import read_ptx
 
 
@@ -100,14 +101,14 @@ def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     b1 = [r for r in records if r["break"] == "B1" and r["target"] == "demo-panel"]
     assert len(b1) == 3
     assert [r["time"] for r in b1] == sorted(r["time"] for r in b1)
-    # The demo widens B1 by 0.1 mm/s: the measured change between the first and the
-    # last scan matches it within three standard uncertainties of the two widths.
+    # The measured change of B1 between the first and the last scan matches the
+    # demo's widening rate within three standard uncertainties of the two widths.
     seconds = (
         dt.datetime.fromisoformat(b1[-1]["time"]) - dt.datetime.fromisoformat(b1[0]["time"])
     ).total_seconds()
     change = b1[-1]["width_mm"] - b1[0]["width_mm"]
     sigma = math.hypot(b1[0]["width_sigma_mm"], b1[-1]["width_sigma_mm"])
-    assert abs(change - 0.1 * seconds) < 3 * sigma
+    assert abs(change - DEMO_RATES_M_PER_S[0] * 1e3 * seconds) < 3 * sigma
     assert len(list((state / "scans" / "demo-panel").glob("*.ptx"))) == 3
     code, out, _ = run(capsys, "history", "--state-dir", str(state), "--format", "csv")
     assert out.splitlines()[0] == (
@@ -162,10 +163,11 @@ def test_plots_are_png_files(tmp_path: Path, capsys):
 
 def test_demo_raises_an_alert_that_status_shows_and_ack_closes(tmp_path: Path, capsys):
     state = tmp_path / "state"
-    # B1 widens 0.1 mm/s: by the 7th cycle, 2 s apart, it has widened 1.2 mm, and the
-    # demo's 0.5 mm change alert fires once the change exceeds it by 2 sigma.
+    # B1 widens 0.2 mm/s: by the 6th cycle, 2 s apart, it has widened 2 mm, and the
+    # demo's 0.5 mm change alert fires once the change exceeds it by 2 sigma; B2 is
+    # stable and raises none.
     code, out, err = run(
-        capsys, "demo", "--state-dir", str(state), "--cycles", "7", "--interval-s", "2",
+        capsys, "demo", "--state-dir", str(state), "--cycles", "6", "--interval-s", "2",
         "--step-mrad", "3",
     )  # fmt: skip
     assert code == 0, err
