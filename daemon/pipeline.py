@@ -24,6 +24,7 @@ from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle
+from crackwatch.daemon.store.db import use_session
 from crackwatch.daemon.store.record import (
     mark_scan,
     record_measurements,
@@ -198,19 +199,22 @@ def run_cycle(
     """
     scan = scanner.scan()
     path, digest = keep_scan(scan, state_dir, target)
-    scan_id = record_scan(
-        store,
-        target,
-        scan.time,
-        str(path.relative_to(state_dir)),
-        digest,
-        len(scan.points),
-        scan.settings.step_rad,
-        scanner=scan.settings.scanner,
-        settings=scan.settings.to_json(),
-    )
-    if cycle_id is not None:
-        advance_cycle(store, cycle_id, "kept", scan_id=scan_id)
+    # One transaction: a kill lands either before it (an orphan file, which
+    # recovery adopts into this cycle) or after it (a kept scan of a kept cycle).
+    with use_session(store, write=True) as session:
+        scan_id = record_scan(
+            session,
+            target,
+            scan.time,
+            str(path.relative_to(state_dir)),
+            digest,
+            len(scan.points),
+            scan.settings.step_rad,
+            scanner=scan.settings.scanner,
+            settings=scan.settings.to_json(),
+        )
+        if cycle_id is not None:
+            advance_cycle(session, cycle_id, "kept", scan_id=scan_id)
     labels = process_scan(store, scan_id, scan, alpha, alerts, cycle_id)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
     return scan_id, labels

@@ -4,7 +4,8 @@ A cycle writes its raw scan atomically (temporary file, fsync, rename) and then
 records it. A kill can land anywhere, which leaves at most:
 
 - a temporary file of an unfinished write: removed (it never became a scan);
-- a complete scan file that was not yet recorded: recorded now (it is kept);
+- a complete scan file that was not yet recorded: recorded now (it is kept),
+  and given to the cycle that was acquiring it;
 - a recorded scan that was not yet processed: processed by
   `pipeline.process_pending`.
 
@@ -21,6 +22,7 @@ from sqlalchemy import select
 
 from crackwatch.daemon.pipeline import SCAN_TIME_FORMAT, SCANS_DIR, sha256_of
 from crackwatch.daemon.store import Store
+from crackwatch.daemon.store.cycles import adopt_into_cycle
 from crackwatch.daemon.store.models import ScanRecord
 from crackwatch.daemon.store.record import mark_scan, record_scan
 from crackwatch.drivers.errors import CrackwatchError
@@ -54,6 +56,8 @@ def adopt_orphan_scans(store: Store, state_dir: Path) -> int:
             log.warning("ignoring %s: not a scan file name this daemon writes", path)
             continue
         scan_id = record_scan(store, target, time, rel, sha256_of(path), 0, None)
+        kept_at = dt.datetime.fromtimestamp(path.stat().st_mtime, dt.UTC)
+        adopt_into_cycle(store, target, scan_id, kept_at)
         try:
             read_ptx_scans(path)
         except CrackwatchError as exc:

@@ -12,6 +12,7 @@ from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.pipeline import keep_scan, process_pending, run_cycle, sha256_of
 from crackwatch.daemon.scheduler import Daemon
 from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store.cycles import INTERRUPTED
 from crackwatch.daemon.store.history import history
 from crackwatch.daemon.store.record import record_scan, scans_to_process
 from crackwatch.daemon.store.status import status
@@ -158,6 +159,26 @@ def test_recovery_adopts_unrecorded_scans_and_removes_unfinished_writes(tmp_path
     rows = history(store)
     assert rows and all(r.time == scan.time for r in rows)
     assert sha256_of(path) == digest
+
+
+def test_a_kill_between_writing_and_recording_a_scan_finishes_its_cycle(tmp_path, store, scene):
+    """The scan file reached the disk, its record did not: the restart finishes that cycle."""
+    from crackwatch.daemon.store.cycles import advance_cycle, start_cycle
+
+    written = start_cycle(store, "panel")
+    advance_cycle(store, written, "acquiring", attempts=1)
+    with SimScanner(scene=scene, step_mrad=4.0) as scanner:
+        keep_scan(scanner.scan(), tmp_path, "panel")
+    lost = start_cycle(store, "other")
+    advance_cycle(store, lost, "acquiring", attempts=1)
+    config = Config(targets=(TargetConfig("panel", "sim", interval_s=3600),))
+    daemon = Daemon(config, tmp_path, store, max_cycles=1)
+    daemon.start()
+    daemon.stop()
+    daemon.wait()
+    assert _cycles(store) == [("recorded", 1, None), ("failed", 1, INTERRUPTED)]
+    assert {s["target"]: s["processed"] for s in status(store)} == {"other": 0, "panel": 1}
+    assert {r.break_label for r in history(store)} == {"B1", "B2"}
 
 
 def test_a_restart_waits_for_the_next_due_cycle(tmp_path, store, scene):

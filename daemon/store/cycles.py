@@ -3,14 +3,18 @@
 The daemon opens a cycle when its job fires (`start_cycle`, state
 "acquiring"), moves it along as the scan is kept, reconstructed, measured and
 recorded (`advance_cycle`), or fails it with the reason and the number of
-acquisition attempts (`fail_cycle`). On start, `settle_interrupted_cycles`
-fails the cycles a crash left acquiring (their scan, if any, was never kept)
-and closes the ones whose kept scan recovery has since finished.
+acquisition attempts (`fail_cycle`). On start, recovery gives a scan file
+that was written but not recorded to the cycle that wrote it
+(`adopt_into_cycle`); then `settle_interrupted_cycles` fails the cycles a crash
+left acquiring (their scan never reached the disk) and closes the ones whose
+kept scan recovery has since finished.
 
 This module does not schedule anything; scheduler.py does.
 """
 
 from __future__ import annotations
+
+import datetime as dt
 
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
@@ -61,6 +65,32 @@ def fail_cycle(store: Store | Session, cycle_id: int, error: str, *, attempts: i
             .where(Cycle.id == cycle_id)
             .values(state="failed", error=error, attempts=attempts, updated_at=utc_now())
         )
+
+
+def adopt_into_cycle(
+    store: Store | Session, target: str, scan_id: int, kept_at: dt.datetime
+) -> int | None:
+    """Give an adopted orphan scan to the cycle a crash left acquiring it; that cycle's id.
+
+    The scan file was written by the latest cycle of `target` still "acquiring"
+    that started no later than the file (`kept_at`, the host's clock, as the
+    cycle's start is): that cycle moves to "kept" with the scan, so recovery
+    finishes it instead of failing it. None when no such cycle exists (a scan
+    from before cycles were recorded, or copied in by hand).
+    """
+    with use_session(store, write=True) as session:
+        cycle_id = session.scalar(
+            select(Cycle.id)
+            .join(Target, Target.id == Cycle.target_id)
+            .where(Target.name == target, Cycle.state == "acquiring")
+            .where(Cycle.started_at <= kept_at)
+            .order_by(Cycle.started_at.desc(), Cycle.id.desc())
+            .limit(1)
+        )
+        if cycle_id is None:
+            return None
+        advance_cycle(session, cycle_id, "kept", scan_id=scan_id)
+        return int(cycle_id)
 
 
 def settle_interrupted_cycles(store: Store | Session) -> int:
