@@ -16,10 +16,11 @@ This module does not write to the store, format tables or plot.
 from __future__ import annotations
 
 import datetime as dt
+import itertools
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -38,9 +39,13 @@ TimeArray = npt.NDArray[np.datetime64]
 _US_PER_DAY = 86400e6
 
 
-@dataclass(frozen=True)
-class HistoryRow:
-    """One measurement of one break, in the units of the public history record (mm)."""
+class HistoryRow(NamedTuple):
+    """One measurement of one break, in the units of the public history record (mm).
+
+    A NamedTuple rather than a frozen dataclass: `history` makes one per
+    measurement, and a tuple is built about three times faster, which keeps a
+    100,000-row history within 2x of the raw SELECT. Immutable all the same.
+    """
 
     target: str
     break_label: str
@@ -110,20 +115,37 @@ def history(
     until: dt.datetime | None = None,
 ) -> list[HistoryRow]:
     """Measurements oldest first, then by target and break number. Filters combine."""
-    query = _select(target, break_label, since, until, with_names=True).order_by(
+    query = _select(target, break_label, since, until, with_names=True, in_mm=True).order_by(
         ScanRecord.time, Target.name, Break.number
     )
     with use_session(store, write=False) as session:
-        rows = _fetch(session, query)
-    if not rows:
+        result = session.connection().execute(query)
+        try:
+            return _history_rows(result.cursor)
+        finally:
+            result.close()
+
+
+def _history_rows(cursor: Any) -> list[HistoryRow]:
+    """A HistoryRow per row of the driver's cursor (times converted, lengths already in mm).
+
+    One pass over the cursor, one tuple per row: at 100,000 rows any further
+    pass or Python call per row shows against the raw SELECT.
+    """
+    first = cursor.fetchone()
+    if first is None:
         return []
-    names, labels, times, scans, width, sigma, length, depth = zip(*rows, strict=True)
-    return [
-        HistoryRow(n, b, t, s, w * 1e3, u * 1e3, le * 1e3, d * 1e3)
-        for n, b, t, s, w, u, le, d in zip(
-            names, labels, _datetimes(times), scans, width, sigma, length, depth, strict=True
-        )
-    ]
+    rows = itertools.chain([first], cursor)
+    # tuple.__new__ is HistoryRow(...) without its Python-level __new__ (same fields, same order).
+    new, cls = tuple.__new__, HistoryRow
+    if isinstance(first[2], str):
+        # SQLite's UTC text with its zone appended parses to an aware datetime in one call.
+        parse = dt.datetime.fromisoformat
+        return [
+            new(cls, (n, b, parse(t + "+00:00"), s, w, u, le, d))
+            for n, b, t, s, w, u, le, d in rows
+        ]
+    return [new(cls, (n, b, _aware(t), s, w, u, le, d)) for n, b, t, s, w, u, le, d in rows]
 
 
 def break_history(
@@ -202,16 +224,20 @@ def _select(
     until: dt.datetime | None,
     *,
     with_names: bool,
+    in_mm: bool = False,
 ) -> Select[Any]:
     # The time as the driver gives it (ISO text on SQLite): parsed in bulk by numpy,
     # rather than one datetime per row by the column type.
-    columns: list[Any] = [
-        type_coerce(ScanRecord.time, String()),
-        ScanRecord.id,
+    metres = [
         Measurement.width_median_m,
         Measurement.width_sigma_m,
         Measurement.length_m,
         Measurement.depth_m,
+    ]
+    columns: list[Any] = [
+        type_coerce(ScanRecord.time, String()),
+        ScanRecord.id,
+        *([c * 1e3 for c in metres] if in_mm else metres),
     ]
     if with_names:
         columns = [Target.name, Break.label, *columns]
@@ -265,7 +291,5 @@ def _datetime64(values: Sequence[Any]) -> TimeArray:
     )
 
 
-def _datetimes(values: Sequence[Any]) -> list[dt.datetime]:
-    if isinstance(values[0], str):
-        return [dt.datetime.fromisoformat(v).replace(tzinfo=dt.UTC) for v in values]
-    return [v.astimezone(dt.UTC) if v.tzinfo else v.replace(tzinfo=dt.UTC) for v in values]
+def _aware(value: dt.datetime) -> dt.datetime:
+    return value.astimezone(dt.UTC) if value.tzinfo else value.replace(tzinfo=dt.UTC)
