@@ -122,7 +122,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     index = args.index or 0
     if not 0 <= index < len(scans):
         raise InputError(f"{args.scan}: --index {index} out of range (0..{len(scans) - 1})")
-    result = analyze(scans[index], args.alpha)
+    result = analyze(scans[index], args.alpha, workers=args.workers, dask_address=args.dask)
     if args.mesh:
         import trimesh
 
@@ -284,6 +284,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--alpha", type=_parse_alpha, default="auto", help="auto or metres")
     p.add_argument("--index", type=int, default=None, help="scan of a multi-scan file")
     p.add_argument("--plot", help="draw the depth map with the breaks to this PNG")
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="reconstruct tile by tile in N worker processes (default: tiles on every core"
+        " only for large scans); same faces as untiled",
+    )
+    p.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        help="reconstruct tile by tile on this Dask scheduler, e.g. tcp://host:8786"
+        " (needs dask[distributed])",
+    )
     p.set_defaults(func=cmd_analyze)
 
     p = sub.add_parser("history", help="break widths over time")

@@ -32,6 +32,7 @@ from crackwatch.daemon.store.record import (
     record_scan,
     scans_to_process,
 )
+from crackwatch.daemon.tiles import TILED_ABOVE_POINTS, tiled_alpha_shape
 from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.drivers.scan import Scan
@@ -82,15 +83,30 @@ class Analysis:
         }
 
 
-def analyze(scan: Scan, alpha: float | str = "auto", backend: str = "auto") -> Analysis:
+def analyze(
+    scan: Scan,
+    alpha: float | str = "auto",
+    backend: str = "auto",
+    *,
+    workers: int | None = None,
+    dask_address: str | None = None,
+) -> Analysis:
     """Find the panel in `scan`, reconstruct it with alpha shapes, measure its breaks.
 
-    `backend` is the Delaunay backend ("auto": CGAL when installed, else Qhull).
+    `backend` is the Delaunay backend ("auto": CGAL when installed, else Qhull). The
+    reconstruction is tiled (`tiles.tiled_alpha_shape`, the same faces) when `workers` or
+    `dask_address` is given or the panel has more than TILED_ABOVE_POINTS points.
     """
     t0 = time.perf_counter()
     panel = detect_panel(scan)
     t1 = time.perf_counter()
-    shape = alpha_shape(scan.points[panel.on_panel], alpha, backend=backend)
+    points = scan.points[panel.on_panel]
+    if workers is not None or dask_address is not None or len(points) > TILED_ABOVE_POINTS:
+        shape = tiled_alpha_shape(
+            points, alpha, workers=workers, dask_address=dask_address, backend=backend
+        )
+    else:
+        shape = alpha_shape(points, alpha, backend=backend)
     t2 = time.perf_counter()
     measurement = measure_breaks(panel, shape.mesh)
     t3 = time.perf_counter()

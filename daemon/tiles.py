@@ -55,13 +55,14 @@ cluster; `dask.distributed` is an optional import.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import multiprocessing
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -87,7 +88,16 @@ from crackwatch.daemon.reconstruct import (
 )
 from crackwatch.drivers.errors import InputError
 
-__all__ = ["DEFAULT_MAX_TILE_POINTS", "TilePlan", "owner_tiles", "plan_tiles", "tiled_alpha_shape"]
+__all__ = [
+    "DEFAULT_MAX_TILE_POINTS",
+    "TILED_ABOVE_POINTS",
+    "TilePlan",
+    "dask_client",
+    "owner_tiles",
+    "plan_tiles",
+    "run_tiles",
+    "tiled_alpha_shape",
+]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -96,12 +106,21 @@ BoolArray = npt.NDArray[np.bool_]
 # points 50k tiles ran 8% faster than 100k ones (smaller Delaunays, ~9% margin points).
 DEFAULT_MAX_TILE_POINTS = 50_000
 
+# Points above which the pipeline tiles a scan even unasked: the untiled engine then needs
+# more than about 4 GB (2.2 GB at 1M points, growing faster than the count).
+TILED_ABOVE_POINTS = 2_000_000
+
 # Region slack relative to the margin; see the module doc.
 SELECT_SLACK = 1e-3
 
 # Tiles in flight per worker: enough to keep workers busy while bounding the parent's
 # memory to a few tiles' arrays instead of all of them.
 IN_FLIGHT_PER_WORKER = 2
+
+# Seconds to wait for a Dask scheduler before calling its address bad.
+DASK_CONNECT_TIMEOUT_S = 10.0
+
+ResultT = TypeVar("ResultT")
 
 
 @dataclass(frozen=True, eq=False)
@@ -234,7 +253,7 @@ def owner_tiles(plan: TilePlan, centres_m: FloatArray) -> npt.NDArray[np.intp]:
 
 def tiled_alpha_shape(
     points: npt.ArrayLike,
-    alpha: float,
+    alpha: float | Literal["auto"],
     *,
     tiles: Literal["auto"] | tuple[int, int] | TilePlan = "auto",
     margin_m: float | None = None,
@@ -243,8 +262,10 @@ def tiled_alpha_shape(
     backend: str = "auto",
     max_tile_points: int = DEFAULT_MAX_TILE_POINTS,
     qhull_options: str = DEFAULT_QHULL_OPTIONS,
+    max_components: int = 1,
+    max_outside: float = 0.0,
 ) -> AlphaShape:
-    """The alpha shape of `points` at a fixed `alpha` (metres), computed tile by tile.
+    """The alpha shape of `points` at `alpha` (metres, or "auto"), computed tile by tile.
 
     The same object as `alpha_shape(points, alpha)`: mesh vertices are the input points in
     input order, faces outward, the same face set (module doc for the rules). `tiles` is
@@ -254,15 +275,23 @@ def tiled_alpha_shape(
     workers start from a forkserver, which imports the caller's main module: a script
     calling this with workers > 1 needs the `if __name__ == "__main__":` guard.
 
+    "auto" is the untiled engine's automatic alpha (`max_components`, `max_outside`; no
+    `manifold`), found over tiles by `tiles_alpha.tiled_auto_alpha`: `margin_m`, if given,
+    bounds the search (an alpha above it is refused), else it is guessed and grown. The
+    mesh then costs a second pass over the tiles at the alpha found.
+
     Differences from the untiled result: `interval` is (0.6 r_min, 1.3 r_max) over the
     tiles' own triangulations (tile hulls have slivers as the cloud's hull has);
     `n_tetrahedra` counts the tetrahedra with R <= margin that the tiles prove to be
-    Delaunay tetrahedra of the whole cloud, not all of them; `n_components` is None.
+    Delaunay tetrahedra of the whole cloud, not all of them; `n_components` is None for a
+    fixed alpha; for "auto" `search_interval` ends at the margin searched, not at the
+    99th-percentile radius (which needs every radius).
 
     Raises:
-        InputError: bad alpha, margin, tiles, workers, backend; dask requested but not
-            installed.
-        GeometryError: see `reconstruct.alpha_shape`.
+        InputError: bad alpha, margin, tiles, workers, backend, search options; dask
+            requested but not installed or its scheduler unreachable.
+        GeometryError: see `reconstruct.alpha_shape`; for "auto" also when the alpha is
+            above the margin (see `tiles_alpha`).
     """
     if isinstance(workers, bool) or not (workers is None or isinstance(workers, int)):
         raise InputError(f"tiled_alpha_shape: workers must be a positive int, got {workers!r}")
@@ -270,6 +299,11 @@ def tiled_alpha_shape(
     if n_workers < 1:
         raise InputError(f"tiled_alpha_shape: workers must be >= 1, got {workers}")
     chosen = resolve_backend(backend)
+    if isinstance(alpha, str) and alpha == "auto":
+        return _tiled_auto_shape(
+            points, tiles, margin_m, n_workers, dask_address, chosen, max_tile_points,
+            qhull_options, max_components, max_outside,
+        )  # fmt: skip
     pts = _validated_points(points)
     if isinstance(tiles, TilePlan):
         if tiles.alpha != _checked_alpha(alpha):
@@ -279,17 +313,66 @@ def tiled_alpha_shape(
         plan = tiles
     else:
         plan = _plan(pts, alpha, tiles, margin_m, max_tile_points, n_workers)
-    jobs = _tile_jobs(pts, plan)
     args = (plan.mean, plan.alpha, plan.margin_m, chosen, qhull_options)
-    if dask_address is not None:
-        results = _run_dask(jobs, args, dask_address)
-    elif n_workers == 1:
-        results = (
-            (idx, _tile_task(tile_pts, bounds, axes, *args)) for idx, tile_pts, bounds, axes in jobs
-        )
-    else:
-        results = _run_pool(jobs, args, n_workers)
+    results = run_tiles(_tile_task, _tile_jobs(pts, plan), args, n_workers, dask_address)
     return _merge(pts, plan, results, chosen)
+
+
+def _tiled_auto_shape(
+    points: npt.ArrayLike,
+    tiles: Literal["auto"] | tuple[int, int] | TilePlan,
+    margin_m: float | None,
+    n_workers: int,
+    dask_address: Any,
+    backend: str,
+    max_tile_points: int,
+    qhull_options: str,
+    max_components: int,
+    max_outside: float,
+) -> AlphaShape:
+    """`tiled_alpha_shape` for "auto": the tiled search, then the shape at its alpha."""
+    # Imported here: tiles_alpha builds on this module's tile machinery.
+    from crackwatch.daemon.tiles_alpha import check_search_options, tiled_auto_alpha
+
+    if isinstance(tiles, TilePlan):
+        raise InputError("tiled_alpha_shape: a TilePlan is made for a fixed alpha, not 'auto'")
+    check_search_options(max_components, max_outside)
+    if margin_m is not None and not (
+        isinstance(margin_m, int | float | np.floating)
+        and not isinstance(margin_m, bool)
+        and np.isfinite(margin_m)
+        and margin_m > 0
+    ):
+        raise InputError(f"tiled_alpha_shape: margin_m must be positive metres, got {margin_m!r}")
+    pts = _validated_points(points)
+    # One connection for both passes (and any margin doublings).
+    client, own = dask_client(dask_address) if dask_address is not None else (None, False)
+    try:
+        alpha, steps, search = tiled_auto_alpha(
+            pts,
+            tiles=tiles,
+            margin_m=None if margin_m is None else float(margin_m),
+            n_workers=n_workers,
+            dask_address=client,
+            backend=backend,
+            max_tile_points=max_tile_points,
+            qhull_options=qhull_options,
+            max_components=int(max_components),
+            max_outside=float(max_outside),
+        )
+        plan = _plan(pts, alpha, tiles, None, max_tile_points, n_workers)
+        args = (plan.mean, plan.alpha, plan.margin_m, backend, qhull_options)
+        results = run_tiles(_tile_task, _tile_jobs(pts, plan), args, n_workers, client)
+        shape = _merge(pts, plan, results, backend)
+    finally:
+        if own:
+            client.close()
+    return dataclasses.replace(
+        shape,
+        search=steps,
+        search_interval=(float(search.point_alpha_m.max()), search.margin_m),
+        n_components=int(search.n_components(alpha)),
+    )
 
 
 Job = tuple[npt.NDArray[np.intp], FloatArray, FloatArray, tuple[int, int]]
@@ -316,26 +399,35 @@ def _tile_jobs(pts: FloatArray, plan: TilePlan) -> Iterator[Job]:
             yield idx, pts[idx], np.array([u_lo, u_hi, v_lo, v_hi]), plan.axes
 
 
-def _tile_task(
-    tile_pts: FloatArray,
-    bounds: FloatArray,
-    axes: tuple[int, int],
-    mean: FloatArray,
-    alpha: float,
-    margin_m: float,
-    backend: str,
-    qhull_options: str,
-) -> _TileResult:
-    """One tile: Delaunay of its region, owned interior tetrahedra, their open faces."""
+@dataclass(frozen=True, eq=False)
+class _TileDelaunay:
+    """A tile region's Delaunay in region-local indices, every row sorted ascending.
+
+    `sub` holds the region's distinct points (centred), `keep` their region indices;
+    `dropped` (region point, region point it coincides with) pairs exact duplicates and
+    the near duplicates the triangulator merged. Empty tetrahedra arrays for a region with
+    fewer than 4 distinct points or a flat one (it owns no tetrahedron with finite R).
+    """
+
+    sub: FloatArray
+    keep: IndexArray
+    dropped: IndexArray
+    simplices: IndexArray
+    neighbors: IndexArray
+    radius_m: FloatArray
+    positive: BoolArray
+    r_min_m: float
+    r_max_m: float
+
+
+def _tile_delaunay(
+    tile_pts: FloatArray, mean: FloatArray, backend: str, qhull_options: str
+) -> _TileDelaunay:
+    """Triangulate a tile's region: duplicates folded, rows sorted, radii by the engine."""
     k = tile_pts.shape[0]
     # astype: an unpickled array carries a non-canonical float64 descriptor, which diode
     # rejects ("Unknown array dtype"); the copy gets numpy's own.
     centred = tile_pts.astype(np.float64) - mean
-    empty = np.empty((0, 3), dtype=np.int32)
-    if k < 4:
-        return _TileResult(
-            empty, empty, np.empty(0, np.int32), np.empty((0, 2), np.int32), 0, 0, np.inf, 0.0
-        )
     _, first, inverse = np.unique(centred, axis=0, return_index=True, return_inverse=True)
     keep = np.sort(first)
     canonical = first[inverse.ravel()]
@@ -344,10 +436,11 @@ def _tile_task(
     sub = centred[keep]
     sv = np.linalg.svd(sub - sub.mean(axis=0), compute_uv=False) if sub.shape[0] >= 4 else None
     if sv is None or sv[2] <= PLANAR_REL * sv[0]:
-        # A flat region holds no tetrahedron with finite R, so it owns no interior one.
-        return _TileResult(
-            empty, empty, np.empty(0, np.int32), _stack(dropped, 2), 0, 0, np.inf, 0.0
-        )
+        no_tets = np.empty((0, 4), dtype=np.int32)
+        return _TileDelaunay(
+            sub, keep, _stack(dropped, 2), no_tets, no_tets, np.empty(0), np.empty(0, bool),
+            np.inf, 0.0,
+        )  # fmt: skip
     tet = tetrahedralize(sub, backend, qhull_options)
     simplices, neighbors = tet.simplices, tet.neighbors
     if tet.backend != "cgal":  # CGAL's rows come sorted; Qhull's do not
@@ -359,42 +452,86 @@ def _tile_task(
         dropped.append(keep[tet.dropped])
     radius, positive, face_min, face_max = _radii(sub, simplices)
     finite = np.isfinite(radius)
-    r_min = float(min(radius.min(), face_min))
-    r_max = float(max(radius.max(where=finite, initial=0.0), face_max))
+    return _TileDelaunay(
+        sub=sub,
+        keep=keep,
+        dropped=_stack(dropped, 2),
+        simplices=simplices,
+        neighbors=neighbors,
+        radius_m=radius,
+        positive=positive,
+        r_min_m=float(min(radius.min(), face_min)),
+        r_max_m=float(max(radius.max(where=finite, initial=0.0), face_max)),
+    )
 
-    proven = np.flatnonzero(radius <= margin_m)
-    centre = _circumcentres(sub, simplices[proven])
-    owned_proven = _half_open(centre[:, axes[0]], bounds[0], bounds[1])
-    owned_proven &= _half_open(centre[:, axes[1]], bounds[2], bounds[3])
-    del centre
-    owned = np.zeros(radius.size, dtype=bool)
-    owned[proven[owned_proven & (radius[proven] <= alpha)]] = True
-    del proven, radius
 
+def _proven_owned(
+    tri: _TileDelaunay, bounds: FloatArray, axes: tuple[int, int], margin_m: float
+) -> BoolArray:
+    """(m,) the tile's tetrahedra with R <= margin and their circumcentre in its core.
+
+    These are tetrahedra of the whole cloud's Delaunay (module doc), each owned by one tile.
+    """
+    proven = np.flatnonzero(tri.radius_m <= margin_m)
+    centre = _circumcentres(tri.sub, tri.simplices[proven])
+    inside = _half_open(centre[:, axes[0]], bounds[0], bounds[1])
+    inside &= _half_open(centre[:, axes[1]], bounds[2], bounds[3])
+    owned = np.zeros(tri.radius_m.size, dtype=bool)
+    owned[proven[inside]] = True
+    return owned
+
+
+def _deep_points(
+    sub: FloatArray, bounds: FloatArray, axes: tuple[int, int], depth_m: float
+) -> BoolArray:
+    """(k,) points farther than depth_m (with the selection slack) inside the core.
+
+    A tetrahedron owned by another tile with R <= depth_m has its circumcentre outside
+    this core and its vertices within R of it, so none of them is such a point.
+    """
+    reach = depth_m * (1.0 + SELECT_SLACK)
+    u, v = sub[:, axes[0]], sub[:, axes[1]]
+    deep = (u > bounds[0] + reach) & (u < bounds[1] - reach)
+    deep &= (v > bounds[2] + reach) & (v < bounds[3] - reach)
+    return deep
+
+
+def _tile_task(
+    tile_pts: FloatArray,
+    bounds: FloatArray,
+    axes: tuple[int, int],
+    mean: FloatArray,
+    alpha: float,
+    margin_m: float,
+    backend: str,
+    qhull_options: str,
+) -> _TileResult:
+    """One tile: Delaunay of its region, owned interior tetrahedra, their open faces."""
+    tri = _tile_delaunay(tile_pts, mean, backend, qhull_options)
+    proven = _proven_owned(tri, bounds, axes, margin_m)
+    owned = proven & (tri.radius_m <= alpha)
+    simplices, neighbors = tri.simplices, tri.neighbors
     # A hull face (nb == -1) reads owned[-1]: masked by nb < 0.
     open_side = ~owned[neighbors] | (neighbors < 0)
     open_side &= owned[:, None]
     t, local = np.nonzero(open_side)
     del open_side
-    order = _FACES_BY_SIGN[(~positive[t]).view(np.int8), local]
+    order = _FACES_BY_SIGN[(~tri.positive[t]).view(np.int8), local]
     faces = simplices[t[:, None], order]
-    reach = alpha * (1.0 + SELECT_SLACK)
-    u, v = sub[:, axes[0]], sub[:, axes[1]]
-    deep = (u > bounds[0] + reach) & (u < bounds[1] - reach)
-    deep &= (v > bounds[2] + reach) & (v < bounds[3] - reach)
-    final = deep[faces].any(axis=1)
-    used = np.zeros(sub.shape[0], dtype=bool)
+    final = _deep_points(tri.sub, bounds, axes, alpha)[faces].any(axis=1)
+    used = np.zeros(tri.sub.shape[0], dtype=bool)
     used[simplices[owned].ravel()] = True
-    index_type = np.int32 if k < 2**31 else np.intp
+    keep = tri.keep
+    index_type = np.int32 if tile_pts.shape[0] < 2**31 else np.intp
     return _TileResult(
         faces=keep[faces[final]].astype(index_type),
         border_faces=keep[faces[~final]].astype(index_type),
         inside=keep[used].astype(index_type),
-        dropped=_stack(dropped, 2).astype(index_type),
+        dropped=tri.dropped.astype(index_type),
         n_interior=int(np.count_nonzero(owned)),
-        n_proven=int(np.count_nonzero(owned_proven)),
-        r_min_m=r_min,
-        r_max_m=r_max,
+        n_proven=int(np.count_nonzero(proven)),
+        r_min_m=tri.r_min_m,
+        r_max_m=tri.r_max_m,
     )
 
 
@@ -445,18 +582,36 @@ def _merge(
     )
 
 
+def run_tiles(
+    task: Callable[..., ResultT],
+    jobs: Iterator[Job],
+    args: tuple[Any, ...],
+    n_workers: int,
+    dask_address: Any = None,
+) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
+    """(region indices, task(points, bounds, axes, *args)) per tile, in completion order.
+
+    In this process for one worker, else in a process pool, or on Dask with an address.
+    """
+    if dask_address is not None:
+        return _run_dask(task, jobs, args, dask_address)
+    if n_workers == 1:
+        return ((idx, task(p, bounds, axes, *args)) for idx, p, bounds, axes in jobs)
+    return _run_pool(task, jobs, args, n_workers)
+
+
 def _run_pool(
-    jobs: Iterator[Job], args: tuple[Any, ...], n_workers: int
-) -> Iterator[tuple[npt.NDArray[np.intp], _TileResult]]:
+    task: Callable[..., ResultT], jobs: Iterator[Job], args: tuple[Any, ...], n_workers: int
+) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
     """Tiles through a process pool, at most IN_FLIGHT_PER_WORKER per worker at a time."""
     limit = IN_FLIGHT_PER_WORKER * n_workers
     # forkserver, not fork: a forked worker would inherit (and keep resident) the parent's
     # whole cloud and any threads it runs; the server starts workers from a clean process.
     context = multiprocessing.get_context("forkserver")
     with ProcessPoolExecutor(max_workers=n_workers, mp_context=context) as pool:
-        pending: dict[Future[_TileResult], npt.NDArray[np.intp]] = {}
+        pending: dict[Future[ResultT], npt.NDArray[np.intp]] = {}
         for idx, tile_pts, bounds, axes in jobs:
-            pending[pool.submit(_tile_task, tile_pts, bounds, axes, *args)] = idx
+            pending[pool.submit(task, tile_pts, bounds, axes, *args)] = idx
             while len(pending) >= limit:
                 yield from _drain(pending)
         while pending:
@@ -464,8 +619,8 @@ def _run_pool(
 
 
 def _drain(
-    pending: dict[Future[_TileResult], npt.NDArray[np.intp]],
-) -> Iterator[tuple[npt.NDArray[np.intp], _TileResult]]:
+    pending: dict[Future[ResultT], npt.NDArray[np.intp]],
+) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
     """The results of the futures done first, removed from `pending`."""
     done, _ = wait(pending, return_when=FIRST_COMPLETED)
     for fut in done:
@@ -473,26 +628,18 @@ def _drain(
 
 
 def _run_dask(
-    jobs: Iterator[Job], args: tuple[Any, ...], address: Any
-) -> Iterator[tuple[npt.NDArray[np.intp], _TileResult]]:
+    task: Callable[..., ResultT], jobs: Iterator[Job], args: tuple[Any, ...], address: Any
+) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
     """Tiles on a Dask cluster: the same task function, futures bounded like the pool."""
+    client, own = dask_client(address)
     try:
-        from distributed import Client, as_completed
-    except ImportError as exc:
-        raise InputError(
-            "tiled_alpha_shape: dask_address needs dask.distributed"
-            " (pip install 'dask[distributed]')"
-        ) from exc
-    own = not isinstance(address, Client)
-    client = Client(address) if own else address
-    try:
+        from distributed import as_completed
+
         limit = IN_FLIGHT_PER_WORKER * max(1, len(client.scheduler_info().get("workers", {})))
         indices: dict[Any, npt.NDArray[np.intp]] = {}
         queue = as_completed()
         for idx, tile_pts, bounds, axes in jobs:
-            fut = client.submit(
-                _tile_task, client.scatter(tile_pts), bounds, axes, *args, pure=False
-            )
+            fut = client.submit(task, client.scatter(tile_pts), bounds, axes, *args, pure=False)
             indices[fut] = idx
             queue.add(fut)
             while len(indices) >= limit:
@@ -503,6 +650,29 @@ def _run_dask(
     finally:
         if own:
             client.close()
+
+
+def dask_client(address: Any) -> tuple[Any, bool]:
+    """A `distributed.Client` for an address (or the client given) and whether we own it.
+
+    Raises:
+        InputError: dask.distributed is not installed, or no scheduler answers at the
+            address within DASK_CONNECT_TIMEOUT_S.
+    """
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise InputError(
+            "tiled_alpha_shape: dask_address needs dask.distributed"
+            " (pip install 'dask[distributed]')"
+        ) from exc
+    if isinstance(address, Client):
+        return address, False
+    try:
+        return Client(address, timeout=DASK_CONNECT_TIMEOUT_S), True
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        detail = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(f"dask scheduler {address!r}: cannot connect ({detail})") from None
 
 
 def _circumcentres(pts: FloatArray, simplices: IndexArray) -> FloatArray:
@@ -542,7 +712,7 @@ def _stack(arrays: list[IndexArray], columns: int) -> IndexArray:
 
 def _checked_alpha(alpha: Any) -> float:
     if isinstance(alpha, bool) or not isinstance(alpha, int | float | np.floating | np.integer):
-        raise InputError(f"tiled_alpha_shape: alpha must be metres (a number), got {alpha!r}")
+        raise InputError(f"tiled_alpha_shape: alpha must be 'auto' or metres, got {alpha!r}")
     if not (np.isfinite(alpha) and alpha > 0):
         raise InputError(f"tiled_alpha_shape: alpha must be positive and finite, got {alpha!r}")
     return float(alpha)

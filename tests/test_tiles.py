@@ -1,4 +1,4 @@
-"""Tests of crackwatch.daemon.tiles: tiled alpha shapes equal the untiled engine's, exactly.
+"""Tests of crackwatch.daemon.tiles and tiles_alpha: tiled alpha shapes equal the untiled ones.
 
 The reference is `reconstruct.alpha_shape` on the same points and alpha (itself tested
 against a brute-force oracle in test_reconstruct.py). Faces are compared as oriented
@@ -10,7 +10,10 @@ away from float64 ties between R and alpha (module doc of tiles).
 from __future__ import annotations
 
 import dataclasses
+import json
 import sys
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -18,8 +21,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from crackwatch.daemon import cli, tiles, tiles_alpha
 from crackwatch.daemon.delaunay import cgal_available
-from crackwatch.daemon.reconstruct import AlphaShape, alpha_complex, alpha_shape
+from crackwatch.daemon.reconstruct import AlphaShape, _radii, alpha_complex, alpha_shape
 from crackwatch.daemon.tiles import (
     TilePlan,
     _circumcentres,
@@ -27,7 +31,8 @@ from crackwatch.daemon.tiles import (
     plan_tiles,
     tiled_alpha_shape,
 )
-from crackwatch.drivers.errors import InputError
+from crackwatch.daemon.tiles_alpha import gather_search
+from crackwatch.drivers.errors import GeometryError, InputError
 
 Face = tuple[int, int, int]
 
@@ -260,7 +265,7 @@ def test_auto_tiles_bound_the_points_per_tile() -> None:
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        ({"alpha": "auto"}, "alpha must be metres"),
+        ({"alpha": "full"}, "alpha must be 'auto' or metres"),
         ({"alpha": -1.0}, "alpha must be positive"),
         ({"alpha": float("nan")}, "alpha must be positive"),
         ({"tiles": (0, 2)}, "tiles must be 'auto' or"),
@@ -276,3 +281,193 @@ def test_bad_arguments_raise_input_error(kwargs: dict[str, object], message: str
     alpha = args.pop("alpha")
     with pytest.raises(InputError, match=message):
         tiled_alpha_shape(cloud(11, 30), alpha, **args)  # type: ignore[arg-type]
+
+
+def untiled_search_reference(
+    pts: npt.NDArray[np.float64], backend: str
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The untiled per-point alphas, sorted radii and forest weights, radii in sorted order.
+
+    Qhull lists a tetrahedron's vertices in its own order, which changes R in the last bit;
+    the tiles (and the CGAL path) sort them, so the reference does too.
+    """
+    cx = alpha_complex(pts, backend=backend)
+    radius = _radii(pts - pts.mean(axis=0), np.sort(cx.simplices, axis=1))[0]
+    ref = dataclasses.replace(cx, tet_radius_m=radius)
+    return ref.point_alpha_m, ref._sorted_radius_m, ref._forest_m
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize(
+    "make, tiles, margin_quantile",
+    [
+        (lambda: scan_like(12, 70), (3, 3), 0.7),
+        (lambda: scan_like(13, 50), (4, 1), 0.95),
+        (lambda: cloud(14, 1500), (2, 3), 0.5),
+    ],
+)
+def test_tiles_gather_the_untiled_search_functions_below_the_margin(
+    make: Callable[[], npt.NDArray[np.float64]],
+    tiles: tuple[int, int],
+    margin_quantile: float,
+    backend: str,
+) -> None:
+    pts = make()
+    point_alpha, radii, forest = untiled_search_reference(pts, backend)
+    margin = float(np.quantile(radii, margin_quantile))
+    plan = plan_tiles(pts, margin, tiles)
+    search = gather_search(pts, plan, backend, 1)
+    np.testing.assert_array_equal(search.radii_m, radii[radii <= margin])
+    np.testing.assert_array_equal(search.forest_m, forest[forest <= margin])
+    np.testing.assert_array_equal(
+        search.point_alpha_m, np.where(point_alpha <= margin, point_alpha, np.inf)
+    )
+    # The components of the untiled engine at every candidate below the margin.
+    cand = search.filtration_m
+    expected = np.searchsorted(radii, cand, side="right") - np.searchsorted(
+        forest, cand, side="right"
+    )
+    np.testing.assert_array_equal(search.n_components(cand), expected)
+    assert expected.max() > 1  # the forest was exercised, not only one component
+
+
+def assert_same_auto(tiled: AlphaShape, untiled: AlphaShape, backend: str) -> None:
+    # CGAL sorts vertices as the tiles do: bit-identical radii. Qhull's order moves R in the
+    # last bits (see untiled_search_reference).
+    rtol = 0.0 if backend == "cgal" else 1e-13
+    assert tiled.alpha == pytest.approx(untiled.alpha, rel=rtol, abs=0.0)
+    assert [s.accepted for s in tiled.search] == [s.accepted for s in untiled.search]
+    assert [s.reason for s in tiled.search] == [s.reason for s in untiled.search]
+    for ours, theirs in zip(tiled.search, untiled.search, strict=True):
+        assert ours.alpha == pytest.approx(theirs.alpha, rel=rtol, abs=0.0)
+    assert tiled.n_components == untiled.n_components
+    assert oriented(tiled.mesh.faces) == oriented(untiled.mesh.faces)
+    assert tiled.n_points_outside == untiled.n_points_outside
+
+
+AUTO_BACKEND = "cgal" if cgal_available() else "qhull"
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(40, 400),
+    nx=st.integers(1, 3),
+    ny=st.integers(1, 3),
+    max_components=st.sampled_from([1, 1, 2, 4]),
+    max_outside=st.sampled_from([0.0, 0.0, 0.02]),
+)
+def test_tiled_auto_alpha_equals_untiled_auto_alpha(
+    seed: int, n: int, nx: int, ny: int, max_components: int, max_outside: float
+) -> None:
+    pts = cloud(seed, n)
+    kwargs = {"max_components": max_components, "max_outside": max_outside}
+    untiled = alpha_shape(pts, "auto", backend=AUTO_BACKEND, **kwargs)
+    tiled = tiled_alpha_shape(
+        pts, "auto", tiles=(nx, ny), workers=1, backend=AUTO_BACKEND, **kwargs
+    )
+    assert_same_auto(tiled, untiled, AUTO_BACKEND)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_tiled_auto_alpha_on_a_scan_with_a_step_equals_untiled(backend: str) -> None:
+    pts = scan_like(15, 90)
+    untiled = alpha_shape(pts, "auto", backend=backend)
+    tiled = tiled_alpha_shape(pts, "auto", tiles=(3, 2), workers=1, backend=backend)
+    assert untiled.search[-2].reason.startswith("2 components")  # the step is bridged
+    assert_same_auto(tiled, untiled, backend)
+    lo, hi = tiled.search_interval
+    assert lo == pytest.approx(untiled.search_interval[0], rel=1e-13)
+    assert hi >= tiled.alpha
+
+
+def test_a_guessed_margin_too_small_is_doubled_until_the_alpha_fits(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    pts = scan_like(16, 60)
+    untiled = alpha_shape(pts, "auto")
+    margins: list[float] = []
+    real = tiles_alpha.gather_search
+
+    def spy(pts_: npt.NDArray[np.float64], plan: TilePlan, *args: object) -> object:
+        margins.append(plan.margin_m)
+        return real(pts_, plan, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(tiles_alpha, "PROBE_FACTOR", 0.3)
+    monkeypatch.setattr(tiles_alpha, "gather_search", spy)
+    tiled = tiled_alpha_shape(pts, "auto", tiles=(2, 2), workers=1)
+    assert len(margins) >= 2 and margins[0] < untiled.alpha <= margins[-1]
+    assert margins[1:] == [2.0 * m for m in margins[:-1]]
+    assert_same_auto(tiled, untiled, AUTO_BACKEND)
+
+
+def test_a_given_margin_below_the_automatic_alpha_is_refused() -> None:
+    pts = scan_like(17, 40)
+    untiled = alpha_shape(pts, "auto")
+    with pytest.raises(GeometryError, match=r"above margin_m .* give a larger margin_m"):
+        tiled_alpha_shape(pts, "auto", tiles=(2, 2), margin_m=0.5 * untiled.alpha, workers=1)
+    tiled = tiled_alpha_shape(pts, "auto", tiles=(2, 2), margin_m=2 * untiled.alpha, workers=1)
+    assert_same_auto(tiled, untiled, AUTO_BACKEND)
+
+
+def test_tiled_auto_on_a_process_pool_and_on_dask_agree() -> None:
+    distributed = pytest.importorskip("distributed", reason="dask.distributed not installed")
+    pts = scan_like(18, 60)
+    untiled = alpha_shape(pts, "auto")
+    pooled = tiled_alpha_shape(pts, "auto", tiles=(2, 2), workers=2)
+    with distributed.LocalCluster(
+        n_workers=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        on_dask = tiled_alpha_shape(
+            pts, "auto", tiles=(2, 2), dask_address=cluster.scheduler_address
+        )
+    assert_same_auto(pooled, untiled, AUTO_BACKEND)
+    assert_same_auto(on_dask, untiled, AUTO_BACKEND)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"max_components": 0}, "max_components must be >= 1"),
+        ({"max_outside": 1.0}, "max_outside must be a fraction"),
+        ({"margin_m": -1.0}, "margin_m must be positive"),
+    ],
+)
+def test_bad_search_options_raise_input_error(kwargs: dict[str, object], message: str) -> None:
+    with pytest.raises(InputError, match=message):
+        tiled_alpha_shape(cloud(19, 40), "auto", workers=1, **kwargs)  # type: ignore[arg-type]
+
+
+def test_cli_analyze_with_workers_gives_the_untiled_result(tmp_path: Path, capsys) -> None:
+    ptx = tmp_path / "s.ptx"
+    assert cli.main(["sim", "scan", "--step-mrad", "4", "--out", str(ptx)]) == 0
+    docs = []
+    for extra in ([], ["--workers", "2"]):
+        out = tmp_path / f"r{len(extra)}.json"
+        code = cli.main(["analyze", str(ptx), "--output", str(out), *extra])
+        assert code == 0, capsys.readouterr().err
+        docs.append(json.loads(out.read_text()))
+    untiled, tiled = docs
+    assert tiled["alpha"] == pytest.approx(untiled["alpha"], rel=1e-13)
+    assert tiled["mesh"]["faces"] == untiled["mesh"]["faces"] > 0
+    assert len(tiled["breaks"]) == len(untiled["breaks"]) == 2
+    for ours, theirs in zip(tiled["breaks"], untiled["breaks"], strict=True):
+        assert ours["width_mm"]["median"] == pytest.approx(theirs["width_mm"]["median"])
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "nonsense"])
+def test_cli_analyze_with_a_bad_dask_address_is_one_line_and_exit_2(
+    address: str, tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("distributed", reason="dask.distributed not installed")
+    monkeypatch.setattr(tiles, "DASK_CONNECT_TIMEOUT_S", 0.5)
+    ptx = tmp_path / "s.ptx"
+    assert cli.main(["sim", "scan", "--step-mrad", "7", "--out", str(ptx)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "r.json"
+    code = cli.main(["analyze", str(ptx), "--output", str(out), "--dask", address])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("crackwatch analyze: error: dask scheduler")
+    assert address in err and "cannot connect" in err
+    assert not out.exists()
