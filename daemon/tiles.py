@@ -79,14 +79,12 @@ from crackwatch.daemon.reconstruct import (
     CHUNK_SIMPLICES,
     PLANAR_REL,
     AlphaShape,
-    _count_nonmanifold_edges,
     _cross,
     _dot,
     _norm2,
     _radii,
-    _validated_points,
 )
-from crackwatch.drivers.errors import InputError
+from crackwatch.drivers.errors import GeometryError, InputError
 
 __all__ = [
     "DEFAULT_MAX_TILE_POINTS",
@@ -112,6 +110,10 @@ TILED_ABOVE_POINTS = 2_000_000
 
 # Region slack relative to the margin; see the module doc.
 SELECT_SLACK = 1e-3
+
+# Points per block in the parent's whole-cloud passes (validation): bounds temporaries to
+# tens of MB whatever the size of the scan.
+CHUNK_POINTS = 1_048_576
 
 # Tiles in flight per worker: enough to keep workers busy while bounding the parent's
 # memory to a few tiles' arrays instead of all of them.
@@ -154,6 +156,8 @@ class _TileResult:
 
     faces: IndexArray
     border_faces: IndexArray
+    shallow_edges: IndexArray
+    n_nonmanifold_deep: int
     inside: IndexArray
     dropped: IndexArray
     n_interior: int
@@ -183,7 +187,7 @@ def plan_tiles(
         InputError: bad alpha, margin, tiles or max_tile_points.
         GeometryError: see `reconstruct.alpha_shape` (points validation).
     """
-    return _plan(_validated_points(points), alpha, tiles, margin_m, max_tile_points, min_tiles)
+    return _plan(_validated_cloud(points), alpha, tiles, margin_m, max_tile_points, min_tiles)
 
 
 def _plan(
@@ -210,8 +214,7 @@ def _plan(
     if max_tile_points < 4:
         raise InputError(f"tiled_alpha_shape: max_tile_points must be >= 4, got {max_tile_points}")
     mean = pts.mean(axis=0)
-    centred = pts - mean
-    extent = centred.max(axis=0) - centred.min(axis=0)
+    extent = pts.max(axis=0) - pts.min(axis=0)
     order = np.argsort(-extent, kind="stable")
     axes = (int(order[0]), int(order[1]))
     du, dv = float(extent[axes[0]]), float(extent[axes[1]])
@@ -230,7 +233,8 @@ def _plan(
                 f"tiled_alpha_shape: tiles must be 'auto' or (nx, ny) positive ints, got {tiles!r}"
             )
         nx, ny = tiles
-    u, v = centred[:, axes[0]], centred[:, axes[1]]
+    # Only the two tiled coordinates, centred: a full centred copy would be (n, 3).
+    u, v = pts[:, axes[0]] - mean[axes[0]], pts[:, axes[1]] - mean[axes[1]]
     u_edges = np.r_[-np.inf, _quantile_edges(u, nx), np.inf]
     v_edges = np.empty((nx, ny + 1))
     for i in range(nx):
@@ -304,7 +308,7 @@ def tiled_alpha_shape(
             points, tiles, margin_m, n_workers, dask_address, chosen, max_tile_points,
             qhull_options, max_components, max_outside,
         )  # fmt: skip
-    pts = _validated_points(points)
+    pts = _validated_cloud(points)
     if isinstance(tiles, TilePlan):
         if tiles.alpha != _checked_alpha(alpha):
             raise InputError(
@@ -344,7 +348,7 @@ def _tiled_auto_shape(
         and margin_m > 0
     ):
         raise InputError(f"tiled_alpha_shape: margin_m must be positive metres, got {margin_m!r}")
-    pts = _validated_points(points)
+    pts = _validated_cloud(points)
     # One connection for both passes (and any margin doublings).
     client, own = dask_client(dask_address) if dask_address is not None else (None, False)
     try:
@@ -380,19 +384,20 @@ Job = tuple[npt.NDArray[np.intp], FloatArray, FloatArray, tuple[int, int]]
 
 def _tile_jobs(pts: FloatArray, plan: TilePlan) -> Iterator[Job]:
     """Per tile: the region's input indices (ascending), their points, core bounds, axes."""
-    centred_u = pts[:, plan.axes[0]] - plan.mean[plan.axes[0]]
-    centred_v = pts[:, plan.axes[1]] - plan.mean[plan.axes[1]]
-    scale = float(np.abs(np.r_[centred_u, centred_v]).max())
+    ax_u, ax_v = plan.axes
+    mean_u, mean_v = plan.mean[ax_u], plan.mean[ax_v]
+    sorted_u = pts[:, ax_u] - mean_u
+    scale = max(float(np.abs(sorted_u).max()), float(np.abs(pts[:, ax_v] - mean_v).max()))
     reach = plan.margin_m * (1.0 + SELECT_SLACK) + 1e-12 * scale
-    by_u = np.argsort(centred_u, kind="stable")
-    sorted_u = centred_u[by_u]
+    by_u = np.argsort(sorted_u, kind="stable").astype(_index_type(pts.shape[0]))
+    sorted_u = sorted_u[by_u]
     nx, ny = plan.shape
     for i in range(nx):
         u_lo, u_hi = plan.u_edges[i], plan.u_edges[i + 1]
         a = np.searchsorted(sorted_u, u_lo - reach, side="left")
         b = np.searchsorted(sorted_u, u_hi + reach, side="right")
         strip = by_u[a:b]
-        strip_v = centred_v[strip]
+        strip_v = pts[strip, ax_v] - mean_v
         for j in range(ny):
             v_lo, v_hi = plan.v_edges[i, j], plan.v_edges[i, j + 1]
             idx = np.sort(strip[(strip_v >= v_lo - reach) & (strip_v <= v_hi + reach)])
@@ -518,14 +523,21 @@ def _tile_task(
     del open_side
     order = _FACES_BY_SIGN[(~tri.positive[t]).view(np.int8), local]
     faces = simplices[t[:, None], order]
-    final = _deep_points(tri.sub, bounds, axes, alpha)[faces].any(axis=1)
+    deep = _deep_points(tri.sub, bounds, axes, alpha)
+    final = deep[faces].any(axis=1)
+    # Every mesh face on a deep vertex is a final face of this tile (module doc), so an
+    # edge with a deep end is counted here; the others are counted in the parent.
+    edges = np.sort(faces[final][:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    deep_edge = deep[edges].any(axis=1)
     used = np.zeros(tri.sub.shape[0], dtype=bool)
     used[simplices[owned].ravel()] = True
     keep = tri.keep
-    index_type = np.int32 if tile_pts.shape[0] < 2**31 else np.intp
+    index_type = _index_type(tile_pts.shape[0])
     return _TileResult(
         faces=keep[faces[final]].astype(index_type),
         border_faces=keep[faces[~final]].astype(index_type),
+        shallow_edges=keep[edges[~deep_edge]].astype(index_type),
+        n_nonmanifold_deep=_count_overused(_edge_keys(edges[deep_edge])),
         inside=keep[used].astype(index_type),
         dropped=tri.dropped.astype(index_type),
         n_interior=int(np.count_nonzero(owned)),
@@ -541,19 +553,27 @@ def _merge(
     results: Iterator[tuple[npt.NDArray[np.intp], _TileResult]],
     backend: str,
 ) -> AlphaShape:
+    """The mesh from the tiles' faces, streamed into one int64 array (trimesh's own type).
+
+    The parent holds the faces once: no per-tile list to concatenate, no int32 stage
+    to convert, and no edge table of the whole mesh (tiles count the non-manifold edges
+    away from their borders).
+    """
     n = pts.shape[0]
-    index_type = np.int32 if n < 2**31 else np.intp
-    faces, border, dropped = [], [], []
+    faces = _GrowingRows(n // 2)
+    border, shallow, dropped = [], [], []
     inside = np.zeros(n, dtype=bool)
-    n_interior = n_proven = 0
+    n_interior = n_proven = n_nonmanifold = 0
     r_min, r_max = np.inf, 0.0
     for idx, res in results:
-        faces.append(idx[res.faces].astype(index_type))
-        border.append(idx[res.border_faces].astype(index_type))
+        faces.append(idx[res.faces])
+        border.append(idx[res.border_faces])
+        shallow.append(idx[res.shallow_edges])
         dropped.append(idx[res.dropped])
         inside[idx[res.inside]] = True
         n_interior += res.n_interior
         n_proven += res.n_proven
+        n_nonmanifold += res.n_nonmanifold_deep
         r_min, r_max = min(r_min, res.r_min_m), max(r_max, res.r_max_m)
     drop = _stack(dropped, 2)
     inside[drop[:, 0]] |= inside[drop[:, 1]]
@@ -563,9 +583,13 @@ def _merge(
         _, first, counts = np.unique(
             np.sort(all_border, axis=1), axis=0, return_index=True, return_counts=True
         )
-        faces.append(all_border[np.sort(first[counts == 1])])
-    mesh_faces = _stack(faces, 3)
-    mesh = trimesh.Trimesh(vertices=pts, faces=mesh_faces, process=False)
+        all_border = all_border[np.sort(first[counts == 1])]
+        faces.append(all_border)
+    border_edges = np.sort(all_border[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    shallow.append(border_edges)
+    n_nonmanifold += _count_overused(_edge_keys(_stack(shallow, 2)))
+    del border, shallow, all_border, border_edges
+    mesh = trimesh.Trimesh(vertices=pts, faces=faces.rows(), process=False)
     return AlphaShape(
         mesh=mesh,
         alpha=plan.alpha,
@@ -576,10 +600,52 @@ def _merge(
         n_tetrahedra=n_proven,
         n_components=None,
         n_points_outside=int(n - np.count_nonzero(inside)),
-        n_nonmanifold_edges=_count_nonmanifold_edges(mesh_faces),
+        n_nonmanifold_edges=n_nonmanifold,
         search=[],
         backend=backend,
     )
+
+
+class _GrowingRows:
+    """(k, 3) int64 rows appended in place; grows by realloc, which moves no pages."""
+
+    def __init__(self, capacity: int) -> None:
+        self._data = np.empty((max(capacity, 16), 3), dtype=np.int64)
+        self._size = 0
+
+    def append(self, rows: IndexArray) -> None:
+        end = self._size + rows.shape[0]
+        if end > self._data.shape[0]:
+            # realloc of an mmapped block remaps it: no second copy is ever resident.
+            self._data.resize((max(end, self._data.shape[0] * 3 // 2), 3), refcheck=False)
+        self._data[self._size : end] = rows
+        self._size = end
+
+    def rows(self) -> npt.NDArray[np.int64]:
+        """The rows appended, trimmed in place; the buffer is handed over."""
+        self._data.resize((self._size, 3), refcheck=False)
+        return self._data
+
+
+def _edge_keys(edges: IndexArray) -> npt.NDArray[np.int64]:
+    """(k,) one int64 per (k, 2) edge with sorted ends (indices below 2**31)."""
+    e = edges.astype(np.int64)
+    return (e[:, 0] << 32) | e[:, 1]
+
+
+def _count_overused(keys: npt.NDArray[np.int64]) -> int:
+    """Distinct keys present more than twice: edges shared by more than two faces."""
+    if keys.size < 3:
+        return 0
+    keys = np.sort(keys)
+    # In sorted order, a value used three or more times equals the one two places on.
+    triple = keys[2:][keys[2:] == keys[:-2]]
+    return int(np.count_nonzero(np.r_[True, triple[1:] != triple[:-1]])) if triple.size else 0
+
+
+def _index_type(n: int) -> type[np.signedinteger[Any]]:
+    """int32 for indices below 2**31 (half the memory), else intp."""
+    return np.int32 if n < 2**31 else np.intp
 
 
 def run_tiles(
@@ -708,6 +774,51 @@ def _stack(arrays: list[IndexArray], columns: int) -> IndexArray:
     """Row-wise concatenation, (0, columns) when nothing was collected."""
     arrays = [a for a in arrays if a.size]
     return np.concatenate(arrays) if arrays else np.empty((0, columns), dtype=np.int32)
+
+
+def _validated_cloud(points: npt.ArrayLike) -> FloatArray:
+    """`reconstruct._validated_points` without copies of the cloud.
+
+    A float64 (n, 3) input is used as is (the mesh's vertices then share its memory).
+    Flatness is judged as the engine does, on the singular values of the centred cloud,
+    but those come from a QR factorization block by block (the stacked R factors, factored
+    again, have the cloud's singular values), so no centred (n, 3) copy is made.
+
+    Raises:
+        InputError: not a numeric (n, 3) array.
+        GeometryError: fewer than 4 points, non-finite coordinates, flat cloud.
+    """
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InputError(
+            f"tiled_alpha_shape: points must be a numeric (n, 3) array ({exc})"
+        ) from exc
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"tiled_alpha_shape: points must have shape (n, 3), got {pts.shape}")
+    n = pts.shape[0]
+    if n < 4:
+        raise GeometryError(f"tiled_alpha_shape: need at least 4 points for a 3D shape, got {n}")
+    bad = ~np.isfinite(pts).all(axis=1)
+    if bad.any():
+        raise GeometryError(
+            f"tiled_alpha_shape: {int(bad.sum())} points have non-finite coordinates "
+            f"(first: point {int(np.argmax(bad))})"
+        )
+    del bad
+    mean = pts.mean(axis=0)
+    r = np.empty((0, 3))
+    for start in range(0, n, CHUNK_POINTS):
+        r = np.linalg.qr(np.vstack([r, pts[start : start + CHUNK_POINTS] - mean]), mode="r")
+    sv = np.linalg.svd(r, compute_uv=False)
+    if sv[0] == 0.0 or sv[2] <= PLANAR_REL * sv[0]:
+        kind = (
+            "all the same point"
+            if sv[0] == 0.0
+            else ("collinear" if sv[1] <= PLANAR_REL * sv[0] else "planar")
+        )
+        raise GeometryError(f"tiled_alpha_shape: the points are {kind}; a 3D shape needs volume")
+    return pts
 
 
 def _checked_alpha(alpha: Any) -> float:
