@@ -107,7 +107,8 @@ def cmd_scan(args: argparse.Namespace) -> int:
         raise InputError("--options must be a JSON object")
     with make_scanner(args.backend, **options) as scanner:
         scan = scanner.scan()
-    write_ptx(args.out, scan)
+        write_ptx(args.out, scan)
+        scanner.acknowledge(scan)
     print(f"{args.out}: {len(scan.points)} points, {scan.shape[0]}x{scan.shape[1]} grid")
     return 0
 

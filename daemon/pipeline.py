@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sqlalchemy import select
 
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
 from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
@@ -25,6 +26,7 @@ from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle
 from crackwatch.daemon.store.db import use_session
+from crackwatch.daemon.store.models import Break, Measurement, ScanRecord
 from crackwatch.daemon.store.record import (
     mark_scan,
     record_measurements,
@@ -138,13 +140,25 @@ def keep_scan(scan: Scan, state_dir: Path, target: str) -> tuple[Path, str]:
     except OSError as exc:
         raise StoreError(f"cannot create the scan folder {folder}: {exc.strerror}") from None
     path = folder / f"{scan.time.strftime(SCAN_TIME_FORMAT)}.ptx"
+    # A kept scan is never replaced: a file already there is this same scan
+    # given again after a crash, or a different one taken at the same instant,
+    # which is refused rather than written over the first.
+    written = path if not path.exists() else path.with_name(f".{path.name}.again.tmp")
     try:
-        write_ptx(path, scan)
+        write_ptx(written, scan)
     except (OSError, InputError) as exc:
         # The atomic write left nothing behind; what is missing is room or rights.
         detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise StoreError(f"cannot keep the scan in {folder}: {detail}") from None
-    return path, sha256_of(path)
+    digest = sha256_of(written)
+    if written != path:
+        written.unlink()
+        if digest != sha256_of(path):
+            raise StoreError(
+                f"{path}: already holds a different scan of target {target!r} taken at "
+                f"{scan.time.isoformat()}; the new scan was not kept"
+            )
+    return path, digest
 
 
 def process_scan(
@@ -211,7 +225,10 @@ def run_cycle(
 ) -> tuple[int, list[str]]:
     """One monitoring cycle for `target`; returns the scan id and the break labels.
 
-    With `cycle_id`, the cycle's state in the store follows each stage.
+    With `cycle_id`, the cycle's state in the store follows each stage. The
+    scanner is told once the scan is kept (`Scanner.acknowledge`); a scan it
+    gives again after a crash, which recovery has already finished, is not
+    processed twice.
     """
     scan = scanner.scan()
     path, digest = keep_scan(scan, state_dir, target)
@@ -231,9 +248,35 @@ def run_cycle(
         )
         if cycle_id is not None:
             advance_cycle(session, cycle_id, "kept", scan_id=scan_id)
+        status, error = session.execute(
+            select(ScanRecord.status, ScanRecord.error).where(ScanRecord.id == scan_id)
+        ).one()
+    scanner.acknowledge(scan)
+    if status != "kept":
+        # A scan given again after a crash, which recovery has already finished.
+        log.info("target %s scan %d: already %s on an earlier start", target, scan_id, status)
+        if cycle_id is not None:
+            if status == "processed":
+                advance_cycle(store, cycle_id, "recorded")
+            else:
+                fail_cycle(store, cycle_id, f"processing failed: {error}", attempts=1)
+        return scan_id, _labels_of(store, scan_id)
     labels = process_scan(store, scan_id, scan, alpha, alerts, cycle_id)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
     return scan_id, labels
+
+
+def _labels_of(store: Store, scan_id: int) -> list[str]:
+    """The labels of the breaks measured in a recorded scan, in break order."""
+    with store.session() as session:
+        return list(
+            session.scalars(
+                select(Break.label)
+                .join(Measurement, Measurement.break_id == Break.id)
+                .where(Measurement.scan_id == scan_id)
+                .order_by(Break.number)
+            )
+        )
 
 
 def process_pending(

@@ -1,20 +1,21 @@
 """The "folder" scanner backend: scans that the vendor's software exports into a folder.
 
-Each `scan()` takes the oldest complete scan file in the watch folder, reads it with
-`crackwatch.drivers.formats.read_scan`, and moves it to `processed/` (read) or
-`rejected/` (unreadable, with a `<name>.error.txt` beside it saying why), so a file is
-never read twice nor silently dropped. A file is complete when its marker file exists
+Each `scan()` takes the oldest complete scan file in the watch folder and reads it with
+`crackwatch.drivers.formats.read_scan`. An unreadable file moves to `rejected/` at once,
+with a `<name>.error.txt` beside it saying why. A read one moves to `processed/` only
+when the daemon acknowledges that it has kept the scan (`acknowledge`): a scan not
+acknowledged, because the process was killed or the scan could not be kept, is given
+again by the next `scan()`. So a file is never silently dropped, and a scan is lost
+neither by a crash nor by a full disk. A file is complete when its marker file exists
 (`marker=".done"`: `scan.ptx.done` beside `scan.ptx`), or, without a marker, when it has
-not been modified for `stable_s` seconds: a writer that still appends keeps touching
-its modification time. Files whose name starts with `.` or ends with `.part`, `.tmp` or
-the marker are never taken. A file holding several scans gives one per `scan()`; the
-next index is kept in `<name>.crackwatch-next` beside it (so a new backend object, as
-the daemon makes each cycle, carries on), and the file is moved once its last scan is
-out. Importing this module registers the backend as "folder".
-
-The move happens just before the scan is returned: a crash between the two loses that
-one scan from the folder (it is in processed/, not in the store). The daemon keeps each
-scan it is given at once, so the window is the time of one function return.
+not been modified for `stable_s` seconds: a writer that still appends keeps touching its
+modification time. Files whose name starts with `.` or ends with `.part`, `.tmp` or the
+marker are never taken. A file holding several scans gives one per `scan()`; the next
+index is kept in `<name>.crackwatch-next` beside it (so a new backend object, as the
+daemon makes each cycle, carries on), and the file is moved once its last scan is
+acknowledged. Formats give every scan of a file the file's time; since the store knows a
+scan by its target and time, the scans of one such file are given times a microsecond
+apart, in file order. Importing this module registers the backend as "folder".
 
 Not here: reading the formats (formats.py), watching with inotify (a poll is enough at
 the daemon's scan intervals of minutes).
@@ -22,6 +23,8 @@ the daemon's scan intervals of minutes).
 
 from __future__ import annotations
 
+import dataclasses
+import datetime as dt
 import logging
 import os
 import shutil
@@ -76,6 +79,7 @@ class FolderScanner(Scanner):
         self.marker = marker
         self.timeout_s = float(timeout_s)
         self.poll_s = float(poll_s)
+        self._given: _Given | None = None
 
     def connect(self) -> None:
         if not self.folder.is_dir():
@@ -147,13 +151,25 @@ class FolderScanner(Scanner):
         index = _next_index(progress)
         if index >= len(scans):  # a stale note from a crash after the last scan
             index = 0
-        if index + 1 < len(scans):
-            atomic_write_text(progress, f"{index + 1}\n")
-        else:
-            self._move(path, self.processed)
-            progress.unlink(missing_ok=True)
+        scan = scans[index]
+        if len({s.time for s in scans}) < len(scans):
+            scan = dataclasses.replace(scan, time=scan.time + dt.timedelta(microseconds=index))
         log.info("folder scanner: scan %d of %d from %s", index + 1, len(scans), path.name)
-        return scans[index]
+        self._given = _Given(path, index, len(scans), scan)
+        return scan
+
+    def acknowledge(self, scan: Scan) -> None:
+        """The daemon has kept `scan`: note the file's next scan, or move the file."""
+        given = self._given
+        if given is None or given.scan is not scan:
+            raise InputError("folder scanner: acknowledge() of a scan it did not give last")
+        progress = given.path.with_name(given.path.name + NEXT_SUFFIX)
+        if given.index + 1 < given.count:
+            atomic_write_text(progress, f"{given.index + 1}\n")
+        else:
+            self._move(given.path, self.processed)
+            progress.unlink(missing_ok=True)
+        self._given = None
 
     def _reject(self, path: Path, error: ScanFormatError) -> None:
         moved = self._move(path, self.rejected)
@@ -175,6 +191,16 @@ class FolderScanner(Scanner):
         if self.marker is not None:
             path.with_name(path.name + self.marker).unlink(missing_ok=True)
         return target
+
+
+@dataclasses.dataclass(frozen=True)
+class _Given:
+    """The scan `scan()` gave last: scan `index` of the `count` in the file at `path`."""
+
+    path: Path
+    index: int
+    count: int
+    scan: Scan
 
 
 def _next_index(progress: Path) -> int:

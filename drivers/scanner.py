@@ -44,6 +44,14 @@ class Scanner(abc.ABC):
     def scan(self) -> Scan:
         """Take one scan and return it complete, or raise a ScannerError."""
 
+    def acknowledge(self, scan: Scan) -> None:  # noqa: B027 - optional hook
+        """Told that `scan`, the last one `scan()` returned, is now kept for good.
+
+        A backend that hands out something it must then give up (a file it
+        moves away) does so here, not in `scan()`: a crash between the two then
+        leaves the scan where it was, to be taken again, instead of losing it.
+        """
+
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the link; idempotent."""
 

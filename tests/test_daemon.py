@@ -17,7 +17,7 @@ from crackwatch.daemon.store.history import history
 from crackwatch.daemon.store.record import record_scan, scans_to_process
 from crackwatch.daemon.store.status import status
 from crackwatch.drivers.errors import ScannerError, StoreError
-from crackwatch.drivers.ptx import read_ptx
+from crackwatch.drivers.ptx import read_ptx, write_ptx
 from crackwatch.drivers.scanner import Scanner
 from crackwatch.sim.backend import SimScanner
 
@@ -179,6 +179,51 @@ def test_a_kill_between_writing_and_recording_a_scan_finishes_its_cycle(tmp_path
     assert _cycles(store) == [("recorded", 1, None), ("failed", 1, INTERRUPTED)]
     assert {s["target"]: s["processed"] for s in status(store)} == {"other": 0, "panel": 1}
     assert {r.break_label for r in history(store)} == {"B1", "B2"}
+
+
+class Killed(BaseException):
+    """Stands for SIGKILL: nothing after it runs, and no handler catches it."""
+
+
+def test_a_folder_scan_kept_before_a_kill_is_neither_lost_nor_measured_twice(
+    tmp_path, store, scene, monkeypatch
+):
+    """Killed after the scan was kept, before the folder file moved: it is given again."""
+    from crackwatch.drivers.folder import FolderScanner
+
+    watch = tmp_path / "watch"
+    watch.mkdir()
+    with SimScanner(scene=scene, step_mrad=4.0) as sim:
+        write_ptx(watch / "export.ptx", sim.scan())
+    state = tmp_path / "state"
+
+    def killed(self, scan):
+        raise Killed
+
+    with monkeypatch.context() as patch:
+        patch.setattr(FolderScanner, "acknowledge", killed)
+        with pytest.raises(Killed):
+            run_cycle(store, state, "panel", FolderScanner(watch, stable_s=0))
+    assert (watch / "export.ptx").exists(), "not given up before it was kept"
+    assert process_pending(store, state) == 1  # the restart finishes the kept scan
+    scan_id, labels = run_cycle(store, state, "panel", FolderScanner(watch, stable_s=0))
+    assert labels == ["B1", "B2"]
+    assert (watch / "processed" / "export.ptx").exists() and not (watch / "export.ptx").exists()
+    rows = history(store)
+    assert len(rows) == 2 and {r.scan_id for r in rows} == {scan_id}, "measured once"
+    assert len(list((state / "scans" / "panel").iterdir())) == 1
+
+
+def test_a_different_scan_at_the_same_time_never_replaces_a_kept_one(tmp_path, scene):
+    with SimScanner(scene=scene, step_mrad=4.0) as scanner:
+        first = scanner.scan()
+    path, digest = keep_scan(first, tmp_path, "panel")
+    assert keep_scan(first, tmp_path, "panel") == (path, digest), "the same scan again"
+    other = dataclasses.replace(first, xyz=first.xyz + 0.001)
+    with pytest.raises(StoreError, match="already holds a different scan"):
+        keep_scan(other, tmp_path, "panel")
+    assert sha256_of(path) == digest
+    assert [p.name for p in path.parent.iterdir()] == [path.name], "no temporary file left"
 
 
 def test_a_restart_waits_for_the_next_due_cycle(tmp_path, store, scene):

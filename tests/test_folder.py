@@ -1,5 +1,5 @@
 """The folder backend: only complete files are taken, each exactly once, and every file
-ends in processed/ or rejected/ (with the reason), never lost."""
+ends in processed/ (once its scan is kept) or rejected/ (with the reason), never lost."""
 
 from __future__ import annotations
 
@@ -36,11 +36,18 @@ def put_ptx(folder: Path, name: str, *values: float, seconds: float = OLD_S) -> 
     return age(path, seconds)
 
 
+def take(scanner: FolderScanner) -> Scan:
+    """One scan, acknowledged as kept, as the daemon does."""
+    scan = scanner.scan()
+    scanner.acknowledge(scan)
+    return scan
+
+
 def test_takes_stable_files_oldest_first_and_moves_them(tmp_path: Path) -> None:
     put_ptx(tmp_path, "b.ptx", 2.0, seconds=OLD_S)
     put_ptx(tmp_path, "a.ptx", 1.0, seconds=OLD_S + 10)
     with FolderScanner(tmp_path, stable_s=5) as scanner:
-        first, second = scanner.scan(), scanner.scan()
+        first, second = take(scanner), take(scanner)
         with pytest.raises(ScannerTimeout, match="no complete scan file"):
             scanner.scan()
     assert first.xyz[0, 0, 0] == 1.0 and second.xyz[0, 0, 0] == 2.0
@@ -64,7 +71,7 @@ def test_marker_mode_takes_only_marked_files_and_removes_the_marker(tmp_path: Pa
     put_ptx(tmp_path, "marked.ptx", 2.0, seconds=0.0)  # fresh, but the marker says done
     (tmp_path / "marked.ptx.done").touch()
     scanner = FolderScanner(tmp_path, marker=".done", stable_s=60)
-    assert scanner.scan().xyz[0, 0, 0] == 2.0
+    assert take(scanner).xyz[0, 0, 0] == 2.0
     with pytest.raises(ScannerTimeout):
         scanner.scan()
     assert not (tmp_path / "marked.ptx.done").exists()
@@ -91,8 +98,10 @@ def test_multi_scan_file_gives_each_scan_once_across_backend_objects(tmp_path: P
     got = []
     for _ in range(3):  # the daemon makes a new backend each cycle
         with make_scanner("folder", folder=str(tmp_path), stable_s=1.0) as scanner:
-            got.append(scanner.scan().xyz[0, 0, 0])
-    assert got == [1.0, 2.0, 3.0]
+            got.append(take(scanner))
+    assert [s.xyz[0, 0, 0] for s in got] == [1.0, 2.0, 3.0]
+    # The store knows a scan by its time: the file's scans are a microsecond apart.
+    assert [(s.time - got[0].time).microseconds for s in got] == [0, 1, 2]
     assert (tmp_path / "processed" / "three.ptx").exists()
     assert not (tmp_path / f"three.ptx{NEXT_SUFFIX}").exists()
     with pytest.raises(ScannerTimeout):
@@ -102,9 +111,9 @@ def test_multi_scan_file_gives_each_scan_once_across_backend_objects(tmp_path: P
 def test_same_name_twice_is_kept_twice(tmp_path: Path) -> None:
     scanner = FolderScanner(tmp_path, stable_s=1)
     put_ptx(tmp_path, "scan.ptx", 1.0)
-    scanner.scan()
+    take(scanner)
     put_ptx(tmp_path, "scan.ptx", 2.0)
-    assert scanner.scan().xyz[0, 0, 0] == 2.0
+    assert take(scanner).xyz[0, 0, 0] == 2.0
     processed = sorted(p.name for p in (tmp_path / "processed").iterdir())
     assert processed == ["scan-1.ptx", "scan.ptx"]
 
@@ -129,6 +138,24 @@ def test_custom_processed_and_rejected_folders(tmp_path: Path) -> None:
     watch.mkdir()
     put_ptx(watch, "one.ptx", 1.0)
     scanner = FolderScanner(watch, tmp_path / "done", tmp_path / "bad", stable_s=1)
-    scanner.scan()
+    take(scanner)
     assert (tmp_path / "done" / "one.ptx").exists() and (tmp_path / "bad").is_dir()
     assert scanner.status() == {"ready": True, "waiting": 0}
+
+
+def test_a_scan_not_acknowledged_is_given_again_and_its_file_stays(tmp_path: Path) -> None:
+    """A crash after scan() but before the daemon kept the scan: nothing is lost."""
+    put_ptx(tmp_path, "two.ptx", 1.0, 2.0)
+    first = FolderScanner(tmp_path, stable_s=1).scan()
+    again = FolderScanner(tmp_path, stable_s=1)  # the restarted daemon's backend
+    repeat = again.scan()
+    assert repeat.xyz[0, 0, 0] == first.xyz[0, 0, 0] == 1.0 and repeat.time == first.time
+    assert (tmp_path / "two.ptx").exists() and not (tmp_path / "processed" / "two.ptx").exists()
+    with pytest.raises(InputError, match="did not give last"):
+        again.acknowledge(first)
+    again.acknowledge(repeat)
+    last = again.scan()
+    assert last.xyz[0, 0, 0] == 2.0
+    assert (tmp_path / "two.ptx").exists(), "the file stays until its last scan is kept"
+    again.acknowledge(last)
+    assert (tmp_path / "processed" / "two.ptx").exists() and not (tmp_path / "two.ptx").exists()
