@@ -16,11 +16,14 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import trimesh
+from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.measure.centerline import densify_uv, distance_to, trace_paths
 from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
-from crackwatch.daemon.measure.profile import ProfileSettings, measure_region
+from crackwatch.daemon.measure.profile import ProfileSettings, measure_path
 from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
+from crackwatch.daemon.measure.section import footprint_sigma_m
 from crackwatch.daemon.measure.segment import (
     connected_regions,
     detection_threshold_m,
@@ -132,17 +135,47 @@ def measure_breaks(
     regions = merge_fragments(
         connected_regions(candidate, edges), panel.mouths.uv, panel.mouths.spacing_m
     )
+    spacing = panel.mouths.spacing_m
+    paths: list[FloatArray] = []
+    owners: list[npt.NDArray[np.intp]] = []
+    for r in regions:
+        traced = trace_paths(panel.mouths.uv[r], panel.mouths.area_m2[r], spacing)
+        # Each beam of the region belongs to the path nearest to it.
+        nearest = np.argmin(
+            np.column_stack([distance_to(p, panel.mouths.uv[r], spacing / 4) for p in traced]),
+            axis=1,
+        )
+        paths += traced
+        owners += [r[nearest == k] for k in range(len(traced))]
+    if not paths:
+        return ScanMeasurement(panel=panel, breaks=())
+    # A beam is integrated across the break whose path is nearest to it, so
+    # breaks that meet or run close do not count each other's beams.
+    # Beams beyond any break's reach (its width, the footprint, a spacing or two)
+    # are no one's: bounding the search keeps it cheap on a fine scan.
+    dense = [densify_uv(p, spacing / 4)[0] for p in paths]
+    widths = [
+        panel.mouths.area_m2[o].sum()
+        / max(np.linalg.norm(np.diff(p, axis=0), axis=1).sum(), spacing)
+        for p, o in zip(paths, owners, strict=True)
+    ]
+    range_m = float(np.median(np.linalg.norm(panel.mouths.xyz - panel.scanner_position, axis=1)))
+    bound = max(widths) + 3 * footprint_sigma_m(range_m) + 2 * spacing
+    labels = np.append(np.repeat(np.arange(len(paths)), [len(d) for d in dense]), -1)
+    _, j = cKDTree(np.vstack(dense)).query(panel.mouths.uv, distance_upper_bound=bound)
+    nearest_path = labels[np.minimum(j, len(labels) - 1)]
     measured = [
-        measure_region(
-            r,
+        measure_path(
+            path,
+            owner,
             panel.depth_m,
             panel.mouths,
             panel.plane,
             panel.detection_m,
             panel.scanner_position,
-            panel.on_panel,
+            panel.on_panel & (nearest_path == k),
             settings,
         )
-        for r in regions
+        for k, (path, owner) in enumerate(zip(paths, owners, strict=True))
     ]
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))

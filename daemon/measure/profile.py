@@ -18,10 +18,11 @@ width, which is added back.
 Depth is the fitted section's D: the floor returns, not the reconstructed
 surface, which closes over the bottom (the paper's "lowest point" problem).
 
-The break is found by segmentation (`segment.py`): its points deeper than the
-noise. The centreline is straight along their principal axis, displaced across
-it station by station, so it follows a gently curved break; a strongly curved
-or branched break needs a skeleton (not done here).
+The break is found by segmentation (`segment.py`) and traced by its skeleton
+(`centerline.py`): a rough path through its points. Each beam is placed along
+the path (arc length) and across it (offset); the centreline is the path
+displaced, station by station, to the middle of the break's deep beams, so it
+follows a curved break, and branches are measured as breaks of their own.
 """
 
 from __future__ import annotations
@@ -31,8 +32,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.measure.centerline import densify_uv
 from crackwatch.daemon.measure.footprint import Mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.daemon.measure.section import fit_section, footprint_sigma_m
@@ -93,29 +96,48 @@ def _edge_resolution_m(
 
 
 def _tan_incidence_across(
-    mouth_xyz: FloatArray, scanner_position: FloatArray, plane: ReferencePlane, axis_uv: FloatArray
+    mouth_xyz: FloatArray, scanner_position: FloatArray, plane: ReferencePlane, along_uv: FloatArray
 ) -> float:
-    """Median tangent of the beams' incidence angle, in the plane across the break."""
+    """Median tangent of the beams' incidence angle, in the plane across the break;
+    `along_uv` (n, 2) the break's direction at each beam."""
     e1, e2 = plane.basis()
-    across = -axis_uv[1] * e1 + axis_uv[0] * e2
+    across = -along_uv[:, 1:] * e1 + along_uv[:, :1] * e2
     rays = mouth_xyz - scanner_position
-    return float(np.median(np.abs(rays @ across) / np.abs(rays @ plane.normal)))
+    return float(
+        np.median(np.abs(np.einsum("ij,ij->i", rays, across)) / np.abs(rays @ plane.normal))
+    )
 
 
-def measure_region(
+def _stations_on(
+    dense: FloatArray, arc: FloatArray, tangents: FloatArray, s: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Points (k, 2) and unit normals (k, 2) of a densified path at arc lengths `s`,
+    continued straight past its ends."""
+    clipped = np.clip(s, arc[0], arc[-1])
+    point = np.column_stack([np.interp(clipped, arc, dense[:, i]) for i in range(2)])
+    tangent = np.column_stack([np.interp(clipped, arc, tangents[:, i]) for i in range(2)])
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    point += (s - clipped)[:, None] * tangent
+    return point, np.column_stack([-tangent[:, 1], tangent[:, 0]])
+
+
+def measure_path(
+    path_uv: FloatArray,
     region: IntArray,
     depth_m: FloatArray,
     mouths: Mouths,
     plane: ReferencePlane,
     detection_m: float,
     scanner_position: FloatArray,
-    on_panel: npt.NDArray[np.bool_],
+    allowed: npt.NDArray[np.bool_],
     settings: ProfileSettings | None = None,
 ) -> MeasuredBreak | None:
-    """Measure the break made of the points `region` (indices into the scan's points).
+    """Measure the break along the rough centreline `path_uv` (k, 2) on the plane, made
+    of the points `region` (indices into the scan's points).
 
-    `on_panel` marks the beams that may be integrated across it. Returns None
-    when too few of its points lie deep enough to measure.
+    `allowed` marks the beams that may be integrated across it (on the panel and
+    nearer to this break than to any other). Returns None when too few of its
+    points lie deep enough to measure.
     """
     settings = settings or ProfileSettings()
     d = depth_m[region]
@@ -126,14 +148,17 @@ def measure_region(
     floor = region[d >= max(detection_m, 0.5 * deep_level)]
     d_floor = float(np.median(depth_m[floor]))
     spacing = mouths.spacing_m
-    uv = mouths.uv[members]
+    dense, arc, tangents = densify_uv(path_uv, spacing / 4)
+    finder = cKDTree(dense)
+
+    def project(uv_points: FloatArray) -> tuple[FloatArray, FloatArray, IntArray]:
+        _, j = finder.query(uv_points)
+        rel = uv_points - dense[j]
+        t = tangents[j]
+        return arc[j] + np.einsum("ij,ij->i", rel, t), rel[:, 1] * t[:, 0] - rel[:, 0] * t[:, 1], j
+
     area = mouths.area_m2[members]
-    centre = np.average(uv, axis=0, weights=area)
-    cov = np.cov((uv - centre).T, aweights=area)
-    axis = np.linalg.eigh(cov)[1][:, -1]
-    across = np.array([-axis[1], axis[0]])
-    u = (uv - centre) @ axis
-    v = (uv - centre) @ across
+    u, v, _ = project(mouths.uv[members])
     order = np.argsort(u)
     u, v, area = u[order], v[order], area[order]
 
@@ -141,37 +166,46 @@ def measure_region(
     # it end to end, each window clipped to the break, so the ends get widths
     # from shorter (noisier) stretches rather than no centreline at all.
     start, end = u[0] - spacing / 2, u[-1] + spacing / 2
-    length = float(end - start)
-    window = min(settings.window_spacings * spacing, length)
-    n_stations = max(2, int(np.ceil(length / spacing)) + 1)
+    extent = float(end - start)
+    window = min(settings.window_spacings * spacing, extent)
+    n_stations = max(2, int(np.ceil(extent / spacing)) + 1)
     stations = np.linspace(start, end, n_stations)
     lo = np.maximum(start, stations - window / 2)
     hi = np.minimum(end, stations + window / 2)
     lo, hi = np.minimum(lo, end - window / 2), np.maximum(hi, start + window / 2)
     sums = _window_sums(u, np.column_stack([area, area * v]), lo, hi)
-    offset = np.divide(sums[:, 1], sums[:, 0], out=np.zeros(len(stations)), where=sums[:, 0] > 0)
+    seen = sums[:, 0] > 0
+    # A window over a gap between fragments has no member: the centreline
+    # crosses it straight, between the offsets on either side.
+    offset = np.interp(stations, stations[seen], sums[seen, 1] / sums[seen, 0])
     count_profile = sums[:, 0] / (hi - lo)
-    count_width = float(np.median(count_profile))
+    count_width = float(np.median(count_profile[seen]))
+    station_uv, station_normal = _stations_on(dense, arc, tangents, stations)
+    line_uv = station_uv + offset[:, None] * station_normal
+    length = float(np.linalg.norm(np.diff(line_uv, axis=0), axis=1).sum())
 
-    # The beams across the break: everything on the panel within the section's
+    # The beams across the break: every allowed one within the section's
     # reach (half its width, three footprint sigmas, a spacing) of the centreline.
     range_m = float(np.median(np.linalg.norm(mouths.xyz[members] - scanner_position, axis=1)))
     sigma0 = footprint_sigma_m(range_m)
-    rel = mouths.uv - centre
-    along_all, across_all = rel @ axis, rel @ across
-    offset_all = across_all - np.interp(along_all, stations, offset)
     reach = count_width / 2 + 3 * sigma0 + spacing
-    band = np.flatnonzero(
-        on_panel & (along_all >= start) & (along_all <= end) & (np.abs(offset_all) <= reach)
-    )
-    fit_sample = band[:: max(1, len(band) // MAX_FIT_BEAMS)]
+    lo_uv = dense.min(axis=0) - 2 * reach - spacing
+    hi_uv = dense.max(axis=0) + 2 * reach + spacing
+    near = np.flatnonzero(allowed & np.all((mouths.uv >= lo_uv) & (mouths.uv <= hi_uv), axis=1))
+    along_near, across_near, foot = project(mouths.uv[near])
+    offset_near = across_near - np.interp(along_near, stations, offset)
+    inside = (along_near >= start) & (along_near <= end) & (np.abs(offset_near) <= reach)
+    band = near[inside]
+    along_band, offset_band, foot = along_near[inside], offset_near[inside], foot[inside]
+    thin = slice(None, None, max(1, len(band) // MAX_FIT_BEAMS))
+    fit_sample = band[thin]
     # One section for the whole break: each station's offsets scaled to the
     # median width, so a break that narrows and widens still collapses to one
     # shape (the local width from the deep beams' area is good enough to scale).
-    local = np.interp(along_all[fit_sample], stations, count_profile)
+    local = np.interp(along_band[thin], stations, count_profile)
     scale = count_width / np.clip(local, count_width / 4, None)
     fit = fit_section(
-        offset_all[fit_sample] * scale,
+        offset_band[thin] * scale,
         depth_m[fit_sample],
         max(count_width, spacing / 4),
         d_floor,
@@ -179,18 +213,18 @@ def measure_region(
         spacing,
     )
 
-    band = band[np.argsort(along_all[band])]
+    by_u = np.argsort(along_band)
     integral = _window_sums(
-        along_all[band], (mouths.area_m2[band] * depth_m[band])[:, None], lo, hi
+        along_band[by_u], (mouths.area_m2[band] * depth_m[band])[by_u, None], lo, hi
     )[:, 0]
     # A rectangular floor is read from the beams that see it alone: two
     # footprint sigmas inside both edges, clear of the far wall's shadow. On a
     # break too narrow for that (or not rectangular) the fitted D is the depth.
-    tan_across = _tan_incidence_across(mouths.xyz[members], scanner_position, plane, axis)
+    tan_across = _tan_incidence_across(mouths.xyz[band], scanner_position, plane, tangents[foot])
     depth = fit.depth_m
     if fit.shape == "rect":
         clear = fit.width_m / 2 - 2 * fit.sigma_m - fit.depth_m * tan_across
-        inner = band[np.abs(offset_all[band] - fit.centre_m) < clear]
+        inner = band[np.abs(offset_band - fit.centre_m) < clear]
         if len(inner) >= MIN_MEMBER_POINTS:
             depth = float(np.median(depth_m[inner]))
     if not 0.5 * d_floor <= depth <= 2.0 * d_floor:
@@ -206,7 +240,6 @@ def measure_region(
         return None
 
     e1, e2 = plane.basis()
-    line_uv = centre + stations[:, None] * axis + offset[:, None] * across
     centerline = plane.origin + line_uv[:, :1] * e1 + line_uv[:, 1:] * e2
 
     # Two sources of uncertainty: the spread of the profile over independent
@@ -214,7 +247,7 @@ def measure_region(
     n_independent = max(1.0, length / window)
     spread = float(np.std(profile)) / np.sqrt(n_independent)
     half = float(np.median(profile)) / 2
-    phase = _edge_resolution_m(offset_all[band], (-half, half), spacing, fit.sigma_m)
+    phase = _edge_resolution_m(offset_band, (-half, half), spacing, fit.sigma_m)
     return MeasuredBreak(
         centerline_m=centerline,
         width_profile_m=profile,
