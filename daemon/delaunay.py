@@ -15,17 +15,20 @@ flatness first); the points are expected already centred near the origin.
 from __future__ import annotations
 
 import importlib.util
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial import Delaunay, KDTree, QhullError
+from scipy.spatial import ConvexHull, Delaunay, KDTree, QhullError
 
 from crackwatch.drivers.errors import GeometryError, InputError
 
 FloatArray = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.int32] | npt.NDArray[np.intp]
+UIntArray = npt.NDArray[np.uint64]
+BoolArray = npt.NDArray[np.bool_]
 
 Backend = Literal["auto", "qhull", "cgal"]
 
@@ -40,23 +43,51 @@ DEFAULT_QHULL_OPTIONS = "Qbb Qc Qz Q12"
 # Face k of a tetrahedron is the face opposite vertex k: these are the other three columns.
 _OPPOSITE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], dtype=np.intp)
 
+# A face key holds three vertex ids of 21 bits and one tag bit: 64 bits.
+MAX_KEYED_POINTS = 2**21
+_SHIFT_A, _SHIFT_B, _SHIFT_C = np.uint64(43), np.uint64(22), np.uint64(1)
+
 
 @dataclass(frozen=True, eq=False)
 class Tetrahedralization:
     """A 3D Delaunay tetrahedralization of n points.
 
     Attributes:
-        simplices: (m, 4) point indices of the tetrahedra (any orientation).
-        neighbors: (m, 4) the tetrahedron across the face opposite vertex k; -1 on the hull.
+        simplices: (m, 4) point indices of the tetrahedra (any orientation; each row sorted
+            ascending when `sorted_rows`).
         dropped: (k, 2) rows (point, vertex): point is in no tetrahedron because it
             coincides (to the triangulator's precision) with vertex.
         backend: "qhull" or "cgal".
+        n_points: n, the number of input points.
+        n_hull_faces: faces of the tetrahedra on the convex hull (on one tetrahedron only).
+        sorted_rows: every row of `simplices` is sorted, so every face is a sorted triple.
+        given_neighbors: the triangulator's own `neighbors`, or None: then computed on
+            first use from the faces, which needs `sorted_rows`.
     """
 
     simplices: IndexArray
-    neighbors: IndexArray
     dropped: IndexArray
     backend: str
+    n_points: int
+    n_hull_faces: int
+    sorted_rows: bool
+    given_neighbors: IndexArray | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.given_neighbors is None and not self.sorted_rows:
+            raise ValueError("Tetrahedralization: without given neighbors the rows must be sorted")
+
+    @cached_property
+    def neighbors(self) -> IndexArray:
+        """(m, 4) the tetrahedron across the face opposite vertex k; -1 on the hull."""
+        if self.given_neighbors is not None:
+            return self.given_neighbors
+        return face_neighbors(self.simplices, self.n_points)
+
+    @property
+    def neighbors_known(self) -> bool:
+        """True when `neighbors` costs nothing more (given, or computed already)."""
+        return self.given_neighbors is not None or "neighbors" in self.__dict__
 
 
 def cgal_available() -> bool:
@@ -112,14 +143,20 @@ def _qhull(centred: FloatArray, options: str) -> Tetrahedralization:
     # Keep Qhull's int32 arrays as they are: int64 copies would double their memory.
     simplices, neighbors = tri.simplices, tri.neighbors
     coplanar = np.asarray(tri.coplanar).reshape(-1, 3)
-    return Tetrahedralization(simplices, neighbors, coplanar[:, [0, 2]], "qhull")
+    n_hull = int(np.count_nonzero(neighbors < 0))
+    return Tetrahedralization(
+        simplices, coplanar[:, [0, 2]], "qhull", centred.shape[0], n_hull, False, neighbors
+    )
 
 
 def _cgal(centred: FloatArray) -> Tetrahedralization:
     import diode  # the optional extra; resolve_backend checked that it is there
 
+    # dtype given: an unpickled float64 array carries a descriptor that is equal to numpy's
+    # float64 but not the same object, and diode rejects it ("Unknown array dtype").
+    points = np.ascontiguousarray(centred, dtype=np.float64)
     try:
-        by_dim = diode.fill_delaunay_arrays(np.ascontiguousarray(centred), False)
+        by_dim = diode.fill_delaunay_arrays(points, False)
     except RuntimeError as exc:
         raise GeometryError(f"Delaunay triangulation failed (CGAL: {exc})") from exc
     if len(by_dim) < 4:
@@ -127,6 +164,8 @@ def _cgal(centred: FloatArray) -> Tetrahedralization:
     n = centred.shape[0]
     dtype = np.int32 if n < 2**31 else np.intp
     raw = by_dim[3].astype(dtype)
+    # Every triangle lies on two tetrahedra, except the hull's on one.
+    n_hull = 2 * len(by_dim[2]) - 4 * raw.shape[0]
     del by_dim
     used = np.zeros(n, dtype=bool)
     used[raw.ravel()] = True
@@ -136,44 +175,118 @@ def _cgal(centred: FloatArray) -> Tetrahedralization:
         # CGAL merges exact duplicates into one vertex; find the vertex each lost point
         # joined (which one of a group is kept is the triangulator's choice, as in Qhull).
         kept = np.flatnonzero(used).astype(dtype)
-        dropped = np.c_[lost, kept[KDTree(centred[kept]).query(centred[lost])[1]]]
+        dropped = np.c_[lost, kept[KDTree(points[kept]).query(points[lost])[1]]]
     # Sorted rows make every face (the other three columns) a sorted triple, which is what
     # matching faces between tetrahedra needs; orientation is recomputed from coordinates.
-    simplices = np.sort(raw, axis=1)
-    del raw
-    neighbors = face_neighbors(simplices, n)
-    return Tetrahedralization(simplices, neighbors, dropped, "cgal")
+    # The neighbours are left to first use: a fixed-alpha shape does without them.
+    raw.sort(axis=1)
+    return Tetrahedralization(raw, dropped, "cgal", n, n_hull, True)
+
+
+def face_keys(sorted_simplices: IndexArray, tag: npt.NDArray[np.uint64] | None = None) -> UIntArray:
+    """(4, m) one uint64 per face: face k (opposite vertex k) of tetrahedron t at [k, t].
+
+    Needs sorted rows and fewer than MAX_KEYED_POINTS points: the key packs the sorted
+    triple (a, b, c) as a << 43 | b << 22 | c << 1, so equal faces have equal keys, and
+    keeps the lowest bit for `tag` ((4, m) values 0 or 1, e.g. an orientation), if given.
+    """
+    m = sorted_simplices.shape[0]
+    keys = np.empty((4, m), dtype=np.uint64)
+    column = np.empty(m, dtype=np.uint64)
+    for k, vertices in enumerate(_OPPOSITE):
+        _pack(keys[k], column, *(sorted_simplices[:, j] for j in vertices))
+        if tag is not None:
+            keys[k] |= tag[k]
+    return keys
+
+
+def _pack(out: UIntArray, scratch: UIntArray, a: IndexArray, b: IndexArray, c: IndexArray) -> None:
+    """out = a << 43 | b << 22 | c << 1, in place (`scratch` has out's shape)."""
+    out[:] = a
+    out <<= _SHIFT_A
+    for ids, shift in ((b, _SHIFT_B), (c, _SHIFT_C)):
+        scratch[:] = ids
+        scratch <<= shift
+        out |= scratch
+
+
+def key_faces(keys: UIntArray) -> IndexArray:
+    """(f, 3) the sorted vertex triples packed in `keys` ((f,) from `face_keys`), int64."""
+    faces = np.empty((keys.size, 3), dtype=np.int64)
+    mask = np.uint64(MAX_KEYED_POINTS - 1)
+    for col, shift in enumerate((_SHIFT_A, _SHIFT_B, _SHIFT_C)):
+        faces[:, col] = (keys >> shift) & mask
+    return faces
+
+
+def hull_tetrahedra(tet: Tetrahedralization, centred: FloatArray) -> BoolArray:
+    """(m,) True for the tetrahedra with a face on the convex hull of `centred`.
+
+    Read off the neighbours when they are known. Otherwise the facets of the points' convex
+    hull (scipy's ConvexHull: a small fraction of a Delaunay's time) are looked up among the
+    faces of the tetrahedra with three hull vertices; the answer stands when they account
+    for every hull face of the tetrahedralization (`n_hull_faces`), else (coplanar hull
+    points, which the two may triangulate differently) the neighbours decide.
+    """
+    if not tet.neighbors_known and tet.n_points <= MAX_KEYED_POINTS:
+        found = _hull_from_facets(tet, centred)
+        if found is not None:
+            return found
+    return (tet.neighbors < 0).any(axis=1)
+
+
+def _hull_from_facets(tet: Tetrahedralization, centred: FloatArray) -> BoolArray | None:
+    try:
+        facets = ConvexHull(centred).simplices
+    except QhullError:
+        return None
+    # A facet may use a duplicate that the triangulator dropped: use its vertex instead.
+    vertex = np.arange(tet.n_points)
+    vertex[tet.dropped[:, 0]] = tet.dropped[:, 1]
+    facets = np.sort(vertex[facets], axis=1)
+    on_hull = np.zeros(tet.n_points, dtype=bool)
+    on_hull[facets.ravel()] = True
+    near = np.flatnonzero(np.count_nonzero(on_hull[tet.simplices], axis=1) >= 3)
+    facet_keys = np.empty(facets.shape[0], dtype=np.uint64)
+    _pack(facet_keys, np.empty_like(facet_keys), facets[:, 0], facets[:, 1], facets[:, 2])
+    is_facet = np.isin(face_keys(tet.simplices[near]), facet_keys)
+    if np.count_nonzero(is_facet) != tet.n_hull_faces:
+        return None
+    hull = np.zeros(tet.simplices.shape[0], dtype=bool)
+    hull[near[is_facet.any(axis=0)]] = True
+    return hull
 
 
 def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
     """(m, 4) the tetrahedron across the face opposite each vertex; -1 on the hull.
 
     `sorted_simplices` rows must be sorted, so that every face is a sorted triple; each
-    face is keyed to one int64 (or the triples are lexsorted when n_points**3 overflows
-    it), the keys are sorted once, and equal neighbours in that order are the two sides of
-    an inner face.
+    face is keyed to one uint64 (`face_keys`; the triples are lexsorted when the points
+    are too many for that), the keys are sorted once, and equal neighbours in that order
+    are the two sides of an inner face. Given a subset of a tetrahedralization, the faces
+    towards tetrahedra outside the subset count as hull faces.
     """
     m = sorted_simplices.shape[0]
-    if n_points <= 2**21:
-        col = [sorted_simplices[:, j].astype(np.int64) for j in range(4)]
-        key = np.empty((m, 4), dtype=np.int64)
-        for k, (i, j, h) in enumerate(_OPPOSITE):
-            key[:, k] = (col[i] * n_points + col[j]) * n_points + col[h]
-        del col
-        key = key.reshape(-1)
-        order = np.argsort(key)
-        key = key[order]
-        same = key[1:] == key[:-1]
+    if n_points <= MAX_KEYED_POINTS:
+        # Slot k m + t is face k of tetrahedron t.
+        keys = face_keys(sorted_simplices).reshape(-1)
+        order = np.argsort(keys)
+        keys = keys[order]
+        same = keys[1:] == keys[:-1]
+        del keys
     else:
-        faces = sorted_simplices[:, _OPPOSITE].reshape(-1, 3)
+        faces = sorted_simplices[:, _OPPOSITE].transpose(1, 0, 2).reshape(-1, 3)
         order = np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))
         faces = faces[order]
         same = (faces[1:] == faces[:-1]).all(axis=1)
+        del faces
     first = np.flatnonzero(same)
+    del same
     a, b = order[first], order[first + 1]
+    del order, first
     dtype = sorted_simplices.dtype
-    neighbors = np.full(4 * m, -1, dtype=dtype)
-    # Face slot 4 t + k belongs to tetrahedron t.
-    neighbors[a] = (b >> 2).astype(dtype)
-    neighbors[b] = (a >> 2).astype(dtype)
-    return neighbors.reshape(m, 4)
+    neighbors = np.full((4, m), -1, dtype=dtype)
+    flat = neighbors.reshape(-1)
+    flat[a] = b % m
+    flat[b] = a % m
+    return np.ascontiguousarray(neighbors.T)

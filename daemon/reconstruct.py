@@ -43,7 +43,7 @@ of scans, breaks or the store: arrays in, a trimesh out.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Literal, NamedTuple
 
@@ -51,11 +51,17 @@ import numpy as np
 import numpy.typing as npt
 import trimesh
 from scipy.sparse import csr_array
-from scipy.sparse.csgraph import minimum_spanning_tree
+from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
 
 from crackwatch.daemon.delaunay import (
     DEFAULT_QHULL_OPTIONS,
+    MAX_KEYED_POINTS,
     IndexArray,
+    Tetrahedralization,
+    face_keys,
+    face_neighbors,
+    hull_tetrahedra,
+    key_faces,
     resolve_backend,
     tetrahedralize,
 )
@@ -88,11 +94,18 @@ PLANAR_REL = 1e-12
 # Quantile of the finite radii of off-hull tetrahedra that gives the search's upper end.
 UPPER_QUANTILE = 0.99
 
+# Share of the tetrahedra not yet interior at the covering alpha that the component search
+# takes in at once (the adjacency it needs costs in proportion); the rest only if no
+# candidate up to there has few enough components.
+SEARCH_SHARE = 0.5
+
 # Face k of a tetrahedron (v0, v1, v2, v3) is the face opposite vertex k. For a positively
 # oriented tetrahedron these orders give normals pointing away from vertex k; for a
 # negatively oriented one the last two entries are swapped.
 _FACES_POSITIVE = np.array([[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]], dtype=np.intp)
 _FACES_BY_SIGN = np.stack([_FACES_POSITIVE, _FACES_POSITIVE[:, [0, 2, 1]]])
+# 1 where _FACES_POSITIVE[k] is an odd permutation of the ascending face (`_faces_once`).
+_ODD_FACE = np.array([0, 1, 0, 1], dtype=np.uint64)
 
 
 class SearchStep(NamedTuple):
@@ -104,37 +117,87 @@ class SearchStep(NamedTuple):
 
 
 @dataclass(frozen=True, eq=False)
+class _Adjacency:
+    """Face adjacency among the tetrahedra with R <= upper_m: exact for every alpha up to it.
+
+    A face towards a tetrahedron left out (R > upper_m, exterior at any such alpha) counts
+    as a hull face, which is all that classification and components need.
+    """
+
+    upper_m: float
+    tets: IndexArray  # (k,) ascending indices of the tetrahedra kept
+    neighbors: IndexArray  # (k, 4) positions in `tets` across each face; -1: hull or left out
+
+
+@dataclass(frozen=True, eq=False)
 class AlphaComplex:
     """The Delaunay tetrahedralization with its radii: everything alpha-independent.
 
     Build it once with `alpha_complex`, then call `shape(alpha)` or `auto(...)` as often as
-    needed; `shape` is linear in the number of tetrahedra. The per-point alphas, the
-    filtration and the spanning forest behind the component counts are computed on first
-    use only, so a fixed-alpha shape never pays for them.
+    needed; `shape` is linear in the number of tetrahedra (plus one sort of the faces of
+    the interior tetrahedra where the backend gives no neighbours). The neighbours (CGAL),
+    the per-point alphas, the filtration, the component counts and `upper_m` are computed
+    on first use only, so a fixed-alpha shape never pays for them.
 
     Attributes:
         points: (n, 3) the input points, metres, input order.
-        simplices: (m, 4) point indices of the tetrahedra.
-        neighbors: (m, 4) tetrahedron across the face opposite vertex k; -1 on the hull.
+        tetrahedra: the Delaunay tetrahedralization (`crackwatch.daemon.delaunay`).
         tet_radius_m: (m,) circumradius R; inf for numerically flat tetrahedra.
         tet_positive: (m,) True where (v1-v0, v2-v0, v3-v0) is right-handed.
-        dropped: (k, 2) rows (point, vertex): input points in no tetrahedron (near
-            duplicates) and the vertex each coincides with.
         r_min_m, r_max_m: smallest and largest finite radius over tetrahedra and faces.
-        upper_m: a meaningful upper end for alpha, see `alpha_complex`.
-        backend: the Delaunay backend used, "qhull" or "cgal".
     """
 
     points: FloatArray
-    simplices: IndexArray
-    neighbors: IndexArray
+    tetrahedra: Tetrahedralization
     tet_radius_m: FloatArray
     tet_positive: BoolArray
-    dropped: IndexArray
     r_min_m: float
     r_max_m: float
-    upper_m: float
-    backend: str
+    # Component counts (by alpha) and the widest face adjacency found so far: caches.
+    _counts: dict[float, int] = field(default_factory=dict, repr=False)
+    _adjacencies: list[_Adjacency] = field(default_factory=list, repr=False)
+
+    @property
+    def simplices(self) -> IndexArray:
+        """(m, 4) point indices of the tetrahedra."""
+        return self.tetrahedra.simplices
+
+    @property
+    def neighbors(self) -> IndexArray:
+        """(m, 4) tetrahedron across the face opposite vertex k; -1 on the hull."""
+        return self.tetrahedra.neighbors
+
+    @property
+    def dropped(self) -> IndexArray:
+        """(k, 2) rows (point, vertex): input points in no tetrahedron (near duplicates)."""
+        return self.tetrahedra.dropped
+
+    @property
+    def backend(self) -> str:
+        """The Delaunay backend used, "qhull" or "cgal"."""
+        return self.tetrahedra.backend
+
+    @cached_property
+    def upper_m(self) -> float:
+        """A meaningful upper end for alpha, metres.
+
+        The paper's r_max is the largest radius of all, and that belongs to a convex-hull
+        sliver (four nearly coplanar hull points whose circumsphere can be kilometres wide
+        on a scan), so B = 1.3 r_max says nothing about the object. Slivers are not only on
+        the hull: on a noisy plane, four nearly cocircular neighbours anywhere give a flat
+        tetrahedron with a huge (hundreds of metres) but valid circumsphere. So the upper
+        end is the 99th percentile of the finite R of tetrahedra with no convex-hull face
+        (of all finite R if every tetrahedron has one): above it only the largest 1% of the
+        inner tetrahedra, slivers, still change class. The manifold search stops there; it
+        is also a scale for callers (a slider, a sanity check).
+        """
+        radius = self.tet_radius_m
+        finite = np.isfinite(radius)
+        off_hull = ~hull_tetrahedra(self.tetrahedra, self.points - self.points.mean(axis=0))
+        off_hull &= finite
+        return float(
+            np.quantile(radius[off_hull] if off_hull.any() else radius[finite], UPPER_QUANTILE)
+        )
 
     def interval(self, lam: float = 0.6, mu: float = 1.3) -> tuple[float, float]:
         """The paper's interval [A, B] = [lam * r_min, mu * r_max], metres."""
@@ -179,31 +242,193 @@ class AlphaComplex:
         forest = minimum_spanning_tree(graph, overwrite=True)
         return np.sort(forest.data)
 
+    def _adjacency(self, upper_m: float) -> _Adjacency:
+        """The face adjacency among the tetrahedra with R <= upper_m (the last one if wider)."""
+        if self._adjacencies and self._adjacencies[-1].upper_m >= upper_m:
+            return self._adjacencies[-1]
+        tets = np.flatnonzero(self.tet_radius_m <= upper_m)
+        if self.tetrahedra.neighbors_known:
+            position = np.full(self.simplices.shape[0] + 1, -1, dtype=np.intp)
+            position[tets] = np.arange(tets.size)
+            # nb == -1 reads the last entry, which is -1.
+            neighbors = position[self.neighbors[tets]]
+        else:
+            neighbors = face_neighbors(self.simplices[tets], self.points.shape[0])
+        adjacency = _Adjacency(upper_m, tets, neighbors)
+        # Only the widest is kept: it serves every alpha up to its bound.
+        self._adjacencies[:] = [adjacency]
+        return adjacency
+
+    def _component_labels(self, adjacency: _Adjacency, alpha: float) -> tuple[int, IndexArray]:
+        """Components of the interior tetrahedra at alpha <= adjacency.upper_m, and labels.
+
+        Labels are per tetrahedron of `adjacency`; the others get labels of their own.
+        """
+        nb = adjacency.neighbors
+        k = nb.shape[0]
+        keep = self.tet_radius_m[adjacency.tets] <= alpha
+        own = np.arange(k, dtype=nb.dtype)[:, None]
+        # A face that joins two interior tetrahedra is an edge; every other slot points at
+        # its own tetrahedron, which leaves an exterior one alone in a component.
+        linked = nb >= 0
+        linked &= keep[nb]
+        linked &= keep[:, None]
+        ends = np.where(linked, nb, own).reshape(-1)
+        del linked
+        graph = csr_array(
+            (np.ones(ends.size, dtype=np.int8), ends, np.arange(0, ends.size + 1, 4)),
+            shape=(k, k),
+        )
+        # The graph is symmetric, so its strong components are its components.
+        count, labels = connected_components(graph, directed=True, connection="strong")
+        return int(count) - int(k - np.count_nonzero(keep)), labels
+
+    def _components_from(
+        self, cand: FloatArray, max_components: int
+    ) -> tuple[npt.NDArray[np.intp], int]:
+        """Component counts at the candidates `cand` (ascending) up to the first that fits.
+
+        Returns the counts and how many candidates they cover (all of them, or up to and
+        including the first with at most `max_components`). Exact: the components at
+        cand[0] come from one linear pass; above it, a minimum spanning forest of those
+        components and the tetrahedra added up to a bound (`SEARCH_SHARE` of the rest)
+        gives every count up to the bound, and only if none fits there does the forest of
+        all tetrahedra decide.
+        """
+        alpha0 = float(cand[0])
+        radius = self._sorted_radius_m
+        k0 = int(np.searchsorted(radius, alpha0, side="right"))
+        k_upper = min(radius.size, k0 + int(np.ceil(SEARCH_SHARE * (radius.size - k0))))
+        upper = min(float(radius[k_upper - 1]), float(cand[-1]))
+        adjacency = self._adjacency(upper)
+        c0, labels = self._component_labels(adjacency, alpha0)
+        if c0 <= max_components:
+            return np.array([c0]), 1
+        r_local = self.tet_radius_m[adjacency.tets]
+        old = r_local <= alpha0
+        node = np.empty(r_local.size, dtype=np.intp)
+        # Components at alpha0 become nodes 0..c0-1, each later tetrahedron a node after.
+        present = np.zeros(int(labels.max()) + 1, dtype=bool)
+        present[labels[old]] = True
+        node[old] = (np.cumsum(present) - 1)[labels[old]]
+        n_new = r_local.size - int(np.count_nonzero(old))
+        node[~old] = c0 + np.arange(n_new)
+        nb = adjacency.neighbors
+        u, k = np.nonzero(nb > np.arange(nb.shape[0], dtype=nb.dtype)[:, None])
+        v = nb[u, k]
+        del k
+        fresh = ~(old[u] & old[v])
+        u, v = u[fresh], v[fresh]
+        w = np.maximum(r_local[u], r_local[v])
+        a, b = node[u], node[v]
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        del u, v, a, b
+        # A later tetrahedron touching an old component through several faces gives equal
+        # edges (weight: its own R); csr_array would add them up, so keep one.
+        _, first = np.unique(lo * (c0 + n_new) + hi, return_index=True)
+        n_nodes = c0 + n_new
+        graph = csr_array((w[first], (lo[first], hi[first])), shape=(n_nodes, n_nodes))
+        forest = np.sort(minimum_spanning_tree(graph, overwrite=True).data)
+        new_radius = np.sort(r_local[~old])
+        within = cand[: int(np.searchsorted(cand, upper, side="right"))]
+        comp = (
+            c0
+            + np.searchsorted(new_radius, within, side="right")
+            - np.searchsorted(forest, within, side="right")
+        )
+        fits = comp <= max_components
+        if fits.any():
+            end = int(np.argmax(fits)) + 1
+            return comp[:end], end
+        comp = self.n_components(cand)
+        fits = comp <= max_components
+        end = int(np.argmax(fits)) + 1 if fits.any() else cand.size
+        return comp[:end], end
+
     def interior(self, alpha: float) -> BoolArray:
         """(m,) True for the interior tetrahedra at alpha (R <= alpha)."""
         return self.tet_radius_m <= alpha
 
     def boundary_faces(self, alpha: float) -> IndexArray:
         """(f, 3) point indices of the boundary faces at alpha, oriented outward."""
-        return self._faces(self.interior(alpha))
+        return self._faces(alpha, self.interior(alpha))
 
-    def _faces(self, inner: BoolArray) -> IndexArray:
-        nb = self.neighbors
-        # A hull face (nb == -1) reads inner[-1], the last tetrahedron: mask those after.
-        open_side = ~inner[nb] | (nb < 0)
-        open_side &= inner[:, None]
+    def _faces(self, alpha: float, inner: BoolArray) -> IndexArray:
+        """The boundary faces at alpha (`inner` is its interior) by the cheapest way known."""
+        if self.tetrahedra.neighbors_known:
+            return self._faces_across(inner, None, self.neighbors)
+        if self._adjacencies and alpha <= self._adjacencies[-1].upper_m:
+            adjacency = self._adjacencies[-1]
+            return self._faces_across(inner, adjacency.tets, adjacency.neighbors)
+        if self.points.shape[0] <= MAX_KEYED_POINTS:
+            return self._faces_once(inner)
+        return self._faces_across(inner, None, self.neighbors)
+
+    def _faces_across(
+        self, inner: BoolArray, tets: IndexArray | None, neighbors: IndexArray
+    ) -> IndexArray:
+        """Faces of interior tetrahedra with an exterior (or no) tetrahedron across.
+
+        `neighbors` are of the tetrahedra `tets` (all when None), in positions of `tets`.
+        """
+        inside = inner if tets is None else inner[tets]
+        # A hull face (nb == -1) reads inside[-1], the last tetrahedron: mask those after.
+        open_side = ~inside[neighbors] | (neighbors < 0)
+        open_side &= inside[:, None]
         tet, local = np.nonzero(open_side)
+        if tets is not None:
+            tet = tets[tet]
         order = _FACES_BY_SIGN[(~self.tet_positive[tet]).view(np.int8), local]
         return self.simplices[tet[:, None], order]
+
+    def _faces_once(self, inner: BoolArray) -> IndexArray:
+        """Faces that occur once among the faces of the interior tetrahedra (sorted rows).
+
+        The same faces as `_faces_across` without any neighbours: a face between two
+        interior tetrahedra occurs twice, every boundary face once. Each key carries in its
+        lowest bit whether the outward order of its sorted triple (a, b, c) is (a, c, b),
+        and one sort of the keys (no argsort, no gather) finds the faces.
+        """
+        tets = np.flatnonzero(inner)
+        if tets.size == 0:
+            return np.empty((0, 3), dtype=self.simplices.dtype)
+        negative = (~self.tet_positive[tets]).astype(np.uint64)
+        keys = face_keys(self.simplices[tets], _ODD_FACE[:, None] ^ negative[None, :])
+        del tets, negative
+        keys = keys.reshape(-1)
+        keys.sort()
+        triple = keys >> np.uint64(1)
+        differs = triple[1:] != triple[:-1]
+        del triple
+        once = np.r_[True, differs]
+        once[:-1] &= differs
+        keys = keys[once]
+        faces = key_faces(keys)
+        swap = (keys & np.uint64(1)).astype(bool)
+        faces[swap, 1:] = faces[swap][:, [2, 1]]
+        return faces.astype(self.simplices.dtype, copy=False)
 
     def n_components(self, alpha: float | FloatArray) -> npt.NDArray[np.intp]:
         """Face-connected components of the interior tetrahedra at each alpha given."""
         a = np.asarray(alpha, dtype=np.float64)
+        if a.ndim == 0:
+            return np.asarray(self._count_components(float(a)))
         n_inner = np.searchsorted(self._sorted_radius_m, a, side="right")
         return n_inner - np.searchsorted(self._forest_m, a, side="right")
 
+    def _count_components(self, alpha: float) -> int:
+        counts = self._counts
+        if alpha not in counts:
+            if "_forest_m" in self.__dict__:
+                counts[alpha] = int(self.n_components(np.array([alpha]))[0])
+            else:
+                counts[alpha] = self._component_labels(self._adjacency(alpha), alpha)[0]
+        return counts[alpha]
+
     def n_outside(self, alpha: float, inner: BoolArray | None = None) -> int:
         """Input points that are inside no interior tetrahedron at alpha."""
+        if "point_alpha_m" in self.__dict__:
+            return int(np.count_nonzero(self.point_alpha_m > alpha))
         inside = np.zeros(self.points.shape[0], dtype=bool)
         inside[self.simplices[self.interior(alpha) if inner is None else inner].ravel()] = True
         inside[self.dropped[:, 0]] = inside[self.dropped[:, 1]]
@@ -270,7 +495,11 @@ class AlphaComplex:
                 f"no alpha in [{lo_m}, {hi_m}] leaves at most {allowed} points outside:"
                 f" that needs {cover_m} m"
             )
-        comp = self.n_components(cand[start:])
+        if manifold:
+            # The manifold search needs the count at every candidate: the whole forest.
+            comp = self.n_components(cand[start:])
+        else:
+            comp, _ = self._components_from(cand[start:], max_components)
         fits = comp <= max_components
         if not fits.any():
             raise GeometryError(
@@ -278,18 +507,18 @@ class AlphaComplex:
                 f" (fewest: {int(comp.min())})"
             )
         first = int(np.argmax(fits))
+        counts = self._counts
         if first > 0:
+            below = float(cand[start + first - 1])
+            counts[below] = int(comp[first - 1])
             steps.append(
-                SearchStep(
-                    float(cand[start + first - 1]),
-                    False,
-                    _components_reason(int(comp[first - 1]), max_components),
-                )
+                SearchStep(below, False, _components_reason(counts[below], max_components))
             )
         if not manifold:
             alpha = float(cand[start + first])
+            counts[alpha] = int(comp[first])
             n_out = int(np.count_nonzero(self.point_alpha_m > alpha))
-            steps.append(SearchStep(alpha, True, _accepted_reason(n_out, int(comp[first]), False)))
+            steps.append(SearchStep(alpha, True, _accepted_reason(n_out, counts[alpha], False)))
             return alpha, steps
         pool = cand[start:][fits]
         pool = pool[pool <= max(self.upper_m, float(pool[0]))]
@@ -341,11 +570,11 @@ class AlphaComplex:
     ) -> AlphaShape:
         """The alpha shape at a given alpha (metres).
 
-        `count_components` also fills `AlphaShape.n_components`, which costs a spanning
-        forest of all tetrahedra (about a tenth of the Delaunay time) the first time.
+        `count_components` also fills `AlphaShape.n_components`, which costs one pass over
+        the face adjacency of the interior tetrahedra unless `auto` counted it already.
         """
         inner = self.interior(alpha)
-        faces = self._faces(inner)
+        faces = self._faces(alpha, inner)
         mesh = trimesh.Trimesh(vertices=self.points, faces=faces, process=False)
         n_points = self.points.shape[0]
         return AlphaShape(
@@ -411,16 +640,7 @@ def alpha_complex(
 ) -> AlphaComplex:
     """Steps 1 and 2: the Delaunay tetrahedralization and all radii.
 
-    The upper end (`upper_m`): the paper's r_max is the largest radius of all, and that
-    belongs to a convex-hull sliver (four nearly coplanar hull points whose circumsphere
-    can be kilometres wide on a scan), so B = 1.3 r_max says nothing about the object.
-    Slivers are not only on the hull: on a noisy plane, four nearly cocircular neighbours
-    anywhere give a flat tetrahedron with a huge (hundreds of metres) but valid
-    circumsphere. So the upper end is the 99th percentile of the finite R of tetrahedra
-    with no convex-hull face (of all finite R if every tetrahedron has one): above it only
-    the largest 1% of the inner tetrahedra, slivers, still change class. The manifold
-    search stops there; it is also a scale for callers (a slider, a sanity check).
-
+    The meaningful upper end of alpha is `AlphaComplex.upper_m`, computed on first use.
     `backend` is "auto" (CGAL when diode is installed, else Qhull), "qhull" or "cgal";
     `qhull_options` applies to Qhull only.
 
@@ -442,22 +662,13 @@ def alpha_complex(
         raise GeometryError("every Delaunay tetrahedron is flat: the points are (nearly) planar")
     r_min = float(min(radius.min(), face_min))
     r_max = float(max(radius.max(where=finite, initial=0.0), face_max))
-    off_hull = (tet.neighbors >= 0).all(axis=1)
-    off_hull &= finite
-    upper = float(
-        np.quantile(radius[off_hull] if off_hull.any() else radius[finite], UPPER_QUANTILE)
-    )
     return AlphaComplex(
         points=pts,
-        simplices=tet.simplices,
-        neighbors=tet.neighbors,
+        tetrahedra=tet,
         tet_radius_m=radius,
         tet_positive=positive,
-        dropped=tet.dropped,
         r_min_m=r_min,
         r_max_m=r_max,
-        upper_m=upper,
-        backend=tet.backend,
     )
 
 

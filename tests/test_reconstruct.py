@@ -9,6 +9,7 @@ take a `backend` run on Qhull and, where the diode package is installed, on CGAL
 from __future__ import annotations
 
 import itertools
+import pickle
 
 import numpy as np
 import numpy.typing as npt
@@ -19,7 +20,12 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.spatial import ConvexHull, Delaunay
 
-from crackwatch.daemon.delaunay import cgal_available, face_neighbors
+from crackwatch.daemon.delaunay import (
+    cgal_available,
+    face_neighbors,
+    hull_tetrahedra,
+    tetrahedralize,
+)
 from crackwatch.daemon.reconstruct import alpha_complex, alpha_shape
 from crackwatch.drivers.errors import GeometryError, InputError
 
@@ -499,3 +505,76 @@ def test_max_outside_lets_a_stray_point_stay_outside() -> None:
     assert loose.n_points_outside == 1
     assert loose.n_components == 1
     assert any("allowed" in s.reason for s in loose.search if not s.accepted)
+
+
+@needs_cgal
+def test_cgal_triangulates_an_unpickled_cloud() -> None:
+    # An unpickled float64 array has a dtype descriptor diode does not recognise.
+    pts = pickle.loads(pickle.dumps(scan_like(20, 19)))
+    centred = pts - pts.mean(axis=0)
+    tet = tetrahedralize(centred, "cgal")
+    reference = tetrahedralize(np.array(centred.tolist()), "qhull")
+    assert coordinate_faces(pts, tet.simplices) == coordinate_faces(pts, reference.simplices)
+    shape = alpha_shape(pts, 0.004, backend="cgal")
+    assert face_set(shape.mesh.faces) == face_set(
+        alpha_shape(pts, 0.004, backend="qhull").mesh.faces
+    )
+
+
+def oriented(faces: npt.NDArray[np.intp]) -> set[Face]:
+    """Faces with their orientation: each rotated so that its smallest index comes first."""
+    out = set()
+    for f in faces.tolist():
+        i = f.index(min(f))
+        out.add(tuple(f[i:] + f[:i]))
+    return out
+
+
+@needs_cgal
+@pytest.mark.parametrize("alpha", [0.003, 0.006, 1.0])
+def test_boundary_without_neighbours_equals_boundary_across_neighbours(alpha: float) -> None:
+    pts = scan_like(30, 20)
+    cx = alpha_complex(pts, backend="cgal")
+    inner = cx.interior(alpha)
+    once = cx._faces_once(inner)
+    assert not cx.tetrahedra.neighbors_known
+    across = cx._faces_across(inner, None, cx.neighbors)
+    assert len(once) == len(across) > 0
+    assert oriented(once) == oriented(across)
+    adjacency = cx._adjacency(alpha)
+    assert oriented(cx._faces_across(inner, adjacency.tets, adjacency.neighbors)) == oriented(
+        across
+    )
+
+
+@needs_cgal
+@pytest.mark.parametrize("duplicates", [False, True])
+def test_hull_tetrahedra_from_the_convex_hull_match_the_neighbours(duplicates: bool) -> None:
+    pts = cloud(21, 300)
+    if duplicates:
+        pts = np.vstack([pts, pts[ConvexHull(pts).vertices[:3]]])
+    centred = pts - pts.mean(axis=0)
+    tet = tetrahedralize(centred, "cgal")
+    hull = hull_tetrahedra(tet, centred)
+    assert not tet.neighbors_known
+    np.testing.assert_array_equal(hull, (tet.neighbors < 0).any(axis=1))
+    assert np.count_nonzero(tet.neighbors < 0) == tet.n_hull_faces
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("share", [1e-9, 0.5])
+def test_component_search_agrees_with_the_forest_of_all_tetrahedra(
+    backend: str, share: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A tiny share leaves no fitting candidate within the bound: the whole forest decides.
+    monkeypatch.setattr("crackwatch.daemon.reconstruct.SEARCH_SHARE", share)
+    pts = sphere(400, 0.03, 22)
+    cx = alpha_complex(pts, backend=backend)
+    alpha, steps = cx.auto()
+    reference = alpha_complex(pts, backend=backend)
+    cand = reference.filtration_m
+    cand = cand[cand >= reference.point_alpha_m.max()]
+    counts = reference.n_components(cand)
+    assert steps[-2].reason.startswith(f"{counts[np.argmax(counts <= 1) - 1]} components")
+    assert alpha == cand[np.argmax(counts <= 1)]
+    assert cx.shape(alpha, count_components=True).n_components == counts[np.argmax(counts <= 1)]
