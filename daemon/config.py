@@ -10,6 +10,7 @@ configuration from one line. The file looks like:
     name = "panel-a"
     backend = "sim"                         # a registered scanner backend
     interval_s = 3600                       # seconds between cycles
+    max_cycle_s = 3600                      # optional; a cycle running longer is hung
     alpha = "auto"                          # or a radius in metres
     [target.scanner]                        # options passed to the backend
     step_mrad = 7.0
@@ -53,6 +54,9 @@ class TargetConfig:
     interval_s: float
     alpha: float | str = "auto"
     scanner: dict[str, Any] = field(default_factory=dict)
+    # A cycle running longer than this is hung (a read that never returns): the
+    # daemon stops feeding the systemd watchdog, so the service is restarted.
+    max_cycle_s: float = 3600.0
 
 
 @dataclass(frozen=True)
@@ -64,7 +68,7 @@ class Config:
 
 
 _TOP_KEYS = {"state_dir", "log_level", "target", "alerts"}
-_TARGET_KEYS = {"name", "backend", "interval_s", "alpha", "scanner"}
+_TARGET_KEYS = {"name", "backend", "interval_s", "max_cycle_s", "alpha", "scanner"}
 
 
 def _check_type(path: Path, key: str, value: Any, types: tuple[type, ...], what: str) -> None:
@@ -103,6 +107,10 @@ def _target(path: Path, i: int, raw: Any) -> TargetConfig:
     _check_type(path, f"{where}.interval_s", raw["interval_s"], (int, float), "a number")
     if raw["interval_s"] <= 0:
         raise ConfigError(path, f"{where}.interval_s", "must be positive")
+    max_cycle_s = raw.get("max_cycle_s", TargetConfig.max_cycle_s)
+    _check_type(path, f"{where}.max_cycle_s", max_cycle_s, (int, float), "a number")
+    if max_cycle_s <= 0:
+        raise ConfigError(path, f"{where}.max_cycle_s", "must be positive")
     alpha = raw.get("alpha", "auto")
     if alpha != "auto":
         _check_type(path, f"{where}.alpha", alpha, (int, float), '"auto" or a radius in metres')
@@ -136,6 +144,7 @@ def _target(path: Path, i: int, raw: Any) -> TargetConfig:
         interval_s=float(raw["interval_s"]),
         alpha=alpha if alpha == "auto" else float(alpha),
         scanner=dict(scanner),
+        max_cycle_s=float(max_cycle_s),
     )
 
 

@@ -15,6 +15,9 @@ after an upgrade), so there is nothing to go stale between versions.
   configuration (a bad new one is logged and the old one kept).
 - A StoreError (state directory unwritable, disk full, database unusable)
   stops acquisition: scanning on without keeping the scans would lose them.
+- Under systemd, the watchdog is fed only while no cycle has run longer than
+  its target's `max_cycle_s` (a read that never returns): then systemd
+  restarts the service, and recovery finishes what the hung cycle kept.
 
 On start, the state directory and the store are reconciled (`recovery.py`) and
 scans that were kept but not processed (a crash) are finished first.
@@ -56,9 +59,6 @@ log = logging.getLogger(__name__)
 
 SCANNER_ATTEMPTS = 3
 BACKOFF_S = 0.5
-# A cycle running longer than this is hung (a read without a timeout): the
-# systemd watchdog is no longer fed, so the service is restarted.
-STUCK_CYCLE_S = 3600.0
 
 ScannerFactory = Callable[[TargetConfig], Scanner]
 
@@ -219,9 +219,13 @@ class Daemon:
         self._stop.set()
 
     def healthy(self) -> bool:
-        """No cycle has been running for longer than STUCK_CYCLE_S (a hung read)."""
+        """No cycle has been running for longer than its target's `max_cycle_s`."""
         now = time.monotonic()
-        return all(now - started < STUCK_CYCLE_S for started in self._running.values())
+        limits = {t.name: t.max_cycle_s for t in self.config.targets}
+        return all(
+            now - started < limits.get(name, TargetConfig.max_cycle_s)
+            for name, started in list(self._running.items())
+        )
 
     def wait(self) -> None:
         """Block until stopped (signal, `stop()` or max_cycles), then shut down.

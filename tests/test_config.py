@@ -31,6 +31,9 @@ def test_a_good_configuration_loads(tmp_path):
     config = load_config(write(tmp_path, GOOD))
     (t,) = config.targets
     assert (t.name, t.backend, t.interval_s, t.alpha) == ("panel-a", "sim", 60.0, 0.01)
+    assert t.max_cycle_s == 3600.0, "the default"
+    text = GOOD.replace("interval_s = 60", "interval_s = 60\nmax_cycle_s = 900")
+    assert load_config(write(tmp_path, text)).targets[0].max_cycle_s == 900.0
     assert t.scanner == {"step_mrad": 3.0} and config.log_level == "DEBUG"
 
 
@@ -44,6 +47,10 @@ def test_a_good_configuration_loads(tmp_path):
         (GOOD.replace("interval_s = 60", 'interval_s = "often"'), "target[0].interval_s",
          "must be a number"),
         (GOOD.replace("interval_s = 60", "interval_s = -5"), "target[0].interval_s", "positive"),
+        (GOOD.replace("interval_s = 60", "interval_s = 60\nmax_cycle_s = 0"),
+         "target[0].max_cycle_s", "positive"),
+        (GOOD.replace("interval_s = 60", 'interval_s = 60\nmax_cycle_s = "1h"'),
+         "target[0].max_cycle_s", "must be a number"),
         (GOOD.replace('backend = "sim"\n', ""), "target[0].backend", "missing"),
         (GOOD.replace("alpha = 0.01", 'alpha = "big"'), "target[0].alpha", '"auto"'),
         (GOOD.replace('log_level = "DEBUG"', 'log_level = "LOUD"'), "log_level", "one of"),

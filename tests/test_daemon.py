@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import time
 from pathlib import Path
 
 import pytest
@@ -304,6 +305,43 @@ def test_systemd_notify_ready_watchdog_and_stopping(tmp_path, store, scene, monk
     server.close()
     assert messages[0] == "READY=1" and messages[-1] == "STOPPING=1"
     assert "WATCHDOG=1" in messages
+
+
+class HangingScanner(SimScanner):
+    """A scan that blocks until released, as a read without a timeout would."""
+
+    def __init__(self, release, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.release = release
+
+    def scan(self):
+        self.release.wait(10)
+        return super().scan()
+
+
+def test_a_hung_cycle_stops_the_watchdog_and_a_finished_one_feeds_it(tmp_path, store, scene):
+    import threading
+
+    release = threading.Event()
+    config = Config(targets=(TargetConfig("panel", "sim", interval_s=60, max_cycle_s=0.3),))
+    daemon = Daemon(
+        config, tmp_path, store, max_cycles=1,
+        scanner_factory=lambda t: HangingScanner(release, scene=scene, step_mrad=6.0),
+    )  # fmt: skip
+    daemon.start()
+    try:
+        deadline = time.monotonic() + 5
+        while not daemon._running and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert daemon.healthy(), "a cycle that has just started is not hung"
+        time.sleep(0.4)
+        assert not daemon.healthy(), "running past max_cycle_s: hung"
+        release.set()
+        daemon.wait()
+        assert daemon.healthy() and daemon.cycles == {"panel": 1}
+    finally:
+        release.set()
+        daemon.stop()
 
 
 def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
