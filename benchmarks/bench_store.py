@@ -39,6 +39,8 @@ from crackwatch.daemon.store import (
     record_measurements,
     record_scan,
 )
+from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles
+from crackwatch.daemon.store.record import EPOCH, FIT_SUMS, ScanBreaks, fit_terms
 
 T0 = dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
 HOUR = dt.timedelta(hours=1)
@@ -171,25 +173,48 @@ def record_api(state: Path, scans: list[list[MeasuredBreak]]) -> None:
     store.close()
 
 
-def measurement_rows(scan_id: int, breaks: list[MeasuredBreak]) -> list[tuple[Any, ...]]:
-    return [
-        (
-            b_number + 1,
-            scan_id,
-            b.width_median_m,
-            b.width_mean_m,
-            b.width_max_m,
-            b.width_sigma_m,
-            b.length_m,
-            b.depth_m,
-            b.n_points,
-            json.dumps(np.round(b.centerline_m, 6).tolist()),
-            json.dumps(np.round(b.width_profile_m, 7).tolist()),
+def scan_rows(
+    scan_id: int, when: dt.datetime, breaks: list[MeasuredBreak]
+) -> tuple[list[tuple[Any, ...]], list[tuple[Any, ...]]]:
+    """The measurement rows and break updates record_measurements stores, value for value.
+
+    Built as cheaply as the store builds them: the same width figures
+    (ScanBreaks, one numpy pass over the scan's breaks), the same packing and
+    the same fit-sum terms. The breaks are known (break b is B<b+1>, all seen
+    since T0), so what the ratio measures is the store's own work: break
+    matching, statements, transactions.
+    """
+    figures = ScanBreaks.of(breaks, scan_id)
+    lines = pack_centrelines(figures.centrelines)
+    median = figures.median_m.tolist()
+    ids = list(range(1, len(breaks) + 1))
+    measurements = list(
+        zip(
+            ids,
+            [scan_id] * len(breaks),
+            median,
+            figures.mean_m.tolist(),
+            figures.max_m.tolist(),
+            figures.sigma_m.tolist(),
+            [b.length_m for b in breaks],
+            [b.depth_m for b in breaks],
+            [b.n_points for b in breaks],
+            lines,
+            pack_profiles(figures.profiles),
+            strict=True,
         )
-        for b_number, b in enumerate(breaks)
+    )
+    days = np.full(len(breaks), (when - EPOCH).total_seconds() / 86400.0 - T0_DAY)
+    terms = fit_terms(days, figures.median_m * 1e3, figures.sigma_m * 1e3)
+    stamp = sql_time(when)
+    updates = [
+        (stamp, line, width, *term, break_id)
+        for line, width, term, break_id in zip(lines, median, terms, ids, strict=True)
     ]
+    return measurements, updates
 
 
+T0_DAY = (T0 - EPOCH).total_seconds() / 86400.0
 INSERT_SCAN = (
     "INSERT INTO scans (id, target_id, time, path, sha256, n_points, step_rad, status,"
     " created_at) VALUES (?, 1, ?, ?, ?, 100000, 0.007, 'processed', ?)"
@@ -198,6 +223,12 @@ INSERT_MEASUREMENT = (
     "INSERT INTO measurements (break_id, scan_id, width_median_m, width_mean_m, width_max_m,"
     " width_sigma_m, length_m, depth_m, n_points, centerline, width_profile_m)"
     " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
+)
+# Scans come in time order here, so the latest is always this one.
+UPDATE_BREAK = (
+    "UPDATE breaks SET last_seen = ?, centerline = ?, width_m = ?, fit_n = fit_n + 1, "
+    + ", ".join(f"fit_{n} = fit_{n} + ?" for n in FIT_SUMS)
+    + " WHERE id = ?"
 )
 
 
@@ -209,9 +240,9 @@ def raw_schema(state: Path) -> sqlite3.Connection:
     conn.execute("PRAGMA synchronous = NORMAL")
     conn.execute("INSERT INTO targets (id, name) VALUES (1, 'panel-a')")
     conn.executemany(
-        "INSERT INTO breaks (id, target_id, number, label, first_seen, last_seen, status)"
-        " VALUES (?, 1, ?, ?, ?, ?, 'active')",
-        [(b, b, f"B{b}", sql_time(T0), sql_time(T0)) for b in range(1, N_BREAKS + 1)],
+        "INSERT INTO breaks (id, target_id, number, label, first_seen, last_seen, status,"
+        " fit_origin_day) VALUES (?, 1, ?, ?, ?, ?, 'active', ?)",
+        [(b, b, f"B{b}", sql_time(T0), sql_time(T0), T0_DAY) for b in range(1, N_BREAKS + 1)],
     )
     return conn
 
@@ -219,10 +250,13 @@ def raw_schema(state: Path) -> sqlite3.Connection:
 def record_raw_per_scan(state: Path, scans: list[list[MeasuredBreak]]) -> None:
     conn = raw_schema(state)
     for i, breaks in enumerate(scans):
-        when = sql_time(T0 + i * HOUR)
+        when = T0 + i * HOUR
+        stamp = sql_time(when)
+        measurements, updates = scan_rows(i + 1, when, breaks)
         conn.execute("BEGIN IMMEDIATE")
-        conn.execute(INSERT_SCAN, (i + 1, when, f"scans/{i}.ptx", f"{i:064x}", when))
-        conn.executemany(INSERT_MEASUREMENT, measurement_rows(i + 1, breaks))
+        conn.execute(INSERT_SCAN, (i + 1, stamp, f"scans/{i}.ptx", f"{i:064x}", stamp))
+        conn.executemany(INSERT_MEASUREMENT, measurements)
+        conn.executemany(UPDATE_BREAK, updates)
         conn.execute("COMMIT")
     conn.close()
 
@@ -230,19 +264,33 @@ def record_raw_per_scan(state: Path, scans: list[list[MeasuredBreak]]) -> None:
 def record_raw_single(state: Path, scans: list[list[MeasuredBreak]]) -> None:
     conn = raw_schema(state)
     conn.execute("BEGIN IMMEDIATE")
-    conn.executemany(
-        INSERT_SCAN,
-        [
-            (i + 1, sql_time(T0 + i * HOUR), f"scans/{i}.ptx", f"{i:064x}", sql_time(T0))
-            for i in range(len(scans))
-        ],
-    )
-    conn.executemany(
-        INSERT_MEASUREMENT,
-        [row for i, breaks in enumerate(scans) for row in measurement_rows(i + 1, breaks)],
-    )
+    for i, breaks in enumerate(scans):
+        when = T0 + i * HOUR
+        stamp = sql_time(when)
+        measurements, updates = scan_rows(i + 1, when, breaks)
+        conn.execute(INSERT_SCAN, (i + 1, stamp, f"scans/{i}.ptx", f"{i:064x}", stamp))
+        conn.executemany(INSERT_MEASUREMENT, measurements)
+        conn.executemany(UPDATE_BREAK, updates)
     conn.execute("COMMIT")
     conn.close()
+
+
+def same_content(a: Path, b: Path) -> bool:
+    """Whether two databases hold the same measurements, breaks and scans (not created_at)."""
+    queries = (
+        "SELECT * FROM measurements ORDER BY id",
+        "SELECT * FROM breaks ORDER BY id",
+        "SELECT id, target_id, time, path, sha256, n_points, step_rad, status FROM scans"
+        " ORDER BY id",
+    )
+    conns = [sqlite3.connect(p / DB_FILENAME) for p in (a, b)]
+    try:
+        return all(
+            conns[0].execute(q).fetchall() == conns[1].execute(q).fetchall() for q in queries
+        )
+    finally:
+        for conn in conns:
+            conn.close()
 
 
 def file_bytes(state: Path) -> int:
@@ -266,7 +314,10 @@ def bench_recording(root: Path, n_scans: int) -> None:
         t0 = time.perf_counter()
         fn(state, scans)
         results[name] = (time.perf_counter() - t0, file_bytes(state))
-    store = open_store(root / "record_scan_+_record_measurements" / "record_measurements")
+    api_state = root / "record_scan_+_record_measurements" / "record_measurements"
+    for raw_state in (root / "raw_executemany" / "scan", root / "raw_executemany" / "transaction"):
+        assert same_content(raw_state, api_state), f"{raw_state} differs from the API's database"
+    store = open_store(api_state)
     labels = {r.break_label for r in history(store, since=T0, until=T0 + HOUR)}
     assert len(labels) == N_BREAKS and len(break_history(store, "panel-a", "B1")) == n_scans
     # The alert check reads the whole history of the scan's breaks: its cost at the end.

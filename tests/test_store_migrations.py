@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import json
 import sqlite3
@@ -25,7 +26,16 @@ from crackwatch.daemon.store import (
     scans_to_process,
     upgrade,
 )
-from crackwatch.daemon.store.models import Base, Break, Reconstruction, Scanner, ScanRecord
+from crackwatch.daemon.store.models import (
+    Base,
+    Break,
+    Measurement,
+    Reconstruction,
+    Scanner,
+    ScanRecord,
+)
+from crackwatch.daemon.store.record import EPOCH, FIT_SUMS
+from crackwatch.daemon.store.trends import FitSums
 from crackwatch.drivers.errors import StoreError
 
 # The DDL that `Base.metadata.create_all` of the first release (git 0ae30ce,
@@ -162,9 +172,27 @@ def test_first_release_database_upgrades_with_its_data(tmp_path: Path) -> None:
         assert recon == {1: 0.011, 2: 0.012}
         # Each break got its latest centreline (B1: scan 2's, not scan 1's).
         breaks = {b.label: b for b in s.scalars(select(Break))}
-        assert breaks["B1"].centerline == line(0.001)
+        np.testing.assert_allclose(breaks["B1"].centerline, line(0.001), rtol=0, atol=5e-7)
         assert breaks["B1"].width_m == 0.0021
         assert {b.status for b in breaks.values()} == {"active"}
+        # Centrelines and profiles were packed (12 bytes a point), values kept to 1 um.
+        stored = {m.id: m for m in s.scalars(select(Measurement))}
+        for m_id, y_m in ((1, 0.0), (2, 0.001), (3, 0.1)):
+            np.testing.assert_allclose(stored[m_id].centerline, line(y_m), rtol=0, atol=5e-7)
+        np.testing.assert_allclose(stored[2].width_profile_m, [0.0021], rtol=0, atol=5e-8)
+        kinds = s.execute(
+            text("SELECT typeof(centerline), length(centerline) FROM measurements")
+        ).all()
+        assert set(kinds) == {("blob", 11 * 12)}
+        # The fit sums were filled from the history: B1 at days 0 and 1 from its first scan.
+        expected = FitSums.of(np.array([0.0, 1.0]), np.array([2.0, 2.1]), np.array([0.1, 0.1]))
+        b1 = breaks["B1"]
+        got = FitSums(b1.fit_n, *(getattr(b1, f"fit_{name}") for name in FIT_SUMS))
+        assert got.n == 2
+        assert dataclasses.astuple(got) == pytest.approx(dataclasses.astuple(expected))
+        first_day = (dt.datetime(2026, 12, 12, 10, tzinfo=dt.UTC) - EPOCH).total_seconds() / 86400
+        assert b1.fit_origin_day == pytest.approx(first_day, abs=1e-9)
+        assert breaks["B2"].fit_n == 1
         # Constraints survive the table copies of batch mode.
         fk = s.execute(text("PRAGMA foreign_key_list(measurements)")).fetchall()
         assert {row[2] for row in fk} == {"breaks", "scans"}

@@ -22,7 +22,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any, Self
 
-from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy import Connection, Engine, create_engine, event, text
 from sqlalchemy.engine import URL, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
@@ -39,21 +39,28 @@ class Store:
 
     Use `with store.session() as s:` for reading and `store.session(write=True)`
     for a unit that writes; each is one transaction, committed on success.
+    `store.connection(...)` is the same without the ORM, for the Core
+    statements of the paths that run once a scan for years.
     """
 
     def __init__(self, engine: Engine, location: str) -> None:
         self.engine = engine
         self.location = location
         self._read_sessions = sessionmaker(engine, expire_on_commit=False)
-        self._write_sessions = sessionmaker(
-            engine.execution_options(**{BEGIN_OPTION: "IMMEDIATE"}), expire_on_commit=False
-        )
+        self._write_engine = engine.execution_options(**{BEGIN_OPTION: "IMMEDIATE"})
+        self._write_sessions = sessionmaker(self._write_engine, expire_on_commit=False)
 
     @contextmanager
     def session(self, *, write: bool = False) -> Iterator[Session]:
         maker = self._write_sessions if write else self._read_sessions
         with self.translate_errors(), maker.begin() as session:
             yield session
+
+    @contextmanager
+    def connection(self, *, write: bool = False) -> Iterator[Connection]:
+        engine = self._write_engine if write else self.engine
+        with self.translate_errors(), engine.begin() as connection:
+            yield connection
 
     @contextmanager
     def translate_errors(self) -> Iterator[None]:
@@ -93,6 +100,16 @@ def use_session(store_or_session: Store | Session, *, write: bool) -> Iterator[S
     else:
         with store_or_session.session(write=write) as session:
             yield session
+
+
+@contextmanager
+def use_connection(store_or_session: Store | Session, *, write: bool) -> Iterator[Connection]:
+    """A Core connection for one unit of work; in a caller's session, that session's own."""
+    if isinstance(store_or_session, Session):
+        yield store_or_session.connection()
+    else:
+        with store_or_session.connection(write=write) as connection:
+            yield connection
 
 
 def open_store(url_or_path: str | Path) -> Store:

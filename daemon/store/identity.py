@@ -26,7 +26,6 @@ This module does not name breaks (record.py gives labels, never reusing one).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -85,13 +84,11 @@ def match_breaks(
             np.asarray(known_widths_m, dtype=np.float64)[None, :],
         ),
     )
-    new_centrelines = [_thin(c) for c in new_centrelines]
-    known_centrelines = [_thin(c) for c in known_centrelines]
-    # Padding repeats a line's last point, which changes neither its box nor its length.
-    new_pts, new_mask = _pad_points(new_centrelines)
-    known_pts, known_mask = _pad_points(known_centrelines)
-    new_lo, new_hi = new_pts.min(axis=1), new_pts.max(axis=1)
-    known_lo, known_hi = known_pts.min(axis=1), known_pts.max(axis=1)
+    # All lines padded to one length (with their last point, which changes neither
+    # box nor length), so both directions of every pair go through one _distances.
+    pts, mask = _thin_and_pad([*new_centrelines, *known_centrelines])
+    lo, hi = pts.min(axis=1), pts.max(axis=1)
+    new_lo, new_hi, known_lo, known_hi = lo[:n_new], hi[:n_new], lo[n_new:], hi[n_new:]
     # Boxes further apart than the buffer share no point within it: skip those pairs.
     gap = np.maximum(
         0.0, np.maximum(known_lo[None] - new_hi[:, None], new_lo[:, None] - known_hi[None])
@@ -100,19 +97,20 @@ def match_breaks(
     if len(pi) == 0:
         return Matching(continues=none, split_from=none, merged=())
 
-    new_seg = _segments(new_pts)
-    known_seg = _segments(known_pts)
-    # Distances of every point of one centreline of a pair to the other's polyline.
-    d_new = _distances(new_pts[pi], *(s[pj] for s in known_seg))
-    d_known = _distances(known_pts[pj], *(s[pi] for s in new_seg))
+    starts, vectors, len2 = _segments(pts)
+    # Distances of every point of one centreline of a pair to the other's polyline:
+    # the first len(pi) rows new to known, the rest known to new.
+    lines = np.r_[pi, pj + n_new]
+    other = np.r_[pj + n_new, pi]
+    d = _distances(pts[lines], starts[other], vectors[other], len2[other])
+    d_new, d_known = d[: len(pi)], d[len(pi) :]
     b = buffer[pi, pj][:, None]
-    m_new, m_known = new_mask[pi], known_mask[pj]
+    m_new, m_known = mask[pi], mask[pj + n_new]
     cov_new = ((d_new <= b) & m_new).sum(1) / m_new.sum(1)
     cov_known = ((d_known <= b) & m_known).sum(1) / m_known.sum(1)
     mean_new = np.where(m_new, d_new, 0.0).sum(1) / m_new.sum(1)
-    len_new = np.sqrt(new_seg[2]).sum(axis=1)[pi]
-    len_known = np.sqrt(known_seg[2]).sum(axis=1)[pj]
-    shared = 0.5 * (cov_new * len_new + cov_known * len_known)
+    length = np.sqrt(len2).sum(axis=1)
+    shared = 0.5 * (cov_new * length[pi] + cov_known * length[pj + n_new])
 
     linked = (cov_new >= min_overlap) | (cov_known >= min_overlap)
     pi, pj, shared, mean_new = pi[linked], pj[linked], shared[linked], mean_new[linked]
@@ -153,12 +151,22 @@ def _distances(
     `starts`, `vectors` (p, s, 3) and `len2` (p, s) describe each polyline's
     segments; zero-length segments (padding, repeated points) count as points.
     """
-    rel = points[:, :, None, :] - starts[:, None, :, :]
-    along = np.einsum("pksj,psj->pks", rel, vectors)
-    l2 = np.broadcast_to(len2[:, None, :], along.shape)
-    t = np.clip(np.divide(along, l2, out=np.zeros_like(along), where=l2 > 0), 0.0, 1.0)
-    offset = rel - t[..., None] * vectors[:, None, :, :]
-    return np.sqrt(np.einsum("pksj,pksj->pks", offset, offset).min(axis=2))
+    # Relative to each polyline's first point, so the squares below stay small.
+    origin = starts[:, :1, :]
+    p, s = points - origin, starts - origin
+    # (p, k, s) products by batched matmul: no (p, k, s, 3) array is ever built.
+    along = p @ vectors.transpose(0, 2, 1) - np.einsum("psj,psj->ps", s, vectors)[:, None, :]
+    rel2 = (
+        np.einsum("pkj,pkj->pk", p, p)[:, :, None]
+        - 2.0 * (p @ s.transpose(0, 2, 1))
+        + np.einsum("psj,psj->ps", s, s)[:, None, :]
+    )
+    inverse = np.divide(1.0, len2, out=np.zeros_like(len2), where=len2 > 0)[:, None, :]
+    t = np.clip(along * inverse, 0.0, 1.0)
+    # |rel - t v|^2 = |rel|^2 - 2 t (rel . v) + t^2 |v|^2. It cancels to ~1e-17 m^2
+    # on a line's scale, nanometres against a millimetre buffer.
+    d2 = rel2 + t * (t * len2[:, None, :] - 2.0 * along)
+    return np.sqrt(np.maximum(d2.min(axis=2), 0.0))
 
 
 def _pad_points(lines: Sequence[FloatArray]) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
@@ -184,12 +192,17 @@ def _segments(points: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     return starts, vectors, np.einsum("nsj,nsj->ns", vectors, vectors)
 
 
-def _thin(line: FloatArray) -> FloatArray:
-    if len(line) <= MAX_MATCH_POINTS:
-        return line
-    return line[_thin_index(len(line))]
+def _thin_and_pad(lines: Sequence[FloatArray]) -> tuple[FloatArray, npt.NDArray[np.bool_]]:
+    """Each line thinned to MAX_MATCH_POINTS evenly picked vertices, padded with its last one.
 
-
-@functools.cache
-def _thin_index(k: int) -> npt.NDArray[np.intp]:
-    return np.linspace(0, k - 1, MAX_MATCH_POINTS).round().astype(np.intp)
+    (n, K, 3) points and the (n, K) real-point mask, for all lines in one pass.
+    The picks are those of np.linspace(0, length - 1, MAX_MATCH_POINTS).round().
+    """
+    lengths = np.fromiter(map(len, lines), dtype=np.intp, count=len(lines))
+    kept = np.minimum(lengths, MAX_MATCH_POINTS)
+    slot = np.arange(int(kept.max()))
+    picked = np.rint(slot[None, :] * ((lengths - 1) / (MAX_MATCH_POINTS - 1))[:, None])
+    padded = np.minimum(slot[None, :], lengths[:, None] - 1)
+    index = np.where((lengths > MAX_MATCH_POINTS)[:, None], picked, padded).astype(np.intp)
+    offsets = np.cumsum(lengths) - lengths
+    return np.concatenate(lines)[offsets[:, None] + index], slot[None, :] < kept[:, None]

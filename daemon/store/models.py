@@ -16,6 +16,8 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
 from sqlalchemy import (
     JSON,
     CheckConstraint,
@@ -32,7 +34,10 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
+from crackwatch.daemon.store.packing import PackedCentreline, PackedProfile
 from crackwatch.drivers.errors import InputError
+
+FloatArray = npt.NDArray[np.float64]
 
 SCAN_STATUSES = ("kept", "processed", "failed")
 BREAK_STATUSES = ("active", "merged")
@@ -173,6 +178,11 @@ class Break(Base):
     matched against, read without touching the measurements. A merged break
     stops at its last measurement and `merged_into_id` names the break that
     carries on; a break that split off another names it in `split_from_id`.
+
+    The `fit_*` columns are the running sums of trends.FitSums over all of
+    the break's measurements (t in days since `fit_origin_day`, days since
+    1970-01-01 UTC; widths in mm), so the alert check fits the growth rate
+    without reading the history.
     """
 
     __tablename__ = "breaks"
@@ -195,8 +205,18 @@ class Break(Base):
     split_from_id: Mapped[int | None] = mapped_column(
         ForeignKey("breaks.id", name="fk_breaks_split_from_id")
     )
-    centerline: Mapped[list[list[float]] | None] = mapped_column(JSON)
+    centerline: Mapped[FloatArray | None] = mapped_column(PackedCentreline())
     width_m: Mapped[float | None] = mapped_column(Float)
+    fit_origin_day: Mapped[float | None] = mapped_column(Float)
+    fit_n: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    fit_t: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    fit_tt: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    fit_w: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    fit_ww: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    fit_tw: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    fit_ss: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    fit_tss: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
+    fit_tts: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
 
 
 class Measurement(Base):
@@ -220,9 +240,9 @@ class Measurement(Base):
     length_m: Mapped[float] = mapped_column(Float)
     depth_m: Mapped[float] = mapped_column(Float)
     n_points: Mapped[int] = mapped_column(Integer)
-    # (k, 3) metres as nested lists, and the (k,) width at each of those points.
-    centerline: Mapped[list[list[float]]] = mapped_column(JSON)
-    width_profile_m: Mapped[list[float]] = mapped_column(JSON)
+    # (k, 3) metres, and the (k,) width at each of those points, packed (packing.py).
+    centerline: Mapped[FloatArray] = mapped_column(PackedCentreline())
+    width_profile_m: Mapped[FloatArray] = mapped_column(PackedProfile())
 
 
 class Alert(Base):

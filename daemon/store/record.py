@@ -14,9 +14,14 @@ number the target has had, so labels are never reused; a known break that
 merged into another is marked merged and matched no more. Matching reads each
 break's latest centreline from the break row itself, never the measurements.
 
-Writes go through SQLAlchemy Core statements with one executemany per table
-(no ORM object per measurement), since this runs once per break per scan for
-years.
+Each break also gets its measurement's terms added to its running fit sums
+(trends.FitSums), which the alert check fits the growth rate from.
+
+Writes go through SQLAlchemy Core statements on a plain connection (no ORM
+session, no object per measurement), with one executemany per table, and the
+width figures, checks and packing of a scan's breaks are one numpy pass over
+all of them: this runs once a scan for years, and the benchmark holds it
+within 3x of a raw sqlite3 executemany of the same rows.
 
 This module does not read history (history.py) nor check alerts (alerts.py).
 """
@@ -24,18 +29,18 @@ This module does not read history (history.py) nor check alerts (alerts.py).
 from __future__ import annotations
 
 import datetime as dt
-import json
 import math
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import Text, bindparam, case, func, insert, select, type_coerce, update
+from sqlalchemy import Connection, bindparam, case, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
-from crackwatch.daemon.store.db import Store, use_session
+from crackwatch.daemon.store.db import Store, use_connection, use_session
 from crackwatch.daemon.store.identity import MIN_MATCH_BUFFER_M, match_breaks
 from crackwatch.daemon.store.models import (
     SCAN_STATUSES,
@@ -48,30 +53,61 @@ from crackwatch.daemon.store.models import (
     as_utc,
     break_label,
 )
+from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles
 from crackwatch.drivers.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
 
-# Stored resolution: 1 um for centreline coordinates (as in the result JSON),
-# 0.1 um for widths; far below what a scanner resolves, and it halves the JSON.
-_CENTRELINE_DECIMALS = 6
-_WIDTH_DECIMALS = 7
+EPOCH = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+# The running sums of trends.FitSums, as Break.fit_<name> columns.
+FIT_SUMS = ("t", "tt", "w", "ww", "tw", "ss", "tss", "tts")
 
 _breaks = Break.__table__
+_scans = ScanRecord.__table__
 # Statements built once: a year of hourly scans runs them tens of thousands of times.
-_EXISTING_SCAN = (
-    select(ScanRecord.id, ScanRecord.sha256)
-    .join(Target, Target.id == ScanRecord.target_id)
-    .where(Target.name == bindparam("target"), ScanRecord.time == bindparam("time"))
+_TIME = bindparam("time", type_=_scans.c.time.type)
+# The target's id, and the scan it already has at that time if any.
+_TARGET_AND_SCAN = (
+    select(Target.id, ScanRecord.id, ScanRecord.sha256)
+    .select_from(Target)
+    .outerjoin(ScanRecord, (ScanRecord.target_id == Target.id) & (ScanRecord.time == _TIME))
+    .where(Target.name == bindparam("target"))
+)
+_INSERT_SCAN = (
+    insert(ScanRecord)
+    .values(
+        target_id=bindparam("target_id"),
+        scanner_id=bindparam("scanner_id"),
+        time=_TIME,
+        path=bindparam("path"),
+        sha256=bindparam("sha256"),
+        n_points=bindparam("n_points"),
+        step_rad=bindparam("step_rad"),
+        settings=bindparam("settings", type_=_scans.c.settings.type),
+        status="kept",
+    )
+    .returning(ScanRecord.id)
 )
 _SCAN_ROW = select(ScanRecord.target_id, ScanRecord.time).where(
     ScanRecord.id == bindparam("scan_id")
 )
-_ANY_MEASUREMENT = (
-    select(Measurement.id).where(Measurement.scan_id == bindparam("scan_id")).limit(1)
-)
+# The scan's row and how many measurements it already has, in one statement.
+_SCAN_STATE = select(
+    ScanRecord.target_id,
+    ScanRecord.time,
+    select(func.count())
+    .select_from(Measurement)
+    .where(Measurement.scan_id == ScanRecord.id)
+    .scalar_subquery(),
+).where(ScanRecord.id == bindparam("scan_id"))
 _TARGET_BREAKS = select(
-    Break.id, Break.number, Break.label, Break.status, Break.centerline, Break.width_m
+    Break.id,
+    Break.number,
+    Break.label,
+    Break.status,
+    Break.centerline,
+    Break.width_m,
+    Break.fit_origin_day,
 ).where(Break.target_id == bindparam("target_id"))
 _MARK_PROCESSED = (
     update(ScanRecord)
@@ -79,22 +115,57 @@ _MARK_PROCESSED = (
     .values(status="processed", error=None)
 )
 _WHEN = bindparam("b_time", type_=_breaks.c.last_seen.type)
-# The cached centreline follows the latest scan: recovery may record an older one.
-_NEWER = _breaks.c.last_seen <= _WHEN
+# The scan's time read in SQL: an integer bind a row, not a datetime converted a row.
+_SCAN_TIME = select(_scans.c.time).where(_scans.c.id == bindparam("b_scan")).scalar_subquery()
+# SET expressions all see the row as it was, so `_NEWER` is the old last_seen: the
+# cached centreline follows the latest scan, and recovery may record an older one.
+# Sums add up in any order, so an older scan adds its terms all the same.
+_NEWER = _breaks.c.last_seen <= _SCAN_TIME
 _UPDATE_SEEN = (
     update(_breaks)
     .where(_breaks.c.id == bindparam("b_id"))
     .values(
-        first_seen=case((_breaks.c.first_seen > _WHEN, _WHEN), else_=_breaks.c.first_seen),
-        last_seen=case((_NEWER, _WHEN), else_=_breaks.c.last_seen),
-        centerline=case((_NEWER, bindparam("b_line", type_=Text())), else_=_breaks.c.centerline),
+        first_seen=case(
+            (_breaks.c.first_seen > _SCAN_TIME, _SCAN_TIME), else_=_breaks.c.first_seen
+        ),
+        last_seen=case((_NEWER, _SCAN_TIME), else_=_breaks.c.last_seen),
+        centerline=case(
+            (_NEWER, bindparam("b_line", type_=_breaks.c.centerline.type)),
+            else_=_breaks.c.centerline,
+        ),
         width_m=case(
             (_NEWER, bindparam("b_width", type_=_breaks.c.width_m.type)), else_=_breaks.c.width_m
         ),
+        fit_origin_day=func.coalesce(_breaks.c.fit_origin_day, bindparam("b_origin")),
+        fit_n=_breaks.c.fit_n + 1,
+        **{f"fit_{n}": _breaks.c[f"fit_{n}"] + bindparam(f"b_{n}") for n in FIT_SUMS},
     )
 )
-# JSON columns get their text encoded here (once per centreline), so they bind as Text.
-_INSERT_MEASUREMENT = insert(Measurement.__table__).values(
+_INSERT_BREAK = (
+    insert(_breaks)
+    .values(
+        target_id=bindparam("b_target"),
+        number=bindparam("b_number"),
+        label=bindparam("b_label"),
+        first_seen=_WHEN,
+        last_seen=_WHEN,
+        status="active",
+        split_from_id=bindparam("b_parent"),
+        centerline=bindparam("b_line", type_=_breaks.c.centerline.type),
+        width_m=bindparam("b_width"),
+        fit_origin_day=bindparam("b_origin"),
+        fit_n=1,
+        **{f"fit_{n}": bindparam(f"b_{n}") for n in FIT_SUMS},
+    )
+    .returning(_breaks.c.id)
+)
+_MERGE = (
+    update(_breaks)
+    .where(_breaks.c.id == bindparam("b_id"))
+    .values(status="merged", merged_into_id=bindparam("b_into"))
+)
+_measurements = Measurement.__table__
+_INSERT_MEASUREMENT = insert(_measurements).values(
     break_id=bindparam("m_break"),
     scan_id=bindparam("m_scan"),
     width_median_m=bindparam("m_median"),
@@ -104,8 +175,8 @@ _INSERT_MEASUREMENT = insert(Measurement.__table__).values(
     length_m=bindparam("m_length"),
     depth_m=bindparam("m_depth"),
     n_points=bindparam("m_points"),
-    centerline=bindparam("m_line", type_=Text()),
-    width_profile_m=bindparam("m_profile", type_=Text()),
+    centerline=bindparam("m_line", type_=_measurements.c.centerline.type),
+    width_profile_m=bindparam("m_profile", type_=_measurements.c.width_profile_m.type),
 )
 
 
@@ -131,29 +202,28 @@ def record_scan(
     if not target:
         raise InputError("target name must not be empty")
     time = as_utc(time, f"scan time of target {target!r}")
-    with use_session(store, write=True) as session:
-        existing = session.execute(_EXISTING_SCAN, {"target": target, "time": time}).first()
-        if existing is not None:
-            if existing.sha256 != sha256:
+    with use_connection(store, write=True) as conn:
+        found = conn.execute(_TARGET_AND_SCAN, {"target": target, "time": time}).first()
+        if found is not None and found[1] is not None:
+            if found[2] != sha256:
                 raise InputError(
-                    f"target {target!r} already has scan {existing.id} at {time.isoformat()} "
-                    f"with sha256 {existing.sha256}, not {sha256}"
+                    f"target {target!r} already has scan {found[1]} at {time.isoformat()} "
+                    f"with sha256 {found[2]}, not {sha256}"
                 )
-            return int(existing.id)
-        scan_id = session.scalar(
-            insert(ScanRecord)
-            .values(
-                target_id=_get_or_create(session, Target, target),
-                scanner_id=None if scanner is None else _get_or_create(session, Scanner, scanner),
-                time=time,
-                path=path,
-                sha256=sha256,
-                n_points=n_points,
-                step_rad=step_rad,
-                settings=None if settings is None else dict(settings),
-                status="kept",
-            )
-            .returning(ScanRecord.id)
+            return int(found[1])
+        target_id = _get_or_create(conn, Target, target) if found is None else int(found[0])
+        scan_id = conn.scalar(
+            _INSERT_SCAN,
+            {
+                "target_id": target_id,
+                "scanner_id": None if scanner is None else _get_or_create(conn, Scanner, scanner),
+                "time": time,
+                "path": path,
+                "sha256": sha256,
+                "n_points": n_points,
+                "step_rad": step_rad,
+                "settings": None if settings is None else dict(settings),
+            },
         )
         assert scan_id is not None
         return int(scan_id)
@@ -246,103 +316,183 @@ def record_measurements(
     Returns the label given to each break, in input order. One transaction:
     either all of it is recorded or none.
     """
-    centrelines = [_checked_centreline(b, i, scan_id) for i, b in enumerate(breaks)]
-    profiles = [np.asarray(b.width_profile_m, dtype=np.float64) for b in breaks]
-    widths = [float(np.median(p)) for p in profiles]
-    with use_session(store, write=True) as session:
-        target_id, scan_time = _scan_row(session, scan_id)
-        if session.scalar(_ANY_MEASUREMENT, {"scan_id": scan_id}):
-            recorded = session.scalar(
-                select(func.count()).select_from(Measurement).where(Measurement.scan_id == scan_id)
-            )
+    measured = ScanBreaks.of(breaks, scan_id)
+    with use_connection(store, write=True) as conn:
+        state = conn.execute(_SCAN_STATE, {"scan_id": scan_id}).first()
+        if state is None:
+            raise InputError(f"no scan with id {scan_id} in the store")
+        target_id, scan_time, recorded = state
+        if recorded:
             raise InputError(f"scan {scan_id} already has {recorded} measurements recorded")
 
-        rows = session.execute(_TARGET_BREAKS, {"target_id": target_id}).all()
+        rows = conn.execute(_TARGET_BREAKS, {"target_id": target_id}).all()
         next_number = 1 + max((r.number for r in rows), default=0)
         # A break without a cached centreline has no measurement to match against.
-        known = [r for r in rows if r.status == "active" and r.centerline]
+        known = [r for r in rows if r.status == "active" and r.centerline is not None]
         matching = match_breaks(
-            centrelines,
-            widths,
-            [np.asarray(r.centerline, dtype=np.float64) for r in known],
+            measured.centrelines,
+            measured.median_m.tolist(),
+            [r.centerline for r in known],
             [r.width_m or 0.0 for r in known],
             min_buffer_m=min_buffer_m,
         )
 
-        # Encoded once: the measurement and the break's cache hold the same text.
-        stored_centrelines = [
-            json.dumps(np.round(c, _CENTRELINE_DECIMALS).tolist()) for c in centrelines
+        # Each break's sums count from its own origin: its first measurement's day.
+        scan_day = (scan_time - EPOCH).total_seconds() / 86400.0
+        origins = np.array(
+            [
+                scan_day
+                if j is None or known[j].fit_origin_day is None
+                else known[j].fit_origin_day
+                for j in matching.continues
+            ]
+        )
+        keys = [f"b_{n}" for n in FIT_SUMS]
+        terms = [
+            dict(zip(keys, row, strict=True))
+            for row in fit_terms(
+                scan_day - origins, measured.median_m * 1e3, measured.sigma_m * 1e3
+            )
         ]
+        lines = pack_centrelines(measured.centrelines)
+        widths = measured.median_m.tolist()
         break_ids: list[int] = []
         labels: list[str] = []
+        seen: list[dict[str, Any]] = []
         for index, continued in enumerate(matching.continues):
+            values = {
+                "b_line": lines[index],
+                "b_width": widths[index],
+                "b_origin": float(origins[index]),
+                **terms[index],
+            }
             if continued is not None:
                 break_ids.append(known[continued].id)
                 labels.append(known[continued].label)
+                seen.append({"b_id": known[continued].id, "b_scan": scan_id, **values})
                 continue
             parent = matching.split_from[index]
-            new_id = session.scalar(
-                insert(Break)
-                .values(
-                    target_id=target_id,
-                    number=next_number,
-                    label=break_label(next_number),
-                    first_seen=scan_time,
-                    last_seen=scan_time,
-                    status="active",
-                    split_from_id=None if parent is None else known[parent].id,
-                    centerline=type_coerce(stored_centrelines[index], Text()),
-                    width_m=widths[index],
-                )
-                .returning(Break.id)
+            new_id = conn.scalar(
+                _INSERT_BREAK,
+                {
+                    "b_target": target_id,
+                    "b_number": next_number,
+                    "b_label": break_label(next_number),
+                    "b_parent": None if parent is None else known[parent].id,
+                    "b_time": scan_time,
+                    **values,
+                },
             )
             assert new_id is not None
             break_ids.append(int(new_id))
             labels.append(break_label(next_number))
             next_number += 1
 
-        seen = [
-            {"b_id": break_ids[i], "b_time": scan_time, "b_line": stored_centrelines[i],
-             "b_width": widths[i]}
-            for i, j in enumerate(matching.continues)
-            if j is not None
-        ]  # fmt: skip
         if seen:
-            session.connection().execute(_UPDATE_SEEN, seen)
+            conn.execute(_UPDATE_SEEN, seen)
         if matching.merged:
-            session.connection().execute(
-                update(_breaks)
-                .where(_breaks.c.id == bindparam("b_id"))
-                .values(status="merged", merged_into_id=bindparam("b_into")),
-                [{"b_id": known[j].id, "b_into": break_ids[i]} for j, i in matching.merged],
+            conn.execute(
+                _MERGE, [{"b_id": known[j].id, "b_into": break_ids[i]} for j, i in matching.merged]
             )
         if breaks:
-            session.connection().execute(
-                _INSERT_MEASUREMENT,
-                [
-                    {
-                        "m_break": break_id,
-                        "m_scan": scan_id,
-                        "m_median": width,
-                        "m_mean": float(np.mean(profile)),
-                        "m_max": float(np.max(profile)),
-                        "m_sigma": float(b.width_sigma_m),
-                        "m_length": float(b.length_m),
-                        "m_depth": float(b.depth_m),
-                        "m_points": int(b.n_points),
-                        "m_line": line,
-                        "m_profile": json.dumps(np.round(profile, _WIDTH_DECIMALS).tolist()),
-                    }
-                    for break_id, b, width, profile, line in zip(
-                        break_ids, breaks, widths, profiles, stored_centrelines, strict=True
-                    )
-                ],
-            )
-        session.execute(_MARK_PROCESSED, {"scan_id": scan_id})
+            conn.execute(_INSERT_MEASUREMENT, measured.rows(scan_id, break_ids, lines))
+        conn.execute(_MARK_PROCESSED, {"scan_id": scan_id})
         return labels
 
 
-def _checked_centreline(b: MeasuredBreak, index: int, scan_id: int) -> FloatArray:
+def fit_terms(days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray) -> list[list[float]]:
+    """Per measurement, what it adds to each of its break's FIT_SUMS, in that order."""
+    ss = sigma_mm * sigma_mm
+    columns = (days, days * days, width_mm, width_mm * width_mm, days * width_mm, ss, days * ss)
+    return np.column_stack([*columns, days * days * ss]).tolist()
+
+
+@dataclass(frozen=True, eq=False)
+class ScanBreaks:
+    """A scan's breaks checked, with their width figures computed for all of them at once."""
+
+    breaks: Sequence[MeasuredBreak]
+    centrelines: list[FloatArray]
+    profiles: list[FloatArray]
+    median_m: FloatArray
+    mean_m: FloatArray
+    max_m: FloatArray
+    sigma_m: FloatArray
+
+    @classmethod
+    def of(cls, breaks: Sequence[MeasuredBreak], scan_id: int) -> ScanBreaks:
+        centrelines = [np.asarray(b.centerline_m, dtype=np.float64) for b in breaks]
+        profiles = [np.asarray(b.width_profile_m, dtype=np.float64).reshape(-1) for b in breaks]
+        shaped = all(
+            c.ndim == 2 and c.shape[1] == 3 and len(c) > 0 and p.size > 0
+            for c, p in zip(centrelines, profiles, strict=True)
+        )
+        if not breaks:
+            empty = np.zeros(0)
+            return cls(breaks, [], [], empty, empty, empty, empty)
+        scalars = np.array(
+            [(b.width_sigma_m, b.length_m, b.depth_m) for b in breaks], dtype=np.float64
+        )
+        flat = np.concatenate(profiles) if shaped else np.zeros(0)
+        if not (
+            shaped
+            and np.isfinite(np.concatenate(centrelines)).all()
+            and np.isfinite(flat).all()
+            and np.isfinite(scalars).all()
+            and flat.min() >= 0
+            and scalars[:, 0].min() >= 0
+        ):
+            # Only on bad input: find the first bad break, for the message.
+            for i, b in enumerate(breaks):
+                _check_break(b, i, scan_id)
+        counts = np.array([p.size for p in profiles])
+        starts = np.r_[0, np.cumsum(counts)[:-1]]
+        # Sorted within each break (the break index as the primary key): medians by index.
+        ordered = flat[np.lexsort((flat, np.repeat(np.arange(len(profiles)), counts)))]
+        median = 0.5 * (ordered[starts + (counts - 1) // 2] + ordered[starts + counts // 2])
+        return cls(
+            breaks,
+            centrelines,
+            profiles,
+            median,
+            np.add.reduceat(flat, starts) / counts,
+            np.maximum.reduceat(flat, starts),
+            scalars[:, 0],
+        )
+
+    def rows(
+        self, scan_id: int, break_ids: Sequence[int], lines: Sequence[bytes]
+    ) -> list[dict[str, Any]]:
+        """The measurement rows (binds of _INSERT_MEASUREMENT)."""
+        return [
+            {
+                "m_break": break_id,
+                "m_scan": scan_id,
+                "m_median": median,
+                "m_mean": mean,
+                "m_max": top,
+                "m_sigma": sigma,
+                "m_length": float(b.length_m),
+                "m_depth": float(b.depth_m),
+                "m_points": int(b.n_points),
+                "m_line": line,
+                "m_profile": profile,
+            }
+            for break_id, b, median, mean, top, sigma, line, profile in zip(
+                break_ids,
+                self.breaks,
+                self.median_m.tolist(),
+                self.mean_m.tolist(),
+                self.max_m.tolist(),
+                self.sigma_m.tolist(),
+                lines,
+                pack_profiles(self.profiles),
+                strict=True,
+            )
+        ]
+
+
+def _check_break(b: MeasuredBreak, index: int, scan_id: int) -> None:
     centreline = np.asarray(b.centerline_m, dtype=np.float64)
     where = f"break {index} of scan {scan_id}"
     if centreline.ndim != 2 or centreline.shape[1] != 3 or len(centreline) == 0:
@@ -359,20 +509,21 @@ def _checked_centreline(b: MeasuredBreak, index: int, scan_id: int) -> FloatArra
         raise InputError(f"{where}: width_sigma_m, length_m and depth_m must be finite")
     if float(b.width_sigma_m) < 0 or float(np.min(profile)) < 0:
         raise InputError(f"{where}: widths and width_sigma_m must not be negative")
-    return centreline
 
 
-def _get_or_create(session: Session, model: type[Target] | type[Scanner], name: str) -> int:
-    found = session.scalar(select(model.id).where(model.name == name))
+def _get_or_create(
+    conn: Session | Connection, model: type[Target] | type[Scanner], name: str
+) -> int:
+    found = conn.scalar(select(model.id).where(model.name == name))
     if found is not None:
         return int(found)
-    created = session.scalar(insert(model).values(name=name).returning(model.id))
+    created = conn.scalar(insert(model).values(name=name).returning(model.id))
     assert created is not None
     return int(created)
 
 
-def _scan_row(session: Session, scan_id: int) -> tuple[int, dt.datetime]:
-    row = session.execute(_SCAN_ROW, {"scan_id": scan_id}).first()
+def _scan_row(conn: Session | Connection, scan_id: int) -> tuple[int, dt.datetime]:
+    row = conn.execute(_SCAN_ROW, {"scan_id": scan_id}).first()
     if row is None:
         raise InputError(f"no scan with id {scan_id} in the store")
     return int(row[0]), row[1]

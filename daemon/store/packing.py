@@ -1,0 +1,99 @@
+"""The compact binary form of centrelines and width profiles in the store.
+
+A centreline (k, 3) metres is kept as k * 3 little-endian int32 whole
+micrometres, row by row (12 bytes a point, against about 30 as JSON text); a
+width profile (k,) metres as k little-endian int32 tenths of a micrometre.
+Both resolutions are those the JSON form had (6 and 7 decimals of a metre),
+far below what a scanner resolves, and int32 spans +-2 km of coordinates and
+214 mm of width. Portable: a BLOB on SQLite, bytea on PostgreSQL.
+
+`pack_centrelines` / `pack_profiles` encode many at once (one numpy pass for a
+whole scan); `PackedCentreline` / `PackedProfile` are the column types, so the
+ORM reads float64 arrays back. This module knows no tables.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from sqlalchemy import Dialect, LargeBinary
+from sqlalchemy.types import TypeDecorator
+
+from crackwatch.drivers.errors import StoreError
+
+FloatArray = npt.NDArray[np.float64]
+
+CENTRELINE_UNIT_M = 1e-6
+PROFILE_UNIT_M = 1e-7
+_INT32 = np.dtype("<i4")
+_LIMIT = np.iinfo(np.int32).max
+
+
+def _pack_many(arrays: Sequence[FloatArray], unit_m: float, what: str) -> list[bytes]:
+    if not arrays:
+        return []
+    counts = np.fromiter((a.size for a in arrays), dtype=np.intp, count=len(arrays))
+    scaled = np.rint(np.concatenate([a.reshape(-1) for a in arrays]) / unit_m)
+    if scaled.size and np.abs(scaled).max() > _LIMIT:
+        raise StoreError(f"a {what} is beyond the stored range of +-{_LIMIT * unit_m:g} m")
+    packed = scaled.astype(_INT32).tobytes()
+    ends = (np.cumsum(counts) * _INT32.itemsize).tolist()
+    starts = [0, *ends[:-1]]
+    return [packed[a:b] for a, b in zip(starts, ends, strict=True)]
+
+
+def pack_centrelines(centrelines: Sequence[FloatArray]) -> list[bytes]:
+    """Each (k, 3) metres centreline as its stored bytes."""
+    return _pack_many(centrelines, CENTRELINE_UNIT_M, "centreline")
+
+
+def pack_profiles(profiles: Sequence[FloatArray]) -> list[bytes]:
+    """Each (k,) metres width profile as its stored bytes."""
+    return _pack_many(profiles, PROFILE_UNIT_M, "width profile")
+
+
+def unpack_centreline(blob: bytes) -> FloatArray:
+    """The (k, 3) metres centreline of stored bytes."""
+    if len(blob) % (3 * _INT32.itemsize):
+        raise StoreError(f"a stored centreline of {len(blob)} bytes is not whole points")
+    return np.frombuffer(blob, dtype=_INT32).reshape(-1, 3) * CENTRELINE_UNIT_M
+
+
+def unpack_profile(blob: bytes) -> FloatArray:
+    """The (k,) metres width profile of stored bytes."""
+    if len(blob) % _INT32.itemsize:
+        raise StoreError(f"a stored width profile of {len(blob)} bytes is not whole widths")
+    return np.frombuffer(blob, dtype=_INT32) * PROFILE_UNIT_M
+
+
+class PackedCentreline(TypeDecorator[FloatArray]):
+    """A (k, 3) metres array in, the same (to 1 um) out; stored packed."""
+
+    impl = LargeBinary
+    cache_ok = True
+
+    def process_bind_param(self, value: Any, dialect: Dialect) -> bytes | None:
+        if value is None or isinstance(value, bytes):
+            return value
+        return pack_centrelines([np.asarray(value, dtype=np.float64).reshape(-1, 3)])[0]
+
+    def process_result_value(self, value: Any, dialect: Dialect) -> FloatArray | None:
+        return None if value is None else unpack_centreline(bytes(value))
+
+
+class PackedProfile(TypeDecorator[FloatArray]):
+    """A (k,) metres array in, the same (to 0.1 um) out; stored packed."""
+
+    impl = LargeBinary
+    cache_ok = True
+
+    def process_bind_param(self, value: Any, dialect: Dialect) -> bytes | None:
+        if value is None or isinstance(value, bytes):
+            return value
+        return pack_profiles([np.asarray(value, dtype=np.float64).reshape(-1)])[0]
+
+    def process_result_value(self, value: Any, dialect: Dialect) -> FloatArray | None:
+        return None if value is None else unpack_profile(bytes(value))
