@@ -55,6 +55,7 @@ cluster; `dask.distributed` is an optional import.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import multiprocessing
@@ -90,10 +91,11 @@ __all__ = [
     "DEFAULT_MAX_TILE_POINTS",
     "TILED_ABOVE_POINTS",
     "TilePlan",
+    "TileRunner",
     "dask_client",
     "owner_tiles",
     "plan_tiles",
-    "run_tiles",
+    "tile_runner",
     "tiled_alpha_shape",
 ]
 
@@ -308,18 +310,19 @@ def tiled_alpha_shape(
             points, tiles, margin_m, n_workers, dask_address, chosen, max_tile_points,
             qhull_options, max_components, max_outside,
         )  # fmt: skip
-    pts = _validated_cloud(points)
-    if isinstance(tiles, TilePlan):
-        if tiles.alpha != _checked_alpha(alpha):
-            raise InputError(
-                f"tiled_alpha_shape: the tile plan is for alpha {tiles.alpha} m, not {alpha} m"
-            )
-        plan = tiles
-    else:
-        plan = _plan(pts, alpha, tiles, margin_m, max_tile_points, n_workers)
-    args = (plan.mean, plan.alpha, plan.margin_m, chosen, qhull_options)
-    results = run_tiles(_tile_task, _tile_jobs(pts, plan), args, n_workers, dask_address)
-    return _merge(pts, plan, results, chosen)
+    if isinstance(tiles, TilePlan) and tiles.alpha != _checked_alpha(alpha):
+        raise InputError(
+            f"tiled_alpha_shape: the tile plan is for alpha {tiles.alpha} m, not {alpha} m"
+        )
+    with tile_runner(n_workers, dask_address) as runner:
+        pts = _validated_cloud(points)
+        plan = (
+            tiles
+            if isinstance(tiles, TilePlan)
+            else _plan(pts, alpha, tiles, margin_m, max_tile_points, n_workers)
+        )
+        args = (plan.mean, plan.alpha, plan.margin_m, chosen, qhull_options)
+        return _merge(pts, plan, runner.run(_tile_task, _tile_jobs(pts, plan), args), chosen)
 
 
 def _tiled_auto_shape(
@@ -348,16 +351,14 @@ def _tiled_auto_shape(
         and margin_m > 0
     ):
         raise InputError(f"tiled_alpha_shape: margin_m must be positive metres, got {margin_m!r}")
-    pts = _validated_cloud(points)
-    # One connection for both passes (and any margin doublings).
-    client, own = dask_client(dask_address) if dask_address is not None else (None, False)
-    try:
+    # One pool (or Dask connection) for both passes and any margin doublings.
+    with tile_runner(n_workers, dask_address) as runner:
+        pts = _validated_cloud(points)
         alpha, steps, search = tiled_auto_alpha(
             pts,
+            runner,
             tiles=tiles,
             margin_m=None if margin_m is None else float(margin_m),
-            n_workers=n_workers,
-            dask_address=client,
             backend=backend,
             max_tile_points=max_tile_points,
             qhull_options=qhull_options,
@@ -366,11 +367,7 @@ def _tiled_auto_shape(
         )
         plan = _plan(pts, alpha, tiles, None, max_tile_points, n_workers)
         args = (plan.mean, plan.alpha, plan.margin_m, backend, qhull_options)
-        results = run_tiles(_tile_task, _tile_jobs(pts, plan), args, n_workers, client)
-        shape = _merge(pts, plan, results, backend)
-    finally:
-        if own:
-            client.close()
+        shape = _merge(pts, plan, runner.run(_tile_task, _tile_jobs(pts, plan), args), backend)
     return dataclasses.replace(
         shape,
         search=steps,
@@ -648,40 +645,69 @@ def _index_type(n: int) -> type[np.signedinteger[Any]]:
     return np.int32 if n < 2**31 else np.intp
 
 
-def run_tiles(
-    task: Callable[..., ResultT],
-    jobs: Iterator[Job],
-    args: tuple[Any, ...],
-    n_workers: int,
-    dask_address: Any = None,
-) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
-    """(region indices, task(points, bounds, axes, *args)) per tile, in completion order.
+@dataclass(frozen=True, eq=False)
+class TileRunner:
+    """Where tiles run: this process (`pool` and `client` None), a process pool, or Dask."""
 
-    In this process for one worker, else in a process pool, or on Dask with an address.
+    n_workers: int
+    pool: ProcessPoolExecutor | None = None
+    client: Any = None
+
+    def run(
+        self, task: Callable[..., ResultT], jobs: Iterator[Job], args: tuple[Any, ...]
+    ) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
+        """(region indices, task(points, bounds, axes, *args)) per tile, as they complete."""
+        if self.client is not None:
+            return _run_dask(task, jobs, args, self.client)
+        if self.pool is None:
+            return ((idx, task(p, bounds, axes, *args)) for idx, p, bounds, axes in jobs)
+        return _run_pool(task, jobs, args, self.pool, self.n_workers)
+
+
+@contextlib.contextmanager
+def tile_runner(n_workers: int, dask_address: Any = None) -> Iterator[TileRunner]:
+    """A `TileRunner` for `workers` / `dask_address` as `tiled_alpha_shape` takes them.
+
+    The pool's workers are started at once (they import while the parent validates and
+    plans) from a forkserver that has this package imported, so a worker starts with it.
     """
     if dask_address is not None:
-        return _run_dask(task, jobs, args, dask_address)
+        client, own = dask_client(dask_address)
+        try:
+            yield TileRunner(n_workers, client=client)
+        finally:
+            if own:
+                client.close()
+        return
     if n_workers == 1:
-        return ((idx, task(p, bounds, axes, *args)) for idx, p, bounds, axes in jobs)
-    return _run_pool(task, jobs, args, n_workers)
-
-
-def _run_pool(
-    task: Callable[..., ResultT], jobs: Iterator[Job], args: tuple[Any, ...], n_workers: int
-) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
-    """Tiles through a process pool, at most IN_FLIGHT_PER_WORKER per worker at a time."""
-    limit = IN_FLIGHT_PER_WORKER * n_workers
+        yield TileRunner(1)
+        return
     # forkserver, not fork: a forked worker would inherit (and keep resident) the parent's
     # whole cloud and any threads it runs; the server starts workers from a clean process.
     context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["__main__", "crackwatch.daemon.tiles_alpha"])
     with ProcessPoolExecutor(max_workers=n_workers, mp_context=context) as pool:
-        pending: dict[Future[ResultT], npt.NDArray[np.intp]] = {}
-        for idx, tile_pts, bounds, axes in jobs:
-            pending[pool.submit(task, tile_pts, bounds, axes, *args)] = idx
-            while len(pending) >= limit:
-                yield from _drain(pending)
-        while pending:
+        for _ in range(n_workers):
+            pool.submit(int)
+        yield TileRunner(n_workers, pool=pool)
+
+
+def _run_pool(
+    task: Callable[..., ResultT],
+    jobs: Iterator[Job],
+    args: tuple[Any, ...],
+    pool: ProcessPoolExecutor,
+    n_workers: int,
+) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
+    """Tiles through a process pool, at most IN_FLIGHT_PER_WORKER per worker at a time."""
+    limit = IN_FLIGHT_PER_WORKER * n_workers
+    pending: dict[Future[ResultT], npt.NDArray[np.intp]] = {}
+    for idx, tile_pts, bounds, axes in jobs:
+        pending[pool.submit(task, tile_pts, bounds, axes, *args)] = idx
+        while len(pending) >= limit:
             yield from _drain(pending)
+    while pending:
+        yield from _drain(pending)
 
 
 def _drain(
@@ -694,28 +720,23 @@ def _drain(
 
 
 def _run_dask(
-    task: Callable[..., ResultT], jobs: Iterator[Job], args: tuple[Any, ...], address: Any
+    task: Callable[..., ResultT], jobs: Iterator[Job], args: tuple[Any, ...], client: Any
 ) -> Iterator[tuple[npt.NDArray[np.intp], ResultT]]:
     """Tiles on a Dask cluster: the same task function, futures bounded like the pool."""
-    client, own = dask_client(address)
-    try:
-        from distributed import as_completed
+    from distributed import as_completed
 
-        limit = IN_FLIGHT_PER_WORKER * max(1, len(client.scheduler_info().get("workers", {})))
-        indices: dict[Any, npt.NDArray[np.intp]] = {}
-        queue = as_completed()
-        for idx, tile_pts, bounds, axes in jobs:
-            fut = client.submit(task, client.scatter(tile_pts), bounds, axes, *args, pure=False)
-            indices[fut] = idx
-            queue.add(fut)
-            while len(indices) >= limit:
-                done = next(queue)
-                yield indices.pop(done), done.result()
-        for done in queue:
+    limit = IN_FLIGHT_PER_WORKER * max(1, len(client.scheduler_info().get("workers", {})))
+    indices: dict[Any, npt.NDArray[np.intp]] = {}
+    queue = as_completed()
+    for idx, tile_pts, bounds, axes in jobs:
+        fut = client.submit(task, client.scatter(tile_pts), bounds, axes, *args, pure=False)
+        indices[fut] = idx
+        queue.add(fut)
+        while len(indices) >= limit:
+            done = next(queue)
             yield indices.pop(done), done.result()
-    finally:
-        if own:
-            client.close()
+    for done in queue:
+        yield indices.pop(done), done.result()
 
 
 def dask_client(address: Any) -> tuple[Any, bool]:

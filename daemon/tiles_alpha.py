@@ -68,13 +68,13 @@ from crackwatch.daemon.reconstruct import (
 from crackwatch.daemon.tiles import (
     DEFAULT_MAX_TILE_POINTS,
     TilePlan,
+    TileRunner,
     _deep_points,
     _plan,
     _proven_owned,
     _stack,
     _tile_delaunay,
     _tile_jobs,
-    run_tiles,
 )
 from crackwatch.drivers.errors import GeometryError, InputError
 
@@ -185,11 +185,10 @@ class _AboveMargin(Exception):
 
 def tiled_auto_alpha(
     pts: FloatArray,
+    runner: TileRunner | None = None,
     *,
     tiles: Any = "auto",
     margin_m: float | None = None,
-    n_workers: int = 1,
-    dask_address: Any = None,
     backend: str = "auto",
     max_tile_points: int = DEFAULT_MAX_TILE_POINTS,
     qhull_options: str = DEFAULT_QHULL_OPTIONS,
@@ -199,14 +198,16 @@ def tiled_auto_alpha(
     """The untiled engine's automatic alpha of validated points `pts`, found over tiles.
 
     Returns the alpha, the search steps (as `AlphaComplex.auto` gives them) and the
-    gathered search functions. `tiles` is "auto" or (nx, ny); the plan is made for the
-    margin. Called by `tiles.tiled_alpha_shape(points, "auto")`, which validates.
+    gathered search functions. Tiles run on `runner` (None: in this process); `tiles` is
+    "auto" or (nx, ny), the plan made for the margin. Called by
+    `tiles.tiled_alpha_shape(points, "auto")`, which validates.
 
     Raises:
         GeometryError: the automatic alpha is above a `margin_m` the caller gave, or
             above the margin after MAX_MARGIN_DOUBLINGS doublings.
     """
     chosen = resolve_backend(backend)
+    runner = TileRunner(1) if runner is None else runner
     margin = (
         _probe_margin(pts, chosen, max_tile_points, max_components, max_outside, qhull_options)
         if margin_m is None
@@ -214,8 +215,8 @@ def tiled_auto_alpha(
     )
     doublings = 0
     while True:
-        plan = _plan(pts, margin, tiles, None, max_tile_points, n_workers)
-        search = gather_search(pts, plan, chosen, n_workers, dask_address, qhull_options)
+        plan = _plan(pts, margin, tiles, None, max_tile_points, runner.n_workers)
+        search = gather_search(pts, plan, chosen, runner, qhull_options)
         try:
             alpha, steps = search.auto(max_components, max_outside)
         except _AboveMargin as exc:
@@ -238,13 +239,13 @@ def gather_search(
     pts: FloatArray,
     plan: TilePlan,
     backend: str,
-    n_workers: int,
-    dask_address: Any = None,
+    runner: TileRunner | None = None,
     qhull_options: str = DEFAULT_QHULL_OPTIONS,
 ) -> TiledSearch:
     """Run the search task on every tile of `plan` (margin = plan.margin_m) and merge."""
     args = (plan.mean, plan.margin_m, backend, qhull_options)
-    pieces = run_tiles(_search_task, _tile_jobs(pts, plan), args, n_workers, dask_address)
+    runner = TileRunner(1) if runner is None else runner
+    pieces = runner.run(_search_task, _tile_jobs(pts, plan), args)
     return _merge_search(pts.shape[0], plan.margin_m, pieces)
 
 
@@ -352,23 +353,31 @@ def _contract(
 
     Returns the weights of the contracted edges (final forest weights), each node's
     supernode among those holding a terminal (-1 for the others), and the remaining
-    forest edges between those supernodes with their weights. Ties are broken by edge
-    number, so the edges chosen in one round form a forest.
+    forest edges between those supernodes with their weights. Edges are ordered by
+    (weight, position) once, so a node's first edge in that order is its lightest and the
+    edges chosen in one round form a forest. An edge between two terminal supernodes is
+    never chosen again: it is set aside (by its nodes) and relabelled at the end.
     """
+    order = np.argsort(w, kind="stable")
+    u, v, w = u[order], v[order], w[order]
+    node_u, node_v = u, v
     label = np.arange(n_nodes)
     term = terminal.copy()
     final: list[FloatArray] = []
+    aside: list[tuple[IndexArray, IndexArray, FloatArray]] = []
     while u.size:
-        ends = np.r_[u, v]
-        free = ~term[ends]
-        if not free.any():
-            break
-        # Filtering keeps the edges' order, so positions break ties consistently.
-        position = np.arange(u.size)
-        ends, ew, eid = ends[free], np.r_[w, w][free], np.r_[position, position][free]
-        order = np.lexsort((eid, ew, ends))
-        ends, eid = ends[order], eid[order]
-        lightest = np.unique(eid[np.r_[True, ends[1:] != ends[:-1]]])
+        both = term[u] & term[v]
+        if both.any():
+            aside.append((node_u[both], node_v[both], w[both]))
+            free = ~both
+            u, v, w, node_u, node_v = u[free], v[free], w[free], node_u[free], node_v[free]
+            if not u.size:
+                break
+        ends = np.c_[u, v].ravel()
+        loose = ~term[ends]
+        position = np.repeat(np.arange(u.size), 2)[loose]
+        _, first = np.unique(ends[loose], return_index=True)
+        lightest = np.unique(position[first])
         final.append(w[lightest])
         n_super = term.size
         graph = csr_array(
@@ -379,14 +388,19 @@ def _contract(
         rest = np.ones(u.size, dtype=bool)
         rest[lightest] = False
         u, v, w = merged[u[rest]], merged[v[rest]], w[rest]
+        node_u, node_v = node_u[rest], node_v[rest]
         label = merged[label]
     compact = np.full(term.size, -1, dtype=np.intp)
     compact[term] = np.arange(int(np.count_nonzero(term)))
+    super_of = compact[label]
+    a = np.concatenate([x for x, _, _ in aside]) if aside else np.empty(0, dtype=np.intp)
+    b = np.concatenate([y for _, y, _ in aside]) if aside else np.empty(0, dtype=np.intp)
+    kept_w = np.concatenate([z for _, _, z in aside]) if aside else np.empty(0)
     return (
         np.concatenate(final) if final else np.empty(0),
-        compact[label],
-        np.c_[compact[u], compact[v]],
-        w,
+        super_of,
+        np.c_[super_of[a], super_of[b]],
+        kept_w,
     )
 
 

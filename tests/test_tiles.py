@@ -316,7 +316,7 @@ def test_tiles_gather_the_untiled_search_functions_below_the_margin(
     point_alpha, radii, forest = untiled_search_reference(pts, backend)
     margin = float(np.quantile(radii, margin_quantile))
     plan = plan_tiles(pts, margin, tiles)
-    search = gather_search(pts, plan, backend, 1)
+    search = gather_search(pts, plan, backend)
     np.testing.assert_array_equal(search.radii_m, radii[radii <= margin])
     np.testing.assert_array_equal(search.forest_m, forest[forest <= margin])
     np.testing.assert_array_equal(
