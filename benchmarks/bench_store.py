@@ -17,21 +17,25 @@ Not a test: run it by hand, `python benchmarks/bench_store.py [--scans N] [--kee
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as dt
 import json
 import sqlite3
 import tempfile
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sqlalchemy.orm import Session
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
     DB_FILENAME,
     AlertThresholds,
+    Store,
     break_history,
     check_alerts,
     history,
@@ -162,14 +166,19 @@ def year_of_breaks(n_scans: int, seed: int = 2) -> list[list[MeasuredBreak]]:
     return scans
 
 
-def record_api(state: Path, scans: list[list[MeasuredBreak]]) -> None:
+def record_api(state: Path, scans: list[list[MeasuredBreak]], *, one_transaction: bool) -> None:
+    """Through the API as the daemon calls it (each call commits), or all in one session."""
     store = open_store(state)
     store.create_all()
-    for i, breaks in enumerate(scans):
-        scan_id = record_scan(
-            store, "panel-a", T0 + i * HOUR, f"scans/{i}.ptx", f"{i:064x}", 100_000, 7e-3
-        )
-        record_measurements(store, scan_id, breaks)
+    with contextlib.ExitStack() as stack:
+        target: Store | Session = store
+        if one_transaction:
+            target = stack.enter_context(store.session(write=True))
+        for i, breaks in enumerate(scans):
+            scan_id = record_scan(
+                target, "panel-a", T0 + i * HOUR, f"scans/{i}.ptx", f"{i:064x}", 100_000, 7e-3
+            )
+            record_measurements(target, scan_id, breaks)
     store.close()
 
 
@@ -300,37 +309,49 @@ def file_bytes(state: Path) -> int:
     return (state / DB_FILENAME).stat().st_size
 
 
+RECORDERS: dict[str, Callable[[Path, list[list[MeasuredBreak]]], None]] = {
+    "raw executemany, a transaction per scan": record_raw_per_scan,
+    "API, a transaction per call (the daemon)": partial(record_api, one_transaction=False),
+    "raw executemany, one transaction": record_raw_single,
+    "API in one session (an import)": partial(record_api, one_transaction=True),
+}
+
+
 def bench_recording(root: Path, n_scans: int) -> None:
     scans = year_of_breaks(n_scans)
     n = n_scans * N_BREAKS
     print(f"recording: {n_scans} hourly scans x {N_BREAKS} breaks = {n} measurements")
     results = {}
-    for name, fn in (
-        ("raw executemany, one transaction per scan", record_raw_per_scan),
-        ("raw executemany, one transaction", record_raw_single),
-        ("record_scan + record_measurements", record_api),
-    ):
-        state = root / name.split(",")[0].replace(" ", "_") / name.rsplit(" ", 1)[-1]
+    for number, (name, fn) in enumerate(RECORDERS.items()):
+        state = root / f"recording-{number}"
         t0 = time.perf_counter()
         fn(state, scans)
         results[name] = (time.perf_counter() - t0, file_bytes(state))
-    api_state = root / "record_scan_+_record_measurements" / "record_measurements"
-    for raw_state in (root / "raw_executemany" / "scan", root / "raw_executemany" / "transaction"):
-        assert same_content(raw_state, api_state), f"{raw_state} differs from the API's database"
-    store = open_store(api_state)
+    # Every way leaves the same measurements, breaks (with their fit sums) and scans.
+    for number in range(1, len(RECORDERS)):
+        assert same_content(root / "recording-0", root / f"recording-{number}"), number
+    for name, (seconds, size) in results.items():
+        print(
+            f"  {name:<42} {seconds:7.2f} s  {seconds / n * 1e6:6.1f} us/measurement  "
+            f"{size / n:5.0f} bytes/measurement"
+        )
+    names = list(RECORDERS)
+    per_scan = results[names[1]][0] / results[names[0]][0]
+    single = results[names[3]][0] / results[names[2]][0]
+    worst = results[names[1]][0] / results[names[2]][0]
+    print(
+        f"  API / raw (target <= 3x): a transaction per scan {per_scan:.2f}x, "
+        f"one transaction {single:.2f}x; the daemon's API against raw in one transaction "
+        f"{worst:.2f}x"
+    )
+
+    store = open_store(root / "recording-1")
     labels = {r.break_label for r in history(store, since=T0, until=T0 + HOUR)}
     assert len(labels) == N_BREAKS and len(break_history(store, "panel-a", "B1")) == n_scans
     # The alert check reads the whole history of the scan's breaks: its cost at the end.
     limits = AlertThresholds(width_mm=10.0, rate_mm_per_day=1.0, change_mm=1.0)
     t_alerts, _ = best_of(lambda: check_alerts(store, n_scans, limits), runs=3)
     store.close()
-    api_s = results["record_scan + record_measurements"][0]
-    for name, (seconds, size) in results.items():
-        print(
-            f"  {name:<44} {seconds:7.2f} s  {seconds / n * 1e6:6.1f} us/measurement  "
-            f"{size / n:6.0f} bytes/measurement  (API {api_s / seconds:.2f}x this)"
-        )
-    print("  target: API within 3x the raw executemany")
     print(f"  check_alerts on the last scan ({n} measurements read): {t_alerts * 1e3:.0f} ms")
 
 

@@ -167,4 +167,6 @@ def _configure_sqlite(engine: Engine) -> None:
     @event.listens_for(engine, "begin")
     def _on_begin(conn: Any) -> None:
         mode = conn.get_execution_options().get(BEGIN_OPTION, "")
-        conn.exec_driver_sql(f"BEGIN {mode}".strip())
+        # Straight to the driver: this runs for every transaction, and a full
+        # SQLAlchemy execution of it cost as much as a scan's statements.
+        conn.connection.driver_connection.execute(f"BEGIN {mode}".strip())

@@ -30,13 +30,25 @@ from __future__ import annotations
 
 import datetime as dt
 import math
-from collections.abc import Mapping, Sequence
+import operator
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import Connection, bindparam, case, func, insert, select, update
+from sqlalchemy import (
+    Connection,
+    Executable,
+    bindparam,
+    case,
+    exists,
+    func,
+    insert,
+    literal,
+    select,
+    update,
+)
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
@@ -72,6 +84,38 @@ _TARGET_AND_SCAN = (
     .select_from(Target)
     .outerjoin(ScanRecord, (ScanRecord.target_id == Target.id) & (ScanRecord.time == _TIME))
     .where(Target.name == bindparam("target"))
+)
+# The common case in one statement: the target exists and has no scan at that time.
+_INSERT_NEW_SCAN = (
+    insert(ScanRecord)
+    .from_select(
+        [
+            "target_id",
+            "scanner_id",
+            "time",
+            "path",
+            "sha256",
+            "n_points",
+            "step_rad",
+            "settings",
+            "status",
+        ],
+        select(
+            Target.id,
+            bindparam("scanner_id", type_=_scans.c.scanner_id.type),
+            _TIME,
+            bindparam("path", type_=_scans.c.path.type),
+            bindparam("sha256", type_=_scans.c.sha256.type),
+            bindparam("n_points", type_=_scans.c.n_points.type),
+            bindparam("step_rad", type_=_scans.c.step_rad.type),
+            bindparam("settings", type_=_scans.c.settings.type),
+            literal("kept", type_=_scans.c.status.type),
+        ).where(
+            Target.name == bindparam("target"),
+            ~exists().where(ScanRecord.target_id == Target.id, ScanRecord.time == _TIME),
+        ),
+    )
+    .returning(ScanRecord.id)
 )
 _INSERT_SCAN = (
     insert(ScanRecord)
@@ -202,7 +246,20 @@ def record_scan(
     if not target:
         raise InputError("target name must not be empty")
     time = as_utc(time, f"scan time of target {target!r}")
+    values = {
+        "time": time,
+        "path": path,
+        "sha256": sha256,
+        "n_points": n_points,
+        "step_rad": step_rad,
+        "settings": None if settings is None else dict(settings),
+    }
     with use_connection(store, write=True) as conn:
+        values["scanner_id"] = None if scanner is None else _get_or_create(conn, Scanner, scanner)
+        scan_id = conn.scalar(_INSERT_NEW_SCAN, {"target": target, **values})
+        if scan_id is not None:
+            return int(scan_id)
+        # A new target, or a scan recorded before (a restarted daemon).
         found = conn.execute(_TARGET_AND_SCAN, {"target": target, "time": time}).first()
         if found is not None and found[1] is not None:
             if found[2] != sha256:
@@ -211,20 +268,8 @@ def record_scan(
                     f"with sha256 {found[2]}, not {sha256}"
                 )
             return int(found[1])
-        target_id = _get_or_create(conn, Target, target) if found is None else int(found[0])
-        scan_id = conn.scalar(
-            _INSERT_SCAN,
-            {
-                "target_id": target_id,
-                "scanner_id": None if scanner is None else _get_or_create(conn, Scanner, scanner),
-                "time": time,
-                "path": path,
-                "sha256": sha256,
-                "n_points": n_points,
-                "step_rad": step_rad,
-                "settings": None if settings is None else dict(settings),
-            },
-        )
+        target_id = _get_or_create(conn, Target, target)
+        scan_id = conn.scalar(_INSERT_SCAN, {"target_id": target_id, **values})
         assert scan_id is not None
         return int(scan_id)
 
@@ -389,15 +434,39 @@ def record_measurements(
             next_number += 1
 
         if seen:
-            conn.execute(_UPDATE_SEEN, seen)
+            _executemany(conn, _UPDATE_SEEN, seen)
         if matching.merged:
             conn.execute(
                 _MERGE, [{"b_id": known[j].id, "b_into": break_ids[i]} for j, i in matching.merged]
             )
         if breaks:
-            conn.execute(_INSERT_MEASUREMENT, measured.rows(scan_id, break_ids, lines))
+            _executemany(conn, _INSERT_MEASUREMENT, measured.rows(scan_id, break_ids, lines))
         conn.execute(_MARK_PROCESSED, {"scan_id": scan_id})
         return labels
+
+
+# Per (statement, dialect): its SQL, and what makes a row's driver parameters of a dict.
+_COMPILED: dict[tuple[int, str], tuple[str, Callable[[dict[str, Any]], Any]]] = {}
+
+
+def _executemany(conn: Connection, statement: Executable, rows: list[dict[str, Any]]) -> None:
+    """An executemany of `rows` straight through the driver, the statement compiled once.
+
+    Only for rows of ints, floats, bytes and None, which no column type
+    converts: SQLAlchemy would otherwise process every bind of every row,
+    which was most of the cost of recording a scan.
+    """
+    key = (id(statement), conn.dialect.name)
+    if key not in _COMPILED:
+        compiled = statement.compile(dialect=conn.dialect)
+        fixed = {k: v for k, v in compiled.params.items() if v is not None}
+        if compiled.positional:
+            pick = operator.itemgetter(*(compiled.positiontup or ()))
+            _COMPILED[key] = (compiled.string, lambda row: pick(fixed | row))
+        else:
+            _COMPILED[key] = (compiled.string, lambda row: fixed | row)
+    sql, parameters = _COMPILED[key]
+    conn.exec_driver_sql(sql, [parameters(row) for row in rows])
 
 
 def fit_terms(days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray) -> list[list[float]]:
