@@ -4,8 +4,10 @@ Every backend returns the same `Tetrahedralization`: the tetrahedra as point ind
 tetrahedron across each face, and the input points that are a vertex of no tetrahedron
 (near duplicates) paired with the vertex they sit on. Qhull ships with scipy and is the
 default of a fresh install; CGAL's Delaunay (the `diode` package, the optional `cgal` extra,
-built against the system's CGAL) is 2-2.5x faster (benchmarks/README-reconstruct.md) and is
-picked by `backend="auto"` whenever it imports.
+built against the system's CGAL) is 2-2.5x faster (README, "Alpha-shape reconstruction")
+and is picked by `backend="auto"` whenever it imports. CGAL gives no neighbours: they are
+matched from the faces (`face_neighbors`) on first use, and the face keys, the convex hull
+and the sorted rows let callers do without them where they can.
 
 What this module does not do: no radii, no classification, no validation of the points
 beyond what the triangulator itself rejects (`reconstruct` checks shape, finiteness and
@@ -244,9 +246,13 @@ def _hull_from_facets(tet: Tetrahedralization, centred: FloatArray) -> BoolArray
     vertex = np.arange(tet.n_points)
     vertex[tet.dropped[:, 0]] = tet.dropped[:, 1]
     facets = np.sort(vertex[facets], axis=1)
-    on_hull = np.zeros(tet.n_points, dtype=bool)
-    on_hull[facets.ravel()] = True
-    near = np.flatnonzero(np.count_nonzero(on_hull[tet.simplices], axis=1) >= 3)
+    on_hull = np.zeros(tet.n_points, dtype=np.uint8)
+    on_hull[facets.ravel()] = 1
+    simplices = tet.simplices
+    hull_vertices = on_hull[simplices[:, 0]]
+    for j in (1, 2, 3):
+        hull_vertices += on_hull[simplices[:, j]]
+    near = np.flatnonzero(hull_vertices >= 3)
     facet_keys = np.empty(facets.shape[0], dtype=np.uint64)
     _pack(facet_keys, np.empty_like(facet_keys), facets[:, 0], facets[:, 1], facets[:, 2])
     is_facet = np.isin(face_keys(tet.simplices[near]), facet_keys)
@@ -271,7 +277,8 @@ def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
         # Slot k m + t is face k of tetrahedron t.
         keys = face_keys(sorted_simplices).reshape(-1)
         order = np.argsort(keys)
-        keys = keys[order]
+        # A second (vectorised) sort is cheaper than gathering keys[order] at random.
+        keys.sort()
         same = keys[1:] == keys[:-1]
         del keys
     else:

@@ -9,6 +9,8 @@ The paper's four steps ("Building the Mesh 3D Model"):
 3. A tetrahedron is interior iff R <= alpha. A face between an interior and an exterior
    tetrahedron, or a convex-hull face of an interior tetrahedron, is a boundary face; the
    boundary faces are the mesh, oriented outward (away from their interior tetrahedron).
+   Equivalently, the faces that occur once among the faces of the interior tetrahedra:
+   that is how they are found where the backend gives no neighbours (CGAL), with one sort.
 4. Automatic alpha: the paper lowers alpha while "the boundary triangles constitute the
    surface" and raises it otherwise. Here that is the predicate P(alpha), all of:
 
@@ -21,10 +23,15 @@ The paper's four steps ("Building the Mesh 3D Model"):
    The answer is the smallest filtration value (sorted distinct finite R) in [A, B] with
    P. (a) is monotone, and the smallest alpha meeting it is read off the per-point alphas.
    (b) is not monotone (a new tetrahedron can start a component), but the component count
-   of every alpha at once follows from one minimum spanning forest of the tetrahedra's face
+   of every alpha at once follows from a minimum spanning forest of the tetrahedra's face
    adjacency weighted by max(R_u, R_v) (Kruskal: components(alpha) = #{R <= alpha} -
-   #{forest edges <= alpha}), so the smallest alpha meeting (a) and (b) is found exactly,
-   with a binary search in sorted arrays and no walk among the hull slivers at all. (c) is
+   #{forest edges <= alpha}). Only alphas from the covering one a0 on matter, so the
+   components at a0 come from one linear pass, are contracted to one node each, and the
+   forest is grown over the tetrahedra added above a0 only, within a bound (half of the
+   rest, `SEARCH_SHARE`; the forest of everything if nothing fits there): the adjacency is
+   needed among the tetrahedra below the bound only. So the smallest alpha meeting (a)
+   and (b) is found exactly, with searches in sorted arrays and no walk among the hull
+   slivers at all. (c) needs the count at every candidate (the whole forest) and is
    evaluated by galloping and bisection over the candidates that meet (a) and (b), one
    linear pass a step, never above `upper_m` (where only slivers still change class);
    (c) is not monotone either, so its result is a transition (rejected at the preceding
@@ -207,7 +214,8 @@ class AlphaComplex:
     def point_alpha_m(self) -> FloatArray:
         """(n,) the smallest alpha at which each point is inside (see the module doc)."""
         point_alpha = np.full(self.points.shape[0], np.inf)
-        np.minimum.at(point_alpha, self.simplices.ravel(), np.repeat(self.tet_radius_m, 4))
+        for column in self.simplices.T:
+            np.minimum.at(point_alpha, column, self.tet_radius_m)
         point_alpha[self.dropped[:, 0]] = point_alpha[self.dropped[:, 1]]
         return point_alpha
 
@@ -248,8 +256,8 @@ class AlphaComplex:
             return self._adjacencies[-1]
         tets = np.flatnonzero(self.tet_radius_m <= upper_m)
         if self.tetrahedra.neighbors_known:
-            position = np.full(self.simplices.shape[0] + 1, -1, dtype=np.intp)
-            position[tets] = np.arange(tets.size)
+            position = np.full(self.simplices.shape[0] + 1, -1, dtype=self.simplices.dtype)
+            position[tets] = np.arange(tets.size, dtype=position.dtype)
             # nb == -1 reads the last entry, which is -1.
             neighbors = position[self.neighbors[tets]]
         else:
@@ -273,10 +281,12 @@ class AlphaComplex:
         linked = nb >= 0
         linked &= keep[nb]
         linked &= keep[:, None]
-        ends = np.where(linked, nb, own).reshape(-1)
+        # int32 indices and float64 data are what csgraph works on: no converted copies.
+        index = np.int32 if 4 * k < 2**31 else np.intp
+        ends = np.where(linked, nb, own).astype(index, copy=False).reshape(-1)
         del linked
         graph = csr_array(
-            (np.ones(ends.size, dtype=np.int8), ends, np.arange(0, ends.size + 1, 4)),
+            (np.ones(ends.size), ends, np.arange(0, ends.size + 1, 4, dtype=index)),
             shape=(k, k),
         )
         # The graph is symmetric, so its strong components are its components.
@@ -313,12 +323,15 @@ class AlphaComplex:
         node[old] = (np.cumsum(present) - 1)[labels[old]]
         n_new = r_local.size - int(np.count_nonzero(old))
         node[~old] = c0 + np.arange(n_new)
-        nb = adjacency.neighbors
-        u, k = np.nonzero(nb > np.arange(nb.shape[0], dtype=nb.dtype)[:, None])
-        v = nb[u, k]
-        del k
-        fresh = ~(old[u] & old[v])
-        u, v = u[fresh], v[fresh]
+        # The edges with a later tetrahedron at one end at least, each once: seen from the
+        # later end, and from the smaller one where both are later.
+        new = np.flatnonzero(~old)
+        nb = adjacency.neighbors[new]
+        row, k = np.nonzero(nb >= 0)
+        u, v = new[row], nb[row, k]
+        del nb, row, k
+        once = old[v] | (v > u)
+        u, v = u[once], v[once]
         w = np.maximum(r_local[u], r_local[v])
         a, b = node[u], node[v]
         lo, hi = np.minimum(a, b), np.maximum(a, b)
@@ -768,12 +781,17 @@ def _validated_points(points: npt.ArrayLike) -> FloatArray:
 
 
 def _radii(pts: FloatArray, simplices: IndexArray) -> tuple[FloatArray, BoolArray, float, float]:
-    """Circumradius and orientation of every tetrahedron; min and max finite face radius.
+    """Circumradius and orientation of every tetrahedron; the face radii r_min and r_max need.
+
+    Returns (R, positive, face_min, face_max): face_min is the smallest finite face radius;
+    face_max is the largest over the faces of flat tetrahedra (R = inf), 0 if none, which
+    with the largest finite R gives the largest radius of all: a face's circumcircle lies
+    on the circumsphere of each of its tetrahedra, so no other face exceeds that R.
 
     Works chunk by chunk on separate x, y, z arrays (contiguous, unlike the columns of a
     (k, 3) array), in coordinates relative to each simplex's first vertex, so no
-    (m, 4, 3) gather is ever alive. A face shared by two tetrahedra is evaluated twice,
-    which leaves the min and max unchanged and is cheaper than finding each face once.
+    (m, 4, 3) gather is ever alive. A face shared by two tetrahedra is seen twice, which
+    leaves the min and max unchanged and is cheaper than finding each face once.
     """
     m = simplices.shape[0]
     radius = np.empty(m)
@@ -796,25 +814,36 @@ def _radii(pts: FloatArray, simplices: IndexArray) -> tuple[FloatArray, BoolArra
         r[flat] = np.inf
         radius[start : start + r.size] = r
         positive[start : start + r.size] = det > 0
-        del num, r, flat, longest
+        del num, longest
 
-        # Triangle circumradius: r^2 = (product of squared edges) / (4 |normal|^2).
-        # The face opposite v0 has normal (b-a) x (c-a) = bxc + cxa + axb.
+        # Triangle circumradius: r^2 = (product of squared edges) / (4 |normal|^2). As r is
+        # at least half the longest edge and at most the R of its tetrahedra, only faces
+        # with (longest edge / 2)^2 <= min(R^2, r_min^2 so far) can be the smallest (a
+        # margin covers round-off), and only faces of flat tetrahedra can exceed every
+        # finite R: those few are evaluated. The face opposite v0 has normal
+        # (b-a) x (c-a) = bxc + cxa + axb.
+        bound2 = 4.0 * (1.0 + 1e-9) * min(face_min2, float(r.min()) ** 2)
         ab2, bc2, ca2 = _norm2(_sub(a, b)), _norm2(_sub(b, c)), _norm2(_sub(c, a))
-        n0 = [x + y + z for x, y, z in zip(bxc, cxa, axb, strict=True)]
-        for normal, e1, e2, e3 in (
-            (n0, ab2, bc2, ca2),
-            (bxc, bb, cc, bc2),
-            (cxa, cc, aa, ca2),
-            (axb, aa, bb, ab2),
+        for normals, e1, e2, e3 in (
+            ((bxc, cxa, axb), ab2, bc2, ca2),
+            ((bxc,), bb, cc, bc2),
+            ((cxa,), cc, aa, ca2),
+            ((axb,), aa, bb, ab2),
         ):
-            nn = _norm2(normal)
             longest = np.maximum(np.maximum(e1, e2), e3)
-            ok = nn > (DEGENERATE_REL * longest) ** 2
-            r2 = (e1 * e2 * e3)[ok] / (4.0 * nn[ok])
+            pick = np.flatnonzero(flat | (longest <= bound2))
+            if pick.size == 0:
+                continue
+            normal = [sum(n[axis][pick] for n in normals) for axis in range(3)]
+            nn = _norm2(normal)
+            ok = nn > (DEGENERATE_REL * longest[pick]) ** 2
+            r2 = (e1[pick] * e2[pick] * e3[pick])[ok] / (4.0 * nn[ok])
             if r2.size:
                 face_min2 = min(face_min2, float(r2.min()))
-                face_max2 = max(face_max2, float(r2.max()))
+                of_flat = r2[flat[pick][ok]]
+                if of_flat.size:
+                    face_max2 = max(face_max2, float(of_flat.max()))
+        del r, flat
     return radius, positive, float(np.sqrt(face_min2)), float(np.sqrt(face_max2))
 
 
@@ -841,9 +870,12 @@ def _count_nonmanifold_edges(faces: IndexArray) -> int:
     """Edges of the face set used by more than two faces."""
     if faces.shape[0] == 0:
         return 0
-    e = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
-    e.sort(axis=1)
-    key = np.sort((e[:, 0] << 32) | e[:, 1])
+    ids = faces.astype(np.uint64)
+    keys = np.empty((3, ids.shape[0]), dtype=np.uint64)
+    for k, (i, j) in enumerate(((0, 1), (1, 2), (2, 0))):
+        keys[k] = np.minimum(ids[:, i], ids[:, j]) << np.uint64(32)
+        keys[k] |= np.maximum(ids[:, i], ids[:, j])
+    key = np.sort(keys.reshape(-1))
     # In sorted order, a value used three or more times equals the one two places on.
     triple = key[2:][key[2:] == key[:-2]]
     return int(np.count_nonzero(np.r_[True, triple[1:] != triple[:-1]])) if triple.size else 0
