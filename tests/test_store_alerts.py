@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sqlalchemy import select
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
@@ -29,7 +30,13 @@ from crackwatch.daemon.store import (
     record_measurements,
     record_scan,
 )
-from crackwatch.daemon.store.alerts import crossings, run_alert_command
+from crackwatch.daemon.store.alerts import (
+    Crossing,
+    crossings,
+    crossings_in_scan,
+    run_alert_command,
+)
+from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, Target
 from crackwatch.daemon.store.status import status
 from crackwatch.drivers.errors import InputError
 
@@ -219,3 +226,75 @@ def test_parse_alert_thresholds() -> None:
     ]:
         with pytest.raises(InputError, match=message):
             parse_alert_thresholds(raw, "site.toml")
+
+
+def _reference(store: Store, scan_id: int, limits: AlertThresholds) -> dict[str, list[Crossing]]:
+    """The full computation: each break's whole series up to the scan, through `crossings`."""
+    with store.session() as s:
+        when = s.get(ScanRecord, scan_id).time
+        labels = s.execute(
+            select(Target.name, Break.label)
+            .join(Break, Break.target_id == Target.id)
+            .join(Measurement, Measurement.break_id == Break.id)
+            .where(Measurement.scan_id == scan_id)
+        ).all()
+    found = {}
+    for target, label in labels:
+        series = break_history(store, target, label, until=when + dt.timedelta(microseconds=1))
+        name = f"{target} {label}"
+        found[name] = crossings(name, series.days(), series.width_mm, series.width_sigma_mm, limits)
+    return found
+
+
+def _figures(found: dict[str, list[Crossing]]) -> dict[str, list[tuple[str, float, float]]]:
+    return {name: [(c.kind, c.value, c.uncertainty) for c in cs] for name, cs in found.items()}
+
+
+def _assert_same(got: dict[str, list[Crossing]], expected: dict[str, list[Crossing]]) -> None:
+    assert got.keys() == expected.keys()
+    for name in got:
+        g, e = _figures(got)[name], _figures(expected)[name]
+        assert [k for k, *_ in g] == [k for k, *_ in e], name
+        for (_, gv, gu), (_, ev, eu) in zip(g, e, strict=True):
+            assert gv == pytest.approx(ev, rel=1e-7, abs=1e-10)
+            assert gu == pytest.approx(eu, rel=1e-6, abs=1e-10)
+
+
+def test_incremental_check_agrees_with_the_full_history(store: Store) -> None:
+    rng = np.random.default_rng(11)
+    quarter = dt.timedelta(hours=6)
+    every = AlertThresholds(width_mm=2.5, change_mm=0.3, rate_mm_per_day=0.02)
+    # 2.7 days is no multiple of the 6 h spacing: no measurement on the window's edge.
+    windowed = AlertThresholds(
+        width_mm=2.5, change_mm=0.3, rate_mm_per_day=0.02, rate_window_days=2.7
+    )
+    kinds: set[str] = set()
+    quiet = 0
+    scans = []
+    for i in range(80):
+        day = i / 4
+        breaks = [crack(0.0, 2.0 + 0.05 * day + rng.normal(0, 0.02), 0.05)]
+        if not 40 <= i < 45:  # B2 is missed for five scans
+            breaks.append(crack(0.1, 3.0 + rng.normal(0, 0.05), 0.05))
+        if i >= 20:  # B3 appears and widens fast
+            breaks.append(crack(0.2, 1.0 + 0.3 * (day - 5) + rng.normal(0, 0.02), 0.05))
+        scan = record_scan(store, "panel-a", T0 + i * quarter, f"{i}.ptx", f"{i:064}", 10, None)
+        record_measurements(store, scan, breaks)
+        scans.append(scan)
+        for limits in (every, windowed):
+            got = crossings_in_scan(store, scan, limits)
+            _assert_same(got, _reference(store, scan, limits))
+            kinds |= {c.kind for cs in got.values() for c in cs}
+            quiet += sum(not cs for cs in got.values())
+    # Not vacuous: every kind fired somewhere, and some breaks crossed nothing.
+    assert kinds == {"width", "change", "rate"} and quiet > 0
+
+    # Recovery records an older scan last: checked on the history up to it, and the
+    # latest scan's running sums now include it.
+    old = record_scan(
+        store, "panel-a", T0 + 10 * quarter + dt.timedelta(hours=3), "o", "o", 1, None
+    )
+    record_measurements(store, old, [crack(0.0, 2.2, 0.05), crack(0.1, 3.4, 0.05)])
+    for scan in (old, scans[-1], scans[30]):
+        for limits in (every, windowed):
+            _assert_same(crossings_in_scan(store, scan, limits), _reference(store, scan, limits))

@@ -12,6 +12,12 @@ With k = `k_sigma` (default 2) and the break's measurements up to the scan:
   with at least three measurements (trends.py; optionally only those of the
   last `rate_window_days`).
 
+The check costs the same after a year as after a day: the width and change
+need the scan's and the break's first measurement (index lookups), the rate
+the running fit sums kept on the break row (trends.FitSums), or, with a
+window, only the measurements inside it (times `>= scan time - window`).
+`crossings` on the break's arrays is the reference computation.
+
 An alert is stored and logged when it is raised, and stays open until
 acknowledged; while it is open, later scans that still cross the threshold
 update its value instead of raising it again, so the user command runs once
@@ -41,8 +47,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import insert, select, update
-from sqlalchemy.orm import Session
+from sqlalchemy import Select, bindparam, insert, select, update
+from sqlalchemy.orm import Session, aliased
 
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.models import (
@@ -53,7 +59,8 @@ from crackwatch.daemon.store.models import (
     Target,
     utc_now,
 )
-from crackwatch.daemon.store.trends import fit_trend
+from crackwatch.daemon.store.record import FIT_SUMS
+from crackwatch.daemon.store.trends import FitSums, RateFit, fit_trend
 from crackwatch.drivers.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -194,9 +201,40 @@ def crossings(
 
     `days`, `width_mm`, `sigma_mm` are the break's measurements up to and
     including the one checked, which is the last; `name` goes into messages.
+    This is the reference that `check_alerts` follows without the arrays.
+    """
+    rate = None
+    if thresholds.rate_mm_per_day is not None:
+        keep = np.ones(len(days), dtype=bool)
+        if thresholds.rate_window_days is not None:
+            keep = days >= days[-1] - thresholds.rate_window_days
+        rate = fit_trend(days[keep], width_mm[keep], sigma_mm[keep]).rate_fit()
+    return figure_crossings(
+        name,
+        len(width_mm),
+        (float(width_mm[-1]), float(sigma_mm[-1])),
+        (float(width_mm[0]), float(sigma_mm[0])),
+        rate,
+        thresholds,
+    )
+
+
+def figure_crossings(
+    name: str,
+    n: int,
+    last: tuple[float, float],
+    first: tuple[float, float],
+    rate: RateFit | None,
+    thresholds: AlertThresholds,
+) -> list[Crossing]:
+    """The thresholds crossed, from a break's figures rather than its series.
+
+    `n` measurements so far, the (width, sigma) in mm of the last (the one
+    checked) and of the first, and the rate fit (needed when a rate threshold
+    is set) over the measurements the rate threshold looks at.
     """
     k = thresholds.k_sigma
-    w, s = float(width_mm[-1]), float(sigma_mm[-1])
+    w, s = last
     found: list[Crossing] = []
     if thresholds.width_mm is not None and w - k * s > thresholds.width_mm:
         found.append(
@@ -209,9 +247,9 @@ def crossings(
                 f"by more than {k:g} sigma",
             )
         )
-    if thresholds.change_mm is not None and len(width_mm) >= 2:
-        change = w - float(width_mm[0])
-        sigma = math.hypot(s, float(sigma_mm[0]))
+    if thresholds.change_mm is not None and n >= 2:
+        change = w - first[0]
+        sigma = math.hypot(s, first[1])
         if change - k * sigma > thresholds.change_mm:
             found.append(
                 Crossing(
@@ -223,31 +261,55 @@ def crossings(
                     f"measurement, more than {thresholds.change_mm:.3f} mm by {k:g} sigma",
                 )
             )
-    if thresholds.rate_mm_per_day is not None:
-        keep = np.ones(len(days), dtype=bool)
-        if thresholds.rate_window_days is not None:
-            keep = days >= days[-1] - thresholds.rate_window_days
-        trend = fit_trend(days[keep], width_mm[keep], sigma_mm[keep])
-        lower = trend.rate_lower_bound_mm_per_day()
-        spread = trend.rate_uncertainty_mm_per_day()
-        rate = trend.rate_mm_per_day
+    if thresholds.rate_mm_per_day is not None and rate is not None:
+        lower = rate.rate_lower_bound_mm_per_day()
+        spread = rate.rate_uncertainty_mm_per_day()
+        value = rate.rate_mm_per_day
         if (
             lower is not None
-            and rate is not None
+            and value is not None
             and spread is not None
             and (lower > thresholds.rate_mm_per_day)
         ):
             found.append(
                 Crossing(
                     "rate",
-                    rate,
+                    value,
                     spread,
                     thresholds.rate_mm_per_day,
-                    f"{name}: growing {rate:.4g} ± {spread:.2g} mm/day over {trend.n} "
+                    f"{name}: growing {value:.4g} ± {spread:.2g} mm/day over {rate.n} "
                     f"measurements, 95 % interval above {thresholds.rate_mm_per_day:.4g} mm/day",
                 )
             )
     return found
+
+
+_first_scan = aliased(ScanRecord)
+_first = aliased(Measurement)
+# Each break measured in the scan: its name, its running fit sums, the scan's
+# measurement and its first one (the scan at its first_seen), by index lookups.
+_BREAKS_IN_SCAN = (
+    select(
+        Break.id,
+        Target.name + " " + Break.label,
+        Break.last_seen,
+        Break.fit_n,
+        *(Break.__table__.c[f"fit_{n}"] for n in FIT_SUMS),
+        Measurement.width_median_m,
+        Measurement.width_sigma_m,
+        _first.width_median_m,
+        _first.width_sigma_m,
+    )
+    .join(Break, Break.id == Measurement.break_id)
+    .join(Target, Target.id == Break.target_id)
+    .outerjoin(
+        _first_scan,
+        (_first_scan.target_id == Break.target_id) & (_first_scan.time == Break.first_seen),
+    )
+    .outerjoin(_first, (_first.break_id == Break.id) & (_first.scan_id == _first_scan.id))
+    .where(Measurement.scan_id == bindparam("scan_id"))
+    .order_by(Break.id)
+)
 
 
 def check_alerts(
@@ -256,60 +318,31 @@ def check_alerts(
     """Check the breaks measured in scan `scan_id`; store and log new alerts, return them.
 
     An open alert of the same break and kind is updated instead (not returned).
-    One SELECT reads the measurements of the scan's breaks up to its time.
+    The cost does not grow with the history: a break's figures come from its
+    row (running fit sums), the scan's measurement and its first one; a rate
+    window reads only the measurements inside it. A scan older than a break's
+    latest measurement (recovery) is checked on that break's history up to it.
     """
     if not thresholds.any:
         return []
     with use_session(store, write=True) as session:
-        scan = session.execute(
-            select(ScanRecord.time, ScanRecord.target_id).where(ScanRecord.id == scan_id)
-        ).first()
-        if scan is None:
-            raise InputError(f"no scan with id {scan_id} in the store")
-        scan_time, target_id = scan
-        in_scan = select(Measurement.break_id).where(Measurement.scan_id == scan_id)
-        rows = session.execute(
-            select(
-                Measurement.break_id,
-                ScanRecord.time,
-                Measurement.width_median_m,
-                Measurement.width_sigma_m,
-            )
-            .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
-            .where(Measurement.break_id.in_(in_scan), ScanRecord.time <= scan_time)
-            .order_by(Measurement.break_id, ScanRecord.time, ScanRecord.id)
-        ).all()
-        if not rows:
+        target_id, names, figures = _scan_crossings(session, scan_id, thresholds)
+        if not names:
             return []
-        names = dict(
-            session.execute(
-                select(Break.id, Target.name + " " + Break.label)
-                .join(Target, Target.id == Break.target_id)
-                .where(Break.id.in_(in_scan))
-            ).all()
-        )
         open_ids = {
             (b, k): a
             for a, b, k in session.execute(
                 select(Alert.id, Alert.break_id, Alert.kind).where(
-                    Alert.break_id.in_(in_scan), Alert.acknowledged_at.is_(None)
+                    Alert.break_id.in_(list(names)), Alert.acknowledged_at.is_(None)
                 )
             )
         }
-        break_ids = np.array([r[0] for r in rows])
-        t0 = rows[0][1]
-        days = np.array([(r[1] - t0).total_seconds() / 86400.0 for r in rows])
-        width = np.array([r[2] for r in rows]) * 1e3
-        sigma = np.array([r[3] for r in rows]) * 1e3
-        starts = np.flatnonzero(np.r_[True, break_ids[1:] != break_ids[:-1]])
-        ends = np.r_[starts[1:], len(rows)]
 
         now = utc_now()
         raised: list[int] = []
-        for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-            break_id = int(break_ids[a])
-            for c in crossings(names[break_id], days[a:b], width[a:b], sigma[a:b], thresholds):
-                figures = {
+        for break_id in sorted(figures):
+            for c in figures[break_id]:
+                figures_of = {
                     "value": c.value,
                     "uncertainty": c.uncertainty,
                     "threshold": c.threshold,
@@ -319,7 +352,7 @@ def check_alerts(
                 }
                 existing = open_ids.get((break_id, c.kind))
                 if existing is not None:
-                    session.execute(update(Alert).where(Alert.id == existing).values(**figures))
+                    session.execute(update(Alert).where(Alert.id == existing).values(**figures_of))
                     continue
                 alert_id = session.scalar(
                     insert(Alert)
@@ -329,7 +362,7 @@ def check_alerts(
                         scan_id=scan_id,
                         kind=c.kind,
                         raised_at=now,
-                        **figures,
+                        **figures_of,
                     )
                     .returning(Alert.id)
                 )
@@ -337,6 +370,117 @@ def check_alerts(
                 raised.append(int(alert_id))
                 log.warning("alert %d raised: %s", alert_id, c.message)
         return _alerts(session, Alert.id.in_(raised)) if raised else []
+
+
+def crossings_in_scan(
+    store: Store | Session, scan_id: int, thresholds: AlertThresholds
+) -> dict[str, list[Crossing]]:
+    """What `check_alerts` finds in a scan, by break name ("target label"), storing nothing."""
+    with use_session(store, write=False) as session:
+        _, names, figures = _scan_crossings(session, scan_id, thresholds)
+    return {names[b]: found for b, found in figures.items()}
+
+
+def _scan_crossings(
+    session: Session, scan_id: int, thresholds: AlertThresholds
+) -> tuple[int, dict[int, str], dict[int, list[Crossing]]]:
+    """The scan's target id, the name of each break measured in it, and their crossings."""
+    scan = session.execute(
+        select(ScanRecord.time, ScanRecord.target_id).where(ScanRecord.id == scan_id)
+    ).first()
+    if scan is None:
+        raise InputError(f"no scan with id {scan_id} in the store")
+    scan_time, target_id = scan
+    rows = session.execute(_BREAKS_IN_SCAN, {"scan_id": scan_id}).all()
+    names = {r[0]: r[1] for r in rows}
+    fast = [r for r in rows if r[2] <= scan_time and r[3] > 0 and r[-2] is not None]
+    figures = _figures_from_rows(session, fast, scan_time, target_id, thresholds)
+    slow = [r[0] for r in rows if r[0] not in figures]
+    figures |= _figures_from_history(session, slow, names, scan_time, thresholds)
+    return target_id, names, figures
+
+
+def _figures_from_rows(
+    session: Session,
+    rows: Sequence[Any],
+    scan_time: dt.datetime,
+    target_id: int,
+    thresholds: AlertThresholds,
+) -> dict[int, list[Crossing]]:
+    """Crossings of the breaks whose row covers exactly their history up to the scan."""
+    if not rows:
+        return {}
+    rates: dict[int, RateFit] = {}
+    if thresholds.rate_mm_per_day is not None:
+        if thresholds.rate_window_days is None:
+            rates = {r[0]: FitSums(r[3], *r[4 : 4 + len(FIT_SUMS)]).rate() for r in rows}
+        else:
+            since = scan_time - dt.timedelta(days=thresholds.rate_window_days)
+            window = session.execute(
+                _measurements_up_to(scan_time, [r[0] for r in rows]).where(
+                    ScanRecord.target_id == target_id, ScanRecord.time >= since
+                )
+            ).all()
+            rates = {b: fit_trend(*series).rate_fit() for b, series in _series(window).items()}
+    return {
+        r[0]: figure_crossings(
+            r[1],
+            r[3],
+            (r[-4] * 1e3, r[-3] * 1e3),
+            (r[-2] * 1e3, r[-1] * 1e3),
+            rates.get(r[0]),
+            thresholds,
+        )
+        for r in rows
+    }
+
+
+def _figures_from_history(
+    session: Session,
+    break_ids: Sequence[int],
+    names: Mapping[int, str],
+    scan_time: dt.datetime,
+    thresholds: AlertThresholds,
+) -> dict[int, list[Crossing]]:
+    """Crossings of the breaks with measurements after the scan, from their series up to it."""
+    if not break_ids:
+        return {}
+    rows = session.execute(_measurements_up_to(scan_time, break_ids)).all()
+    return {
+        b: crossings(names[b], days, width, sigma, thresholds)
+        for b, (days, width, sigma) in _series(rows).items()
+    }
+
+
+def _measurements_up_to(scan_time: dt.datetime, break_ids: Sequence[int]) -> Select[Any]:
+    return (
+        select(
+            Measurement.break_id,
+            ScanRecord.time,
+            Measurement.width_median_m,
+            Measurement.width_sigma_m,
+        )
+        .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
+        .where(Measurement.break_id.in_(list(break_ids)), ScanRecord.time <= scan_time)
+        .order_by(Measurement.break_id, ScanRecord.time, ScanRecord.id)
+    )
+
+
+def _series(rows: Sequence[Any]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Per break, (days since its first row, width mm, sigma mm) of rows in break, time order."""
+    if not rows:
+        return {}
+    break_ids = np.array([r[0] for r in rows])
+    t0 = rows[0][1]
+    days = np.array([(r[1] - t0).total_seconds() / 86400.0 for r in rows])
+    width = np.array([r[2] for r in rows]) * 1e3
+    sigma = np.array([r[3] for r in rows]) * 1e3
+    starts = np.flatnonzero(np.r_[True, break_ids[1:] != break_ids[:-1]])
+    ends = np.r_[starts[1:], len(rows)]
+    return {
+        int(break_ids[a]): (days[a:b], width[a:b], sigma[a:b])
+        for a, b in zip(starts.tolist(), ends.tolist(), strict=True)
+    }
 
 
 def open_alerts(store: Store | Session, *, target: str | None = None) -> list[AlertRecord]:
