@@ -25,6 +25,7 @@ from crackwatch.daemon.measure.profile import ProfileSettings, measure_path
 from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
 from crackwatch.daemon.measure.section import footprint_sigma_m
 from crackwatch.daemon.measure.segment import (
+    MIN_REGION_POINTS,
     connected_regions,
     detection_threshold_m,
     inside_outline,
@@ -41,7 +42,7 @@ FACE_SIGMAS = 3.0
 # Longest surface edge that joins two break points, in point spacings. A break
 # narrower than the spacing shows as beams a few rows apart, which must join;
 # two breaks closer than this cannot be told apart.
-MAX_EDGE_SPACINGS = 3.0
+MAX_EDGE_SPACINGS = 1.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,9 +133,12 @@ def measure_breaks(
     mouth = panel.mouths.xyz
     short = np.linalg.norm(mouth[mesh_edges[:, 0]] - mouth[mesh_edges[:, 1]], axis=1) <= longest
     edges = np.vstack([mesh_edges[short], panel.grid_edges])
-    regions = merge_fragments(
-        connected_regions(candidate, edges), panel.mouths.uv, panel.mouths.spacing_m
-    )
+    fragments = connected_regions(candidate, edges, min_points=1)
+    regions = [
+        r
+        for r in merge_fragments(fragments, panel.mouths.uv, panel.mouths.spacing_m)
+        if len(r) >= MIN_REGION_POINTS
+    ]
     spacing = panel.mouths.spacing_m
     paths: list[FloatArray] = []
     owners: list[npt.NDArray[np.intp]] = []

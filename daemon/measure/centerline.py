@@ -38,7 +38,11 @@ SMOOTH_SPACINGS = 6.0
 NEIGHBOUR_SPACINGS = 2.0
 # The geodesic between a wide break's far corners runs across it; these many
 # rounds move the path to the middle of the beams around it.
-CENTRING_ROUNDS = 2
+CENTRING_ROUNDS = 3
+# A break does not turn by more than this within a smoothing window (the
+# paper's deformed breaks kink by 10-20 degrees); a sharper turn is where the
+# path runs from one break into another that meets it.
+MAX_TURN_RAD = np.deg2rad(50.0)
 # Branches of branches: depth of the recursion (a region is a small tree).
 MAX_LEVELS = 3
 
@@ -97,7 +101,16 @@ def smooth_path(uv: FloatArray, s: FloatArray, window_m: float, step_m: float) -
     if len(uv) == 1 or s[-1] <= s[0]:
         return uv[:1].copy()
     grid = np.linspace(s[0], s[-1], max(2, int(np.ceil((s[-1] - s[0]) / step_m)) + 1))
-    xy = np.column_stack([np.interp(grid, s, uv[:, i]) for i in range(2)])
+    # The points of each step are averaged first: where a wide break offers
+    # several at one distance, they lie across it, and interpolating between
+    # them would zigzag from edge to edge.
+    bins = np.clip(np.rint((s - s[0]) / (grid[1] - grid[0])).astype(np.intp), 0, len(grid) - 1)
+    count = np.bincount(bins, minlength=len(grid))
+    filled = count > 0
+    mean = np.column_stack(
+        [np.bincount(bins, uv[:, i], minlength=len(grid))[filled] / count[filled] for i in range(2)]
+    )
+    xy = np.column_stack([np.interp(grid, grid[filled], mean[:, i]) for i in range(2)])
     t = grid - grid[0]
     terms = np.column_stack([np.ones_like(t), t, t * t, xy, t[:, None] * xy])
     cumulative = np.vstack([np.zeros((1, terms.shape[1])), np.cumsum(terms, axis=0)])
@@ -160,12 +173,15 @@ def trace_paths(uv: FloatArray, area_m2: FloatArray, spacing_m: float) -> list[F
         nodes, along = main_path(graph)
         length = float(along[-1] - along[0])
         reach = _reach_m(area_m2[members], length, spacing_m)
-        path = smooth_path(
-            pts[nodes], along, max(SMOOTH_SPACINGS * spacing_m, 2 * reach), spacing_m
-        )
+        window = max(SMOOTH_SPACINGS * spacing_m, 2 * reach)
+        path = smooth_path(pts[nodes], along, window, spacing_m)
+        for _ in range(CENTRING_ROUNDS):
+            path = _centred(path, pts, reach, window, spacing_m)
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+            path = smooth_path(path, arc, window, spacing_m)
         if parent is not None:
             path = _joined(path, parent, reach + spacing_m, spacing_m)
-        paths.append(path)
+        paths += split_at_turns(path, round(window / spacing_m))
         if level + 1 >= MAX_LEVELS:
             continue
         gap = distance_to(path, pts, spacing_m / 2)
@@ -215,6 +231,30 @@ def _centred(
     path_t = np.gradient(path, path_arc, axis=0)
     path_t /= np.maximum(np.linalg.norm(path_t, axis=1, keepdims=True), 1e-12)
     return path + offset[:, None] * np.column_stack([-path_t[:, 1], path_t[:, 0]])
+
+
+def split_at_turns(path: FloatArray, lag: int) -> list[FloatArray]:
+    """`path` (k, 2), sampled evenly, cut where it turns by more than MAX_TURN_RAD
+    between the chords `lag` samples before and after a sample: two breaks that
+    meet, which the longest geodesic follows from one into the other."""
+    lag = max(lag, 1)
+    pieces, out = [path], []
+    while pieces:
+        piece = pieces.pop()
+        if len(piece) < 2 * lag + 1:
+            out.append(piece)
+            continue
+        before = piece[lag:-lag] - piece[: -2 * lag]
+        after = piece[2 * lag :] - piece[lag:-lag]
+        norms = np.linalg.norm(before, axis=1) * np.linalg.norm(after, axis=1)
+        cosine = np.einsum("ij,ij->i", before, after) / np.maximum(norms, 1e-18)
+        worst = int(np.argmin(cosine))
+        if cosine[worst] >= np.cos(MAX_TURN_RAD):
+            out.append(piece)
+            continue
+        cut = worst + lag
+        pieces += [piece[: cut + 1], piece[cut:]]
+    return sorted(out, key=len, reverse=True)
 
 
 def _joined(path: FloatArray, parent: FloatArray, gap_m: float, step_m: float) -> FloatArray:

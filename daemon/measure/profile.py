@@ -35,7 +35,7 @@ import numpy.typing as npt
 from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
-from crackwatch.daemon.measure.centerline import densify_uv
+from crackwatch.daemon.measure.centerline import SMOOTH_SPACINGS, densify_uv
 from crackwatch.daemon.measure.footprint import Mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.daemon.measure.section import fit_section, footprint_sigma_m
@@ -173,13 +173,20 @@ def measure_path(
     lo = np.maximum(start, stations - window / 2)
     hi = np.minimum(end, stations + window / 2)
     lo, hi = np.minimum(lo, end - window / 2), np.maximum(hi, start + window / 2)
-    sums = _window_sums(u, np.column_stack([area, area * v]), lo, hi)
-    seen = sums[:, 0] > 0
+    sums = _window_sums(u, area[:, None], lo, hi)[:, 0]
+    seen = sums > 0
+    count_profile = sums / (hi - lo)
+    count_width = float(np.median(count_profile[seen]))
+    # The centre is averaged over as much of the break as the skeleton's path
+    # (several spacings, and twice its width): over less, the ragged edges of
+    # a wide break make it zigzag, and the centreline grows longer than the break.
+    half = min(max(SMOOTH_SPACINGS * spacing, 2 * count_width), extent) / 2
+    c_lo = np.clip(stations - half, start, end - 2 * half)
+    centring = _window_sums(u, np.column_stack([area, area * v]), c_lo, c_lo + 2 * half)
+    seen_c = centring[:, 0] > 0
     # A window over a gap between fragments has no member: the centreline
     # crosses it straight, between the offsets on either side.
-    offset = np.interp(stations, stations[seen], sums[seen, 1] / sums[seen, 0])
-    count_profile = sums[:, 0] / (hi - lo)
-    count_width = float(np.median(count_profile[seen]))
+    offset = np.interp(stations, stations[seen_c], centring[seen_c, 1] / centring[seen_c, 0])
     station_uv, station_normal = _stations_on(dense, arc, tangents, stations)
     line_uv = station_uv + offset[:, None] * station_normal
     length = float(np.linalg.norm(np.diff(line_uv, axis=0), axis=1).sum())

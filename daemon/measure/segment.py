@@ -10,8 +10,10 @@ reference plane than the surface noise explains, inside the panel's outline.
 - The panel's outline is the 2D convex hull of the face's inliers on the plane,
   shrunk by one point spacing, so the background and the panel's sides (whose
   beams cross the plane outside the face) are never taken for a break.
-- A region is dropped when it has fewer than `MIN_REGION_POINTS` points: noise
-  spikes pass the threshold alone, a break is several beams long.
+- A region is dropped when it has fewer than `MIN_REGION_POINTS` points after
+  the fragments of one break are merged (`merge_fragments`): noise spikes pass
+  the threshold alone, a break is several beams long (a break narrower than
+  the spacing may show as single beams, in line).
 
 This module only groups points; measuring them is `profile.py`'s job.
 """
@@ -61,11 +63,13 @@ def inside_outline(uv: FloatArray, outline_uv: FloatArray, margin_m: float) -> B
     return np.all(signed <= -margin_m, axis=1)
 
 
-def connected_regions(candidate: BoolArray, edges: IntArray) -> list[IntArray]:
+def connected_regions(
+    candidate: BoolArray, edges: IntArray, min_points: int = MIN_REGION_POINTS
+) -> list[IntArray]:
     """Connected groups of candidate points, joined by (m, 2) point-index edges.
 
     Returns index arrays (into the points) of the groups with at least
-    MIN_REGION_POINTS points, largest first.
+    `min_points` points, largest first.
     """
     n = len(candidate)
     keep = candidate[edges[:, 0]] & candidate[edges[:, 1]]
@@ -74,8 +78,8 @@ def connected_regions(candidate: BoolArray, edges: IntArray) -> list[IntArray]:
     _, labels = csgraph.connected_components(graph, directed=False)
     labels = np.where(candidate, labels, -1)
     ids, counts = np.unique(labels[candidate], return_counts=True)
-    ids = ids[counts >= MIN_REGION_POINTS]
-    counts = counts[counts >= MIN_REGION_POINTS]
+    ids = ids[counts >= min_points]
+    counts = counts[counts >= min_points]
     order = np.argsort(-counts, kind="stable")
     sort_idx = np.argsort(labels, kind="stable")
     sorted_labels = labels[sort_idx]
@@ -90,6 +94,9 @@ def connected_regions(candidate: BoolArray, edges: IntArray) -> list[IntArray]:
 MERGE_GAP_SPACINGS = 6.0
 # ...and the step across the gap keeps within this angle of both ends' directions.
 MERGE_ANGLE_RAD = np.deg2rad(30.0)
+# Fragments of one or two beams (specks) have no direction of their own: two
+# of them join only within this many spacings.
+SPECK_GAP_SPACINGS = 2.0
 # An end's direction is read from the points within this many spacings of it.
 END_SPACINGS = 4.0
 
@@ -120,6 +127,23 @@ def _aligned(step: FloatArray, direction: FloatArray | None) -> bool:
     return norm == 0 or float(step @ direction) / norm >= np.cos(MERGE_ANGLE_RAD)
 
 
+def _joins(
+    step: FloatArray, dir_a: FloatArray | None, dir_b: FloatArray | None, spacing_m: float
+) -> bool:
+    """Whether two fragment ends `step` apart (from a to b) are pieces of one break."""
+    if dir_a is not None and dir_b is not None:
+        return _aligned(step, dir_a) and _aligned(-step, dir_b)
+    if dir_a is None and dir_b is None:
+        # Two specks with no direction: only when they are next to each other.
+        return float(np.linalg.norm(step)) <= SPECK_GAP_SPACINGS * spacing_m
+    # A speck joins a fragment near the line the fragment's end runs along:
+    # within a spacing of it, or half the cone two fragments may join in.
+    direction, toward = (dir_a, step) if dir_a is not None else (dir_b, -step)
+    along = float(toward @ direction)
+    lateral = abs(float(toward[0] * direction[1] - toward[1] * direction[0]))
+    return along > 0 and lateral <= spacing_m + along * np.tan(MERGE_ANGLE_RAD / 2)
+
+
 def merge_fragments(regions: list[IntArray], uv: FloatArray, spacing_m: float) -> list[IntArray]:
     """Join regions that are pieces of one break: end to end, in line, with a short gap.
 
@@ -128,7 +152,9 @@ def merge_fragments(regions: list[IntArray], uv: FloatArray, spacing_m: float) -
     that miss it; the runs follow one line, possibly curved. Two regions merge
     when an end of one lies within MERGE_GAP_SPACINGS spacings of an end of the
     other and the step between them keeps within MERGE_ANGLE_RAD of both ends'
-    outward directions. Loops over regions (tens), never over points.
+    outward directions; a speck of one or two beams joins a fragment's end
+    only near its line (a spacing, or half that angle, from it). Loops over regions (tens),
+    never over points.
     """
     ends = [_ends(uv[r], spacing_m) for r in regions]
     parent = list(range(len(regions)))
@@ -147,7 +173,7 @@ def merge_fragments(regions: list[IntArray], uv: FloatArray, spacing_m: float) -
                     step = p_b - p_a
                     if np.linalg.norm(step) > gap_limit:
                         continue
-                    if _aligned(step, dir_a) and _aligned(-step, dir_b):
+                    if _joins(step, dir_a, dir_b, spacing_m):
                         parent[root(j)] = root(i)
     groups: dict[int, list[IntArray]] = {}
     for i, r in enumerate(regions):
