@@ -100,17 +100,17 @@ def match_breaks(
     starts, vectors, len2 = _segments(pts)
     # Distances of every point of one centreline of a pair to the other's polyline:
     # the first len(pi) rows new to known, the rest known to new.
-    lines = np.r_[pi, pj + n_new]
-    other = np.r_[pj + n_new, pi]
+    lines = np.concatenate([pi, pj + n_new])
+    other = np.concatenate([pj + n_new, pi])
     d = _distances(pts[lines], starts[other], vectors[other], len2[other])
-    d_new, d_known = d[: len(pi)], d[len(pi) :]
-    b = buffer[pi, pj][:, None]
-    m_new, m_known = mask[pi], mask[pj + n_new]
-    cov_new = ((d_new <= b) & m_new).sum(1) / m_new.sum(1)
-    cov_known = ((d_known <= b) & m_known).sum(1) / m_known.sum(1)
-    mean_new = np.where(m_new, d_new, 0.0).sum(1) / m_new.sum(1)
-    length = np.sqrt(len2).sum(axis=1)
-    shared = 0.5 * (cov_new * length[pi] + cov_known * length[pj + n_new])
+    m = mask[lines]
+    count = m.sum(1)
+    cov = ((d <= np.tile(buffer[pi, pj], 2)[:, None]) & m).sum(1) / count
+    p = len(pi)
+    cov_new, cov_known = cov[:p], cov[p:]
+    mean_new = np.where(m[:p], d[:p], 0.0).sum(1) / count[:p]
+    length = np.sqrt(len2).sum(axis=1)[lines]
+    shared = 0.5 * (cov_new * length[:p] + cov_known * length[p:])
 
     linked = (cov_new >= min_overlap) | (cov_known >= min_overlap)
     pi, pj, shared, mean_new = pi[linked], pj[linked], shared[linked], mean_new[linked]

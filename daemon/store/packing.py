@@ -7,9 +7,10 @@ Both resolutions are those the JSON form had (6 and 7 decimals of a metre),
 far below what a scanner resolves, and int32 spans +-2 km of coordinates and
 214 mm of width. Portable: a BLOB on SQLite, bytea on PostgreSQL.
 
-`pack_centrelines` / `pack_profiles` encode many at once (one numpy pass for a
-whole scan); `PackedCentreline` / `PackedProfile` are the column types, so the
-ORM reads float64 arrays back. This module knows no tables.
+`pack_centrelines` / `pack_profiles` / `unpack_centrelines` work on many at
+once (one numpy pass for a whole scan); `PackedCentreline` / `PackedProfile`
+are the column types, so the ORM reads float64 arrays back. This module knows
+no tables.
 """
 
 from __future__ import annotations
@@ -60,6 +61,16 @@ def unpack_centreline(blob: bytes) -> FloatArray:
     if len(blob) % (3 * _INT32.itemsize):
         raise StoreError(f"a stored centreline of {len(blob)} bytes is not whole points")
     return np.frombuffer(blob, dtype=_INT32).reshape(-1, 3) * CENTRELINE_UNIT_M
+
+
+def unpack_centrelines(blobs: Sequence[bytes]) -> list[FloatArray]:
+    """The (k, 3) metres centrelines of many stored byte strings, in one numpy pass."""
+    if not blobs:
+        return []
+    blobs = [bytes(b) for b in blobs]
+    points = unpack_centreline(b"".join(blobs))
+    ends = np.cumsum([len(b) // (3 * _INT32.itemsize) for b in blobs])
+    return np.split(points, ends[:-1])
 
 
 def unpack_profile(blob: bytes) -> FloatArray:

@@ -33,13 +33,15 @@ import math
 import operator
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import (
     Connection,
     Executable,
+    LargeBinary,
+    String,
     bindparam,
     case,
     exists,
@@ -47,6 +49,7 @@ from sqlalchemy import (
     insert,
     literal,
     select,
+    type_coerce,
     update,
 )
 from sqlalchemy.orm import Session
@@ -65,7 +68,7 @@ from crackwatch.daemon.store.models import (
     as_utc,
     break_label,
 )
-from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles
+from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles, unpack_centrelines
 from crackwatch.drivers.errors import InputError
 
 FloatArray = npt.NDArray[np.float64]
@@ -135,24 +138,29 @@ _INSERT_SCAN = (
 _SCAN_ROW = select(ScanRecord.target_id, ScanRecord.time).where(
     ScanRecord.id == bindparam("scan_id")
 )
-# The scan's row and how many measurements it already has, in one statement.
-_SCAN_STATE = select(
-    ScanRecord.target_id,
-    ScanRecord.time,
-    select(func.count())
-    .select_from(Measurement)
-    .where(Measurement.scan_id == ScanRecord.id)
-    .scalar_subquery(),
-).where(ScanRecord.id == bindparam("scan_id"))
-_TARGET_BREAKS = select(
-    Break.id,
-    Break.number,
-    Break.label,
-    Break.status,
-    Break.centerline,
-    Break.width_m,
-    Break.fit_origin_day,
-).where(Break.target_id == bindparam("target_id"))
+# The scan's target, time and measurements so far, and the target's breaks (one row
+# each, or one row of NULLs), in one statement read as the driver's tuples (ints,
+# text, floats, bytes; the time as the driver gives it): no conversion a row.
+_SCAN_AND_BREAKS = (
+    select(
+        ScanRecord.target_id,
+        type_coerce(ScanRecord.time, String()),
+        select(func.count())
+        .select_from(Measurement)
+        .where(Measurement.scan_id == ScanRecord.id)
+        .scalar_subquery(),
+        Break.id,
+        Break.number,
+        Break.label,
+        Break.status,
+        type_coerce(Break.centerline, LargeBinary()),
+        Break.width_m,
+        Break.fit_origin_day,
+    )
+    .select_from(ScanRecord)
+    .outerjoin(Break, Break.target_id == ScanRecord.target_id)
+    .where(ScanRecord.id == bindparam("scan_id"))
+)
 _MARK_PROCESSED = (
     update(ScanRecord)
     .where(ScanRecord.id == bindparam("scan_id"))
@@ -363,21 +371,23 @@ def record_measurements(
     """
     measured = ScanBreaks.of(breaks, scan_id)
     with use_connection(store, write=True) as conn:
-        state = conn.execute(_SCAN_STATE, {"scan_id": scan_id}).first()
-        if state is None:
+        result = conn.execute(_SCAN_AND_BREAKS, {"scan_id": scan_id})
+        fetched = result.cursor.fetchall()
+        result.close()
+        if not fetched:
             raise InputError(f"no scan with id {scan_id} in the store")
-        target_id, scan_time, recorded = state
+        target_id, raw_time, recorded = fetched[0][:3]
         if recorded:
             raise InputError(f"scan {scan_id} already has {recorded} measurements recorded")
-
-        rows = conn.execute(_TARGET_BREAKS, {"target_id": target_id}).all()
+        scan_time = _utc(raw_time)
+        rows = [_KnownBreak(*row[3:]) for row in fetched if row[3] is not None]
         next_number = 1 + max((r.number for r in rows), default=0)
         # A break without a cached centreline has no measurement to match against.
         known = [r for r in rows if r.status == "active" and r.centerline is not None]
         matching = match_breaks(
             measured.centrelines,
             measured.median_m.tolist(),
-            [r.centerline for r in known],
+            unpack_centrelines([r.centerline for r in known]),
             [r.width_m or 0.0 for r in known],
             min_buffer_m=min_buffer_m,
         )
@@ -469,6 +479,18 @@ def _executemany(conn: Connection, statement: Executable, rows: list[dict[str, A
     conn.exec_driver_sql(sql, [parameters(row) for row in rows])
 
 
+class _KnownBreak(NamedTuple):
+    """A break of _SCAN_AND_BREAKS: the centreline still packed."""
+
+    id: int
+    number: int
+    label: str
+    status: str
+    centerline: bytes | None
+    width_m: float | None
+    fit_origin_day: float | None
+
+
 def fit_terms(days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray) -> list[list[float]]:
     """Per measurement, what it adds to each of its break's FIT_SUMS, in that order."""
     ss = sigma_mm * sigma_mm
@@ -515,7 +537,7 @@ class ScanBreaks:
             for i, b in enumerate(breaks):
                 _check_break(b, i, scan_id)
         counts = np.array([p.size for p in profiles])
-        starts = np.r_[0, np.cumsum(counts)[:-1]]
+        starts = np.cumsum(counts) - counts
         # Sorted within each break (the break index as the primary key): medians by index.
         ordered = flat[np.lexsort((flat, np.repeat(np.arange(len(profiles)), counts)))]
         median = 0.5 * (ordered[starts + (counts - 1) // 2] + ordered[starts + counts // 2])
@@ -578,6 +600,13 @@ def _check_break(b: MeasuredBreak, index: int, scan_id: int) -> None:
         raise InputError(f"{where}: width_sigma_m, length_m and depth_m must be finite")
     if float(b.width_sigma_m) < 0 or float(np.min(profile)) < 0:
         raise InputError(f"{where}: widths and width_sigma_m must not be negative")
+
+
+def _utc(value: str | dt.datetime) -> dt.datetime:
+    """A scan time as the driver returns it (UTC text on SQLite) as an aware UTC datetime."""
+    if isinstance(value, str):
+        return dt.datetime.fromisoformat(value).replace(tzinfo=dt.UTC)
+    return value.astimezone(dt.UTC) if value.tzinfo else value.replace(tzinfo=dt.UTC)
 
 
 def _get_or_create(
