@@ -20,6 +20,7 @@ import argparse
 import contextlib
 import datetime as dt
 import json
+import shutil
 import sqlite3
 import tempfile
 import time
@@ -43,6 +44,7 @@ from crackwatch.daemon.store import (
     record_measurements,
     record_scan,
 )
+from crackwatch.daemon.store.alerts import crossings
 from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles
 from crackwatch.daemon.store.record import EPOCH, FIT_SUMS, ScanBreaks, fit_terms
 
@@ -317,54 +319,96 @@ RECORDERS: dict[str, Callable[[Path, list[list[MeasuredBreak]]], None]] = {
 }
 
 
-def bench_recording(root: Path, n_scans: int) -> None:
+def bench_recording(root: Path, n_scans: int, repeat: int) -> None:
     scans = year_of_breaks(n_scans)
     n = n_scans * N_BREAKS
-    print(f"recording: {n_scans} hourly scans x {N_BREAKS} breaks = {n} measurements")
-    results = {}
-    for number, (name, fn) in enumerate(RECORDERS.items()):
-        state = root / f"recording-{number}"
-        t0 = time.perf_counter()
-        fn(state, scans)
-        results[name] = (time.perf_counter() - t0, file_bytes(state))
-    # Every way leaves the same measurements, breaks (with their fit sums) and scans.
-    for number in range(1, len(RECORDERS)):
-        assert same_content(root / "recording-0", root / f"recording-{number}"), number
-    for name, (seconds, size) in results.items():
+    print(
+        f"recording: {n_scans} hourly scans x {N_BREAKS} breaks = {n} measurements "
+        f"(best of {repeat} interleaved rounds)"
+    )
+    rounds: list[dict[str, float]] = []
+    sizes = {}
+    for _ in range(repeat):
+        seconds = {}
+        for number, (name, fn) in enumerate(RECORDERS.items()):
+            state = root / f"recording-{number}"
+            shutil.rmtree(state, ignore_errors=True)
+            t0 = time.perf_counter()
+            fn(state, scans)
+            seconds[name] = time.perf_counter() - t0
+            sizes[name] = file_bytes(state)
+        rounds.append(seconds)
+        # Every way leaves the same measurements, breaks (with their fit sums) and scans.
+        for number in range(1, len(RECORDERS)):
+            assert same_content(root / "recording-0", root / f"recording-{number}"), number
+    best = {name: min(r[name] for r in rounds) for name in RECORDERS}
+    for name in RECORDERS:
         print(
-            f"  {name:<42} {seconds:7.2f} s  {seconds / n * 1e6:6.1f} us/measurement  "
-            f"{size / n:5.0f} bytes/measurement"
+            f"  {name:<42} {best[name]:7.2f} s  {best[name] / n * 1e6:6.1f} us/measurement  "
+            f"{sizes[name] / n:5.0f} bytes/measurement"
         )
     names = list(RECORDERS)
-    per_scan = results[names[1]][0] / results[names[0]][0]
-    single = results[names[3]][0] / results[names[2]][0]
-    worst = results[names[1]][0] / results[names[2]][0]
-    print(
-        f"  API / raw (target <= 3x): a transaction per scan {per_scan:.2f}x, "
-        f"one transaction {single:.2f}x; the daemon's API against raw in one transaction "
-        f"{worst:.2f}x"
-    )
+    for label, api, raw in (
+        ("a transaction per scan", names[1], names[0]),
+        ("one transaction", names[3], names[2]),
+        ("the daemon's API against raw in one transaction", names[1], names[2]),
+    ):
+        spread = sorted(r[api] / r[raw] for r in rounds)
+        print(
+            f"  API / raw, {label}: {best[api] / best[raw]:.2f}x "
+            f"(rounds {spread[0]:.2f}-{spread[-1]:.2f}x; target <= 3x)"
+        )
+    bench_alerts(root, scans)
 
-    store = open_store(root / "recording-1")
+
+def bench_alerts(root: Path, scans: list[list[MeasuredBreak]]) -> None:
+    """check_alerts on the newest scan after a short and after the full history."""
+    limits = AlertThresholds(width_mm=10.0, rate_mm_per_day=1.0, change_mm=1.0)
+    windowed = AlertThresholds(rate_mm_per_day=1.0, rate_window_days=7.0)
+    short = root / "alerts-short"
+    shutil.rmtree(short, ignore_errors=True)
+    record_api(short, scans[:100], one_transaction=True)
+    print("check_alerts on the newest scan (best of 5):")
+    for state, n_scans in ((short, 100), (root / "recording-1", len(scans))):
+        t_sums, t_window, t_full = time_alerts(state, n_scans, limits, windowed)
+        print(
+            f"  after {n_scans:5d} scans: {t_sums * 1e3:6.1f} ms (rate from the fit sums), "
+            f"{t_window * 1e3:6.1f} ms (7-day rate window); the full-history "
+            f"reference {t_full * 1e3:7.1f} ms"
+        )
+
+
+def time_alerts(
+    state: Path, n_scans: int, limits: AlertThresholds, windowed: AlertThresholds
+) -> tuple[float, float, float]:
+    """Seconds of check_alerts on the newest scan, plain and windowed, and of the reference."""
+    store = open_store(state)
     labels = {r.break_label for r in history(store, since=T0, until=T0 + HOUR)}
     assert len(labels) == N_BREAKS and len(break_history(store, "panel-a", "B1")) == n_scans
-    # The alert check reads the whole history of the scan's breaks: its cost at the end.
-    limits = AlertThresholds(width_mm=10.0, rate_mm_per_day=1.0, change_mm=1.0)
-    t_alerts, _ = best_of(lambda: check_alerts(store, n_scans, limits), runs=3)
+    t_sums, _ = best_of(lambda: check_alerts(store, n_scans, limits))
+    t_window, _ = best_of(lambda: check_alerts(store, n_scans, windowed))
+
+    def reference() -> None:
+        for label in labels:
+            series = break_history(store, "panel-a", label)
+            crossings(label, series.days(), series.width_mm, series.width_sigma_mm, limits)
+
+    t_full, _ = best_of(reference, runs=3)
     store.close()
-    print(f"  check_alerts on the last scan ({n} measurements read): {t_alerts * 1e3:.0f} ms")
+    return t_sums, t_window, t_full
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--history", type=int, default=100_000, help="measurements of B1")
     parser.add_argument("--scans", type=int, default=8760, help="hourly scans to record")
+    parser.add_argument("--repeat", type=int, default=3, help="rounds of the recording runs")
     parser.add_argument("--keep", type=Path, help="keep the databases in this directory")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep or Path(tmp)
         bench_history(root, args.history)
-        bench_recording(root, args.scans)
+        bench_recording(root, args.scans, args.repeat)
 
 
 if __name__ == "__main__":

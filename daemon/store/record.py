@@ -167,20 +167,16 @@ _MARK_PROCESSED = (
     .values(status="processed", error=None)
 )
 _WHEN = bindparam("b_time", type_=_breaks.c.last_seen.type)
-# The scan's time read in SQL: an integer bind a row, not a datetime converted a row.
-_SCAN_TIME = select(_scans.c.time).where(_scans.c.id == bindparam("b_scan")).scalar_subquery()
 # SET expressions all see the row as it was, so `_NEWER` is the old last_seen: the
 # cached centreline follows the latest scan, and recovery may record an older one.
 # Sums add up in any order, so an older scan adds its terms all the same.
-_NEWER = _breaks.c.last_seen <= _SCAN_TIME
+_NEWER = _breaks.c.last_seen <= _WHEN
 _UPDATE_SEEN = (
     update(_breaks)
     .where(_breaks.c.id == bindparam("b_id"))
     .values(
-        first_seen=case(
-            (_breaks.c.first_seen > _SCAN_TIME, _SCAN_TIME), else_=_breaks.c.first_seen
-        ),
-        last_seen=case((_NEWER, _SCAN_TIME), else_=_breaks.c.last_seen),
+        first_seen=case((_breaks.c.first_seen > _WHEN, _WHEN), else_=_breaks.c.first_seen),
+        last_seen=case((_NEWER, _WHEN), else_=_breaks.c.last_seen),
         centerline=case(
             (_NEWER, bindparam("b_line", type_=_breaks.c.centerline.type)),
             else_=_breaks.c.centerline,
@@ -424,7 +420,7 @@ def record_measurements(
             if continued is not None:
                 break_ids.append(known[continued].id)
                 labels.append(known[continued].label)
-                seen.append({"b_id": known[continued].id, "b_scan": scan_id, **values})
+                seen.append({"b_id": known[continued].id, **values})
                 continue
             parent = matching.split_from[index]
             new_id = conn.scalar(
@@ -444,14 +440,18 @@ def record_measurements(
             next_number += 1
 
         if seen:
-            _executemany(conn, _UPDATE_SEEN, seen)
+            # The rows go to the driver as they are: the time converted once, here.
+            stored_time = _bind_time(conn, scan_time)
+            for row in seen:
+                row["b_time"] = stored_time
+            _driver_execute(conn, _UPDATE_SEEN, seen)
         if matching.merged:
             conn.execute(
                 _MERGE, [{"b_id": known[j].id, "b_into": break_ids[i]} for j, i in matching.merged]
             )
         if breaks:
-            _executemany(conn, _INSERT_MEASUREMENT, measured.rows(scan_id, break_ids, lines))
-        conn.execute(_MARK_PROCESSED, {"scan_id": scan_id})
+            _driver_execute(conn, _INSERT_MEASUREMENT, measured.rows(scan_id, break_ids, lines))
+        _driver_execute(conn, _MARK_PROCESSED, {"scan_id": scan_id})
         return labels
 
 
@@ -459,24 +459,30 @@ def record_measurements(
 _COMPILED: dict[tuple[int, str], tuple[str, Callable[[dict[str, Any]], Any]]] = {}
 
 
-def _executemany(conn: Connection, statement: Executable, rows: list[dict[str, Any]]) -> None:
-    """An executemany of `rows` straight through the driver, the statement compiled once.
+def _driver_execute(
+    conn: Connection, statement: Executable, rows: dict[str, Any] | list[dict[str, Any]]
+) -> None:
+    """Execute (a dict) or executemany (a list) straight through the driver, compiled once.
 
-    Only for rows of ints, floats, bytes and None, which no column type
+    Only for values of ints, floats, bytes and None, which no column type
     converts: SQLAlchemy would otherwise process every bind of every row,
     which was most of the cost of recording a scan.
     """
     key = (id(statement), conn.dialect.name)
     if key not in _COMPILED:
         compiled = statement.compile(dialect=conn.dialect)
-        fixed = {k: v for k, v in compiled.params.items() if v is not None}
+        # Values fixed in the statement; a bind left to the rows must be in each row.
+        fixed = {k: v for k, v in compiled.params.items() if not compiled.binds[k].required}
         if compiled.positional:
             pick = operator.itemgetter(*(compiled.positiontup or ()))
             _COMPILED[key] = (compiled.string, lambda row: pick(fixed | row))
         else:
             _COMPILED[key] = (compiled.string, lambda row: fixed | row)
     sql, parameters = _COMPILED[key]
-    conn.exec_driver_sql(sql, [parameters(row) for row in rows])
+    if isinstance(rows, dict):
+        conn.exec_driver_sql(sql, parameters(rows))
+    else:
+        conn.exec_driver_sql(sql, [parameters(row) for row in rows])
 
 
 class _KnownBreak(NamedTuple):
@@ -600,6 +606,12 @@ def _check_break(b: MeasuredBreak, index: int, scan_id: int) -> None:
         raise InputError(f"{where}: width_sigma_m, length_m and depth_m must be finite")
     if float(b.width_sigma_m) < 0 or float(np.min(profile)) < 0:
         raise InputError(f"{where}: widths and width_sigma_m must not be negative")
+
+
+def _bind_time(conn: Connection, when: dt.datetime) -> Any:
+    """`when` as the driver takes it for a time column (UTC text on SQLite)."""
+    process = _breaks.c.last_seen.type.dialect_impl(conn.dialect).bind_processor(conn.dialect)
+    return when if process is None else process(when)
 
 
 def _utc(value: str | dt.datetime) -> dt.datetime:
