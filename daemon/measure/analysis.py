@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.centerline import densify_uv, distance_to, trace_paths
 from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
+from crackwatch.daemon.measure.mixed import mixed_pixels
 from crackwatch.daemon.measure.profile import ProfileSettings, measure_path
 from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
 from crackwatch.daemon.measure.section import footprint_sigma_m
@@ -56,6 +57,7 @@ class PanelDetection:
         on_panel: (n,) True for beams inside the panel's outline and not in
             front of the face: the points to reconstruct.
         detection_m: depth below which a point is surface noise.
+        mixed: (n,) True for mixed pixels (blends of two surfaces along the beam).
         grid_edges: (m, 2) point indices of neighbouring beams in the scan's grid.
         scanner_position: (3,) the beams' origin, metres.
     """
@@ -65,6 +67,7 @@ class PanelDetection:
     mouths: Mouths
     on_panel: BoolArray
     detection_m: float
+    mixed: BoolArray
     grid_edges: npt.NDArray[np.intp]
     scanner_position: FloatArray
 
@@ -84,6 +87,7 @@ class ScanMeasurement:
             "detection_threshold_mm": round(self.panel.detection_m * 1e3, 4),
             "normal": np.round(plane.normal, 6).tolist(),
             "panel_points": int(self.panel.on_panel.sum()),
+            "mixed_pixels": int((self.panel.mixed & self.panel.on_panel).sum()),
         }
 
 
@@ -104,6 +108,7 @@ def detect_panel(scan: Scan) -> PanelDetection:
         mouths=mouths,
         on_panel=on_panel,
         detection_m=detection,
+        mixed=mixed_pixels(scan, depth, detection),
         grid_edges=grid_edges(scan),
         scanner_position=scan.scanner_position,
     )
@@ -178,6 +183,7 @@ def measure_breaks(
             panel.detection_m,
             panel.scanner_position,
             panel.on_panel & (nearest_path == k),
+            panel.mixed,
             settings,
         )
         for k, (path, owner) in enumerate(zip(paths, owners, strict=True))

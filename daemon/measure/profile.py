@@ -130,13 +130,15 @@ def measure_path(
     detection_m: float,
     scanner_position: FloatArray,
     allowed: npt.NDArray[np.bool_],
+    mixed: npt.NDArray[np.bool_],
     settings: ProfileSettings | None = None,
 ) -> MeasuredBreak | None:
     """Measure the break along the rough centreline `path_uv` (k, 2) on the plane, made
     of the points `region` (indices into the scan's points).
 
     `allowed` marks the beams that may be integrated across it (on the panel and
-    nearer to this break than to any other). Returns None when too few of its
+    nearer to this break than to any other); `mixed` the mixed pixels, which
+    count in the integral but never for the depth. Returns None when too few of its
     points lie deep enough to measure.
     """
     settings = settings or ProfileSettings()
@@ -146,6 +148,8 @@ def measure_path(
         return None
     deep_level = float(np.quantile(d, settings.deep_quantile))
     floor = region[d >= max(detection_m, 0.5 * deep_level)]
+    if (~mixed[floor]).sum() >= MIN_MEMBER_POINTS:
+        floor = floor[~mixed[floor]]
     d_floor = float(np.median(depth_m[floor]))
     spacing = mouths.spacing_m
     dense, arc, tangents = densify_uv(path_uv, spacing / 4)
@@ -231,7 +235,7 @@ def measure_path(
     depth = fit.depth_m
     if fit.shape == "rect":
         clear = fit.width_m / 2 - 2 * fit.sigma_m - fit.depth_m * tan_across
-        inner = band[np.abs(offset_band - fit.centre_m) < clear]
+        inner = band[(np.abs(offset_band - fit.centre_m) < clear) & ~mixed[band]]
         if len(inner) >= MIN_MEMBER_POINTS:
             depth = float(np.median(depth_m[inner]))
     if not 0.5 * d_floor <= depth <= 2.0 * d_floor:
