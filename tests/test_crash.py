@@ -55,24 +55,34 @@ def _start(config: Path, state: Path) -> subprocess.Popen[bytes]:
     )  # fmt: skip
 
 
+def _start_and_wait_for_a_scan(config: Path, state: Path) -> subprocess.Popen[bytes]:
+    """Start the daemon and return once it is cycling: it has kept a new scan.
+
+    Start-up (imports, recovery) takes seconds on a loaded machine; a signal
+    sent before the daemon installs its handlers would only test Python's.
+    """
+    folder = state / "scans" / "panel"
+    before = len(list(folder.glob("*.ptx")))
+    proc = _start(config, state)
+    deadline = time.monotonic() + 60
+    while len(list(folder.glob("*.ptx"))) <= before:
+        assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
+        assert time.monotonic() < deadline, "the daemon kept no scan within 60 s"
+        time.sleep(0.02)
+    return proc
+
+
 def _kill_repeatedly(config: Path, state: Path, kills: int, seed: int) -> sqlite3.Connection:
     """Start and SIGKILL the daemon `kills` times, then one clean run; the database."""
     rng = random.Random(seed)
-    folder = state / "scans" / "panel"
     for _ in range(kills):
-        before = len(list(folder.glob("*.ptx")))
-        proc = _start(config, state)
-        # Kill only once the daemon is cycling (start-up takes a second or
-        # two), at a random moment within the next few cycles.
-        deadline = time.monotonic() + 30
-        while len(list(folder.glob("*.ptx"))) <= before and time.monotonic() < deadline:
-            time.sleep(0.02)
-        time.sleep(rng.uniform(0.0, 1.2))
+        proc = _start_and_wait_for_a_scan(config, state)
+        time.sleep(rng.uniform(0.0, 1.2))  # a random moment within the next few cycles
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
     # A last, clean run: recovery, a few cycles, then SIGTERM.
-    proc = _start(config, state)
-    time.sleep(3.0)
+    proc = _start_and_wait_for_a_scan(config, state)
+    time.sleep(1.0)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err.decode()[-2000:]
@@ -128,7 +138,7 @@ def test_sigkill_on_a_watch_folder_keeps_every_exported_file_once(tmp_path: Path
     watch.mkdir()
     with SimScanner(scene=scene, step_mrad=6.0) as sim:
         exported = [sim.scan() for _ in range(3)]
-    names = [f"export-{i:02d}.ptx" for i in range(40)]
+    names = [f"export-{i:02d}.ptx" for i in range(60)]
     for i, name in enumerate(names):  # oldest first, a minute apart
         write_ptx(watch / name, exported[i % 3])
         then = time.time() - 3600 + 60 * i
