@@ -18,10 +18,11 @@ Each break also gets its measurement's terms added to its running fit sums
 (trends.FitSums), which the alert check fits the growth rate from.
 
 Writes go through SQLAlchemy Core statements on a plain connection (no ORM
-session, no object per measurement), with one executemany per table, and the
-width figures, checks and packing of a scan's breaks are one numpy pass over
-all of them: this runs once a scan for years, and the benchmark holds it
-within 3x of a raw sqlite3 executemany of the same rows.
+session, no object per measurement); the per-break statements are compiled
+once and run as one executemany straight through the driver, and the width
+figures, checks and packing of a scan's breaks are one numpy pass over all of
+them. This runs once a scan for years; benchmarks/bench_store.py compares it
+with a raw sqlite3 executemany that leaves the same rows.
 
 This module does not read history (history.py) nor check alerts (alerts.py).
 """
@@ -464,9 +465,10 @@ def _driver_execute(
 ) -> None:
     """Execute (a dict) or executemany (a list) straight through the driver, compiled once.
 
-    Only for values of ints, floats, bytes and None, which no column type
-    converts: SQLAlchemy would otherwise process every bind of every row,
-    which was most of the cost of recording a scan.
+    Only for values the driver takes as they are (ints, floats, bytes, None,
+    or a value its column type has converted already): SQLAlchemy would
+    otherwise process every bind of every row, which was most of the cost of
+    recording a scan.
     """
     key = (id(statement), conn.dialect.name)
     if key not in _COMPILED:
@@ -474,8 +476,7 @@ def _driver_execute(
         # Values fixed in the statement; a bind left to the rows must be in each row.
         fixed = {k: v for k, v in compiled.params.items() if not compiled.binds[k].required}
         if compiled.positional:
-            pick = operator.itemgetter(*(compiled.positiontup or ()))
-            _COMPILED[key] = (compiled.string, lambda row: pick(fixed | row))
+            _COMPILED[key] = (compiled.string, _positional(compiled.positiontup or [], fixed))
         else:
             _COMPILED[key] = (compiled.string, lambda row: fixed | row)
     sql, parameters = _COMPILED[key]
@@ -483,6 +484,18 @@ def _driver_execute(
         conn.exec_driver_sql(sql, parameters(rows))
     else:
         conn.exec_driver_sql(sql, [parameters(row) for row in rows])
+
+
+def _positional(
+    names: Sequence[str], fixed: dict[str, Any]
+) -> Callable[[dict[str, Any]], tuple[Any, ...]]:
+    """The driver's parameter tuple, in `names` order, of a row over the fixed values."""
+    if len(names) == 1:
+        # itemgetter of one name gives the bare value, not a 1-tuple.
+        (name,) = names
+        return lambda row: ((fixed | row)[name],)
+    pick = operator.itemgetter(*names)
+    return lambda row: pick(fixed | row)
 
 
 class _KnownBreak(NamedTuple):
