@@ -26,6 +26,7 @@ from crackwatch.daemon.store import (
     scans_to_process,
     upgrade,
 )
+from crackwatch.daemon.store.migrate import downgrade
 from crackwatch.daemon.store.models import (
     Base,
     Break,
@@ -255,4 +256,39 @@ def test_unknown_databases_are_refused(tmp_path: Path) -> None:
     with store.session() as s:
         names = {r[0] for r in s.execute(text("SELECT name FROM sqlite_master WHERE type='table'"))}
     assert names == {"photos"}
+    store.close()
+
+
+def test_packing_revision_converts_both_ways(tmp_path: Path) -> None:
+    # At 0003 the centrelines are JSON; 0004 packs them and fills the fit sums from
+    # the history; going back to 0003 gives the JSON again, and 0004 the same rows.
+    state = tmp_path / "state"
+    first_release_database(state)
+    store = open_store(state)
+    assert upgrade(store, "0003") == "0003"
+
+    def rows() -> list[tuple]:
+        with store.session() as s:
+            return s.execute(
+                text("SELECT id, centerline, width_profile_m FROM measurements ORDER BY id")
+            ).all()
+
+    as_json = rows()
+    assert json.loads(as_json[1][1]) == line(0.001)
+    upgrade(store)
+    packed = rows()
+    assert all(isinstance(r[1], bytes) and len(r[1]) == 11 * 12 for r in packed)
+    assert [len(r[2]) for r in packed] == [4, 4, 4]
+
+    assert downgrade(store, "0003") == "0003"
+    back = rows()
+    assert [json.loads(r[1]) for r in back] == [json.loads(r[1]) for r in as_json]
+    assert [json.loads(r[2]) for r in back] == [json.loads(r[2]) for r in as_json]
+    with store.session() as s:
+        columns = {r[1] for r in s.execute(text("PRAGMA table_info(breaks)"))}
+    assert not {c for c in columns if c.startswith("fit_")}
+
+    upgrade(store)
+    assert rows() == packed
+    assert schema_diff(store) == []
     store.close()

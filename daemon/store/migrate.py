@@ -1,7 +1,8 @@
 """Schema migrations: bring a store's database to the newest revision with Alembic.
 
 `upgrade(store)` is what the daemon runs on start and `crackwatch db upgrade`
-runs by hand. It handles three kinds of database:
+runs by hand; `downgrade(store, revision)` goes back, for an older
+crackwatch. `upgrade` handles three kinds of database:
 
 - empty: the tables are created from the models and stamped with the newest
   revision (the tests check that the revisions build the same schema);
@@ -20,6 +21,7 @@ This module defines no tables (models.py, migrations/versions/).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -68,6 +70,27 @@ def upgrade(store: Store, revision: str = "head") -> str:
     database is at a revision this version does not know (a newer crackwatch
     wrote it).
     """
+    return _migrate(store, lambda conn: _upgrade_in_transaction(store, conn, revision))
+
+
+def downgrade(store: Store, revision: str) -> str:
+    """Take the database back to `revision` (with its data converted); the revision now in it.
+
+    For going back to an older crackwatch; each revision's downgrade undoes
+    its upgrade. Same transaction and foreign-key handling as `upgrade`.
+    """
+
+    def run(conn: Connection) -> None:
+        try:
+            command.downgrade(_config(conn), revision)
+        except CommandError as exc:
+            raise StoreError(f"{store.location}: cannot downgrade to {revision} ({exc})") from exc
+
+    return _migrate(store, run)
+
+
+def _migrate(store: Store, run: Callable[[Connection], None]) -> str:
+    """`run` the revisions in one write transaction, foreign keys off and checked after."""
     with store.translate_errors(), store.engine.connect() as conn:
         sqlite = conn.dialect.name == "sqlite"
         if sqlite:
@@ -76,13 +99,13 @@ def upgrade(store: Store, revision: str = "head") -> str:
         try:
             conn = conn.execution_options(**{BEGIN_OPTION: "IMMEDIATE"})
             with conn.begin():
-                _upgrade_in_transaction(store, conn, revision)
+                run(conn)
                 if sqlite:
                     broken = conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()
                     if broken:
                         raise StoreError(
-                            f"{store.location}: upgrade left broken foreign keys, rolled back: "
-                            f"{broken[:5]}"
+                            f"{store.location}: migration left broken foreign keys, rolled "
+                            f"back: {broken[:5]}"
                         )
                 now = MigrationContext.configure(conn).get_current_revision()
         finally:
