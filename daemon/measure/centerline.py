@@ -165,7 +165,9 @@ def trace_paths(uv: FloatArray, area_m2: FloatArray, spacing_m: float) -> list[F
     """Centreline paths (each (k, 2), on the plane) of a region's beams at `uv` (n, 2)
     standing for plane areas `area_m2`; the main path first, then its branches."""
     paths: list[FloatArray] = []
-    queue: list[tuple[IntArray, FloatArray | None, int]] = [(np.arange(len(uv)), None, 0)]
+    lags: list[int] = []
+    reaches: list[float] = []
+    queue: list[tuple[IntArray, int | None, int]] = [(np.arange(len(uv)), None, 0)]
     while queue:
         members, parent, level = queue.pop(0)
         pts = uv[members]
@@ -174,17 +176,27 @@ def trace_paths(uv: FloatArray, area_m2: FloatArray, spacing_m: float) -> list[F
         length = float(along[-1] - along[0])
         reach = _reach_m(area_m2[members], length, spacing_m)
         window = max(SMOOTH_SPACINGS * spacing_m, 2 * reach)
+        lag = round(window / spacing_m)
         path = smooth_path(pts[nodes], along, window, spacing_m)
-        for _ in range(CENTRING_ROUNDS):
-            path = _centred(path, pts, reach, window, spacing_m)
+        for round_ in range(CENTRING_ROUNDS):
+            # The first round gathers the whole break from a path along its
+            # edge; later ones only the break, not a branch beside it.
+            path = _centred(path, pts, (2 if round_ == 0 else 1) * reach, window, spacing_m)
             arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
             path = smooth_path(path, arc, window, spacing_m)
         if parent is not None:
-            path = _joined(path, parent, reach + spacing_m, spacing_m)
-        paths += split_at_turns(path, round(window / spacing_m))
+            # Its beams start beyond the parent's reach, which the gap spans.
+            path, foot = _joined(path, paths[parent], reaches[parent] + reach + spacing_m)
+            if foot is not None:
+                paths[parent], path = _paired(paths[parent], path, foot, lag)
+        paths.append(path)
+        lags.append(lag)
+        reaches.append(reach)
         if level + 1 >= MAX_LEVELS:
             continue
-        gap = distance_to(path, pts, spacing_m / 2)
+        # Beams near any path traced so far are explained (after re-pairing at a
+        # junction this break's own beams may lie on its parent).
+        gap = np.min([distance_to(p, pts, spacing_m / 2) for p in paths], axis=0)
         far = gap > reach
         if far.sum() < 2:
             continue
@@ -199,20 +211,20 @@ def trace_paths(uv: FloatArray, area_m2: FloatArray, spacing_m: float) -> list[F
             branch = np.flatnonzero(labels == label)
             # A branch leads away from the path; a ragged edge runs beside it.
             if gap[branch].max() >= reach + max(MIN_BRANCH_SPACINGS * spacing_m, reach):
-                queue.append((members[branch], path, level + 1))
-    return paths
+                queue.append((members[branch], len(paths) - 1, level + 1))
+    return [piece for p, lag in zip(paths, lags, strict=True) for piece in split_at_turns(p, lag)]
 
 
 def _centred(
     path: FloatArray, pts: FloatArray, reach_m: float, window_m: float, step_m: float
 ) -> FloatArray:
-    """`path` moved across itself to the mean offset of the points `pts` within twice
+    """`path` moved across itself to the mean offset of the points `pts` within
     `reach_m` of it, averaged over `window_m` along it."""
     if len(path) < 2:
         return path
     dense, arc, tangents = densify_uv(path, step_m / 4)
     dist, j = cKDTree(dense).query(pts)
-    near = dist <= 2 * reach_m
+    near = dist <= reach_m
     rel = pts[near] - dense[j[near]]
     t = tangents[j[near]]
     u = arc[j[near]] + np.einsum("ij,ij->i", rel, t)
@@ -257,14 +269,38 @@ def split_at_turns(path: FloatArray, lag: int) -> list[FloatArray]:
     return sorted(out, key=len, reverse=True)
 
 
-def _joined(path: FloatArray, parent: FloatArray, gap_m: float, step_m: float) -> FloatArray:
-    """`path` extended at the end nearer `parent` to the parent's nearest point, when
-    that end lies within `gap_m` of it (a branch starts in its parent's mouth)."""
-    dense, _, _ = densify_uv(parent, step_m / 2)
-    tree = cKDTree(dense)
-    d, j = tree.query(path[[0, -1]])
+def _joined(path: FloatArray, parent: FloatArray, gap_m: float) -> tuple[FloatArray, int | None]:
+    """`path` started at the parent's nearest sample (index returned), when one of its
+    ends lies within `gap_m` of it (a branch starts in its parent's mouth); else
+    `path` and None."""
+    d, j = cKDTree(parent).query(path[[0, -1]])
     end = int(np.argmin(d))
     if d[end] > gap_m:
-        return path
-    foot = dense[j[end]][None, :]
-    return np.vstack([foot, path]) if end == 0 else np.vstack([path, foot])
+        return path, None
+    outward = path if end == 0 else path[::-1]
+    return np.vstack([parent[j[end]][None, :], outward]), int(j[end])
+
+
+def _paired(
+    parent: FloatArray, branch: FloatArray, foot: int, lag: int
+) -> tuple[FloatArray, FloatArray]:
+    """Of the three arms that meet at `parent[foot]` (the parent before and after
+    it, and `branch`, which starts there), the two that run on most nearly
+    straight make one break; the third is the branch. Returns (parent, branch)."""
+    before, after = parent[: foot + 1][::-1], parent[foot:]
+    if len(before) < 2 or len(after) < 2 or len(branch) < 2:
+        return parent, branch
+
+    def heading(arm: FloatArray) -> FloatArray:
+        step = arm[min(lag, len(arm) - 1)] - arm[0]
+        return step / max(float(np.linalg.norm(step)), 1e-12)
+
+    h_before, h_after, h_branch = heading(before), heading(after), heading(branch)
+    # Straight through is headings opposite: -dot = 1.
+    straight = (-h_before @ h_after, -h_before @ h_branch, -h_after @ h_branch)
+    best = int(np.argmax(straight))
+    if best == 1:
+        return np.vstack([before[::-1], branch[1:]]), after
+    if best == 2:
+        return np.vstack([branch[::-1], after[1:]]), before
+    return parent, branch

@@ -53,7 +53,7 @@ DEEP_QUANTILE = 0.9
 MIN_MEMBER_POINTS = 3
 # The section fit uses at most this many beams (evenly thinned): enough for
 # four parameters, and it bounds the fit's cost on fine scans.
-MAX_FIT_BEAMS = 3000
+MAX_FIT_BEAMS = 1500
 
 
 @dataclass(frozen=True)

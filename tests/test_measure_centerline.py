@@ -1,0 +1,149 @@
+"""Skeleton centrelines, branch splitting, fragment merging and mixed pixels."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from crackwatch.daemon.measure.analysis import detect_panel
+from crackwatch.daemon.measure.centerline import distance_to, split_at_turns, trace_paths
+from crackwatch.daemon.measure.mixed import mixed_pixels
+from crackwatch.daemon.measure.segment import merge_fragments
+from crackwatch.daemon.pipeline import analyze
+from crackwatch.drivers.scan import Scan
+from crackwatch.sim.backend import BEAMS
+from crackwatch.sim.instrument import simulate_scan
+from crackwatch.sim.scene import Groove
+
+SPACING = 0.001
+
+
+def _strip(start, end, width, spacing=SPACING):
+    """Grid points (spacing apart) within width / 2 of the segment start-end."""
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    lo = np.minimum(start, end) - width
+    hi = np.maximum(start, end) + width
+    g = np.stack(np.meshgrid(*(np.arange(a, b, spacing) for a, b in zip(lo, hi, strict=True))), -1)
+    g = g.reshape(-1, 2)
+    d = end - start
+    t = np.clip((g - start) @ d / (d @ d), 0, 1)
+    near = np.linalg.norm(g - (start + t[:, None] * d), axis=1) <= width / 2
+    return g[near]
+
+
+def _paths_of(uv, spacing=SPACING):
+    return trace_paths(uv, np.full(len(uv), spacing**2), spacing)
+
+
+def test_a_wide_straight_break_is_one_path_through_its_middle():
+    uv = _strip((0.0, 0.0), (0.2, 0.05), 0.008)
+    rng = np.random.default_rng(0)
+    uv = uv + rng.normal(0, 0.0002, uv.shape)
+    (path,) = _paths_of(uv)
+    d = np.array([0.2, 0.05]) / np.hypot(0.2, 0.05)
+    across = path @ np.array([-d[1], d[0]])
+    assert np.abs(across).max() < 0.001, "the path runs down the middle, not along an edge"
+    assert np.linalg.norm(np.diff(path, axis=0), axis=1).sum() == pytest.approx(0.206, abs=0.01)
+
+
+def test_a_curved_break_is_followed():
+    theta = np.linspace(0, 1.2, 400)
+    radius = 0.15
+    centre = np.column_stack([radius * np.cos(theta), radius * np.sin(theta)])
+    uv = np.vstack([c + o * np.array([np.cos(t), np.sin(t)])
+                    for c, t in zip(centre, theta, strict=True)
+                    for o in np.arange(-0.003, 0.0031, SPACING)])  # fmt: skip
+    (path,) = _paths_of(uv)
+    r = np.linalg.norm(path, axis=1)
+    assert np.abs(r - radius).max() < 0.0015
+    assert np.linalg.norm(np.diff(path, axis=0), axis=1).sum() == pytest.approx(
+        radius * 1.2, rel=0.04
+    )
+
+
+def test_a_branch_is_split_off_and_joined_to_its_parent():
+    main = _strip((0.0, 0.0), (0.2, 0.0), 0.006)
+    branch = _strip((0.1, 0.0), (0.16, 0.05), 0.004)
+    paths = _paths_of(np.unique(np.vstack([main, branch]).round(6), axis=0))
+    assert len(paths) == 2
+    main_path, branch_path = paths
+    assert np.abs(main_path[:, 1]).max() < 0.002
+    # The branch starts in its parent's mouth and follows its own line there on.
+    assert distance_to(main_path, branch_path[:1], SPACING)[0] < 0.001
+    d = np.array([0.06, 0.05]) / np.hypot(0.06, 0.05)
+    rel = branch_path[1:] - np.array([0.1, 0.0])
+    assert np.abs(rel @ np.array([-d[1], d[0]])).max() < 0.001
+
+
+def test_a_path_is_cut_where_it_turns_into_another_break():
+    leg_a = np.column_stack([np.linspace(0, 0.1, 101), np.zeros(101)])
+    leg_b = np.column_stack([np.full(100, 0.1), np.linspace(0.001, 0.1, 100)])
+    pieces = split_at_turns(np.vstack([leg_a, leg_b]), 5)
+    assert len(pieces) == 2
+    gentle = np.column_stack([np.linspace(0, 0.2, 201), 0.1 * np.sin(np.linspace(0, 3, 201))])
+    assert len(split_at_turns(gentle, 5)) == 1
+
+
+def test_specks_merge_only_near_the_line_of_a_fragment():
+    spacing = 0.007
+    run = np.column_stack([np.arange(0, 0.05, spacing), np.zeros(8)])
+    in_line = np.array([[0.08, 0.002]])
+    aside = np.array([[0.07, 0.03]])
+    uv = np.vstack([run, in_line, aside])
+    regions = [np.arange(8), np.array([8]), np.array([9])]
+    merged = merge_fragments(regions, uv, spacing)
+    assert sorted(sorted(m.tolist()) for m in merged) == [list(range(9)), [9]]
+
+
+def test_mixed_pixels_are_the_beams_between_two_surfaces():
+    rng = np.random.default_rng(1)
+    depth = np.where(np.arange(40) < 20, 0.0, 0.005)[None, :].repeat(30, 0)
+    depth[:, 20] = 0.0025  # the column of beams straddling the step
+    depth = depth + rng.normal(0, 0.0001, depth.shape)
+    xyz = np.zeros((30, 40, 3))
+    scan = Scan(xyz=xyz, intensity=np.ones((30, 40)), valid=np.ones((30, 40), dtype=bool))
+    flagged = mixed_pixels(scan, depth.ravel(), 0.0005).reshape(30, 40)
+    assert flagged[:, 20].all()
+    assert not flagged[:, :19].any() and not flagged[:, 22:].any()
+
+
+def test_mixed_pixels_of_the_simulated_beam_are_found(scene):
+    scan, truth = simulate_scan(scene, scene.epoch, step_rad=2e-3, seed=3, beam=BEAMS["hds7000"])
+    panel = detect_panel(scan)
+    true_mixed = truth.mixed[scan.valid]
+    hit = (panel.mixed & true_mixed).sum()
+    assert hit / panel.mixed.sum() > 0.6, "most flagged beams are blends"
+    assert hit / true_mixed.sum() > 0.6, "most blends are flagged"
+
+
+def test_mixed_pixels_at_the_edges_do_not_bias_the_width(scene):
+    """The footprint model blends face and floor at both edges of every break."""
+    scan, truth = simulate_scan(scene, scene.epoch, step_rad=2e-3, seed=8, beam=BEAMS["hds7000"])
+    assert truth.mixed.sum() > 100
+    result = analyze(scan)
+    spacing = result.measurement.panel.mouths.spacing_m
+    for g in truth.grooves:
+        mid = (g.start_m + g.end_m) / 2
+        b = min(
+            result.measurement.breaks, key=lambda b: np.linalg.norm(b.centerline_m.mean(0) - mid)
+        )
+        assert abs(b.width_median_m - g.width_m) < max(0.1 * spacing, 3 * b.width_sigma_m)
+
+
+def test_a_branched_break_is_measured_as_two_breaks(scene):
+    # Both oblique to the scan's rows and columns, so the beams sample every
+    # phase across them.
+    main = Groove(start_m=(-0.12, -0.04), end_m=(0.12, 0.0), width_m=0.007, depth_m=0.005)
+    branch = Groove(
+        start_m=(0.0, -0.02), end_m=(0.08, 0.07), width_m=0.005, depth_m=0.004, parent=0
+    )
+    s = dataclasses.replace(scene, grooves=(main, branch))
+    scan, truth = simulate_scan(s, s.epoch, step_rad=2e-3, seed=9)
+    breaks = analyze(scan).measurement.breaks
+    assert len(breaks) == 2
+    for g in truth.grooves:
+        mid = (g.start_m + g.end_m) / 2
+        b = min(breaks, key=lambda b: np.linalg.norm(b.centerline_m.mean(0) - mid))
+        assert abs(b.width_median_m - g.width_m) < max(0.0005, 3 * b.width_sigma_m)
