@@ -3,15 +3,23 @@
 1. History: one break with 100,000 measurements (another break shares the
    scans, so the index has to pick the right rows): `break_history` (arrays)
    and `history` (one record per row) against the equivalent raw sqlite3
-   SELECT on the same file. Best of 5 runs each.
+   SELECT on the same file. Best of 7 interleaved runs, with the spread.
 2. Recording: a year of hourly scans of 20 breaks (175,200 measurements,
    40-point centrelines that wander by ~0.3 mm from scan to scan) through
-   `record_scan` + `record_measurements` (with break matching), against raw
-   executemany of the same rows (JSON encoding included) in one transaction
-   per scan, as the daemon commits, and in a single transaction. Bytes per
+   `record_scan` + `record_measurements` (with break matching), against a raw
+   sqlite3 executemany that leaves the same rows: the same packed
+   centrelines and width figures (built the way the store builds them), the
+   measurements, the scans and the breaks' cached centreline and fit sums
+   (checked equal, table by table). Each regime against its own: a
+   transaction per scan (the daemon commits each call) and one transaction
+   (the API in one session); best of interleaved rounds. Bytes per
    measurement of the resulting database file.
+3. check_alerts on the newest scan after 100 scans and after the year, with
+   the rate from the fit sums and with a 7-day window, next to the
+   full-history computation it replaced.
 
-Not a test: run it by hand, `python benchmarks/bench_store.py [--scans N] [--keep DIR]`.
+Not a test: run it by hand,
+`python benchmarks/bench_store.py [--history N] [--scans N] [--repeat N] [--keep DIR]`.
 """
 
 from __future__ import annotations
@@ -126,21 +134,33 @@ def bench_history(root: Path, n: int) -> None:
     )
 
     raw = sqlite3.connect(state / DB_FILENAME)
-    t_raw, rows = best_of(lambda: raw.execute(RAW_HISTORY, ("panel-a", "B1")).fetchall())
-    raw.close()
     store = open_store(state)
-    t_api, series = best_of(lambda: break_history(store, "panel-a", "B1"))
-    t_rows, records = best_of(lambda: history(store, target="panel-a", break_label="B1"))
+    runs: dict[str, Callable[[], Any]] = {
+        "raw": lambda: raw.execute(RAW_HISTORY, ("panel-a", "B1")).fetchall(),
+        "arrays": lambda: break_history(store, "panel-a", "B1"),
+        "rows": lambda: history(store, target="panel-a", break_label="B1"),
+    }
+    # Interleaved, so a burst of load on the shared machine hits all three alike.
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(7):
+        for name, fn in runs.items():
+            t0 = time.perf_counter()
+            got = fn()
+            times[name].append(time.perf_counter() - t0)
+            assert len(got) == n
+    raw.close()
     store.close()
-    assert len(rows) == len(series) == len(records) == n
-    print(f"  raw sqlite3 SELECT ... fetchall      {t_raw * 1e3:8.1f} ms")
-    print(
-        f"  break_history (numpy arrays)         {t_api * 1e3:8.1f} ms   "
-        f"{t_api / t_raw:.2f}x raw (target <= 2x)"
-    )
-    print(
-        f"  history (one HistoryRow per row)     {t_rows * 1e3:8.1f} ms   {t_rows / t_raw:.2f}x raw"
-    )
+    best = {name: min(t) for name, t in times.items()}
+    print(f"  raw sqlite3 SELECT ... fetchall      {best['raw'] * 1e3:8.1f} ms")
+    for name, label in (
+        ("arrays", "break_history (numpy arrays)    "),
+        ("rows", "history (one HistoryRow per row)"),
+    ):
+        spread = sorted(a / r for a, r in zip(times[name], times["raw"], strict=True))
+        print(
+            f"  {label}     {best[name] * 1e3:8.1f} ms   {best[name] / best['raw']:.2f}x raw "
+            f"(best of 7; rounds {spread[0]:.2f}-{spread[-1]:.2f}x; target <= 2x)"
+        )
 
 
 def year_of_breaks(n_scans: int, seed: int = 2) -> list[list[MeasuredBreak]]:

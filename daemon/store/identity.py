@@ -26,6 +26,7 @@ This module does not name breaks (record.py gives labels, never reusing one).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -78,11 +79,11 @@ def match_breaks(
     if n_new == 0 or n_known == 0:
         return Matching(continues=none, split_from=none, merged=())
     buffer = np.maximum(
-        min_buffer_m,
-        np.maximum(
-            np.asarray(new_widths_m, dtype=np.float64)[:, None],
-            np.asarray(known_widths_m, dtype=np.float64)[None, :],
+        np.maximum.outer(
+            np.asarray(new_widths_m, dtype=np.float64),
+            np.asarray(known_widths_m, dtype=np.float64),
         ),
+        min_buffer_m,
     )
     # All lines padded to one length (with their last point, which changes neither
     # box nor length), so both directions of every pair go through one _distances.
@@ -93,7 +94,7 @@ def match_breaks(
     gap = np.maximum(
         0.0, np.maximum(known_lo[None] - new_hi[:, None], new_lo[:, None] - known_hi[None])
     )
-    pi, pj = np.nonzero(np.linalg.norm(gap, axis=2) < buffer)
+    pi, pj = np.nonzero(np.sqrt(np.einsum("ijk,ijk->ij", gap, gap)) < buffer)
     if len(pi) == 0:
         return Matching(continues=none, split_from=none, merged=())
 
@@ -198,11 +199,17 @@ def _thin_and_pad(lines: Sequence[FloatArray]) -> tuple[FloatArray, npt.NDArray[
     (n, K, 3) points and the (n, K) real-point mask, for all lines in one pass.
     The picks are those of np.linspace(0, length - 1, MAX_MATCH_POINTS).round().
     """
-    lengths = np.fromiter(map(len, lines), dtype=np.intp, count=len(lines))
-    kept = np.minimum(lengths, MAX_MATCH_POINTS)
-    slot = np.arange(int(kept.max()))
-    picked = np.rint(slot[None, :] * ((lengths - 1) / (MAX_MATCH_POINTS - 1))[:, None])
-    padded = np.minimum(slot[None, :], lengths[:, None] - 1)
-    index = np.where((lengths > MAX_MATCH_POINTS)[:, None], picked, padded).astype(np.intp)
+    lengths = [len(c) for c in lines]
+    width = min(max(lengths), MAX_MATCH_POINTS)
+    index = np.array([_pick(k, width) for k in lengths])
     offsets = np.cumsum(lengths) - lengths
-    return np.concatenate(lines)[offsets[:, None] + index], slot[None, :] < kept[:, None]
+    mask = np.arange(width)[None, :] < np.minimum(lengths, MAX_MATCH_POINTS)[:, None]
+    return np.concatenate(lines)[offsets[:, None] + index], mask
+
+
+@functools.cache
+def _pick(length: int, width: int) -> npt.NDArray[np.intp]:
+    """The `width` vertices of a line of `length` that matching keeps: thinned, then padded."""
+    if length > MAX_MATCH_POINTS:
+        return np.linspace(0, length - 1, MAX_MATCH_POINTS).round().astype(np.intp)
+    return np.minimum(np.arange(width), length - 1)
