@@ -238,6 +238,15 @@ def report(n: int, rows: dict[str, dict[str, Any]]) -> None:
             f"{r['peak_mb']:8.0f} {r['base_mb']:8.0f} {r['peak_mb'] / base['peak_mb']:7.2f} "
             f"{r['faces'] if r['faces'] is not None else '':>8}  {same}"
         )
+    cpu = {c: r["cpu_seconds"] for c, r in rows.items() if "cpu_seconds" in r}
+    for name, over, under in (
+        ("Open3D / fixed, CGAL", "open3d", "fixed-cgal"),
+        ("Open3D / fixed", "open3d", "fixed"),
+        ("auto, CGAL / CGAL Delaunay", "auto-cgal", "delaunay-cgal"),
+        ("auto / scipy Delaunay", "auto", "delaunay"),
+    ):
+        if over in cpu and under in cpu:
+            print(f"  {name}: {cpu[over] / cpu[under]:.2f}")
     for config, r in rows.items():
         keys = ("alpha", "steps", "nonmanifold", "components", "outside", "match_m")
         extra = {k: r[k] for k in keys if k in r}

@@ -185,12 +185,17 @@ def _cgal(centred: FloatArray) -> Tetrahedralization:
     return Tetrahedralization(raw, dropped, "cgal", n, n_hull, True)
 
 
-def face_keys(sorted_simplices: IndexArray, tag: npt.NDArray[np.uint64] | None = None) -> UIntArray:
+def face_keys(
+    sorted_simplices: IndexArray,
+    tag: UIntArray | None = None,
+    face_tag: UIntArray | None = None,
+) -> UIntArray:
     """(4, m) one uint64 per face: face k (opposite vertex k) of tetrahedron t at [k, t].
 
-    Needs sorted rows and fewer than MAX_KEYED_POINTS points: the key packs the sorted
-    triple (a, b, c) as a << 43 | b << 22 | c << 1, so equal faces have equal keys, and
-    keeps the lowest bit for `tag` ((4, m) values 0 or 1, e.g. an orientation), if given.
+    Needs sorted rows and at most MAX_KEYED_POINTS points: the key packs the sorted
+    triple (a, b, c) as a << 43 | b << 22 | c << 1, so equal faces have equal keys. The
+    lowest bit is tag[t] ^ face_tag[k] where given ((m,) and (4,) values 0 or 1, e.g. an
+    orientation), else 0.
     """
     m = sorted_simplices.shape[0]
     keys = np.empty((4, m), dtype=np.uint64)
@@ -198,7 +203,8 @@ def face_keys(sorted_simplices: IndexArray, tag: npt.NDArray[np.uint64] | None =
     for k, vertices in enumerate(_OPPOSITE):
         _pack(keys[k], column, *(sorted_simplices[:, j] for j in vertices))
         if tag is not None:
-            keys[k] |= tag[k]
+            np.bitwise_xor(tag, face_tag[k] if face_tag is not None else 0, out=column)
+            keys[k] |= column
     return keys
 
 
