@@ -78,8 +78,10 @@ def _plane_through(triplets: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 def _least_squares_plane(points: FloatArray) -> tuple[FloatArray, FloatArray]:
     centroid = points.mean(axis=0)
-    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
-    return vt[2], centroid
+    centred = points - centroid
+    # The normal is the scatter matrix's least eigenvector: a 3x3 problem,
+    # not an SVD of the whole (n, 3) cloud.
+    return np.linalg.eigh(centred.T @ centred)[1][:, 0], centroid
 
 
 def fit_reference_plane(
