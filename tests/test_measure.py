@@ -170,3 +170,20 @@ def test_collinear_fragments_merge_and_parallel_breaks_stay_apart():
     uv_far = uv.copy()
     uv_far[n : 2 * n] += np.array([0.1, 0.03])  # the same line, but 100 mm further along: no merge
     assert len(merge_fragments(far, uv_far, spacing)) == 2
+
+
+def test_a_break_running_off_the_panel_edge_is_not_confused_with_the_edge(scene):
+    """The groove opens the panel's side: it ends at the edge, and the edge (where
+    the beams fall past the panel) is no break."""
+    g = Groove(start_m=(0.05, 0.02), end_m=(0.25, 0.06), width_m=0.006, depth_m=0.004)
+    s = dataclasses.replace(scene, grooves=(g,))
+    scan, truth = simulate_scan(s, s.epoch, step_rad=2e-3, seed=11)
+    result = analyze(scan)
+    spacing = result.measurement.panel.mouths.spacing_m
+    (b,) = result.measurement.breaks
+    (t,) = truth.grooves
+    assert b.width_median_m == pytest.approx(0.006, abs=max(0.0005, 3 * b.width_sigma_m))
+    # On the face the groove is cut by the edge (x = 0.2 m): its length there,
+    # less the outline's one-spacing margin.
+    assert b.length_m == pytest.approx(t.length_m, abs=3 * spacing)
+    assert b.length_m < g.length_m - 0.03
