@@ -96,7 +96,7 @@ MERGE_GAP_SPACINGS = 6.0
 MERGE_ANGLE_RAD = np.deg2rad(30.0)
 # Fragments of one or two beams (specks) have no direction of their own: two
 # of them join only within this many spacings.
-SPECK_GAP_SPACINGS = 2.0
+SPECK_GAP_SPACINGS = 3.0
 # An end's direction is read from the points within this many spacings of it.
 END_SPACINGS = 4.0
 
