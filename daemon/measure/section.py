@@ -38,6 +38,8 @@ FILL = {"rect": 1.0, "v": 0.5, "rounded": np.pi / 4}
 # incidence spread it); wider, a blurred rectangle would pass for a V.
 SIGMA_SLACK = 1.25
 MAX_EVALUATIONS = 60
+# A fitted blur this close to its upper bound is pinned there.
+PINNED = 0.99
 SHAPE_CHI2 = 9.0
 RESOLVE_WIDTHS = 3.0
 _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(32)
@@ -120,15 +122,28 @@ def fit_section(
     The shape is only told apart on a break wide enough to show it: at least
     RESOLVE_WIDTHS footprint sigmas and point spacings across; a narrower one
     is taken as rectangular (blurred, a narrow V and a narrower rectangle look
-    alike). There, another shape replaces the rectangle only when it explains
-    the beams better beyond chance: its sum of squares lower by SHAPE_CHI2 times
-    the best fit's residual variance (a chi-square of one degree of freedom at
-    about 3 sigma).
+    alike). There, the shapes that explain the beams alike (sums of squares
+    within SHAPE_CHI2 times the best fit's residual variance of the best's: a
+    chi-square of one degree of freedom at about 3 sigma) compete: those whose
+    blur is pinned at its upper bound drop out when another is not, and the
+    rectangle wins a tie, else the best fit.
     """
     fits = {"rect": _fit("rect", v, d, width0, depth0, sigma0)}
     if width0 < RESOLVE_WIDTHS * max(sigma0, spacing_m):
         return fits["rect"]
     fits |= {s: _fit(s, v, d, width0, depth0, sigma0) for s in FILL if s != "rect"}
     best = min(fits.values(), key=lambda f: f.rms_m)
-    gain = len(v) * (fits["rect"].rms_m ** 2 - best.rms_m**2) / max(best.rms_m, 1e-9) ** 2
-    return best if gain > SHAPE_CHI2 else fits["rect"]
+    variance = max(best.rms_m, 1e-9) ** 2
+    alike = {
+        s: f
+        for s, f in fits.items()
+        if len(v) * (f.rms_m**2 - best.rms_m**2) / variance <= SHAPE_CHI2
+    }
+    # A shape that matches the beams only with the widest blur allowed is
+    # smoothing its wrong corners away (a rectangle or a rounded section
+    # passing for a V): when another explains them alike without, it goes.
+    free = {s: f for s, f in alike.items() if f.sigma_m < PINNED * SIGMA_SLACK * sigma0}
+    pool = free or alike
+    if "rect" in pool:
+        return pool["rect"]
+    return min(pool.values(), key=lambda f: f.rms_m)
