@@ -147,3 +147,15 @@ def test_a_branched_break_is_measured_as_two_breaks(scene):
         mid = (g.start_m + g.end_m) / 2
         b = min(breaks, key=lambda b: np.linalg.norm(b.centerline_m.mean(0) - mid))
         assert abs(b.width_median_m - g.width_m) < max(0.0005, 3 * b.width_sigma_m)
+
+
+def test_a_v_section_is_measured_as_a_v(scene):
+    """Blurred by the footprint, a smaller rounded section mimics a V only with the
+    widest blur allowed; the V, fitting without, is chosen and its width is right."""
+    g = Groove(start_m=(-0.12, -0.03), end_m=(0.1, 0.06), width_m=0.008, depth_m=0.006, shape="v")
+    s = dataclasses.replace(scene, grooves=(g,))
+    scan, _ = simulate_scan(s, s.epoch, step_rad=1.5e-3, seed=12, beam=BEAMS["hds7000"])
+    (b,) = analyze(scan).measurement.breaks
+    assert b.shape == "v"
+    assert b.width_median_m == pytest.approx(0.008, abs=0.0006)
+    assert b.depth_m == pytest.approx(0.006, abs=0.0006)
