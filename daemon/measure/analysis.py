@@ -2,10 +2,11 @@
 
 `detect_panel` finds the panel before reconstruction (the paper's
 "detecting the wooden pattern" step): the reference plane, each beam's depth
-and mouth, and which beams fall on the panel. Only those are reconstructed,
-so the background never sets the alpha. `measure_breaks` then segments the
-reconstructed surface and measures each break. Geometry only: it never touches
-the store or the command line.
+and mouth, the mixed pixels, and which beams fall on the panel. Only those are
+reconstructed, so the background never sets the alpha. `measure_breaks` then
+segments the reconstructed surface, traces each region's skeleton into
+centreline paths (a branch is a break of its own) and measures each break
+across its path. Geometry only: it never touches the store or the command line.
 """
 
 from __future__ import annotations
@@ -40,9 +41,10 @@ BoolArray = npt.NDArray[np.bool_]
 
 # Points of the face: within this many noise sigmas of the reference plane.
 FACE_SIGMAS = 3.0
-# Longest surface edge that joins two break points, in point spacings. A break
-# narrower than the spacing shows as beams a few rows apart, which must join;
-# two breaks closer than this cannot be told apart.
+# Longest surface edge that joins two break points, in point spacings: a grid
+# diagonal. Longer edges joined breaks two spacings apart at the card's step;
+# the pieces of one break narrower than the spacing (beams a few rows apart)
+# are joined end to end by `merge_fragments` instead.
 MAX_EDGE_SPACINGS = 1.5
 
 
