@@ -25,7 +25,12 @@ from crackwatch.daemon.store.history import (
     growth_rates,
     history,
 )
-from crackwatch.daemon.store.migrate import current_revision, head_revision, upgrade
+from crackwatch.daemon.store.migrate import (
+    current_revision,
+    downgrade,
+    head_revision,
+    upgrade,
+)
 from crackwatch.daemon.store.record import (
     mark_scan,
     record_measurements,
@@ -48,6 +53,7 @@ __all__ = [
     "break_series",
     "check_alerts",
     "current_revision",
+    "downgrade",
     "fit_trend",
     "growth_rates",
     "head_revision",
