@@ -6,6 +6,9 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.analysis import detect_panel
 from crackwatch.daemon.measure.centerline import distance_to, split_at_turns, trace_paths
@@ -159,3 +162,25 @@ def test_a_v_section_is_measured_as_a_v(scene):
     assert b.shape == "v"
     assert b.width_median_m == pytest.approx(0.008, abs=0.0006)
     assert b.depth_m == pytest.approx(0.006, abs=0.0006)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.integers(min_value=3, max_value=60),
+    st.integers(min_value=0, max_value=2**31 - 1),
+    st.sampled_from([0.0, 1e-4, 0.01]),
+)
+def test_any_cloud_gives_finite_paths_near_its_points(n, seed, spread):
+    """Collinear, coincident or scattered beams: paths are finite, stay within the
+    beams' extent and end at beams."""
+    rng = np.random.default_rng(seed)
+    t = rng.uniform(0, 0.1, n)
+    uv = np.column_stack([t, 0.3 * t]) + rng.normal(0, spread, (n, 2))
+    uv[: n // 4] = uv[0]  # some coincident mouths
+    paths = trace_paths(uv, np.full(n, 1e-6), 0.002)
+    assert paths
+    for p in paths:
+        assert np.isfinite(p).all()
+        # Between beams the path bridges gaps; it never leaves their extent.
+        assert (p >= uv.min(axis=0) - 0.002).all() and (p <= uv.max(axis=0) + 0.002).all()
+        assert cKDTree(uv).query(p[[0, -1]])[0].max() < 0.004 + 3 * spread
