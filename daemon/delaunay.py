@@ -77,7 +77,9 @@ class Tetrahedralization:
 
     def __post_init__(self) -> None:
         if self.given_neighbors is None and not self.sorted_rows:
-            raise ValueError("Tetrahedralization: without given neighbors the rows must be sorted")
+            raise InputError(
+                "Tetrahedralization: without given neighbors the rows of simplices must be sorted"
+            )
 
     @cached_property
     def neighbors(self) -> IndexArray:

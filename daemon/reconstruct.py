@@ -86,9 +86,9 @@ __all__ = [
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-# Simplices per chunk when computing radii: the (chunk,) temporaries of one chunk stay
-# within a core's L2 cache (measured: 25% faster than chunks of 131072), whatever the size
-# of the scan.
+# Simplices per chunk when computing radii: small enough that the few dozen (chunk,)
+# temporaries of a chunk stay in the core's caches (measured 25% faster than chunks of
+# 131072 at 1M points), and memory bounded whatever the size of the scan.
 CHUNK_SIMPLICES = 16_384
 
 # A tetrahedron with |6 V| below this times (longest edge from its first vertex)^3 is flat
