@@ -10,8 +10,12 @@ to the middle of the beams around it. The beams farther than the break's reach
 (half its width plus a spacing) from it fall into groups, and each group that
 leads away from the path far enough to be a break of its own
 (MIN_BRANCH_SPACINGS spacings, or its reach, past the reach) is a branch,
-traced the same way and joined to the path it branches from. The other groups
-are the ragged edges of the region (mixed pixels, noise), not breaks.
+traced the same way and joined to the path it branches from; of the three
+arms that meet there, the two that run on most nearly straight become one
+break and the third the branch. The other groups are the ragged edges of the
+region (mixed pixels, noise), not breaks. Finally a path is cut where it turns
+by more than MAX_TURN_RAD within its smoothing window: there the geodesic ran
+from one break into another that meets it.
 
 Measuring across a path is `profile.py`'s job. Geometry only: loops over paths
 (a handful) and centring rounds, never over points.
