@@ -152,6 +152,7 @@ def main() -> None:
             total = summarize([r["score"] for r in rows])
             spacing = float(np.median([r["spacing_mm"] for r in rows]))
             ratio = sum(r["total"] for r in rows) / sum(r["bare"] for r in rows)
+            per_scan = [r["total"] / r["bare"] for r in rows]
             print(
                 f"SUMMARY {args.beam} beam, {args.backend} backend, step {step:g} mrad: "
                 f"completeness {total['completeness']:.3f}, "
@@ -159,7 +160,8 @@ def main() -> None:
                 f"median |width error| {total['median_abs_width_error_mm']:.3f} mm "
                 f"(spacing {spacing:.2f} mm, a quarter is {spacing / 4:.2f}), "
                 f"median |depth error| {total['median_abs_depth_error_mm']:.3f} mm, "
-                f"end-to-end / Delaunay {ratio:.2f}"
+                f"end-to-end / Delaunay {ratio:.2f} ({min(per_scan):.2f} to {max(per_scan):.2f} "
+                "per scan)"
             )
 
 
