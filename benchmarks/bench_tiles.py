@@ -102,13 +102,15 @@ def worker(config: str, n: int, alpha: float, faces_out: str, no_faces: bool) ->
     result = run()
     seconds, cpu_seconds = time.perf_counter() - t0, _cpu_seconds() - c0
     sampler.stop()
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     info: dict[str, Any] = {
         "seconds": seconds,
         "cpu_seconds": cpu_seconds,
-        "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-        "parent_peak_mb": sampler.parent_peak_mb,
+        "peak_mb": peak_mb,
+        # A call that holds the GIL throughout (Open3D) starves the sampler: ru_maxrss then.
+        "parent_peak_mb": sampler.parent_peak_mb or peak_mb,
         "child_peak_mb": sampler.child_peak_mb,
-        "total_peak_mb": sampler.total_peak_mb,
+        "total_peak_mb": sampler.total_peak_mb or peak_mb,
         "base_mb": base,
     }
     if config.startswith(("fixed", "tiled", "auto")):
