@@ -271,7 +271,13 @@ def _probe_margin(
     core &= (v >= plan.v_edges[i, j]) & (v < plan.v_edges[i, j + 1])
     probe = pts[core]
     del centred, u, v, core
-    cx = alpha_complex(probe, qhull_options, backend)
+    try:
+        cx = alpha_complex(probe, qhull_options, backend)
+    except GeometryError as exc:
+        raise GeometryError(
+            f"tiled automatic alpha: cannot guess a margin from the sparsest tile ({exc});"
+            " give margin_m"
+        ) from None
     try:
         alpha, _ = cx.auto(max_components=max_components, max_outside=max_outside)
     except GeometryError:

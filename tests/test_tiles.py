@@ -471,3 +471,15 @@ def test_cli_analyze_with_a_bad_dask_address_is_one_line_and_exit_2(
     assert err.count("\n") == 1 and err.startswith("crackwatch analyze: error: dask scheduler")
     assert address in err and "cannot connect" in err
     assert not out.exists()
+
+
+def test_auto_on_a_cloud_whose_sparsest_tile_is_flat_asks_for_a_margin() -> None:
+    rng = np.random.default_rng(20)
+    # A dense unit cube, then along x a long sparse exactly flat sheet holding the last
+    # quarter of the points: four strips, the last (the sparsest, the probe) is the sheet
+    # (its edge is the 3000th smallest x, the sheet's first point).
+    volume = rng.uniform(0.0, 1.0, (2999, 3))
+    sheet = np.c_[rng.uniform(1.0, 9.0, 1001), rng.uniform(0.0, 1.0, 1001), np.zeros(1001)]
+    pts = np.vstack([volume, sheet])
+    with pytest.raises(GeometryError, match=r"cannot guess a margin .* give margin_m"):
+        tiled_alpha_shape(pts, "auto", workers=1, max_tile_points=1000)
