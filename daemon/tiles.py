@@ -45,12 +45,18 @@ interior tetrahedron whose neighbour in the tile's triangulation is not an owned
 one. If a vertex of that face lies deeper than alpha inside the core, no other tile can own
 a tetrahedron on that face (its circumball would reach that vertex), so the face is
 boundary; the few others ("border faces") are matched across tiles: a face emitted once is
-boundary, twice is interior. The parent never holds the tetrahedra, only faces.
+boundary, twice is interior. The parent never holds the tetrahedra, only faces, streamed
+into the mesh's one int64 array. Non-manifold edges likewise: every mesh face on a vertex
+deeper than alpha in a core is emitted by that tile, so an edge with such an end is counted
+there, and only the edges near borders go to the parent.
 
-What this module does not do: automatic alpha (the components criterion needs the global
-spanning forest; not built), and `AlphaShape.interval` / `n_tetrahedra` are the tiles'
-(see `tiled_alpha_shape`). Tiles are processed in a local process pool or on a Dask
-cluster; `dask.distributed` is an optional import.
+Automatic alpha is `tiles_alpha` (the same search over per-tile radii); this module runs
+its passes. Tiles are processed in this process, in a local process pool or on a Dask
+cluster (`dask.distributed` is an optional import).
+
+What this module does not do: `AlphaShape.interval` / `n_tetrahedra` are the tiles' (see
+`tiled_alpha_shape`); the parent still holds O(n) data (the points, the mesh's faces, the
+vertex index), so its memory grows with the scan while the workers' stays flat.
 """
 
 from __future__ import annotations
