@@ -483,3 +483,30 @@ def test_auto_on_a_cloud_whose_sparsest_tile_is_flat_asks_for_a_margin() -> None
     pts = np.vstack([volume, sheet])
     with pytest.raises(GeometryError, match=r"cannot guess a margin .* give margin_m"):
         tiled_alpha_shape(pts, "auto", workers=1, max_tile_points=1000)
+
+
+def test_analyze_tiles_a_large_scan_unasked_and_a_small_one_only_when_asked(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from crackwatch.daemon import pipeline
+    from crackwatch.drivers.ptx import read_ptx
+
+    ptx = tmp_path / "s.ptx"
+    assert cli.main(["sim", "scan", "--step-mrad", "7", "--out", str(ptx)]) == 0
+    scan = read_ptx(ptx)
+    calls: list[dict[str, object]] = []
+    real = pipeline.tiled_alpha_shape
+
+    def spy(points: npt.NDArray[np.float64], alpha: object, **kwargs: object) -> AlphaShape:
+        calls.append(kwargs)
+        return real(points, alpha, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(pipeline, "tiled_alpha_shape", spy)
+    small = pipeline.analyze(scan, 0.03)
+    assert calls == []
+    pipeline.analyze(scan, 0.03, workers=1)
+    assert calls[-1]["workers"] == 1
+    monkeypatch.setattr(pipeline, "TILED_ABOVE_POINTS", 100)
+    large = pipeline.analyze(scan, 0.03)
+    assert len(calls) == 2 and calls[-1]["workers"] is None
+    assert oriented(large.shape.mesh.faces) == oriented(small.shape.mesh.faces)
