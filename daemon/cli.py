@@ -205,6 +205,16 @@ def cmd_db_upgrade(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_db_downgrade(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store import open_store
+    from crackwatch.daemon.store.migrate import downgrade
+
+    state_dir = resolve_state_dir(args.state_dir)
+    revision = downgrade(open_store(state_dir), args.revision)
+    print(f"{state_dir}: database at revision {revision}")
+    return 0
+
+
 def cmd_sim_scan(args: argparse.Namespace) -> int:
     from crackwatch.drivers.ptx import write_ptx
     from crackwatch.sim.backend import BEAMS
@@ -327,6 +337,14 @@ def build_parser() -> argparse.ArgumentParser:
     d = dsub.add_parser("upgrade", help="migrate the database to this version's schema")
     _add_state_dir(d)
     d.set_defaults(func=cmd_db_upgrade)
+    d = dsub.add_parser(
+        "downgrade",
+        help="take the database back to an older schema (stop the daemon first), "
+        "to run an older crackwatch on it",
+    )
+    d.add_argument("revision", help='the schema revision, e.g. "0003"')
+    _add_state_dir(d)
+    d.set_defaults(func=cmd_db_downgrade)
 
     p = sub.add_parser("sim", help="the simulator")
     ssub = p.add_subparsers(dest="sim_command", required=True, metavar="ACTION")

@@ -186,6 +186,10 @@ def test_demo_raises_an_alert_that_status_shows_and_ack_closes(tmp_path: Path, c
     assert code == 2 and "already acknowledged" in err
     code, out, _ = run(capsys, "db", "upgrade", "--state-dir", str(state))
     assert code == 0 and "revision" in out
+    code, out, _ = run(capsys, "db", "downgrade", "0003", "--state-dir", str(state))
+    assert code == 0 and out.strip().endswith("database at revision 0003")
+    code, _, err = run(capsys, "db", "downgrade", "0099", "--state-dir", str(state))
+    assert code == 2 and "cannot downgrade to 0099" in err and len(err.strip().splitlines()) == 1
 
 
 def test_analyze_with_a_fixed_alpha(tmp_path: Path, capsys):
