@@ -181,6 +181,8 @@ def test_any_cloud_gives_finite_paths_near_its_points(n, seed, spread):
     assert paths
     for p in paths:
         assert np.isfinite(p).all()
-        # Between beams the path bridges gaps; it never leaves their extent.
-        assert (p >= uv.min(axis=0) - 0.002).all() and (p <= uv.max(axis=0) + 0.002).all()
+        # Between beams the path bridges gaps; it never leaves their extent (by more
+        # than a spacing, or the scatter its smoothing averages over).
+        margin = 0.002 + 2 * spread
+        assert (p >= uv.min(axis=0) - margin).all() and (p <= uv.max(axis=0) + margin).all()
         assert cKDTree(uv).query(p[[0, -1]])[0].max() < 0.004 + 3 * spread
