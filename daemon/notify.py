@@ -20,10 +20,13 @@ def notify(message: str) -> bool:
         return False
     if address.startswith("@"):
         address = "\0" + address[1:]
-    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) as sock:
+    # Non-blocking: a notify socket whose queue is full (systemd busy, or a
+    # reader that stopped reading) must cost a lost message, never a hung daemon.
+    kind = socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK
+    with socket.socket(socket.AF_UNIX, kind) as sock:
         try:
             sock.connect(address)
-            sock.sendall(message.encode())
+            sock.send(message.encode())
         except OSError:
             return False
     return True

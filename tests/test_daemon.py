@@ -282,11 +282,24 @@ def test_reload_adds_and_removes_targets_and_keeps_the_old_config_on_error(tmp_p
 
 def test_systemd_notify_ready_watchdog_and_stopping(tmp_path, store, scene, monkeypatch):
     import socket
+    import threading
 
     address = str(tmp_path / "notify.sock")
     server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     server.bind(address)
-    server.settimeout(5)
+    server.settimeout(0.2)
+    messages: list[str] = []
+    done = threading.Event()
+
+    def read() -> None:  # as systemd does, all along: the queue holds a few datagrams only
+        while not done.is_set():
+            try:
+                messages.append(server.recv(64).decode())
+            except TimeoutError:
+                continue
+
+    reader = threading.Thread(target=read)
+    reader.start()
     monkeypatch.setenv("NOTIFY_SOCKET", address)
     monkeypatch.setenv("WATCHDOG_USEC", "200000")
     config = Config(targets=(TargetConfig("panel", "sim", interval_s=0.5),))
@@ -294,15 +307,13 @@ def test_systemd_notify_ready_watchdog_and_stopping(tmp_path, store, scene, monk
         config, tmp_path, store,
         scanner_factory=lambda t: SimScanner(scene=scene, step_mrad=5.0), max_cycles=2,
     )  # fmt: skip
-    daemon.run()
-    messages = []
-    server.setblocking(False)
-    while True:
-        try:
-            messages.append(server.recv(64).decode())
-        except BlockingIOError:
-            break
-    server.close()
+    try:
+        daemon.run()
+        time.sleep(0.3)  # the last datagram read
+    finally:
+        done.set()
+        reader.join()
+        server.close()
     assert messages[0] == "READY=1" and messages[-1] == "STOPPING=1"
     assert "WATCHDOG=1" in messages
 
@@ -342,6 +353,20 @@ def test_a_hung_cycle_stops_the_watchdog_and_a_finished_one_feeds_it(tmp_path, s
     finally:
         release.set()
         daemon.stop()
+
+
+def test_a_notify_socket_nobody_reads_never_blocks_the_daemon(tmp_path, monkeypatch):
+    import socket
+
+    from crackwatch.daemon.notify import notify
+
+    address = str(tmp_path / "notify.sock")
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as server:
+        server.bind(address)
+        monkeypatch.setenv("NOTIFY_SOCKET", address)
+        sent = [notify("WATCHDOG=1") for _ in range(3000)]  # far past any queue length
+        assert sent[0] and not sent[-1], "the first is delivered; once full, dropped"
+        assert server.recv(64) == b"WATCHDOG=1"
 
 
 def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
