@@ -26,7 +26,6 @@ This module does not name breaks (record.py gives labels, never reusing one).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -88,7 +87,9 @@ def match_breaks(
     # All lines padded to one length (with their last point, which changes neither
     # box nor length), so both directions of every pair go through one _distances.
     pts, mask = _thin_and_pad([*new_centrelines, *known_centrelines])
-    lo, hi = pts.min(axis=1), pts.max(axis=1)
+    # Reduced over the leading axis of a point-major copy: numpy's fast layout for it.
+    by_point = np.ascontiguousarray(pts.transpose(1, 0, 2))
+    lo, hi = by_point.min(axis=0), by_point.max(axis=0)
     new_lo, new_hi, known_lo, known_hi = lo[:n_new], hi[:n_new], lo[n_new:], hi[n_new:]
     # Boxes further apart than the buffer share no point within it: skip those pairs.
     gap = np.maximum(
@@ -98,15 +99,27 @@ def match_breaks(
     if len(pi) == 0:
         return Matching(continues=none, split_from=none, merged=())
 
-    starts, vectors, len2 = _segments(pts)
-    # Distances of every point of one centreline of a pair to the other's polyline:
-    # the first len(pi) rows new to known, the rest known to new.
+    # Both directions of every pair: the first len(pi) rows new to known, the rest known to new.
     lines = np.concatenate([pi, pj + n_new])
     other = np.concatenate([pj + n_new, pi])
+    pair_buffer = np.tile(buffer[pi, pj], 2)
+    count = mask.sum(1)
+    bounded = _bounded_links(pts, mask, count, lo, hi, lines, other, pair_buffer, min_overlap)
+    if bounded is not None:
+        li, lj = pi[bounded].tolist(), pj[bounded].tolist()
+        if len(set(li)) == len(li) and len(set(lj)) == len(lj):
+            # One-to-one links continue each other whatever their order: nothing splits
+            # or merges, so the shared lengths that order them are not needed.
+            continues_fast: list[int | None] = [None] * n_new
+            for i, j in zip(li, lj, strict=True):
+                continues_fast[i] = j
+            return Matching(continues=tuple(continues_fast), split_from=none, merged=())
+
+    starts, vectors, len2 = _segments(pts)
     d = _distances(pts[lines], starts[other], vectors[other], len2[other])
     m = mask[lines]
-    count = m.sum(1)
-    cov = ((d <= np.tile(buffer[pi, pj], 2)[:, None]) & m).sum(1) / count
+    count = count[lines]
+    cov = ((d <= pair_buffer[:, None]) & m).sum(1) / count
     p = len(pi)
     cov_new, cov_known = cov[:p], cov[p:]
     mean_new = np.where(m[:p], d[:p], 0.0).sum(1) / count[:p]
@@ -135,6 +148,59 @@ def match_breaks(
             merged.append((j, i))
             absorbed.add(j)
     return Matching(continues=tuple(continues), split_from=tuple(split_from), merged=tuple(merged))
+
+
+def _bounded_links(
+    pts: FloatArray,
+    mask: npt.NDArray[np.bool_],
+    count: npt.NDArray[np.intp],
+    lo: FloatArray,
+    hi: FloatArray,
+    lines: npt.NDArray[np.intp],
+    other: npt.NDArray[np.intp],
+    buffer_m: FloatArray,
+    min_overlap: float,
+) -> npt.NDArray[np.bool_] | None:
+    """Per pair, whether it is linked, where cheap bounds on the distances settle it for all.
+
+    Rows as in match_breaks: line `lines[r]` against polyline `other[r]`, both
+    directions of each pair. A point is surely within the buffer when it is
+    near the vertex at the same fraction along the other line, taken either
+    way round (the common case: a break measured again, a little moved); it
+    is surely outside when it is that far from the other line's bounding box,
+    which holds the whole polyline. None when some pair's bounds disagree on
+    the link: only the exact distances decide it then.
+    """
+    n, k = pts.shape[:2]
+    last_line, last_other = count[lines] - 1, (count[other] - 1)[:, None]
+    fraction = np.arange(k) / np.maximum(last_line, 1)[:, None]
+    forward = np.minimum(np.rint(fraction * last_other), last_other).astype(np.intp)
+    # Flat indices into (n * k, 3): numpy's fast path for a gather.
+    vertex = np.stack([forward, last_other - forward]) + (other * k)[:, None]
+    flat = pts.reshape(n * k, 3)
+    points = pts[lines]
+    diff = points[None] - flat[vertex]
+    near2 = np.einsum("cpkj,cpkj->cpk", diff, diff).min(axis=0)
+    # The exact distance is a difference of squares of coordinates relative to the
+    # polyline's start: its rounding is a few ulp of the pair's squared extent.
+    span = np.maximum(hi[lines], hi[other]) - np.minimum(lo[lines], lo[other])
+    buffer2 = buffer_m * buffer_m
+    slack = 64.0 * np.finfo(np.float64).eps * (np.einsum("pj,pj->p", span, span) + buffer2)
+    m = mask[lines]
+    surely = ((near2 <= (buffer2 - slack)[:, None]) & m).sum(1) / count[lines] >= min_overlap
+    p = len(lines) // 2
+    linked = surely[:p] | surely[p:]
+    if linked.all():
+        return linked
+    rows = np.flatnonzero(np.tile(~linked, 2))
+    points, box = points[rows], other[rows]
+    outside = np.maximum(0.0, np.maximum(lo[box][:, None] - points, points - hi[box][:, None]))
+    box2 = np.einsum("pkj,pkj->pk", outside, outside)
+    maybe = ((box2 <= (buffer2 + slack)[rows, None]) & m[rows]).sum(1) / count[lines[rows]]
+    q = len(rows) // 2
+    if ((maybe[:q] >= min_overlap) | (maybe[q:] >= min_overlap)).any():
+        return None
+    return linked
 
 
 def mean_distance_to_polyline(points: FloatArray, polyline: FloatArray) -> float:
@@ -199,17 +265,15 @@ def _thin_and_pad(lines: Sequence[FloatArray]) -> tuple[FloatArray, npt.NDArray[
     (n, K, 3) points and the (n, K) real-point mask, for all lines in one pass.
     The picks are those of np.linspace(0, length - 1, MAX_MATCH_POINTS).round().
     """
-    lengths = [len(c) for c in lines]
-    width = min(max(lengths), MAX_MATCH_POINTS)
-    index = np.array([_pick(k, width) for k in lengths])
-    offsets = np.cumsum(lengths) - lengths
+    lengths = np.fromiter((len(c) for c in lines), dtype=np.intp, count=len(lines))
+    width = min(int(lengths.max()), MAX_MATCH_POINTS)
+    last = (lengths - 1)[:, None]
+    # All lines' picks at once (a site's centrelines change length from scan to scan):
+    # linspace's arithmetic, k * step, whose last pick rounds to length - 1 all the same.
+    step = (lengths - 1) / (MAX_MATCH_POINTS - 1)
+    thinned = np.rint(np.arange(MAX_MATCH_POINTS)[None, :] * step[:, None]).astype(np.intp)
+    padded = np.minimum(np.arange(width)[None, :], last)
+    index = np.where(last >= MAX_MATCH_POINTS, thinned[:, :width], padded)
+    offsets = (np.cumsum(lengths) - lengths)[:, None]
     mask = np.arange(width)[None, :] < np.minimum(lengths, MAX_MATCH_POINTS)[:, None]
-    return np.concatenate(lines)[offsets[:, None] + index], mask
-
-
-@functools.cache
-def _pick(length: int, width: int) -> npt.NDArray[np.intp]:
-    """The `width` vertices of a line of `length` that matching keeps: thinned, then padded."""
-    if length > MAX_MATCH_POINTS:
-        return np.linspace(0, length - 1, MAX_MATCH_POINTS).round().astype(np.intp)
-    return np.minimum(np.arange(width), length - 1)
+    return np.concatenate(lines)[offsets + index], mask
