@@ -39,7 +39,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 from sqlalchemy import (
+    Column,
     Connection,
+    CursorResult,
     Executable,
     LargeBinary,
     String,
@@ -68,6 +70,7 @@ from crackwatch.daemon.store.models import (
     Target,
     as_utc,
     break_label,
+    utc_now,
 )
 from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles, unpack_centrelines
 from crackwatch.drivers.errors import InputError
@@ -261,7 +264,15 @@ def record_scan(
     }
     with use_connection(store, write=True) as conn:
         values["scanner_id"] = None if scanner is None else _get_or_create(conn, Scanner, scanner)
-        scan_id = conn.scalar(_INSERT_NEW_SCAN, {"target": target, **values})
+        # The binds the driver does not take as they are, converted here, and the
+        # column default SQLAlchemy would have filled in.
+        driver_values = values | {
+            "target": target,
+            "time": _bind(conn, _scans.c.time, time),
+            "settings": _bind(conn, _scans.c.settings, values["settings"]),
+            "created_at": _bind(conn, _scans.c.created_at, utc_now()),
+        }
+        scan_id = _driver_execute(conn, _INSERT_NEW_SCAN, driver_values).scalar()
         if scan_id is not None:
             return int(scan_id)
         # A new target, or a scan recorded before (a restarted daemon).
@@ -368,9 +379,7 @@ def record_measurements(
     """
     measured = ScanBreaks.of(breaks, scan_id)
     with use_connection(store, write=True) as conn:
-        result = conn.execute(_SCAN_AND_BREAKS, {"scan_id": scan_id})
-        fetched = result.cursor.fetchall()
-        result.close()
+        fetched = _driver_execute(conn, _SCAN_AND_BREAKS, {"scan_id": scan_id}).fetchall()
         if not fetched:
             raise InputError(f"no scan with id {scan_id} in the store")
         target_id, raw_time, recorded = fetched[0][:3]
@@ -442,7 +451,7 @@ def record_measurements(
 
         if seen:
             # The rows go to the driver as they are: the time converted once, here.
-            stored_time = _bind_time(conn, scan_time)
+            stored_time = _bind(conn, _breaks.c.last_seen, scan_time)
             for row in seen:
                 row["b_time"] = stored_time
             _driver_execute(conn, _UPDATE_SEEN, seen)
@@ -462,7 +471,7 @@ _COMPILED: dict[tuple[int, str], tuple[str, Callable[[dict[str, Any]], Any]]] = 
 
 def _driver_execute(
     conn: Connection, statement: Executable, rows: dict[str, Any] | list[dict[str, Any]]
-) -> None:
+) -> CursorResult[Any]:
     """Execute (a dict) or executemany (a list) straight through the driver, compiled once.
 
     Only for values the driver takes as they are (ints, floats, bytes, None,
@@ -481,9 +490,8 @@ def _driver_execute(
             _COMPILED[key] = (compiled.string, lambda row: fixed | row)
     sql, parameters = _COMPILED[key]
     if isinstance(rows, dict):
-        conn.exec_driver_sql(sql, parameters(rows))
-    else:
-        conn.exec_driver_sql(sql, [parameters(row) for row in rows])
+        return conn.exec_driver_sql(sql, parameters(rows))
+    return conn.exec_driver_sql(sql, [parameters(row) for row in rows])
 
 
 def _positional(
@@ -621,10 +629,16 @@ def _check_break(b: MeasuredBreak, index: int, scan_id: int) -> None:
         raise InputError(f"{where}: widths and width_sigma_m must not be negative")
 
 
-def _bind_time(conn: Connection, when: dt.datetime) -> Any:
-    """`when` as the driver takes it for a time column (UTC text on SQLite)."""
-    process = _breaks.c.last_seen.type.dialect_impl(conn.dialect).bind_processor(conn.dialect)
-    return when if process is None else process(when)
+def _bind(conn: Connection, column: Column[Any], value: Any) -> Any:
+    """`value` as the driver takes it for `column` (a time as UTC text on SQLite, JSON as text)."""
+    key = (column, conn.dialect.name)
+    if key not in _BIND_PROCESSORS:
+        _BIND_PROCESSORS[key] = column.type.dialect_impl(conn.dialect).bind_processor(conn.dialect)
+    process = _BIND_PROCESSORS[key]
+    return value if process is None else process(value)
+
+
+_BIND_PROCESSORS: dict[tuple[Column[Any], str], Callable[[Any], Any] | None] = {}
 
 
 def _utc(value: str | dt.datetime) -> dt.datetime:
