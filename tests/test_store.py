@@ -228,6 +228,29 @@ def test_record_measurements_refuses_bad_input_and_repeats(store: Store) -> None
         assert s.scalar(select(func.count()).select_from(Break)) == 1
 
 
+def test_a_driver_error_in_recording_is_a_store_error_and_rolls_back(
+    store: Store, tmp_path: Path
+) -> None:
+    # The hot statements go straight to the driver's cursor; its errors must still
+    # come back as StoreError, with the whole scan's recording undone.
+    scan = add_scan(store, 0)
+    raw = sqlite3.connect(tmp_path / "state" / DB_FILENAME)
+    raw.execute(
+        "CREATE TRIGGER refuse BEFORE INSERT ON measurements"
+        " BEGIN SELECT RAISE(ABORT, 'measurements refused'); END"
+    )
+    raw.commit()
+    with pytest.raises(StoreError, match="measurements refused"):
+        record_measurements(store, scan, [crack(0.0)])
+    raw.execute("DROP TRIGGER refuse")
+    raw.commit()
+    raw.close()
+    assert scans_to_process(store) == [(scan, "panel-a", "scans/panel-a/0.ptx")]
+    with store.session() as s:
+        assert s.scalar(select(func.count()).select_from(Break)) == 0
+    assert record_measurements(store, scan, [crack(0.0)]) == ["B1"]
+
+
 def _fill_history(store: Store) -> None:
     for day in range(4):
         scan = add_scan(store, day)

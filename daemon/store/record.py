@@ -41,7 +41,6 @@ import numpy.typing as npt
 from sqlalchemy import (
     Column,
     Connection,
-    CursorResult,
     Executable,
     LargeBinary,
     String,
@@ -55,6 +54,7 @@ from sqlalchemy import (
     type_coerce,
     update,
 )
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
@@ -272,9 +272,10 @@ def record_scan(
             "settings": _bind(conn, _scans.c.settings, values["settings"]),
             "created_at": _bind(conn, _scans.c.created_at, utc_now()),
         }
-        scan_id = _driver_execute(conn, _INSERT_NEW_SCAN, driver_values).scalar()
-        if scan_id is not None:
-            return int(scan_id)
+        # All fetched, so the statement is done before the next one.
+        inserted = _driver_execute(conn, _INSERT_NEW_SCAN, driver_values).fetchall()
+        if inserted:
+            return int(inserted[0][0])
         # A new target, or a scan recorded before (a restarted daemon).
         found = conn.execute(_TARGET_AND_SCAN, {"target": target, "time": time}).first()
         if found is not None and found[1] is not None:
@@ -471,13 +472,16 @@ _COMPILED: dict[tuple[int, str], tuple[str, Callable[[dict[str, Any]], Any]]] = 
 
 def _driver_execute(
     conn: Connection, statement: Executable, rows: dict[str, Any] | list[dict[str, Any]]
-) -> CursorResult[Any]:
-    """Execute (a dict) or executemany (a list) straight through the driver, compiled once.
+) -> Any:
+    """Execute (a dict) or executemany (a list) on the driver's cursor, compiled once.
 
     Only for values the driver takes as they are (ints, floats, bytes, None,
     or a value its column type has converted already): SQLAlchemy would
-    otherwise process every bind of every row, which was most of the cost of
-    recording a scan.
+    otherwise process every bind of every row, and its execution machinery
+    cost more than a scan's statements do. The connection's transaction is
+    SQLAlchemy's, begun before any statement runs (Store.connection,
+    Session.connection); a driver error comes back as SQLAlchemy's DBAPIError,
+    as from any other statement. Returns the driver's cursor, to fetch from.
     """
     key = (id(statement), conn.dialect.name)
     if key not in _COMPILED:
@@ -489,9 +493,16 @@ def _driver_execute(
         else:
             _COMPILED[key] = (compiled.string, lambda row: fixed | row)
     sql, parameters = _COMPILED[key]
-    if isinstance(rows, dict):
-        return conn.exec_driver_sql(sql, parameters(rows))
-    return conn.exec_driver_sql(sql, [parameters(row) for row in rows])
+    cursor = conn.connection.cursor()
+    dbapi_error = conn.dialect.loaded_dbapi.Error
+    try:
+        if isinstance(rows, dict):
+            cursor.execute(sql, parameters(rows))
+        else:
+            cursor.executemany(sql, [parameters(row) for row in rows])
+    except dbapi_error as exc:
+        raise DBAPIError.instance(sql, rows, exc, dbapi_error) from exc
+    return cursor
 
 
 def _positional(
@@ -503,6 +514,8 @@ def _positional(
         (name,) = names
         return lambda row: ((fixed | row)[name],)
     pick = operator.itemgetter(*names)
+    if not fixed:
+        return pick
     return lambda row: pick(fixed | row)
 
 
