@@ -21,6 +21,15 @@ smaller mean distance), into:
 - not seen: a known break without links keeps its label, unchanged, and is
   matched against in later scans.
 
+The common monitoring case, every break measured again a little moved, is
+settled without the exact point-to-polyline distances: bounds on them (the
+vertex at the same fraction along the other line, the other line's bounding
+box) decide every candidate pair's link, and links that pair breaks one to
+one need no ordering. Anything the bounds leave open (crossing breaks, a
+merge, a split, coverage near the threshold) goes through the exact
+computation. The results are the same either way; tests/test_store_identity.py
+keeps the matcher without the fast path as the oracle.
+
 This module does not name breaks (record.py gives labels, never reusing one).
 """
 

@@ -18,11 +18,13 @@ Each break also gets its measurement's terms added to its running fit sums
 (trends.FitSums), which the alert check fits the growth rate from.
 
 Writes go through SQLAlchemy Core statements on a plain connection (no ORM
-session, no object per measurement); the per-break statements are compiled
-once and run as one executemany straight through the driver, and the width
-figures, checks and packing of a scan's breaks are one numpy pass over all of
-them. This runs once a scan for years; benchmarks/bench_store.py compares it
-with a raw sqlite3 executemany that leaves the same rows.
+session, no object per measurement); the hot statements (the scan's insert,
+the read of its target's breaks, the per-break updates and inserts) are
+compiled once and run on the driver's cursor within SQLAlchemy's transaction,
+one executemany per statement a scan, and the width figures, checks and
+packing of a scan's breaks are one numpy pass over all of them. This runs
+once a scan for years; benchmarks/bench_store.py compares it with a raw
+sqlite3 executemany that leaves the same rows.
 
 This module does not read history (history.py) nor check alerts (alerts.py).
 """
