@@ -770,15 +770,22 @@ def _validated_points(points: npt.ArrayLike) -> FloatArray:
             f"alpha_shape: {int(bad.sum())} points have non-finite coordinates "
             f"(first: point {int(np.argmax(bad))})"
         )
-    sv = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
-    if sv[0] == 0.0 or sv[2] <= PLANAR_REL * sv[0]:
-        kind = (
-            "all the same point"
-            if sv[0] == 0.0
-            else ("collinear" if sv[1] <= PLANAR_REL * sv[0] else "planar")
-        )
-        raise GeometryError(f"alpha_shape: the points are {kind}; a 3D shape needs volume")
+    flat = flatness(np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False))
+    if flat is not None:
+        raise GeometryError(f"alpha_shape: the points are {flat}; a 3D shape needs volume")
     return pts
+
+
+def flatness(sv: FloatArray) -> str | None:
+    """Why a cloud with these singular values (of its centred coordinates, descending)
+    has no volume to triangulate: "all the same point", "collinear" or "planar"; or None."""
+    if sv[0] == 0.0:
+        return "all the same point"
+    if sv[1] <= PLANAR_REL * sv[0]:
+        return "collinear"
+    if sv[2] <= PLANAR_REL * sv[0]:
+        return "planar"
+    return None
 
 
 def _radii(pts: FloatArray, simplices: IndexArray) -> tuple[FloatArray, BoolArray, float, float]:

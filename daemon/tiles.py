@@ -90,6 +90,7 @@ from crackwatch.daemon.reconstruct import (
     _dot,
     _norm2,
     _radii,
+    flatness,
 )
 from crackwatch.drivers.errors import GeometryError, InputError
 
@@ -837,14 +838,9 @@ def _validated_cloud(points: npt.ArrayLike) -> FloatArray:
     r = np.empty((0, 3))
     for start in range(0, n, CHUNK_POINTS):
         r = np.linalg.qr(np.vstack([r, pts[start : start + CHUNK_POINTS] - mean]), mode="r")
-    sv = np.linalg.svd(r, compute_uv=False)
-    if sv[0] == 0.0 or sv[2] <= PLANAR_REL * sv[0]:
-        kind = (
-            "all the same point"
-            if sv[0] == 0.0
-            else ("collinear" if sv[1] <= PLANAR_REL * sv[0] else "planar")
-        )
-        raise GeometryError(f"tiled_alpha_shape: the points are {kind}; a 3D shape needs volume")
+    flat = flatness(np.linalg.svd(r, compute_uv=False))
+    if flat is not None:
+        raise GeometryError(f"tiled_alpha_shape: the points are {flat}; a 3D shape needs volume")
     return pts
 
 
