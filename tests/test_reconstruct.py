@@ -366,6 +366,19 @@ def test_degenerate_clouds_raise_geometry_error(pts: npt.NDArray[np.float64]) ->
 
 
 @pytest.mark.parametrize(
+    ("pts", "kind"),
+    [
+        (np.c_[np.random.default_rng(1).random((30, 2)), np.zeros(30)], "planar"),
+        (np.outer(np.linspace(0, 1, 20), [1.0, 2.0, 3.0]), "collinear"),
+        (np.ones((10, 3)), "all the same point"),
+    ],
+)
+def test_a_cloud_without_volume_is_named_for_what_it_is(pts, kind) -> None:
+    with pytest.raises(GeometryError, match=f"the points are {kind}; a 3D shape needs volume"):
+        alpha_shape(pts)
+
+
+@pytest.mark.parametrize(
     "kwargs",
     [
         {"alpha": 0.0},
