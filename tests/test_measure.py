@@ -187,3 +187,27 @@ def test_a_break_running_off_the_panel_edge_is_not_confused_with_the_edge(scene)
     # less the outline's one-spacing margin.
     assert b.length_m == pytest.approx(t.length_m, abs=3 * spacing)
     assert b.length_m < g.length_m - 0.03
+
+
+@pytest.mark.parametrize("shape", ["rect", "v", "rounded"])
+@pytest.mark.parametrize("sigma_mm", [0.0, 0.4, 1.1, 2.5])
+def test_section_model_is_the_section_blurred_by_the_footprint(shape, sigma_mm):
+    """Oracle: the section sampled densely and convolved numerically with the Gaussian."""
+    from crackwatch.daemon.measure.section import model_depth, section
+
+    width, depth, centre, sigma = 6e-3, 4e-3, 0.3e-3, sigma_mm * 1e-3
+    v = np.linspace(-9e-3, 9e-3, 61)
+    y = np.linspace(centre - width / 2, centre + width / 2, 200_001)
+    profile = depth * section(shape, (y - centre) / (width / 2))
+    if sigma == 0:
+        expected = np.interp(v, y, profile, left=0.0, right=0.0)
+    else:
+        kernel = np.exp(-0.5 * ((v[:, None] - y[None, :]) / sigma) ** 2)
+        kernel /= sigma * np.sqrt(2 * np.pi)
+        expected = np.trapezoid(kernel * profile, y, axis=1)
+    got = model_depth(v, shape, width, depth, centre, sigma)
+    # The rectangle and the V are closed forms (the dense sum's own error is far below
+    # 1e-9 m); the rounded section's 32-node quadrature (its edges are square-root
+    # steep) is good to about 7 micrometres at the edges, unblurred.
+    tolerance = 1e-5 if shape == "rounded" else 1e-9
+    np.testing.assert_allclose(got, expected, atol=tolerance, rtol=0)

@@ -71,6 +71,13 @@ def model_depth(
         b = (v - centre - width / 2) / sigma
         return depth * (ndtr(a) - ndtr(b))
     half = width / 2
+    if shape == "v":
+        # The V is three ramps, (R(u + h) - 2 R(u) + R(u - h)) / h with R(u) = max(u, 0),
+        # and a ramp blurred by a Gaussian has a closed form: exact, and a third of
+        # the quadrature's cost in the fit.
+        u = v - centre
+        ramps = _blurred_ramp(u + half, sigma) - 2 * _blurred_ramp(u, sigma)
+        return depth / half * (ramps + _blurred_ramp(u - half, sigma))
     y = centre + half * _NODES
     p = section(shape, _NODES)
     if sigma <= 0:
@@ -78,6 +85,14 @@ def model_depth(
     z = (v[:, None] - y[None, :]) / sigma
     kernel = np.exp(-0.5 * z**2) / (sigma * np.sqrt(2 * np.pi))
     return depth * (kernel * (_WEIGHTS * p * half)[None, :]).sum(axis=1)
+
+
+def _blurred_ramp(u: FloatArray, sigma: float) -> FloatArray:
+    """max(u, 0) blurred by a Gaussian of standard deviation `sigma` (>= 0)."""
+    if sigma <= 0:
+        return np.maximum(u, 0.0)
+    z = u / sigma
+    return u * ndtr(z) + sigma * np.exp(-0.5 * z**2) / np.sqrt(2 * np.pi)
 
 
 @dataclass(frozen=True)
