@@ -21,9 +21,12 @@ from hypothesis.extra import numpy as hnp
 from scipy.spatial import ConvexHull, Delaunay
 
 from crackwatch.daemon.delaunay import (
+    MAX_KEYED_POINTS,
     cgal_available,
+    face_keys,
     face_neighbors,
     hull_tetrahedra,
+    key_faces,
     tetrahedralize,
 )
 from crackwatch.daemon.reconstruct import alpha_complex, alpha_shape
@@ -591,3 +594,16 @@ def test_component_search_agrees_with_the_forest_of_all_tetrahedra(
     assert steps[-2].reason.startswith(f"{counts[np.argmax(counts <= 1) - 1]} components")
     assert alpha == cand[np.argmax(counts <= 1)]
     assert cx.shape(alpha, count_components=True).n_components == counts[np.argmax(counts <= 1)]
+
+
+def test_face_keys_pack_each_face_and_its_tag() -> None:
+    """Oracle: face k of a sorted row is the row without column k, tag bit as given."""
+    rng = np.random.default_rng(3)
+    rows = np.sort(rng.choice(MAX_KEYED_POINTS, size=(500, 4), replace=True), axis=1)
+    tag = rng.integers(0, 2, 500).astype(np.uint64)
+    face_tag = np.array([0, 1, 0, 1], dtype=np.uint64)
+    keys = face_keys(rows, tag, face_tag)
+    for k in range(4):
+        expected = np.delete(rows, k, axis=1)
+        np.testing.assert_array_equal(key_faces(keys[k]), expected)
+        np.testing.assert_array_equal(keys[k] & np.uint64(1), tag ^ face_tag[k])
