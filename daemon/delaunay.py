@@ -48,8 +48,6 @@ _OPPOSITE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], dtype=np.intp
 # A face key holds three vertex ids of 21 bits and one tag bit: 64 bits.
 MAX_KEYED_POINTS = 2**21
 _SHIFT_A, _SHIFT_B, _SHIFT_C = np.uint64(43), np.uint64(22), np.uint64(1)
-# (column of a sorted row, its shift) for every place a column takes in some face.
-_PLACES = ((0, _SHIFT_A), (1, _SHIFT_A), (1, _SHIFT_B), (2, _SHIFT_B), (2, _SHIFT_C), (3, _SHIFT_C))
 
 
 @dataclass(frozen=True, eq=False)
@@ -202,25 +200,14 @@ def face_keys(
     orientation), else 0.
     """
     m = sorted_simplices.shape[0]
-    # In a sorted row, column 0 is only ever a face's a, column 3 only its c, columns 1
-    # and 2 one of two places: six shifted columns, read once, make all four faces.
-    shifted = {(j, shift): _shifted(sorted_simplices[:, j], shift) for j, shift in _PLACES}
     keys = np.empty((4, m), dtype=np.uint64)
     column = np.empty(m, dtype=np.uint64)
-    for k, (a, b, c) in enumerate(_OPPOSITE):
-        np.bitwise_or(shifted[a, _SHIFT_A], shifted[b, _SHIFT_B], out=keys[k])
-        keys[k] |= shifted[c, _SHIFT_C]
+    for k, vertices in enumerate(_OPPOSITE):
+        _pack(keys[k], column, *(sorted_simplices[:, j] for j in vertices))
         if tag is not None:
             np.bitwise_xor(tag, face_tag[k] if face_tag is not None else 0, out=column)
             keys[k] |= column
     return keys
-
-
-def _shifted(ids: IndexArray, shift: np.uint64) -> UIntArray:
-    """ids << shift as uint64."""
-    out = ids.astype(np.uint64)
-    out <<= shift
-    return out
 
 
 def _pack(out: UIntArray, scratch: UIntArray, a: IndexArray, b: IndexArray, c: IndexArray) -> None:
