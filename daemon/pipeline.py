@@ -18,7 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
 
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
 from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
@@ -26,12 +25,13 @@ from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle
 from crackwatch.daemon.store.db import use_session
-from crackwatch.daemon.store.models import Break, Measurement, ScanRecord
 from crackwatch.daemon.store.record import (
     mark_scan,
     record_measurements,
     record_reconstruction,
     record_scan,
+    scan_labels,
+    scan_status,
     scans_to_process,
 )
 from crackwatch.daemon.tiles import TILED_ABOVE_POINTS, tiled_alpha_shape
@@ -248,9 +248,7 @@ def run_cycle(
         )
         if cycle_id is not None:
             advance_cycle(session, cycle_id, "kept", scan_id=scan_id)
-        status, error = session.execute(
-            select(ScanRecord.status, ScanRecord.error).where(ScanRecord.id == scan_id)
-        ).one()
+        status, error = scan_status(session, scan_id)
     scanner.acknowledge(scan)
     if status != "kept":
         # A scan given again after a crash, which recovery has already finished.
@@ -260,23 +258,10 @@ def run_cycle(
                 advance_cycle(store, cycle_id, "recorded")
             else:
                 fail_cycle(store, cycle_id, f"processing failed: {error}", attempts=1)
-        return scan_id, _labels_of(store, scan_id)
+        return scan_id, scan_labels(store, scan_id)
     labels = process_scan(store, scan_id, scan, alpha, alerts, cycle_id)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
     return scan_id, labels
-
-
-def _labels_of(store: Store, scan_id: int) -> list[str]:
-    """The labels of the breaks measured in a recorded scan, in break order."""
-    with store.session() as session:
-        return list(
-            session.scalars(
-                select(Break.label)
-                .join(Measurement, Measurement.break_id == Break.id)
-                .where(Measurement.scan_id == scan_id)
-                .order_by(Break.number)
-            )
-        )
 
 
 def process_pending(

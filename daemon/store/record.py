@@ -368,6 +368,28 @@ def scans_to_process(store: Store | Session) -> list[tuple[int, str, str]]:
     return [(int(r[0]), str(r[1]), str(r[2])) for r in rows]
 
 
+def scan_status(store: Store | Session, scan_id: int) -> tuple[str, str | None]:
+    """(status, error) of a recorded scan."""
+    with use_session(store, write=False) as session:
+        status, error = session.execute(
+            select(ScanRecord.status, ScanRecord.error).where(ScanRecord.id == scan_id)
+        ).one()
+    return str(status), error
+
+
+def scan_labels(store: Store | Session, scan_id: int) -> list[str]:
+    """The labels of the breaks measured in a recorded scan, in break order."""
+    with use_session(store, write=False) as session:
+        return list(
+            session.scalars(
+                select(Break.label)
+                .join(Measurement, Measurement.break_id == Break.id)
+                .where(Measurement.scan_id == scan_id)
+                .order_by(Break.number)
+            )
+        )
+
+
 def record_measurements(
     store: Store | Session,
     scan_id: int,
