@@ -89,6 +89,7 @@ def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, face
     """Run one configuration and print one JSON line; its faces go to `faces_out` (.npy)."""
     from scipy.spatial import Delaunay
 
+    from crackwatch.daemon.pages import small_pages
     from crackwatch.daemon.reconstruct import DEFAULT_QHULL_OPTIONS, alpha_shape
 
     pts = scan_like_cloud(n, step_m, centred)
@@ -96,15 +97,18 @@ def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, face
     info: dict[str, Any] = {}
     run: Callable[[], Any]
     if config == "delaunay":
-
+        # The floors run under the engine's memory policy too (daemon/pages.py), so that
+        # a ratio measures the engine's own work, not numpy's page advice.
         def run() -> Any:
-            return Delaunay(pts - pts.mean(axis=0), qhull_options=DEFAULT_QHULL_OPTIONS)
+            with small_pages():
+                return Delaunay(pts - pts.mean(axis=0), qhull_options=DEFAULT_QHULL_OPTIONS)
 
     elif config == "delaunay-cgal":
         import diode
 
         def run() -> Any:
-            return diode.fill_delaunay_arrays(pts - pts.mean(axis=0), False)
+            with small_pages():
+                return diode.fill_delaunay_arrays(pts - pts.mean(axis=0), False)
 
     elif config in OURS:
         backend = "cgal" if config.endswith("cgal") else "qhull"

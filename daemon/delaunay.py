@@ -25,6 +25,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import ConvexHull, Delaunay, KDTree, QhullError
 
+from crackwatch.daemon.pages import with_small_pages
 from crackwatch.drivers.errors import GeometryError, InputError
 
 FloatArray = npt.NDArray[np.float64]
@@ -122,6 +123,7 @@ def resolve_backend(backend: str) -> str:
     raise InputError(f"Delaunay backend must be 'auto', 'qhull' or 'cgal', got {backend!r}")
 
 
+@with_small_pages
 def tetrahedralize(
     centred: FloatArray, backend: str = "auto", qhull_options: str = DEFAULT_QHULL_OPTIONS
 ) -> Tetrahedralization:
@@ -271,6 +273,7 @@ def _hull_from_facets(tet: Tetrahedralization, centred: FloatArray) -> BoolArray
     return hull
 
 
+@with_small_pages
 def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
     """(m, 4) the tetrahedron across the face opposite each vertex; -1 on the hull.
 

@@ -72,6 +72,7 @@ from crackwatch.daemon.delaunay import (
     resolve_backend,
     tetrahedralize,
 )
+from crackwatch.daemon.pages import with_small_pages
 from crackwatch.drivers.errors import GeometryError, InputError
 
 __all__ = [
@@ -363,6 +364,7 @@ class AlphaComplex:
         """(m,) True for the interior tetrahedra at alpha (R <= alpha)."""
         return self.tet_radius_m <= alpha
 
+    @with_small_pages
     def boundary_faces(self, alpha: float) -> IndexArray:
         """(f, 3) point indices of the boundary faces at alpha, oriented outward."""
         return self._faces(alpha, self.interior(alpha))
@@ -422,6 +424,7 @@ class AlphaComplex:
         faces[swap, 1:] = faces[swap][:, [2, 1]]
         return faces.astype(self.simplices.dtype, copy=False)
 
+    @with_small_pages
     def n_components(self, alpha: float | FloatArray) -> npt.NDArray[np.intp]:
         """Face-connected components of the interior tetrahedra at each alpha given."""
         a = np.asarray(alpha, dtype=np.float64)
@@ -448,6 +451,7 @@ class AlphaComplex:
         inside[self.dropped[:, 0]] = inside[self.dropped[:, 1]]
         return int(inside.size - np.count_nonzero(inside))
 
+    @with_small_pages
     def check(
         self,
         alpha: float,
@@ -469,6 +473,7 @@ class AlphaComplex:
                 return SearchStep(alpha, False, f"{n_bad} non-manifold edges")
         return SearchStep(alpha, True, _accepted_reason(n_out, n_comp, manifold))
 
+    @with_small_pages
     def auto(
         self,
         lam: float = 0.6,
@@ -573,6 +578,7 @@ class AlphaComplex:
         steps.append(accepted)
         return float(pool[good]), steps
 
+    @with_small_pages
     def shape(
         self,
         alpha: float,
@@ -647,6 +653,7 @@ class AlphaShape:
     backend: str
 
 
+@with_small_pages
 def alpha_complex(
     points: npt.ArrayLike,
     qhull_options: str = DEFAULT_QHULL_OPTIONS,
@@ -686,6 +693,7 @@ def alpha_complex(
     )
 
 
+@with_small_pages
 def alpha_shape(
     points: npt.ArrayLike,
     alpha: float | Literal["auto"] = "auto",

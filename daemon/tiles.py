@@ -81,6 +81,7 @@ from crackwatch.daemon.delaunay import (
     resolve_backend,
     tetrahedralize,
 )
+from crackwatch.daemon.pages import with_small_pages
 from crackwatch.daemon.reconstruct import (
     _FACES_BY_SIGN,
     CHUNK_SIMPLICES,
@@ -264,6 +265,7 @@ def owner_tiles(plan: TilePlan, centres_m: FloatArray) -> npt.NDArray[np.intp]:
     return i * plan.shape[1] + j
 
 
+@with_small_pages
 def tiled_alpha_shape(
     points: npt.ArrayLike,
     alpha: float | Literal["auto"],
@@ -505,6 +507,7 @@ def _deep_points(
     return deep
 
 
+@with_small_pages
 def _tile_task(
     tile_pts: FloatArray,
     bounds: FloatArray,
