@@ -23,6 +23,7 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from crackwatch.daemon.measure.evaluate import score, summarize
+from crackwatch.daemon.pages import small_pages
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.atomic import atomic_write_text
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
@@ -104,9 +105,11 @@ def run(step_mrad: float, seed: int, beam: str, backend: str, folder: Path) -> l
         atomic_write_text(folder / "result.json", json.dumps(doc))
         total = time.perf_counter() - t0
         points = read.points[result.measurement.panel.on_panel]
-        t1 = time.perf_counter()
-        Delaunay(points - points.mean(axis=0))
-        bare = time.perf_counter() - t1
+        # The floor runs under the engine's memory policy too (daemon/pages.py).
+        with small_pages():
+            t1 = time.perf_counter()
+            Delaunay(points - points.mean(axis=0))
+            bare = time.perf_counter() - t1
         s = score(doc, truth.to_json())
         rows.append({"name": name, "n": len(read.points), "total": total, "bare": bare,
                      "score": s, "spacing_mm": doc["reference"]["point_spacing_mm"]})  # fmt: skip

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
+from crackwatch.daemon.pages import with_small_pages
 from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
@@ -85,6 +86,7 @@ class Analysis:
         }
 
 
+@with_small_pages
 def analyze(
     scan: Scan,
     alpha: float | str = "auto",

@@ -211,3 +211,45 @@ def test_section_model_is_the_section_blurred_by_the_footprint(shape, sigma_mm):
     # steep) is good to about 7 micrometres at the edges, unblurred.
     tolerance = 1e-5 if shape == "rounded" else 1e-9
     np.testing.assert_allclose(got, expected, atol=tolerance, rtol=0)
+
+
+def test_a_section_narrower_than_the_footprint_takes_the_known_blur():
+    """Under a 0.94 mm blur a 2.4 mm rectangle shows its area and its spread only: with
+    the blur pinned to the known one its width and depth come back; left free, the fit
+    could trade the section's spread for blur along that ridge."""
+    from crackwatch.daemon.measure.section import fit_section, model_depth, resolved
+
+    width, depth, sigma = 2.4e-3, 3e-3, 0.94e-3
+    rng = np.random.default_rng(3)
+    v = rng.uniform(-6e-3, 6e-3, 800)
+    d = model_depth(v, "rect", width, depth, 0.0, sigma) + rng.normal(0, 0.1e-3, v.size)
+    spacing = 1e-3
+    assert not resolved(width, sigma, spacing)
+    fit = fit_section(v, d, 2e-3, 2e-3, sigma, spacing, blur_sigma=sigma)
+    assert fit.shape == "rect"
+    assert fit.sigma_m == pytest.approx(sigma, rel=1e-5)
+    assert fit.depth_m == pytest.approx(depth, abs=0.2e-3)
+    assert fit.width_m == pytest.approx(width, abs=0.2e-3)
+    # A blur pinned too wide reads the same beams as a narrower, deeper section.
+    wide = fit_section(v, d, 2e-3, 2e-3, sigma, spacing, blur_sigma=1.2 * sigma)
+    assert wide.width_m < fit.width_m and wide.depth_m > fit.depth_m
+
+
+def test_a_groove_narrower_than_the_footprint_is_measured_with_the_scans_blur(scene):
+    """A 3 mm groove under the HDS 7000's 3.8 mm footprint, beside an 8 mm one that shows
+    the blur: the wide one measures the blur (its ratio to the nominal near 1) and the
+    narrow one is fitted with it, so its depth is not read as a narrower, deeper slot
+    (a free blur read it 4.9-5.0 mm deep and 2.5 mm wide)."""
+    from crackwatch.sim.backend import BEAMS
+
+    wide = Groove(start_m=(-0.15, 0.06), end_m=(0.15, 0.08), width_m=0.008, depth_m=0.005)
+    narrow = Groove(start_m=(-0.15, -0.06), end_m=(0.15, -0.04), width_m=0.003, depth_m=0.004)
+    s = dataclasses.replace(scene, grooves=(wide, narrow))
+    scan, truth = simulate_scan(s, s.epoch, step_rad=2e-3, seed=1, beam=BEAMS["hds7000"])
+    breaks = analyze(scan).measurement.breaks
+    assert len(breaks) == 2
+    got_wide, got_narrow = _match(breaks, truth)
+    assert got_wide.blur_ratio == pytest.approx(1.0, abs=0.15)
+    assert got_narrow.blur_ratio is None
+    assert abs(got_narrow.depth_m - 0.004) < 0.0006
+    assert abs(got_narrow.width_median_m - 0.003) < 0.0005

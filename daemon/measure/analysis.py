@@ -175,10 +175,11 @@ def measure_breaks(
     labels = np.append(np.repeat(np.arange(len(paths)), [len(d) for d in dense]), -1)
     _, j = cKDTree(np.vstack(dense)).query(panel.mouths.uv, distance_upper_bound=bound)
     nearest_path = labels[np.minimum(j, len(labels) - 1)]
-    measured = [
-        measure_path(
-            path,
-            owner,
+
+    def measure(k: int, blur_ratio: float | None) -> MeasuredBreak | None:
+        return measure_path(
+            paths[k],
+            owners[k],
             panel.depth_m,
             panel.mouths,
             panel.plane,
@@ -187,7 +188,18 @@ def measure_breaks(
             panel.on_panel & (nearest_path == k),
             panel.mixed,
             settings,
+            blur_ratio,
         )
-        for k, (path, owner) in enumerate(zip(paths, owners, strict=True))
-    ]
+
+    measured = [measure(k, None) for k in range(len(paths))]
+    # The beam's blur is a property of the instrument and the scan, not of one
+    # break: where the scan's resolved breaks measured it, the breaks too narrow
+    # to show their own are measured again with it (README, "Measured accuracy").
+    ratios = [b.blur_ratio for b in measured if b is not None and b.blur_ratio is not None]
+    if ratios:
+        blur = float(np.median(ratios))
+        measured = [
+            b if b is not None and b.blur_ratio is not None else measure(k, blur)
+            for k, b in enumerate(measured)
+        ]
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))

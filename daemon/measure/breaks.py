@@ -27,6 +27,8 @@ class MeasuredBreak:
         depth_m: depth below the reference surface from the deepest reliable returns.
         n_points: scan points that make up the break.
         shape: the fitted cross-section: "rect", "v" or "rounded".
+        blur_ratio: where the section was wide enough to resolve its edges, the
+            fitted footprint blur over the nominal one; None where it was not.
     """
 
     centerline_m: FloatArray
@@ -36,6 +38,7 @@ class MeasuredBreak:
     depth_m: float
     n_points: int
     shape: str = "rect"
+    blur_ratio: float | None = None
 
     @property
     def width_median_m(self) -> float:

@@ -38,7 +38,12 @@ from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.centerline import SMOOTH_SPACINGS, densify_uv
 from crackwatch.daemon.measure.footprint import Mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
-from crackwatch.daemon.measure.section import fit_section, footprint_sigma_m
+from crackwatch.daemon.measure.section import (
+    fit_section,
+    footprint_sigma_m,
+    is_pinned,
+    resolved,
+)
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -132,14 +137,17 @@ def measure_path(
     allowed: npt.NDArray[np.bool_],
     mixed: npt.NDArray[np.bool_],
     settings: ProfileSettings | None = None,
+    blur_ratio: float | None = None,
 ) -> MeasuredBreak | None:
     """Measure the break along the rough centreline `path_uv` (k, 2) on the plane, made
     of the points `region` (indices into the scan's points).
 
     `allowed` marks the beams that may be integrated across it (on the panel and
     nearer to this break than to any other); `mixed` the mixed pixels, which
-    count in the integral but never for the depth. Returns None when too few of its
-    points lie deep enough to measure.
+    count in the integral but never for the depth. `blur_ratio` is the beam's blur
+    over the nominal footprint as measured on the scan's resolved breaks, for a
+    section too narrow to show its own (default: the nominal footprint). Returns
+    None when too few of its points lie deep enough to measure.
     """
     settings = settings or ProfileSettings()
     d = depth_m[region]
@@ -215,13 +223,20 @@ def measure_path(
     # shape (the local width from the deep beams' area is good enough to scale).
     local = np.interp(along_band[thin], stations, count_profile)
     scale = count_width / np.clip(local, count_width / 4, None)
+    width0 = max(count_width, spacing / 4)
     fit = fit_section(
         offset_band[thin] * scale,
         depth_m[fit_sample],
-        max(count_width, spacing / 4),
+        width0,
         d_floor,
         sigma0,
         spacing,
+        None if blur_ratio is None else blur_ratio * sigma0,
+    )
+    measured_blur = (
+        fit.sigma_m / sigma0
+        if resolved(width0, sigma0, spacing) and not is_pinned(fit, sigma0)
+        else None
     )
 
     by_u = np.argsort(along_band)
@@ -267,4 +282,5 @@ def measure_path(
         depth_m=depth,
         n_points=len(region),
         shape=fit.shape,
+        blur_ratio=measured_blur,
     )

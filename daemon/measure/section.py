@@ -15,8 +15,15 @@ into a width (`profile.py`). Blurring preserves that integral, so widths from
 it are unbiased by mixed pixels.
 
 The nominal footprint is the instrument's (the HDS 7000's 3.5 mm at 0.1 m
-growing by 0.3 mrad, read as a 1/e^2 diameter, so sigma = diameter / 4); the
-fit lets sigma range from 0 (an ideal beam) to SIGMA_SLACK times that.
+growing by 0.3 mrad, read as a 1/e^2 diameter, so sigma = diameter / 4). On a
+section wide enough to resolve (RESOLVE_WIDTHS), the fit lets sigma range from 0
+(an ideal beam) to SIGMA_SLACK times that, and the edges tell it. On a narrower
+one they cannot: the beams see the section's area and its blurred spread, the
+sum of the section's and the blur's variances, and a free sigma slides along
+that ridge to its bound (a narrow, deep rectangle: 5.5 mm deep for a 3-4 mm V
+at 1 mrad). There sigma is pinned to the blur the caller knows: measured on the
+same scan's resolved breaks (`analysis.py`), else the nominal footprint; unless the
+point spacing, not the blur, is what hides the section (a coarse step).
 """
 
 from __future__ import annotations
@@ -49,6 +56,17 @@ def footprint_sigma_m(range_m: float) -> float:
     """Nominal standard deviation of the beam's footprint across a break at `range_m`."""
     diameter = FOOTPRINT_M + DIVERGENCE_RAD * max(range_m - FOOTPRINT_RANGE_M, 0.0)
     return diameter / 4.0
+
+
+def resolved(width0: float, sigma0: float, spacing_m: float) -> bool:
+    """True when a section `width0` wide shows its shape and its blur: at least
+    RESOLVE_WIDTHS footprint sigmas and point spacings across."""
+    return width0 >= RESOLVE_WIDTHS * max(sigma0, spacing_m)
+
+
+def is_pinned(fit: SectionFit, sigma0: float) -> bool:
+    """True when a free fit's blur ended at its upper bound (it says nothing of the beam)."""
+    return fit.sigma_m >= PINNED * SIGMA_SLACK * sigma0
 
 
 def section(shape: str, x: FloatArray) -> FloatArray:
@@ -110,13 +128,22 @@ class SectionFit:
 
 
 def _fit(
-    shape: str, v: FloatArray, d: FloatArray, width0: float, depth0: float, sigma0: float
+    shape: str,
+    v: FloatArray,
+    d: FloatArray,
+    width0: float,
+    depth0: float,
+    sigma0: float,
+    pinned_sigma: float | None = None,
 ) -> SectionFit:
     def residual(p: FloatArray) -> FloatArray:
         return model_depth(v, shape, p[0], p[1], p[2], p[3]) - d
 
     lo = [1e-5, 1e-5, -width0, 0.0]
     hi = [10 * width0 + 0.01, 10 * depth0 + 0.01, width0, SIGMA_SLACK * sigma0 + 1e-6]
+    if pinned_sigma is not None:
+        # least_squares needs lo < hi: a band far inside the blur's own uncertainty.
+        lo[3], hi[3] = pinned_sigma * (1 - 1e-6), pinned_sigma * (1 + 1e-6) + 1e-12
     start = np.clip([width0, depth0, 0.0, sigma0], lo, hi)
     sol = least_squares(residual, start, bounds=(lo, hi), x_scale="jac", max_nfev=MAX_EVALUATIONS)
     w, dd, c, s = sol.x
@@ -131,21 +158,28 @@ def fit_section(
     depth0: float,
     sigma0: float,
     spacing_m: float,
+    blur_sigma: float | None = None,
 ) -> SectionFit:
     """Fit every shape to offsets `v` and depths `d` (metres); keep the best.
 
-    The shape is only told apart on a break wide enough to show it: at least
-    RESOLVE_WIDTHS footprint sigmas and point spacings across; a narrower one
-    is taken as rectangular (blurred, a narrow V and a narrower rectangle look
-    alike). There, the shapes that explain the beams alike (sums of squares
-    within SHAPE_CHI2 times the best fit's residual variance of the best's: a
-    chi-square of one degree of freedom at about 3 sigma) compete: those whose
-    blur is pinned at its upper bound drop out when another is not, and the
-    rectangle wins a tie, else the best fit.
+    The shape is only told apart on a break wide enough to show it
+    (`resolved`); a narrower one is taken as rectangular (blurred, a narrow V
+    and a narrower rectangle look alike), with its blur pinned to `blur_sigma`
+    (default: the nominal `sigma0`) where that blur, not the point spacing, is
+    what hides the section. On a resolved one, the shapes that explain
+    the beams alike (sums of squares within SHAPE_CHI2 times the best fit's
+    residual variance of the best's: a chi-square of one degree of freedom at
+    about 3 sigma) compete: those whose blur is pinned at its upper bound drop
+    out when another is not, and the rectangle wins a tie, else the best fit.
     """
+    if not resolved(width0, sigma0, spacing_m):
+        blur = sigma0 if blur_sigma is None else min(blur_sigma, SIGMA_SLACK * sigma0)
+        # The grid spreads a section too, as a box of one spacing (standard deviation
+        # spacing / sqrt(12)); where that spread is the wider, the blur is not what
+        # hides the section, and the fit keeps its freedom.
+        pin = blur if blur >= spacing_m / np.sqrt(12.0) else None
+        return _fit("rect", v, d, width0, depth0, sigma0, pinned_sigma=pin)
     fits = {"rect": _fit("rect", v, d, width0, depth0, sigma0)}
-    if width0 < RESOLVE_WIDTHS * max(sigma0, spacing_m):
-        return fits["rect"]
     fits |= {s: _fit(s, v, d, width0, depth0, sigma0) for s in FILL if s != "rect"}
     best = min(fits.values(), key=lambda f: f.rms_m)
     variance = max(best.rms_m, 1e-9) ** 2
@@ -157,7 +191,7 @@ def fit_section(
     # A shape that matches the beams only with the widest blur allowed is
     # smoothing its wrong corners away (a rectangle or a rounded section
     # passing for a V): when another explains them alike without, it goes.
-    free = {s: f for s, f in alike.items() if f.sigma_m < PINNED * SIGMA_SLACK * sigma0}
+    free = {s: f for s, f in alike.items() if not is_pinned(f, sigma0)}
     pool = free or alike
     if "rect" in pool:
         return pool["rect"]
