@@ -220,7 +220,8 @@ def launch(config: str, n: int, args: argparse.Namespace, out_dir: Path) -> dict
 
 
 def report(n: int, rows: dict[str, dict[str, Any]]) -> None:
-    base = rows["delaunay"]
+    # Without scipy's Delaunay in the run (--configs), its columns read nan.
+    base = rows.get("delaunay", {"cpu_seconds": float("nan"), "peak_mb": float("nan")})
     print(f"\n{n} points")
     print(
         f"{'configuration':14s} {'wall s':>7s} {'cpu s':>7s} {'/scipy':>7s} {'/backend':>8s} "
@@ -276,6 +277,10 @@ def main() -> None:
     parser.add_argument("--centred", action="store_true", help="cloud centred on the origin")
     parser.add_argument("--alpha", type=float, default=0.01, help="fixed alpha, metres")
     parser.add_argument("--rounds", type=int, default=3, help="rounds per size up to 200k")
+    parser.add_argument("--large-rounds", type=int, default=1, help="rounds per size above 200k")
+    parser.add_argument(
+        "--configs", nargs="+", help="only these configurations (default: every one available)"
+    )
     parser.add_argument("--timeout", type=float, default=900.0, help="seconds per run")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     parser.add_argument("--n", type=int, help=argparse.SUPPRESS)
@@ -290,7 +295,7 @@ def main() -> None:
     configs = ["delaunay", "delaunay-cgal", *OURS]
     if not args.no_peers:
         configs += ["open3d", *(["pymeshlab"] if args.pymeshlab else [])]
-    configs = [c for c in configs if available(c)]
+    configs = [c for c in configs if available(c) and (not args.configs or c in args.configs)]
     print(
         f"alpha = {args.alpha} m, step = {'5 mm' if args.step else 'none'},"
         f" centred = {args.centred}"
@@ -302,7 +307,7 @@ def main() -> None:
             rows: dict[str, dict[str, Any]] = {}
             # Rounds over all configurations, best time kept: a load that comes and goes on
             # a shared machine then slows every configuration alike instead of one.
-            for _ in range(args.rounds if n <= 200_000 else 1):
+            for _ in range(args.rounds if n <= 200_000 else args.large_rounds):
                 for config in todo:
                     if "error" not in rows.get(config, {}):
                         rows[config] = _best(rows.get(config), launch(config, n, args, Path(tmp)))
