@@ -217,7 +217,7 @@ def test_a_section_narrower_than_the_footprint_takes_the_known_blur():
     """Under a 0.94 mm blur a 2.4 mm rectangle shows its area and its spread only: with
     the blur pinned to the known one its width and depth come back; left free, the fit
     could trade the section's spread for blur along that ridge."""
-    from crackwatch.daemon.measure.section import fit_section, model_depth, resolved
+    from crackwatch.daemon.measure.section import ScanBlur, fit_section, model_depth, resolved
 
     width, depth, sigma = 2.4e-3, 3e-3, 0.94e-3
     rng = np.random.default_rng(3)
@@ -225,13 +225,13 @@ def test_a_section_narrower_than_the_footprint_takes_the_known_blur():
     d = model_depth(v, "rect", width, depth, 0.0, sigma) + rng.normal(0, 0.1e-3, v.size)
     spacing = 1e-3
     assert not resolved(width, sigma, spacing)
-    fit = fit_section(v, d, 2e-3, 2e-3, sigma, spacing, blur_sigma=sigma)
+    fit = fit_section(v, d, 2e-3, 2e-3, sigma, spacing, ScanBlur(1.0, 1.0))
     assert fit.shape == "rect"
     assert fit.sigma_m == pytest.approx(sigma, rel=1e-5)
     assert fit.depth_m == pytest.approx(depth, abs=0.2e-3)
     assert fit.width_m == pytest.approx(width, abs=0.2e-3)
     # A blur pinned too wide reads the same beams as a narrower, deeper section.
-    wide = fit_section(v, d, 2e-3, 2e-3, sigma, spacing, blur_sigma=1.2 * sigma)
+    wide = fit_section(v, d, 2e-3, 2e-3, sigma, spacing, ScanBlur(1.2, 1.2))
     assert wide.width_m < fit.width_m and wide.depth_m > fit.depth_m
 
 
@@ -253,3 +253,25 @@ def test_a_groove_narrower_than_the_footprint_is_measured_with_the_scans_blur(sc
     assert got_narrow.blur_ratio is None
     assert abs(got_narrow.depth_m - 0.004) < 0.0006
     assert abs(got_narrow.width_median_m - 0.003) < 0.0005
+
+
+def test_a_resolved_section_cannot_widen_its_blur_past_the_scans():
+    """A 5 mm V under a 0.94 mm blur, 20 noisy draws: free up to the nominal bound (1.25x)
+    the fit mostly takes a rectangle that widens its blur (about 2.9 mm wide); capped at
+    the widest blur the scan's resolved sections showed, it mostly reads the V itself."""
+    from crackwatch.daemon.measure.section import ScanBlur, fit_section, model_depth
+
+    width, depth, sigma = 5e-3, 4e-3, 0.94e-3
+    free_err, capped_err, capped_v = [], [], 0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        v = rng.uniform(-7e-3, 7e-3, 1500)
+        d = model_depth(v, "v", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
+        free = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3)
+        capped = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0))
+        assert capped.sigma_m <= sigma * (1 + 1e-6) + 1e-6
+        free_err.append(abs(free.width_m - width))
+        capped_err.append(abs(capped.width_m - width))
+        capped_v += capped.shape == "v"
+    assert capped_v >= 15
+    assert np.median(capped_err) < 0.4e-3 < 1.5e-3 < np.median(free_err)

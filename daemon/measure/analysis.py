@@ -25,7 +25,7 @@ from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
 from crackwatch.daemon.measure.mixed import mixed_pixels
 from crackwatch.daemon.measure.profile import ProfileSettings, measure_path
 from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
-from crackwatch.daemon.measure.section import footprint_sigma_m
+from crackwatch.daemon.measure.section import ScanBlur, footprint_sigma_m
 from crackwatch.daemon.measure.segment import (
     MIN_REGION_POINTS,
     connected_regions,
@@ -176,7 +176,7 @@ def measure_breaks(
     _, j = cKDTree(np.vstack(dense)).query(panel.mouths.uv, distance_upper_bound=bound)
     nearest_path = labels[np.minimum(j, len(labels) - 1)]
 
-    def measure(k: int, blur_ratio: float | None) -> MeasuredBreak | None:
+    def measure(k: int, blur: ScanBlur | None) -> MeasuredBreak | None:
         return measure_path(
             paths[k],
             owners[k],
@@ -188,16 +188,17 @@ def measure_breaks(
             panel.on_panel & (nearest_path == k),
             panel.mixed,
             settings,
-            blur_ratio,
+            blur,
         )
 
     measured = [measure(k, None) for k in range(len(paths))]
     # The beam's blur is a property of the instrument and the scan, not of one
-    # break: where the scan's resolved breaks measured it, the breaks too narrow
-    # to show their own are measured again with it (README, "Measured accuracy").
+    # break: where the scan's resolved breaks measured it, the breaks that did not
+    # (too narrow to show their own, or a fit that ran to the blur's bound) are
+    # measured again with it (README, "Measured accuracy").
     ratios = [b.blur_ratio for b in measured if b is not None and b.blur_ratio is not None]
     if ratios:
-        blur = float(np.median(ratios))
+        blur = ScanBlur(float(np.median(ratios)), float(np.max(ratios)))
         measured = [
             b if b is not None and b.blur_ratio is not None else measure(k, blur)
             for k, b in enumerate(measured)

@@ -38,12 +38,7 @@ from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.centerline import SMOOTH_SPACINGS, densify_uv
 from crackwatch.daemon.measure.footprint import Mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
-from crackwatch.daemon.measure.section import (
-    fit_section,
-    footprint_sigma_m,
-    is_pinned,
-    resolved,
-)
+from crackwatch.daemon.measure.section import ScanBlur, fit_section, footprint_sigma_m, resolved
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -137,17 +132,17 @@ def measure_path(
     allowed: npt.NDArray[np.bool_],
     mixed: npt.NDArray[np.bool_],
     settings: ProfileSettings | None = None,
-    blur_ratio: float | None = None,
+    blur: ScanBlur | None = None,
 ) -> MeasuredBreak | None:
     """Measure the break along the rough centreline `path_uv` (k, 2) on the plane, made
     of the points `region` (indices into the scan's points).
 
     `allowed` marks the beams that may be integrated across it (on the panel and
     nearer to this break than to any other); `mixed` the mixed pixels, which
-    count in the integral but never for the depth. `blur_ratio` is the beam's blur
-    over the nominal footprint as measured on the scan's resolved breaks, for a
-    section too narrow to show its own (default: the nominal footprint). Returns
-    None when too few of its points lie deep enough to measure.
+    count in the integral but never for the depth. `blur` is the beam's blur as
+    measured on the scan's resolved breaks (`section.fit_section`; default: the
+    nominal footprint). Returns None when too few of its points lie deep enough
+    to measure.
     """
     settings = settings or ProfileSettings()
     d = depth_m[region]
@@ -231,12 +226,10 @@ def measure_path(
         d_floor,
         sigma0,
         spacing,
-        None if blur_ratio is None else blur_ratio * sigma0,
+        blur,
     )
     measured_blur = (
-        fit.sigma_m / sigma0
-        if resolved(width0, sigma0, spacing) and not is_pinned(fit, sigma0)
-        else None
+        fit.sigma_m / sigma0 if resolved(width0, sigma0, spacing) and not fit.at_bound else None
     )
 
     by_u = np.argsort(along_band)

@@ -64,9 +64,19 @@ def resolved(width0: float, sigma0: float, spacing_m: float) -> bool:
     return width0 >= RESOLVE_WIDTHS * max(sigma0, spacing_m)
 
 
-def is_pinned(fit: SectionFit, sigma0: float) -> bool:
-    """True when a free fit's blur ended at its upper bound (it says nothing of the beam)."""
-    return fit.sigma_m >= PINNED * SIGMA_SLACK * sigma0
+@dataclass(frozen=True)
+class ScanBlur:
+    """The beam's blur as measured on one scan's resolved sections, over the nominal.
+
+    Attributes:
+        ratio: the median of the fitted blur / nominal footprint sigma: the blur pinned
+            on the sections too narrow to show their own.
+        max_ratio: the largest: the cap on a resolved section's blur when its own fit
+            ran to the nominal bound (a rectangle passing for a V by widening its blur).
+    """
+
+    ratio: float
+    max_ratio: float
 
 
 def section(shape: str, x: FloatArray) -> FloatArray:
@@ -121,10 +131,16 @@ class SectionFit:
     centre_m: float
     sigma_m: float
     rms_m: float
+    sigma_bound_m: float
 
     @property
     def fill(self) -> float:
         return FILL[self.shape]
+
+    @property
+    def at_bound(self) -> bool:
+        """The blur ended at (or was pinned to) its upper bound: it says nothing of the beam."""
+        return self.sigma_m >= PINNED * self.sigma_bound_m
 
 
 def _fit(
@@ -135,12 +151,14 @@ def _fit(
     depth0: float,
     sigma0: float,
     pinned_sigma: float | None = None,
+    max_sigma: float | None = None,
 ) -> SectionFit:
     def residual(p: FloatArray) -> FloatArray:
         return model_depth(v, shape, p[0], p[1], p[2], p[3]) - d
 
     lo = [1e-5, 1e-5, -width0, 0.0]
-    hi = [10 * width0 + 0.01, 10 * depth0 + 0.01, width0, SIGMA_SLACK * sigma0 + 1e-6]
+    top = SIGMA_SLACK * sigma0 if max_sigma is None else min(SIGMA_SLACK * sigma0, max_sigma)
+    hi = [10 * width0 + 0.01, 10 * depth0 + 0.01, width0, top + 1e-6]
     if pinned_sigma is not None:
         # least_squares needs lo < hi: a band far inside the blur's own uncertainty.
         lo[3], hi[3] = pinned_sigma * (1 - 1e-6), pinned_sigma * (1 + 1e-6) + 1e-12
@@ -148,7 +166,7 @@ def _fit(
     sol = least_squares(residual, start, bounds=(lo, hi), x_scale="jac", max_nfev=MAX_EVALUATIONS)
     w, dd, c, s = sol.x
     rms = float(np.sqrt(np.mean(sol.fun**2)))
-    return SectionFit(shape, float(w), float(dd), float(c), float(s), rms)
+    return SectionFit(shape, float(w), float(dd), float(c), float(s), rms, float(hi[3]))
 
 
 def fit_section(
@@ -158,29 +176,31 @@ def fit_section(
     depth0: float,
     sigma0: float,
     spacing_m: float,
-    blur_sigma: float | None = None,
+    blur: ScanBlur | None = None,
 ) -> SectionFit:
     """Fit every shape to offsets `v` and depths `d` (metres); keep the best.
 
     The shape is only told apart on a break wide enough to show it
     (`resolved`); a narrower one is taken as rectangular (blurred, a narrow V
-    and a narrower rectangle look alike), with its blur pinned to `blur_sigma`
-    (default: the nominal `sigma0`) where that blur, not the point spacing, is
-    what hides the section. On a resolved one, the shapes that explain
-    the beams alike (sums of squares within SHAPE_CHI2 times the best fit's
-    residual variance of the best's: a chi-square of one degree of freedom at
-    about 3 sigma) compete: those whose blur is pinned at its upper bound drop
+    and a narrower rectangle look alike), with its blur pinned to the scan's
+    (`blur.ratio` times `sigma0`; default: the nominal `sigma0`) where that blur,
+    not the point spacing, is what hides the section. On a resolved one the blur
+    is free up to SIGMA_SLACK times the nominal, or up to the widest the scan's
+    resolved sections showed (`blur.max_ratio`) where given, and the shapes that
+    explain the beams alike (sums of squares within SHAPE_CHI2 times the best
+    fit's residual variance of the best's: a chi-square of one degree of freedom
+    at about 3 sigma) compete: those whose blur is pinned at its upper bound drop
     out when another is not, and the rectangle wins a tie, else the best fit.
     """
     if not resolved(width0, sigma0, spacing_m):
-        blur = sigma0 if blur_sigma is None else min(blur_sigma, SIGMA_SLACK * sigma0)
+        pin_m = sigma0 if blur is None else min(blur.ratio, SIGMA_SLACK) * sigma0
         # The grid spreads a section too, as a box of one spacing (standard deviation
         # spacing / sqrt(12)); where that spread is the wider, the blur is not what
         # hides the section, and the fit keeps its freedom.
-        pin = blur if blur >= spacing_m / np.sqrt(12.0) else None
+        pin = pin_m if pin_m >= spacing_m / np.sqrt(12.0) else None
         return _fit("rect", v, d, width0, depth0, sigma0, pinned_sigma=pin)
-    fits = {"rect": _fit("rect", v, d, width0, depth0, sigma0)}
-    fits |= {s: _fit(s, v, d, width0, depth0, sigma0) for s in FILL if s != "rect"}
+    cap = None if blur is None else blur.max_ratio * sigma0
+    fits = {s: _fit(s, v, d, width0, depth0, sigma0, max_sigma=cap) for s in FILL}
     best = min(fits.values(), key=lambda f: f.rms_m)
     variance = max(best.rms_m, 1e-9) ** 2
     alike = {
@@ -191,7 +211,7 @@ def fit_section(
     # A shape that matches the beams only with the widest blur allowed is
     # smoothing its wrong corners away (a rectangle or a rounded section
     # passing for a V): when another explains them alike without, it goes.
-    free = {s: f for s, f in alike.items() if not is_pinned(f, sigma0)}
+    free = {s: f for s, f in alike.items() if not f.at_bound}
     pool = free or alike
     if "rect" in pool:
         return pool["rect"]
