@@ -251,6 +251,8 @@ def test_a_groove_narrower_than_the_footprint_is_measured_with_the_scans_blur(sc
     got_wide, got_narrow = _match(breaks, truth)
     assert got_wide.blur_ratio == pytest.approx(1.0, abs=0.15)
     assert got_narrow.blur_ratio is None
+    assert got_wide.to_json("B1")["section_resolved"] is True
+    assert got_narrow.to_json("B2")["section_resolved"] is False
     assert abs(got_narrow.depth_m - 0.004) < 0.0006
     assert abs(got_narrow.width_median_m - 0.003) < 0.0005
 

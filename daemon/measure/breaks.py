@@ -27,8 +27,11 @@ class MeasuredBreak:
         depth_m: depth below the reference surface from the deepest reliable returns.
         n_points: scan points that make up the break.
         shape: the fitted cross-section: "rect", "v" or "rounded".
-        blur_ratio: where the section was wide enough to resolve its edges, the
-            fitted footprint blur over the nominal one; None where it was not.
+        section_resolved: the section was wide enough (several footprints and
+            spacings) to show its shape and edges; where not, its shape is taken as
+            rectangular and a V's depth reads short (README, "Measured accuracy").
+        blur_ratio: where the section resolved and its fitted blur stayed inside its
+            bound, that blur over the nominal footprint; else None.
     """
 
     centerline_m: FloatArray
@@ -38,6 +41,7 @@ class MeasuredBreak:
     depth_m: float
     n_points: int
     shape: str = "rect"
+    section_resolved: bool = True
     blur_ratio: float | None = None
 
     @property
@@ -68,4 +72,5 @@ class MeasuredBreak:
             "depth_mm": round(self.depth_m * 1e3, 3),
             "n_points": self.n_points,
             "shape": self.shape,
+            "section_resolved": self.section_resolved,
         }

@@ -228,9 +228,8 @@ def measure_path(
         spacing,
         blur,
     )
-    measured_blur = (
-        fit.sigma_m / sigma0 if resolved(width0, sigma0, spacing) and not fit.at_bound else None
-    )
+    section_resolved = resolved(width0, sigma0, spacing)
+    measured_blur = fit.sigma_m / sigma0 if section_resolved and not fit.at_bound else None
 
     by_u = np.argsort(along_band)
     integral = _window_sums(
@@ -275,5 +274,6 @@ def measure_path(
         depth_m=depth,
         n_points=len(region),
         shape=fit.shape,
+        section_resolved=section_resolved,
         blur_ratio=measured_blur,
     )
