@@ -4,9 +4,12 @@ For each scene, at the card's 7 mrad step and at a fine 1 mrad step: simulate,
 write the PTX, then time the product end to end (read, detect, reconstruct,
 measure, write the result JSON) beside scipy's bare Delaunay of the same
 points, and score the result against the ground truth with the buffer method
-(5 mm). Prints one table and a summary per step.
+(5 mm). Prints one table and a summary per step. With --repeats N both the end
+to end run and the bare Delaunay are timed N times, in turn, and the fastest of
+each kept (single wall-clock runs of the same Delaunay differ by up to 25% here).
 
     .venv/bin/python benchmarks/bench_measure.py [--steps 7,1] [--seed 0] [--beam hds7000|ideal]
+        [--repeats 1]
 """
 
 from __future__ import annotations
@@ -90,7 +93,9 @@ def scenes() -> dict[str, Scene]:
     }
 
 
-def run(step_mrad: float, seed: int, beam: str, backend: str, folder: Path) -> list[dict]:
+def run(
+    step_mrad: float, seed: int, beam: str, backend: str, folder: Path, repeats: int
+) -> list[dict]:
     rows = []
     for name, scene in scenes().items():
         scan, truth = simulate_scan(
@@ -98,18 +103,20 @@ def run(step_mrad: float, seed: int, beam: str, backend: str, folder: Path) -> l
         )
         ptx = folder / "scan.ptx"
         write_ptx(ptx, scan)
-        t0 = time.perf_counter()
-        (read,) = read_ptx_scans(ptx)
-        result = analyze(read, backend=backend)
-        doc = result.to_json(source=str(ptx))
-        atomic_write_text(folder / "result.json", json.dumps(doc))
-        total = time.perf_counter() - t0
-        points = read.points[result.measurement.panel.on_panel]
-        # The floor runs under the engine's memory policy too (daemon/pages.py).
-        with small_pages():
-            t1 = time.perf_counter()
-            Delaunay(points - points.mean(axis=0))
-            bare = time.perf_counter() - t1
+        total = bare = math.inf
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            (read,) = read_ptx_scans(ptx)
+            result = analyze(read, backend=backend)
+            doc = result.to_json(source=str(ptx))
+            atomic_write_text(folder / "result.json", json.dumps(doc))
+            total = min(total, time.perf_counter() - t0)
+            points = read.points[result.measurement.panel.on_panel]
+            # The floor runs under the engine's memory policy too (daemon/pages.py).
+            with small_pages():
+                t1 = time.perf_counter()
+                Delaunay(points - points.mean(axis=0))
+                bare = min(bare, time.perf_counter() - t1)
         s = score(doc, truth.to_json())
         rows.append({"name": name, "n": len(read.points), "total": total, "bare": bare,
                      "score": s, "spacing_mm": doc["reference"]["point_spacing_mm"]})  # fmt: skip
@@ -125,6 +132,7 @@ def main() -> None:
         "--backend", choices=("auto", "qhull", "cgal"), default="qhull",
         help="the engine's Delaunay backend (the bare Delaunay timed is always scipy's)",
     )  # fmt: skip
+    parser.add_argument("--repeats", type=int, default=1, help="timed runs per scene, fastest kept")
     args = parser.parse_args()
     header = (
         f"{'scene':<24} {'step':>5} {'points':>7} {'spacing':>7} {'compl':>6} {'corr':>6} "
@@ -134,7 +142,7 @@ def main() -> None:
     print(header)
     with tempfile.TemporaryDirectory() as tmp:
         for step in (float(x) for x in args.steps.split(",")):
-            rows = run(step, args.seed, args.beam, args.backend, Path(tmp))
+            rows = run(step, args.seed, args.beam, args.backend, Path(tmp), args.repeats)
             for r in rows:
                 s = r["score"]
                 widths = " ".join(
