@@ -123,6 +123,14 @@ def run(
     return rows
 
 
+def _positive(text: str) -> int:
+    """argparse type: an int >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", default="7,1", help="angular steps in mrad, comma-separated")
@@ -132,7 +140,9 @@ def main() -> None:
         "--backend", choices=("auto", "qhull", "cgal"), default="qhull",
         help="the engine's Delaunay backend (the bare Delaunay timed is always scipy's)",
     )  # fmt: skip
-    parser.add_argument("--repeats", type=int, default=1, help="timed runs per scene, fastest kept")
+    parser.add_argument(
+        "--repeats", type=_positive, default=1, help="timed runs per scene, fastest kept"
+    )
     args = parser.parse_args()
     header = (
         f"{'scene':<24} {'step':>5} {'points':>7} {'spacing':>7} {'compl':>6} {'corr':>6} "

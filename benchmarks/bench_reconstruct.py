@@ -267,6 +267,14 @@ def _same(theirs: npt.NDArray[np.int64], ours: npt.NDArray[np.int64]) -> str:
     return f"no: {len(t - o)} faces only theirs, {len(o - t)} only ours"
 
 
+def _positive(text: str) -> int:
+    """argparse type: an int >= 1."""
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="+", help="numbers of points")
@@ -276,10 +284,15 @@ def main() -> None:
     parser.add_argument("--step", action="store_true", help="add a 5 mm step across the plane")
     parser.add_argument("--centred", action="store_true", help="cloud centred on the origin")
     parser.add_argument("--alpha", type=float, default=0.01, help="fixed alpha, metres")
-    parser.add_argument("--rounds", type=int, default=3, help="rounds per size up to 200k")
-    parser.add_argument("--large-rounds", type=int, default=1, help="rounds per size above 200k")
+    parser.add_argument("--rounds", type=_positive, default=3, help="rounds per size up to 200k")
     parser.add_argument(
-        "--configs", nargs="+", help="only these configurations (default: every one available)"
+        "--large-rounds", type=_positive, default=1, help="rounds per size above 200k"
+    )
+    parser.add_argument(
+        "--configs",
+        nargs="+",
+        choices=["delaunay", "delaunay-cgal", *OURS, "open3d", "pymeshlab"],
+        help="only these configurations (default: every one available)",
     )
     parser.add_argument("--timeout", type=float, default=900.0, help="seconds per run")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
