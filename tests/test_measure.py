@@ -192,24 +192,42 @@ def test_a_break_running_off_the_panel_edge_is_not_confused_with_the_edge(scene)
 @pytest.mark.parametrize("shape", ["rect", "v", "rounded"])
 @pytest.mark.parametrize("sigma_mm", [0.0, 0.4, 1.1, 2.5])
 def test_section_model_is_the_section_blurred_by_the_footprint(shape, sigma_mm):
-    """Oracle: the section sampled densely and convolved numerically with the Gaussian."""
-    from crackwatch.daemon.measure.section import model_depth, section
+    """Oracle: the section sampled densely, each sample weighted by the cosine of its
+    slope (taken numerically), and the footprint's power-weighted mean summed directly."""
+    from crackwatch.daemon.measure.section import model_brightness, model_depth, section
 
     width, depth, centre, sigma = 6e-3, 4e-3, 0.3e-3, sigma_mm * 1e-3
-    v = np.linspace(-9e-3, 9e-3, 61)
-    y = np.linspace(centre - width / 2, centre + width / 2, 200_001)
+    # Off the edges and the V's apex, where an unblurred beam's power is undefined.
+    v = np.linspace(-9e-3, 9e-3, 61) + 0.07e-3
+    edges = np.linspace(centre - width / 2, centre + width / 2, 200_001)
+    y = (edges[1:] + edges[:-1]) / 2
     profile = depth * section(shape, (y - centre) / (width / 2))
+    slope = np.diff(depth * section(shape, (edges - centre) / (width / 2))) / np.diff(edges)
+    weight = np.ones_like(y) if shape == "rect" else 1 / np.hypot(1, slope)
     if sigma == 0:
-        expected = np.interp(v, y, profile, left=0.0, right=0.0)
+        expected = np.interp(
+            v, edges, depth * section(shape, (edges - centre) / (width / 2)), left=0, right=0
+        )
+        expected_power = np.interp(v, y, weight, left=1.0, right=1.0)
     else:
         kernel = np.exp(-0.5 * ((v[:, None] - y[None, :]) / sigma) ** 2)
         kernel /= sigma * np.sqrt(2 * np.pi)
-        expected = np.trapezoid(kernel * profile, y, axis=1)
+        # Outside the mouth the face returns weight 1 at depth 0.
+        # The midpoint rule over cells that tile the mouth exactly.
+        kernel *= edges[1] - edges[0]
+        expected_power = 1 - kernel @ (1 - weight)
+        expected = kernel @ (weight * profile) / expected_power
+    np.testing.assert_allclose(
+        model_brightness(v, shape, width, depth, centre, sigma),
+        expected_power,
+        atol=1e-3 if shape == "rounded" else 1e-9,
+        rtol=0,
+    )
     got = model_depth(v, shape, width, depth, centre, sigma)
     # The rectangle and the V are closed forms (the dense sum's own error is far below
     # 1e-9 m); the rounded section's 32-node quadrature (its edges are square-root
-    # steep) is good to about 7 micrometres at the edges, unblurred.
-    tolerance = 1e-5 if shape == "rounded" else 1e-9
+    # steep) is good to a few micrometres.
+    tolerance = 2e-5 if shape == "rounded" else 1e-9
     np.testing.assert_allclose(got, expected, atol=tolerance, rtol=0)
 
 
@@ -257,23 +275,52 @@ def test_a_groove_narrower_than_the_footprint_is_measured_with_the_scans_blur(sc
     assert abs(got_narrow.width_median_m - 0.003) < 0.0005
 
 
-def test_a_resolved_section_cannot_widen_its_blur_past_the_scans():
-    """A 5 mm V under a 0.94 mm blur, 20 noisy draws: free up to the nominal bound (1.25x)
-    the fit mostly takes a rectangle that widens its blur (about 2.9 mm wide); capped at
-    the widest blur the scan's resolved sections showed, it mostly reads the V itself."""
-    from crackwatch.daemon.measure.section import ScanBlur, fit_section, model_depth
+def test_the_walls_brightness_tells_a_v_from_a_rectangle():
+    """A 5 mm V under a 0.94 mm blur, 20 noisy draws. Its tilted walls return less than
+    the face, which pulls the straddling beams' depths up: in depth alone it looks like
+    a narrower rectangle, and the fit mostly takes one (more than 1.5 mm off). The
+    beams' brightness (15% grain noise) shows the dimmer walls: the V, to 0.2 mm. With
+    the blur capped at the scan's widest, no fit widens it past that."""
+    from crackwatch.daemon.measure.section import (
+        ScanBlur,
+        fit_section,
+        model_brightness,
+        model_depth,
+    )
 
     width, depth, sigma = 5e-3, 4e-3, 0.94e-3
-    free_err, capped_err, capped_v = [], [], 0
+    depth_only_err, bright_err, bright_v = [], [], 0
     for seed in range(20):
         rng = np.random.default_rng(seed)
         v = rng.uniform(-7e-3, 7e-3, 1500)
         d = model_depth(v, "v", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
-        free = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3)
+        b = model_brightness(v, "v", width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+        depth_only = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3)
+        bright = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0), b)
         capped = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0))
-        assert capped.sigma_m <= sigma * (1 + 1e-6) + 1e-6
-        free_err.append(abs(free.width_m - width))
-        capped_err.append(abs(capped.width_m - width))
-        capped_v += capped.shape == "v"
-    assert capped_v >= 15
-    assert np.median(capped_err) < 0.4e-3 < 1.5e-3 < np.median(free_err)
+        for fit in (bright, capped):
+            assert fit.sigma_m <= sigma * (1 + 1e-6) + 1e-6
+        depth_only_err.append(abs(depth_only.width_m - width))
+        bright_err.append(abs(bright.width_m - width))
+        bright_v += bright.shape == "v"
+    assert bright_v >= 18
+    assert np.median(bright_err) < 0.2e-3 < 1.5e-3 < np.median(depth_only_err)
+
+
+def test_brightness_keeps_a_rectangle_a_rectangle():
+    """The same draws of a 5 mm x 4 mm rectangle: its floor returns as much as the face,
+    and the brightness keeps the rectangle (an unweighted model reads it right too)."""
+    from crackwatch.daemon.measure.section import fit_section, model_brightness, model_depth
+
+    width, depth, sigma = 5e-3, 4e-3, 0.94e-3
+    errors, rect = [], 0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        v = rng.uniform(-7e-3, 7e-3, 1500)
+        d = model_depth(v, "rect", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
+        b = model_brightness(v, "rect", width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+        fit = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, None, b)
+        errors.append(abs(fit.width_m - width))
+        rect += fit.shape == "rect"
+    assert rect >= 18
+    assert np.median(errors) < 0.2e-3

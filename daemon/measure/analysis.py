@@ -60,6 +60,7 @@ class PanelDetection:
             front of the face: the points to reconstruct.
         detection_m: depth below which a point is surface noise.
         mixed: (n,) True for mixed pixels (blends of two surfaces along the beam).
+        intensity: (n,) each beam's returned intensity, the instrument's scale.
         grid_edges: (m, 2) point indices of neighbouring beams in the scan's grid.
         scanner_position: (3,) the beams' origin, metres.
     """
@@ -70,6 +71,7 @@ class PanelDetection:
     on_panel: BoolArray
     detection_m: float
     mixed: BoolArray
+    intensity: FloatArray
     grid_edges: npt.NDArray[np.intp]
     scanner_position: FloatArray
 
@@ -111,6 +113,7 @@ def detect_panel(scan: Scan) -> PanelDetection:
         on_panel=on_panel,
         detection_m=detection,
         mixed=mixed_pixels(scan, depth, detection),
+        intensity=scan.intensity[scan.valid],
         grid_edges=grid_edges(scan),
         scanner_position=scan.scanner_position,
     )
@@ -189,6 +192,7 @@ def measure_breaks(
             panel.mixed,
             settings,
             blur,
+            panel.intensity,
         )
 
     measured = [measure(k, None) for k in range(len(paths))]

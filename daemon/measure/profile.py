@@ -9,6 +9,9 @@ beam's footprint preserves that integral, so a beam straddling an edge (a
 mixed pixel, returning a depth between face and floor) counts for exactly the
 part of it that fell inside; no edge is located between two beams, and where
 the grid crosses the break at an angle the beams cycle through every phase.
+Tilted walls return less power than the face, which pulls a straddling beam
+towards the face: the integral shows that share less of the section
+(`SectionFit.seen`), by which it is divided.
 
 At oblique incidence a beam entering the mouth next to the far wall hits that
 wall rather than the floor; for walls square to the face (rectangular and
@@ -54,6 +57,11 @@ MIN_MEMBER_POINTS = 3
 # The section fit uses at most this many beams (evenly thinned): enough for
 # four parameters, and it bounds the fit's cost on fine scans.
 MAX_FIT_BEAMS = 1500
+# The face's intensity level is the median of at least this many beams clear of
+# the break; it is taken as clipped when more than this share sit at the top value
+# (continuous intensities tie at their maximum only when clipped).
+MIN_FACE_BEAMS = 20
+SATURATED_SHARE = 0.01
 
 
 @dataclass(frozen=True)
@@ -95,6 +103,20 @@ def _edge_resolution_m(
     return float(np.sqrt(sum(variances)))
 
 
+def relative_brightness(beams: FloatArray, face: FloatArray) -> FloatArray | None:
+    """Intensities `beams` over the face's (`face`: the intensities of beams clear
+    of the break), or None where the face says nothing: too few beams to set its
+    level, or a level clipped at the instrument's top (a saturated return hides
+    how much less a wall returns)."""
+    if len(face) < MIN_FACE_BEAMS:
+        return None
+    top = max(float(beams.max()), float(face.max()))
+    level = float(np.median(face))
+    if not level > 0 or np.mean(face >= top) > SATURATED_SHARE:
+        return None
+    return beams / level
+
+
 def _tan_incidence_across(
     mouth_xyz: FloatArray, scanner_position: FloatArray, plane: ReferencePlane, along_uv: FloatArray
 ) -> float:
@@ -133,6 +155,7 @@ def measure_path(
     mixed: npt.NDArray[np.bool_],
     settings: ProfileSettings | None = None,
     blur: ScanBlur | None = None,
+    intensity: FloatArray | None = None,
 ) -> MeasuredBreak | None:
     """Measure the break along the rough centreline `path_uv` (k, 2) on the plane, made
     of the points `region` (indices into the scan's points).
@@ -141,8 +164,9 @@ def measure_path(
     nearer to this break than to any other); `mixed` the mixed pixels, which
     count in the integral but never for the depth. `blur` is the beam's blur as
     measured on the scan's resolved breaks (`section.fit_section`; default: the
-    nominal footprint). Returns None when too few of its points lie deep enough
-    to measure.
+    nominal footprint). `intensity` (n,), each beam's returned intensity, tells
+    the sections apart that the depths alone do not (`section.fit_section`).
+    Returns None when too few of its points lie deep enough to measure.
     """
     settings = settings or ProfileSettings()
     d = depth_m[region]
@@ -219,6 +243,10 @@ def measure_path(
     local = np.interp(along_band[thin], stations, count_profile)
     scale = count_width / np.clip(local, count_width / 4, None)
     width0 = max(count_width, spacing / 4)
+    brightness = None
+    if intensity is not None:
+        face = fit_sample[np.abs(offset_band[thin]) > width0 / 2 + 3 * sigma0]
+        brightness = relative_brightness(intensity[fit_sample], intensity[face])
     fit = fit_section(
         offset_band[thin] * scale,
         depth_m[fit_sample],
@@ -227,6 +255,7 @@ def measure_path(
         sigma0,
         spacing,
         blur,
+        brightness,
     )
     section_resolved = resolved(width0, sigma0, spacing)
     measured_blur = fit.sigma_m / sigma0 if section_resolved and not fit.at_bound else None
@@ -253,7 +282,9 @@ def measure_path(
     wall_loss = 0.0 if fit.shape == "v" else depth * tan_across / 2
     # Surface noise integrates to either sign; a width is never negative, and a
     # region whose median width is not positive was noise, not a break.
-    profile = np.maximum((integral / (hi - lo) + wall_loss * depth) / (depth * fit.fill), 0.0)
+    profile = np.maximum(
+        (integral / (hi - lo) / fit.seen + wall_loss * depth) / (depth * fit.fill), 0.0
+    )
     if not np.median(profile) > 0:
         return None
 

@@ -3,16 +3,21 @@
 The beams near a break, collapsed onto one cross-section (offset from the
 centreline against depth below the reference plane), are compared with a
 model: the true section P (rectangular, V or rounded, of mouth width w and
-depth D) blurred by the beam's footprint, a Gaussian of standard deviation
-sigma across the break. Mixed pixels are what that blur predicts: a beam that
-straddles an edge returns the footprint-weighted depth, between the two
-surfaces.
+depth D) seen through the beam's footprint, a Gaussian of standard deviation
+sigma across the break. A beam's range is the power-weighted mean over its
+footprint, and a surface tilted from the beam returns less power than the
+face (Lambertian: the cosine of its slope), so a beam that straddles an edge
+(a mixed pixel) returns a depth between the two surfaces, pulled towards the
+brighter one: a V's or a rounded section's walls count for less than the face,
+a rectangle's floor as much. The same model gives each beam's brightness over
+the face's, which the scan's intensities show.
 
-The fit gives the shape (the one that explains the beams best, rectangular
-unless another is better beyond the range noise), the section's fill factor (its area over
-w x D: 1, 1/2, pi/4) and D, which turn the integral of depth across the break
-into a width (`profile.py`). Blurring preserves that integral, so widths from
-it are unbiased by mixed pixels.
+The fit gives the shape, the section's fill factor (its area over w x D: 1,
+1/2, pi/4) and D, which turn the integral of depth across the break into a
+width (`profile.py`), less the share of the section that the dimmer walls hide
+(`seen_fraction`: 1 for a rectangle or an unblurred beam). Where shapes
+explain the depths alike (a blurred V, rounded section and narrower rectangle
+can), the beams' brightness picks one; without it, the rectangle.
 
 The nominal footprint is the instrument's (the HDS 7000's 3.5 mm at 0.1 m
 growing by 0.3 mrad, read as a 1/e^2 diameter, so sigma = diameter / 4). On a
@@ -88,31 +93,88 @@ def section(shape: str, x: FloatArray) -> FloatArray:
     return np.sqrt(np.clip(1.0 - x**2, 0.0, None))
 
 
+def surface_weight(shape: str, width: float, depth: float, x: FloatArray) -> FloatArray:
+    """Power returned by the section's surface at x = offset / (w / 2) (|x| <= 1), over
+    the face's: the cosine of its slope, for a Lambertian surface and a beam square to
+    the face. A rectangle's floor is flat (its walls have no width across); a V's walls
+    have one slope; a rounded section's steepens to vertical at its edges."""
+    if shape == "rect":
+        return np.ones_like(x)
+    if shape == "v":
+        return np.full_like(x, width / np.hypot(width, 2.0 * depth))
+    # d = D sqrt(1 - x^2): slope^2 = (2 D / w)^2 x^2 / (1 - x^2), and 1 / sqrt(1 + slope^2)
+    # is this, finite up to the vertical edge.
+    height = np.sqrt(np.clip(1.0 - x**2, 0.0, None))
+    return height / np.hypot(height, 2.0 * depth / width * x)
+
+
 def model_depth(
     v: FloatArray, shape: str, width: float, depth: float, centre: float, sigma: float
 ) -> FloatArray:
-    """(n,) modelled depth at offsets `v` across the break, metres."""
+    """(n,) modelled depth at offsets `v` across the break, metres.
+
+    A beam's range is the power-weighted mean of what its footprint covers
+    (a Gaussian of standard deviation `sigma`), and a wall tilted from the beam
+    returns less power than the face (`surface_weight`): the modelled depth is
+    the footprint's integral of weight x depth over its integral of weight.
+    """
+    weighted, power = _footprint_means(v, shape, width, depth, centre, sigma)
+    return weighted / power
+
+
+def model_brightness(
+    v: FloatArray, shape: str, width: float, depth: float, centre: float, sigma: float
+) -> FloatArray:
+    """(n,) modelled return power at offsets `v` across the break, over the face's."""
+    return _footprint_means(v, shape, width, depth, centre, sigma)[1]
+
+
+def _footprint_means(
+    v: FloatArray, shape: str, width: float, depth: float, centre: float, sigma: float
+) -> tuple[FloatArray, FloatArray]:
+    """The footprint's means of weight x depth and of weight at offsets `v`."""
+    u = v - centre
+    half = width / 2
     if shape == "rect":
         if sigma <= 0:
-            return np.where(np.abs(v - centre) <= width / 2, depth, 0.0)
-        a = (v - centre + width / 2) / sigma
-        b = (v - centre - width / 2) / sigma
-        return depth * (ndtr(a) - ndtr(b))
-    half = width / 2
+            return np.where(np.abs(u) <= half, depth, 0.0), np.ones_like(u)
+        return depth * (ndtr((u + half) / sigma) - ndtr((u - half) / sigma)), np.ones_like(u)
     if shape == "v":
         # The V is three ramps, (R(u + h) - 2 R(u) + R(u - h)) / h with R(u) = max(u, 0),
         # and a ramp blurred by a Gaussian has a closed form: exact, and a third of
-        # the quadrature's cost in the fit.
-        u = v - centre
+        # the quadrature's cost in the fit. Its walls' weight q is one constant, so the
+        # footprint's weight is 1 less (1 - q) times its share inside the mouth.
+        q = width / np.hypot(width, 2.0 * depth)
         ramps = _blurred_ramp(u + half, sigma) - 2 * _blurred_ramp(u, sigma)
-        return depth / half * (ramps + _blurred_ramp(u - half, sigma))
-    y = centre + half * _NODES
-    p = section(shape, _NODES)
+        blurred = depth / half * (ramps + _blurred_ramp(u - half, sigma))
+        if sigma <= 0:
+            inside = (np.abs(u) <= half).astype(np.float64)
+        else:
+            inside = ndtr((u + half) / sigma) - ndtr((u - half) / sigma)
+        return q * blurred, 1.0 - (1.0 - q) * inside
     if sigma <= 0:
-        return depth * np.interp(v, y, p, left=0.0, right=0.0)
-    z = (v[:, None] - y[None, :]) / sigma
-    kernel = np.exp(-0.5 * z**2) / (sigma * np.sqrt(2 * np.pi))
-    return depth * (kernel * (_WEIGHTS * p * half)[None, :]).sum(axis=1)
+        x = np.clip(u / half, -1.0, 1.0)
+        mouth = np.abs(u) <= half
+        local = np.where(mouth, surface_weight(shape, width, depth, x), 1.0)
+        return np.where(mouth, local * depth * section(shape, x), 0.0), local
+    p = section(shape, _NODES)
+    weight = surface_weight(shape, width, depth, _NODES)
+    z = (u[:, None] - half * _NODES[None, :]) / sigma
+    kernel = np.exp(-0.5 * z**2) * (half / (sigma * np.sqrt(2 * np.pi))) * _WEIGHTS[None, :]
+    return depth * (kernel @ (weight * p)), 1.0 - kernel @ (1.0 - weight)
+
+
+def seen_fraction(shape: str, width: float, depth: float, centre: float, sigma: float) -> float:
+    """The integral across the break of the modelled depth over the section's area.
+
+    Blurring alone keeps the integral (1); the walls' weaker returns pull the
+    beams that straddle them towards the face, so a V or a rounded section
+    blurred by a footprint as wide as itself shows less than its area.
+    """
+    reach = width / 2 + 6.0 * sigma
+    v = np.linspace(centre - reach, centre + reach, 1201)
+    seen = np.trapezoid(model_depth(v, shape, width, depth, centre, sigma), v)
+    return float(seen / (FILL[shape] * width * depth))
 
 
 def _blurred_ramp(u: FloatArray, sigma: float) -> FloatArray:
@@ -136,6 +198,11 @@ class SectionFit:
     @property
     def fill(self) -> float:
         return FILL[self.shape]
+
+    @property
+    def seen(self) -> float:
+        """`seen_fraction` of the fitted section."""
+        return seen_fraction(self.shape, self.width_m, self.depth_m, self.centre_m, self.sigma_m)
 
     @property
     def at_bound(self) -> bool:
@@ -177,6 +244,7 @@ def fit_section(
     sigma0: float,
     spacing_m: float,
     blur: ScanBlur | None = None,
+    brightness: FloatArray | None = None,
 ) -> SectionFit:
     """Fit every shape to offsets `v` and depths `d` (metres); keep the best.
 
@@ -190,7 +258,9 @@ def fit_section(
     explain the beams alike (sums of squares within SHAPE_CHI2 times the best
     fit's residual variance of the best's: a chi-square of one degree of freedom
     at about 3 sigma) compete: those whose blur is pinned at its upper bound drop
-    out when another is not, and the rectangle wins a tie, else the best fit.
+    out when another is not; of the rest, the one whose modelled brightness is
+    nearest the beams' `brightness` ((n,) intensity over the face's, where the
+    scan has it), else the rectangle, else the best fit.
     """
     if not resolved(width0, sigma0, spacing_m):
         pin_m = sigma0 if blur is None else min(blur.ratio, SIGMA_SLACK) * sigma0
@@ -213,6 +283,17 @@ def fit_section(
     # passing for a V): when another explains them alike without, it goes.
     free = {s: f for s, f in alike.items() if not f.at_bound}
     pool = free or alike
+    if brightness is not None and len(pool) > 1:
+        # Alike in depth, the shapes differ in what their walls return: a
+        # rectangle's floor as much as the face, a V's or a rounded section's
+        # tilted walls less.
+        return min(pool.values(), key=lambda f: _brightness_misfit(f, v, brightness))
     if "rect" in pool:
         return pool["rect"]
     return min(pool.values(), key=lambda f: f.rms_m)
+
+
+def _brightness_misfit(fit: SectionFit, v: FloatArray, brightness: FloatArray) -> float:
+    """Mean square of the beams' relative brightness less the fit's model of it."""
+    model = model_brightness(v, fit.shape, fit.width_m, fit.depth_m, fit.centre_m, fit.sigma_m)
+    return float(np.mean((brightness - model) ** 2))
