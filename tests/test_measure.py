@@ -282,6 +282,7 @@ def test_the_walls_brightness_tells_a_v_from_a_rectangle():
     beams' brightness (15% grain noise) shows the dimmer walls: the V, to 0.2 mm. With
     the blur capped at the scan's widest, no fit widens it past that."""
     from crackwatch.daemon.measure.section import (
+        Brightness,
         ScanBlur,
         fit_section,
         model_brightness,
@@ -296,7 +297,9 @@ def test_the_walls_brightness_tells_a_v_from_a_rectangle():
         d = model_depth(v, "v", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
         b = model_brightness(v, "v", width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
         depth_only = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3)
-        bright = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0), b)
+        bright = fit_section(
+            v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0), Brightness(b, 0.15, 200)
+        )
         capped = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0))
         for fit in (bright, capped):
             assert fit.sigma_m <= sigma * (1 + 1e-6) + 1e-6
@@ -310,7 +313,12 @@ def test_the_walls_brightness_tells_a_v_from_a_rectangle():
 def test_brightness_keeps_a_rectangle_a_rectangle():
     """The same draws of a 5 mm x 4 mm rectangle: its floor returns as much as the face,
     and the brightness keeps the rectangle (an unweighted model reads it right too)."""
-    from crackwatch.daemon.measure.section import fit_section, model_brightness, model_depth
+    from crackwatch.daemon.measure.section import (
+        Brightness,
+        fit_section,
+        model_brightness,
+        model_depth,
+    )
 
     width, depth, sigma = 5e-3, 4e-3, 0.94e-3
     errors, rect = [], 0
@@ -319,8 +327,45 @@ def test_brightness_keeps_a_rectangle_a_rectangle():
         v = rng.uniform(-7e-3, 7e-3, 1500)
         d = model_depth(v, "rect", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
         b = model_brightness(v, "rect", width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
-        fit = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, None, b)
+        fit = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, None, Brightness(b, 0.15, 200))
         errors.append(abs(fit.width_m - width))
         rect += fit.shape == "rect"
     assert rect >= 18
     assert np.median(errors) < 0.2e-3
+
+
+def test_brightness_shows_a_v_too_narrow_to_resolve():
+    """A V 2.5 mm wide and deep under a 0.94 mm blur (too narrow to resolve: under three
+    blur sigmas), 20 noisy draws, with the scan's blur known: in depth alone it is taken
+    as a rectangle and read about 2.3 mm too narrow; its dimmer walls make it a V, read
+    to 0.2 mm of width and 0.5 mm of depth. A rectangle as narrow stays a rectangle."""
+    from crackwatch.daemon.measure.section import (
+        Brightness,
+        ScanBlur,
+        fit_section,
+        model_brightness,
+        model_depth,
+    )
+
+    sigma = 0.94e-3
+    for shape, width, depth in (("v", 2.5e-3, 2.5e-3), ("rect", 2.4e-3, 2.5e-3)):
+        width_err, depth_err, right, blind_err = [], [], 0, []
+        for seed in range(20):
+            rng = np.random.default_rng(seed)
+            v = rng.uniform(-5e-3, 5e-3, 600)
+            d = model_depth(v, shape, width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
+            b = model_brightness(v, shape, width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+            blind = fit_section(v, d, 1.5e-3, 1.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0))
+            fit = fit_section(
+                v, d, 1.5e-3, 1.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0), Brightness(b, 0.15, 200)
+            )
+            assert blind.shape == "rect"
+            blind_err.append(blind.width_m - width)
+            width_err.append(abs(fit.width_m - width))
+            depth_err.append(abs(fit.depth_m - depth))
+            right += fit.shape == shape
+        assert right >= 18
+        assert np.median(width_err) < 0.2e-3
+        assert np.median(depth_err) < 0.5e-3
+        if shape == "v":
+            assert np.median(blind_err) < -1.5e-3

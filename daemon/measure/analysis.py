@@ -200,11 +200,25 @@ def measure_breaks(
     # break: where the scan's resolved breaks measured it, the breaks that did not
     # (too narrow to show their own, or a fit that ran to the blur's bound) are
     # measured again with it (README, "Measured accuracy").
+    # The footprint's own blur shows on the rectangular sections (their floor
+    # returns as the face does); the other shapes' fits are made again with it.
     ratios = [b.blur_ratio for b in measured if b is not None and b.blur_ratio is not None]
+    rect = [b.blur_ratio for b in measured if _resolved_rect(b)]
     if ratios:
-        blur = ScanBlur(float(np.median(ratios)), float(np.max(ratios)))
+        mixing = float(np.median(rect)) if rect else None
+        blur = ScanBlur(float(np.median(ratios)), float(np.max(ratios)), mixing)
         measured = [
-            b if b is not None and b.blur_ratio is not None else measure(k, blur)
-            for k, b in enumerate(measured)
+            b if _keeps(b, mixing is not None) else measure(k, blur) for k, b in enumerate(measured)
         ]
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))
+
+
+def _resolved_rect(b: MeasuredBreak | None) -> bool:
+    return b is not None and b.blur_ratio is not None and b.shape == "rect"
+
+
+def _keeps(b: MeasuredBreak | None, mixing_known: bool) -> bool:
+    """Whether the first measurement of a break stands once the scan's blur is known."""
+    if b is None or b.blur_ratio is None:
+        return False
+    return b.shape == "rect" or not mixing_known

@@ -41,7 +41,13 @@ from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.centerline import SMOOTH_SPACINGS, densify_uv
 from crackwatch.daemon.measure.footprint import Mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
-from crackwatch.daemon.measure.section import ScanBlur, fit_section, footprint_sigma_m, resolved
+from crackwatch.daemon.measure.section import (
+    Brightness,
+    ScanBlur,
+    fit_section,
+    footprint_sigma_m,
+    resolved,
+)
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -103,18 +109,18 @@ def _edge_resolution_m(
     return float(np.sqrt(sum(variances)))
 
 
-def relative_brightness(beams: FloatArray, face: FloatArray) -> FloatArray | None:
-    """Intensities `beams` over the face's (`face`: the intensities of beams clear
-    of the break), or None where the face says nothing: too few beams to set its
-    level, or a level clipped at the instrument's top (a saturated return hides
-    how much less a wall returns)."""
+def relative_brightness(beams: FloatArray, face: FloatArray) -> Brightness | None:
+    """Intensities `beams` over the face's mean (`face`: the intensities of beams
+    clear of the break), or None where the face says nothing: too few beams to set
+    its level, or a level clipped at the instrument's top (a saturated return
+    hides how much less a wall returns)."""
     if len(face) < MIN_FACE_BEAMS:
         return None
     top = max(float(beams.max()), float(face.max()))
-    level = float(np.median(face))
+    level = float(np.mean(face))
     if not level > 0 or np.mean(face >= top) > SATURATED_SHARE:
         return None
-    return beams / level
+    return Brightness(beams / level, float(np.std(face / level)), len(face))
 
 
 def _tan_incidence_across(
@@ -227,8 +233,12 @@ def measure_path(
     range_m = float(np.median(np.linalg.norm(mouths.xyz[members] - scanner_position, axis=1)))
     sigma0 = footprint_sigma_m(range_m)
     reach = count_width / 2 + 3 * sigma0 + spacing
-    lo_uv = dense.min(axis=0) - 2 * reach - spacing
-    hi_uv = dense.max(axis=0) + 2 * reach + spacing
+    # The face's brightness is read in a ring clear of any section the fit may
+    # take (a V's mouth is up to twice the count width, whose fill is 1).
+    ring = (count_width + 3 * sigma0 + spacing, count_width + 3 * sigma0 + 5 * spacing)
+    margin = max(2 * reach, ring[1]) + spacing
+    lo_uv = dense.min(axis=0) - margin
+    hi_uv = dense.max(axis=0) + margin
     near = np.flatnonzero(allowed & np.all((mouths.uv >= lo_uv) & (mouths.uv <= hi_uv), axis=1))
     along_near, across_near, foot = project(mouths.uv[near])
     offset_near = across_near - np.interp(along_near, stations, offset)
@@ -243,9 +253,17 @@ def measure_path(
     local = np.interp(along_band[thin], stations, count_profile)
     scale = count_width / np.clip(local, count_width / 4, None)
     width0 = max(count_width, spacing / 4)
+    tan_across = _tan_incidence_across(mouths.xyz[band], scanner_position, plane, tangents[foot])
     brightness = None
     if intensity is not None:
-        face = fit_sample[np.abs(offset_band[thin]) > width0 / 2 + 3 * sigma0]
+        distance = np.abs(offset_near)
+        face = near[
+            (along_near >= start)
+            & (along_near <= end)
+            & (distance > ring[0])
+            & (distance <= ring[1])
+            & ~mixed[near]
+        ]
         brightness = relative_brightness(intensity[fit_sample], intensity[face])
     fit = fit_section(
         offset_band[thin] * scale,
@@ -256,6 +274,7 @@ def measure_path(
         spacing,
         blur,
         brightness,
+        tan_across,
     )
     section_resolved = resolved(width0, sigma0, spacing)
     measured_blur = fit.sigma_m / sigma0 if section_resolved and not fit.at_bound else None
@@ -267,7 +286,6 @@ def measure_path(
     # A rectangular floor is read from the beams that see it alone: two
     # footprint sigmas inside both edges, clear of the far wall's shadow. On a
     # break too narrow for that (or not rectangular) the fitted D is the depth.
-    tan_across = _tan_incidence_across(mouths.xyz[band], scanner_position, plane, tangents[foot])
     depth = fit.depth_m
     if fit.shape == "rect":
         clear = fit.width_m / 2 - 2 * fit.sigma_m - fit.depth_m * tan_across

@@ -55,6 +55,8 @@ PINNED = 0.99
 SHAPE_CHI2 = 9.0
 RESOLVE_WIDTHS = 3.0
 _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(32)
+# Grid nodes across a section whose beams' offsets are smeared (`_smeared`).
+SMEAR_NODES = 321
 
 
 def footprint_sigma_m(range_m: float) -> float:
@@ -78,10 +80,32 @@ class ScanBlur:
             on the sections too narrow to show their own.
         max_ratio: the largest: the cap on a resolved section's blur when its own fit
             ran to the nominal bound (a rectangle passing for a V by widening its blur).
+        mixing_ratio: the median over the resolved rectangular sections, or None: a
+            rectangle's floor returns as the face does, so its blur is the footprint's
+            alone, and the blur of another shape is the footprint's up to this, a
+            smear of the beams' offsets beyond (a bend, a narrowing break collapsed
+            onto one section, which keeps each beam's own return).
     """
 
     ratio: float
     max_ratio: float
+    mixing_ratio: float | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class Brightness:
+    """The beams' returned intensity across a break, over the face's.
+
+    Attributes:
+        relative: (n,) each fitted beam's intensity over the face's mean.
+        face_sigma: the standard deviation of that ratio over the face's beams (its
+            texture and the instrument's noise).
+        n_face: how many face beams set the level.
+    """
+
+    relative: FloatArray
+    face_sigma: float
+    n_face: int
 
 
 def section(shape: str, x: FloatArray) -> FloatArray:
@@ -109,24 +133,76 @@ def surface_weight(shape: str, width: float, depth: float, x: FloatArray) -> Flo
 
 
 def model_depth(
-    v: FloatArray, shape: str, width: float, depth: float, centre: float, sigma: float
+    v: FloatArray,
+    shape: str,
+    width: float,
+    depth: float,
+    centre: float,
+    sigma: float,
+    mixing: float = np.inf,
 ) -> FloatArray:
     """(n,) modelled depth at offsets `v` across the break, metres.
 
     A beam's range is the power-weighted mean of what its footprint covers
-    (a Gaussian of standard deviation `sigma`), and a wall tilted from the beam
-    returns less power than the face (`surface_weight`): the modelled depth is
-    the footprint's integral of weight x depth over its integral of weight.
+    (a Gaussian), and a wall tilted from the beam returns less power than the
+    face (`surface_weight`): the footprint's integral of weight x depth over
+    its integral of weight. The blur `sigma` is the footprint's up to `mixing`;
+    beyond it (sigma^2 = mixing^2 + smear^2) the beams' offsets are smeared,
+    each beam keeping its own return (`_smeared`).
     """
-    weighted, power = _footprint_means(v, shape, width, depth, centre, sigma)
+    weighted, power = _means(v, shape, width, depth, centre, sigma, mixing)
     return weighted / power
 
 
 def model_brightness(
-    v: FloatArray, shape: str, width: float, depth: float, centre: float, sigma: float
+    v: FloatArray,
+    shape: str,
+    width: float,
+    depth: float,
+    centre: float,
+    sigma: float,
+    mixing: float = np.inf,
 ) -> FloatArray:
     """(n,) modelled return power at offsets `v` across the break, over the face's."""
-    return _footprint_means(v, shape, width, depth, centre, sigma)[1]
+    return _means(v, shape, width, depth, centre, sigma, mixing)[1]
+
+
+def _means(
+    v: FloatArray,
+    shape: str,
+    width: float,
+    depth: float,
+    centre: float,
+    sigma: float,
+    mixing: float,
+) -> tuple[FloatArray, FloatArray]:
+    """The means of weight x depth and of weight that `model_depth` divides."""
+    # A rectangle's floor returns as the face does: mixing and smearing blur it alike.
+    if shape == "rect" or mixing >= sigma:
+        return _footprint_means(v, shape, width, depth, centre, sigma)
+    return _smeared(v, shape, width, depth, centre, mixing, np.sqrt(sigma**2 - mixing**2))
+
+
+def _smeared(
+    v: FloatArray,
+    shape: str,
+    width: float,
+    depth: float,
+    centre: float,
+    mixing: float,
+    smear: float,
+) -> tuple[FloatArray, FloatArray]:
+    """`_footprint_means` under a footprint `mixing` wide, each beam's depth and power
+    then averaged over offsets spread by a Gaussian `smear` (on a grid)."""
+    reach = width / 2 + 4.0 * (mixing + smear) + smear
+    u = np.linspace(centre - reach, centre + reach, SMEAR_NODES)
+    weighted, power = _footprint_means(u, shape, width, depth, centre, mixing)
+    kernel = np.exp(-0.5 * ((u[:, None] - u[None, :]) / smear) ** 2)
+    kernel /= kernel.sum(axis=1, keepdims=True)
+    # Outside the grid lies the face: depth 0, power 1.
+    seen_depth = np.interp(v, u, kernel @ (weighted / power), left=0.0, right=0.0)
+    seen_power = np.interp(v, u, kernel @ power, left=1.0, right=1.0)
+    return seen_depth * seen_power, seen_power
 
 
 def _footprint_means(
@@ -164,7 +240,14 @@ def _footprint_means(
     return depth * (kernel @ (weight * p)), 1.0 - kernel @ (1.0 - weight)
 
 
-def seen_fraction(shape: str, width: float, depth: float, centre: float, sigma: float) -> float:
+def seen_fraction(
+    shape: str,
+    width: float,
+    depth: float,
+    centre: float,
+    sigma: float,
+    mixing: float = np.inf,
+) -> float:
     """The integral across the break of the modelled depth over the section's area.
 
     Blurring alone keeps the integral (1); the walls' weaker returns pull the
@@ -173,7 +256,7 @@ def seen_fraction(shape: str, width: float, depth: float, centre: float, sigma: 
     """
     reach = width / 2 + 6.0 * sigma
     v = np.linspace(centre - reach, centre + reach, 1201)
-    seen = np.trapezoid(model_depth(v, shape, width, depth, centre, sigma), v)
+    seen = np.trapezoid(model_depth(v, shape, width, depth, centre, sigma, mixing), v)
     return float(seen / (FILL[shape] * width * depth))
 
 
@@ -194,6 +277,7 @@ class SectionFit:
     sigma_m: float
     rms_m: float
     sigma_bound_m: float
+    mixing_m: float = np.inf
 
     @property
     def fill(self) -> float:
@@ -202,7 +286,19 @@ class SectionFit:
     @property
     def seen(self) -> float:
         """`seen_fraction` of the fitted section."""
-        return seen_fraction(self.shape, self.width_m, self.depth_m, self.centre_m, self.sigma_m)
+        return seen_fraction(*self.model_args)
+
+    @property
+    def model_args(self) -> tuple[str, float, float, float, float, float]:
+        """(shape, width, depth, centre, sigma, mixing): `model_depth`'s parameters."""
+        return (
+            self.shape,
+            self.width_m,
+            self.depth_m,
+            self.centre_m,
+            self.sigma_m,
+            self.mixing_m,
+        )
 
     @property
     def at_bound(self) -> bool:
@@ -219,9 +315,10 @@ def _fit(
     sigma0: float,
     pinned_sigma: float | None = None,
     max_sigma: float | None = None,
+    mixing: float = np.inf,
 ) -> SectionFit:
     def residual(p: FloatArray) -> FloatArray:
-        return model_depth(v, shape, p[0], p[1], p[2], p[3]) - d
+        return model_depth(v, shape, p[0], p[1], p[2], p[3], mixing) - d
 
     lo = [1e-5, 1e-5, -width0, 0.0]
     top = SIGMA_SLACK * sigma0 if max_sigma is None else min(SIGMA_SLACK * sigma0, max_sigma)
@@ -233,7 +330,7 @@ def _fit(
     sol = least_squares(residual, start, bounds=(lo, hi), x_scale="jac", max_nfev=MAX_EVALUATIONS)
     w, dd, c, s = sol.x
     rms = float(np.sqrt(np.mean(sol.fun**2)))
-    return SectionFit(shape, float(w), float(dd), float(c), float(s), rms, float(hi[3]))
+    return SectionFit(shape, float(w), float(dd), float(c), float(s), rms, float(hi[3]), mixing)
 
 
 def fit_section(
@@ -244,15 +341,18 @@ def fit_section(
     sigma0: float,
     spacing_m: float,
     blur: ScanBlur | None = None,
-    brightness: FloatArray | None = None,
+    brightness: Brightness | None = None,
+    tan_across: float = 0.0,
 ) -> SectionFit:
     """Fit every shape to offsets `v` and depths `d` (metres); keep the best.
 
-    The shape is only told apart on a break wide enough to show it
-    (`resolved`); a narrower one is taken as rectangular (blurred, a narrow V
-    and a narrower rectangle look alike), with its blur pinned to the scan's
+    The shape is told apart by the depths only on a break wide enough to show
+    it (`resolved`). A narrower one is fitted with its blur pinned to the scan's
     (`blur.ratio` times `sigma0`; default: the nominal `sigma0`) where that blur,
-    not the point spacing, is what hides the section. On a resolved one the blur
+    not the point spacing, is what hides the section; it is taken as rectangular
+    (blurred, a narrow V and a narrower rectangle look alike) unless the scan's
+    blur was measured and `brightness` is given, which then picks the shape as
+    below. On a resolved one the blur
     is free up to SIGMA_SLACK times the nominal, or up to the widest the scan's
     resolved sections showed (`blur.max_ratio`) where given, and the shapes that
     explain the beams alike (sums of squares within SHAPE_CHI2 times the best
@@ -268,32 +368,92 @@ def fit_section(
         # spacing / sqrt(12)); where that spread is the wider, the blur is not what
         # hides the section, and the fit keeps its freedom.
         pin = pin_m if pin_m >= spacing_m / np.sqrt(12.0) else None
-        return _fit("rect", v, d, width0, depth0, sigma0, pinned_sigma=pin)
+        if pin is None or brightness is None or blur is None:
+            return _fit("rect", v, d, width0, depth0, sigma0, pinned_sigma=pin)
+        mixing = np.inf if blur.mixing_ratio is None else blur.mixing_ratio * sigma0
+        # Blurred, a narrow V and a narrower rectangle give alike depths, but the
+        # V's walls still dim the beams that see them; what they show is read
+        # through the scan's measured blur only (a nominal one may be far off: an
+        # ideal beam's is none).
+        fits = {
+            s: _fit(s, v, d, width0, depth0, sigma0, pinned_sigma=pin, mixing=mixing) for s in FILL
+        }
+        return _choose(fits, v, brightness, spacing_m, tan_across)
     cap = None if blur is None else blur.max_ratio * sigma0
-    fits = {s: _fit(s, v, d, width0, depth0, sigma0, max_sigma=cap) for s in FILL}
+    mixing = np.inf if blur is None or blur.mixing_ratio is None else blur.mixing_ratio * sigma0
+    fits = {s: _fit(s, v, d, width0, depth0, sigma0, max_sigma=cap, mixing=mixing) for s in FILL}
+    return _choose(fits, v, brightness, spacing_m, tan_across)
+
+
+def _choose(
+    fits: dict[str, SectionFit],
+    v: FloatArray,
+    brightness: Brightness | None,
+    bin_m: float,
+    tan_across: float,
+) -> SectionFit:
+    """The shape `fit_section` keeps of `fits`, one per shape (see there)."""
     best = min(fits.values(), key=lambda f: f.rms_m)
     variance = max(best.rms_m, 1e-9) ** 2
-    alike = {
-        s: f
-        for s, f in fits.items()
-        if len(v) * (f.rms_m**2 - best.rms_m**2) / variance <= SHAPE_CHI2
-    }
+    chi2 = {s: len(v) * (f.rms_m**2 - best.rms_m**2) / variance for s, f in fits.items()}
     # A shape that matches the beams only with the widest blur allowed is
     # smoothing its wrong corners away (a rectangle or a rounded section
-    # passing for a V): when another explains them alike without, it goes.
-    free = {s: f for s, f in alike.items() if not f.at_bound}
-    pool = free or alike
-    if brightness is not None and len(pool) > 1:
-        # Alike in depth, the shapes differ in what their walls return: a
-        # rectangle's floor as much as the face, a V's or a rounded section's
-        # tilted walls less.
-        return min(pool.values(), key=lambda f: _brightness_misfit(f, v, brightness))
+    # passing for a V): when another explains them without, it goes.
+    if brightness is not None:
+        # The shapes differ in what their walls return: a rectangle's floor as
+        # much as the face, a V's or a rounded section's tilted walls less.
+        # Compared as integrals across the break, which no blur changes (nor a
+        # fitted blur that stands for something else, such as a bend).
+        seen, sigma, centre, half = _seen_dimming(v, brightness, fits, bin_m)
+        free = {s: f for s, f in fits.items() if not f.at_bound} or fits
+
+        def score(f: SectionFit) -> float:
+            modelled = model_dimming_m(f, centre, half, tan_across)
+            return chi2[f.shape] + ((modelled - seen) / sigma) ** 2
+
+        return min(free.values(), key=score)
+    alike = {s: f for s, f in fits.items() if chi2[s] <= SHAPE_CHI2}
+    pool = {s: f for s, f in alike.items() if not f.at_bound} or alike
     if "rect" in pool:
         return pool["rect"]
     return min(pool.values(), key=lambda f: f.rms_m)
 
 
-def _brightness_misfit(fit: SectionFit, v: FloatArray, brightness: FloatArray) -> float:
-    """Mean square of the beams' relative brightness less the fit's model of it."""
-    model = model_brightness(v, fit.shape, fit.width_m, fit.depth_m, fit.centre_m, fit.sigma_m)
-    return float(np.mean((brightness - model) ** 2))
+def _seen_dimming(
+    v: FloatArray, brightness: Brightness, fits: dict[str, SectionFit], bin_m: float
+) -> tuple[float, float, float, float]:
+    """The beams' integral of 1 - brightness across the break and its standard
+    uncertainty, metres, over a window (centre, half-width) that holds every fit's
+    section and its blur, as far as the beams reach."""
+    centre = min(fits.values(), key=lambda f: f.rms_m).centre_m
+    offset = v - centre
+    widest = max(f.width_m / 2 + 3.0 * f.sigma_m for f in fits.values()) + bin_m
+    half = min(widest, float(np.abs(offset).max()))
+    inside = np.abs(offset) <= half
+    which = np.floor((offset[inside] + half) / bin_m).astype(np.intp)
+    count = np.bincount(which)
+    total = np.bincount(which, weights=1.0 - brightness.relative[inside])
+    seen = count > 0
+    # Each bin's mean scatters as the face does over its beams; the level's own
+    # error runs through the whole window.
+    spread = bin_m**2 * np.sum(1.0 / count[seen]) + (2 * half) ** 2 / brightness.n_face
+    sigma = brightness.face_sigma * np.sqrt(spread)
+    return float((total[seen] / count[seen]).sum() * bin_m), float(sigma), centre, half
+
+
+def model_dimming_m(fit: SectionFit, centre: float, half: float, tan_across: float) -> float:
+    """The integral of 1 - `model_brightness` of `fit` over [centre - half, centre +
+    half], metres, with what a beam oblique by `tan_across` across the break changes:
+    on a rectangle it hits the far wall over D tan of the mouth, which returns tan
+    of the floor's power; on a V one wall turns towards it and one away, which
+    returns 2 D tan^2 sin(slope) more in all."""
+    v = np.linspace(centre - half, centre + half, 1201)
+    power = model_brightness(v, *fit.model_args)
+    dimming = float(np.trapezoid(1.0 - power, v))
+    t = min(abs(tan_across), 1.0)
+    if fit.shape == "rect":
+        return dimming + fit.depth_m * t * (1.0 - t)
+    if fit.shape == "v":
+        slope = 2.0 * fit.depth_m / fit.width_m
+        return dimming - 2.0 * fit.depth_m * t**2 * slope / np.hypot(1.0, slope)
+    return dimming
