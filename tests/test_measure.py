@@ -369,3 +369,61 @@ def test_brightness_shows_a_v_too_narrow_to_resolve():
         assert np.median(depth_err) < 0.5e-3
         if shape == "v":
             assert np.median(blind_err) < -1.5e-3
+
+
+@pytest.mark.parametrize("shape", ["v", "rounded"])
+def test_smeared_model_is_the_mixed_footprint_then_the_offsets_smeared(shape):
+    """Oracle: each beam mixes (power-weighted) over a footprint 0.5 mm wide, summed
+    directly over a dense section; then the beams' offsets are spread by a 0.8 mm
+    Gaussian, which averages their depths and powers, summed directly again."""
+    from crackwatch.daemon.measure.section import model_brightness, model_depth, section
+
+    width, depth, centre, mixing, smear = 6e-3, 4e-3, 0.3e-3, 0.5e-3, 0.8e-3
+    edges = np.linspace(centre - width / 2, centre + width / 2, 12_001)
+    y = (edges[1:] + edges[:-1]) / 2
+    profile = depth * section(shape, (y - centre) / (width / 2))
+    slope = np.diff(depth * section(shape, (edges - centre) / (width / 2))) / np.diff(edges)
+    weight = 1 / np.hypot(1, slope)
+    u = np.linspace(-15e-3, 15e-3, 1201)
+    kernel = np.exp(-0.5 * ((u[:, None] - y[None, :]) / mixing) ** 2) * (edges[1] - edges[0])
+    kernel /= mixing * np.sqrt(2 * np.pi)
+    power = 1 - kernel @ (1 - weight)
+    seen = kernel @ (weight * profile) / power
+    v = np.linspace(-9e-3, 9e-3, 37)
+    spread = np.exp(-0.5 * ((v[:, None] - u[None, :]) / smear) ** 2)
+    spread /= spread.sum(axis=1, keepdims=True)
+    sigma = np.hypot(mixing, smear)
+    got = model_depth(v, shape, width, depth, centre, sigma, mixing)
+    np.testing.assert_allclose(got, spread @ seen, atol=2e-5, rtol=0)
+    got_power = model_brightness(v, shape, width, depth, centre, sigma, mixing)
+    np.testing.assert_allclose(got_power, spread @ power, atol=2e-3, rtol=0)
+    # A rectangle's floor returns as the face does: the split changes nothing.
+    np.testing.assert_allclose(
+        model_depth(v, "rect", width, depth, centre, sigma, mixing),
+        model_depth(v, "rect", width, depth, centre, sigma),
+    )
+
+
+@pytest.mark.parametrize("beam", ["hds7000", "ideal"])
+def test_a_v_beside_a_rectangle_reads_its_width_and_depth(scene, beam):
+    """An 8 mm x 6 mm V beside a 7 mm x 4 mm rectangle, 1.5 mrad. With the HDS 7000's
+    footprint the V's tilted walls dim the beams that straddle them; with the ideal beam
+    nothing mixes, and the fitted blur is the smear of collapsing the break onto one
+    section. Both read the V within 0.6 mm of width and depth, as a V."""
+    from crackwatch.sim.backend import BEAMS
+
+    v_groove = Groove(
+        start_m=(-0.15, 0.06), end_m=(0.15, 0.08), width_m=0.008, depth_m=0.006, shape="v"
+    )
+    rect = Groove(start_m=(-0.15, -0.06), end_m=(0.15, -0.04), width_m=0.007, depth_m=0.004)
+    s = dataclasses.replace(scene, grooves=(v_groove, rect))
+    scan, truth = simulate_scan(s, s.epoch, step_rad=1.5e-3, seed=3, beam=BEAMS[beam])
+    breaks = analyze(scan).measurement.breaks
+    assert len(breaks) == 2
+    got_v, got_rect = _match(breaks, truth)
+    assert got_v.shape == "v"
+    assert got_rect.shape == "rect"
+    assert abs(got_v.width_median_m - 0.008) < 0.0006
+    assert abs(got_v.depth_m - 0.006) < 0.0006
+    assert abs(got_rect.width_median_m - 0.007) < 0.0006
+    assert abs(got_rect.depth_m - 0.004) < 0.0006

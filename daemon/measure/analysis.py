@@ -207,9 +207,7 @@ def measure_breaks(
     if ratios:
         mixing = float(np.median(rect)) if rect else None
         blur = ScanBlur(float(np.median(ratios)), float(np.max(ratios)), mixing)
-        measured = [
-            b if _keeps(b, mixing is not None) else measure(k, blur) for k, b in enumerate(measured)
-        ]
+        measured = [b if _keeps(b, mixing) else measure(k, blur) for k, b in enumerate(measured)]
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))
 
 
@@ -217,8 +215,9 @@ def _resolved_rect(b: MeasuredBreak | None) -> bool:
     return b is not None and b.blur_ratio is not None and b.shape == "rect"
 
 
-def _keeps(b: MeasuredBreak | None, mixing_known: bool) -> bool:
-    """Whether the first measurement of a break stands once the scan's blur is known."""
+def _keeps(b: MeasuredBreak | None, mixing: float | None) -> bool:
+    """Whether the first measurement of a break stands once the scan's blur is known:
+    resolved, and rectangular or blurred no more than the footprint mixes."""
     if b is None or b.blur_ratio is None:
         return False
-    return b.shape == "rect" or not mixing_known
+    return b.shape == "rect" or mixing is None or b.blur_ratio <= mixing

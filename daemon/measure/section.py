@@ -195,13 +195,17 @@ def _smeared(
     """`_footprint_means` under a footprint `mixing` wide, each beam's depth and power
     then averaged over offsets spread by a Gaussian `smear` (on a grid)."""
     reach = width / 2 + 4.0 * (mixing + smear) + smear
-    u = np.linspace(centre - reach, centre + reach, SMEAR_NODES)
+    u, step = np.linspace(centre - reach, centre + reach, SMEAR_NODES, retstep=True)
     weighted, power = _footprint_means(u, shape, width, depth, centre, mixing)
-    kernel = np.exp(-0.5 * ((u[:, None] - u[None, :]) / smear) ** 2)
-    kernel /= kernel.sum(axis=1, keepdims=True)
-    # Outside the grid lies the face: depth 0, power 1.
-    seen_depth = np.interp(v, u, kernel @ (weighted / power), left=0.0, right=0.0)
-    seen_power = np.interp(v, u, kernel @ power, left=1.0, right=1.0)
+    taps = np.arange(-min(int(np.ceil(4.0 * smear / step)), SMEAR_NODES // 2), 1)
+    taps = np.r_[taps, -taps[-2::-1]]
+    kernel = np.exp(-0.5 * (taps * step / smear) ** 2)
+    kernel /= kernel.sum()
+    # Outside the grid lies the face, depth 0 and power 1: the zeros convolve pads with.
+    depth_u = np.convolve(weighted / power, kernel, mode="same")
+    power_u = 1.0 + np.convolve(power - 1.0, kernel, mode="same")
+    seen_depth = np.interp(v, u, depth_u, left=0.0, right=0.0)
+    seen_power = np.interp(v, u, power_u, left=1.0, right=1.0)
     return seen_depth * seen_power, seen_power
 
 
