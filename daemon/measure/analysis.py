@@ -217,7 +217,9 @@ def _resolved_rect(b: MeasuredBreak | None) -> bool:
 
 def _keeps(b: MeasuredBreak | None, mixing: float | None) -> bool:
     """Whether the first measurement of a break stands once the scan's blur is known:
-    resolved, and rectangular or blurred no more than the footprint mixes."""
+    resolved, and rectangular, or with at least half its blur's variance the
+    footprint's mixing (more is a smear, such as an ideal beam's break collapsed
+    onto one section; less leaves the fit as it was, the split being uncertain)."""
     if b is None or b.blur_ratio is None:
         return False
-    return b.shape == "rect" or mixing is None or b.blur_ratio <= mixing
+    return b.shape == "rect" or mixing is None or b.blur_ratio**2 <= 2.0 * mixing**2

@@ -45,6 +45,7 @@ from crackwatch.daemon.measure.section import (
     Brightness,
     ScanBlur,
     fit_section,
+    floor_share,
     footprint_sigma_m,
     resolved,
 )
@@ -292,9 +293,11 @@ def measure_path(
         inner = band[(np.abs(offset_band - fit.centre_m) < clear) & ~mixed[band]]
         if len(inner) >= MIN_MEMBER_POINTS:
             depth = float(np.median(depth_m[inner]))
-    if not 0.5 * d_floor <= depth <= 2.0 * d_floor:
+    share = floor_share(fit.shape, settings.deep_quantile)
+    if not 0.5 * d_floor <= depth * share <= 2.0 * d_floor:
         # The section did not fit (a junction of two breaks, a bend, too few
-        # beams): its D is not the break's; the floor beams' is.
+        # beams): its D is not the break's; the floor beams' is. A V's floor
+        # beams read less of its D than a rectangle's (`floor_share`).
         fit = dataclasses.replace(fit, shape="rect")
         depth = d_floor
     wall_loss = 0.0 if fit.shape == "v" else depth * tan_across / 2

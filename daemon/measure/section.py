@@ -117,6 +117,14 @@ def section(shape: str, x: FloatArray) -> FloatArray:
     return np.sqrt(np.clip(1.0 - x**2, 0.0, None))
 
 
+def floor_share(shape: str, deep_quantile: float) -> float:
+    """D's share that a section's floor beams read, unblurred and sampled evenly across:
+    the median depth fraction of its part at least half as deep as its `deep_quantile`
+    (how `profile.py` picks the floor beams): 1 for a rectangle, about 0.72 for a V."""
+    fraction = section(shape, np.linspace(-1.0, 1.0, 2001))
+    return float(np.median(fraction[fraction >= 0.5 * np.quantile(fraction, deep_quantile)]))
+
+
 def surface_weight(shape: str, width: float, depth: float, x: FloatArray) -> FloatArray:
     """Power returned by the section's surface at x = offset / (w / 2) (|x| <= 1), over
     the face's: the cosine of its slope, for a Lambertian surface and a beam square to
