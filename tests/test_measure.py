@@ -427,3 +427,22 @@ def test_a_v_beside_a_rectangle_reads_its_width_and_depth(scene, beam):
     assert abs(got_v.depth_m - 0.006) < 0.0006
     assert abs(got_rect.width_median_m - 0.007) < 0.0006
     assert abs(got_rect.depth_m - 0.004) < 0.0006
+
+
+def test_brightness_says_nothing_without_intensities_or_when_clipped():
+    """A constant intensity (a file that carries none), a face clipped at the top value,
+    or too few face beams give no brightness; a textured face gives its level and
+    scatter."""
+    from crackwatch.daemon.measure.profile import relative_brightness
+
+    rng = np.random.default_rng(0)
+    assert relative_brightness(np.full(50, 0.5), np.full(200, 0.5)) is None
+    clipped = np.minimum(rng.normal(0.95, 0.1, 200), 1.0)
+    assert relative_brightness(np.full(50, 0.6), clipped) is None
+    face = rng.normal(0.8, 0.08, 200)
+    assert relative_brightness(np.full(50, 0.4), face[:10]) is None
+    got = relative_brightness(np.full(50, 0.4), face)
+    assert got is not None
+    np.testing.assert_allclose(got.relative, 0.4 / face.mean())
+    assert got.face_sigma == pytest.approx(0.1, abs=0.02)
+    assert got.n_face == 200

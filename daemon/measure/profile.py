@@ -112,10 +112,11 @@ def _edge_resolution_m(
 
 def relative_brightness(beams: FloatArray, face: FloatArray) -> Brightness | None:
     """Intensities `beams` over the face's mean (`face`: the intensities of beams
-    clear of the break), or None where the face says nothing: too few beams to set
-    its level, or a level clipped at the instrument's top (a saturated return
-    hides how much less a wall returns)."""
-    if len(face) < MIN_FACE_BEAMS:
+    clear of the break), or None where they say nothing: too few face beams to set
+    the level, a level clipped at the instrument's top (a saturated return hides
+    how much less a wall returns), or one value throughout (a file without
+    intensities, written as a constant)."""
+    if len(face) < MIN_FACE_BEAMS or np.ptp(np.r_[beams, face]) == 0:
         return None
     top = max(float(beams.max()), float(face.max()))
     level = float(np.mean(face))
