@@ -91,6 +91,12 @@ class ScanBlur:
     max_ratio: float
     mixing_ratio: float | None = None
 
+    @property
+    def pin_ratio(self) -> float:
+        """The blur pinned on a section too narrow to show its own: the footprint's
+        (`mixing_ratio`) where the rectangles measured it, else `ratio`."""
+        return self.ratio if self.mixing_ratio is None else self.mixing_ratio
+
 
 @dataclass(frozen=True, eq=False)
 class Brightness:
@@ -375,7 +381,7 @@ def fit_section(
     scan has it), else the rectangle, else the best fit.
     """
     if not resolved(width0, sigma0, spacing_m):
-        pin_m = sigma0 if blur is None else min(blur.ratio, SIGMA_SLACK) * sigma0
+        pin_m = sigma0 if blur is None else min(blur.pin_ratio, SIGMA_SLACK) * sigma0
         # The grid spreads a section too, as a box of one spacing (standard deviation
         # spacing / sqrt(12)); where that spread is the wider, the blur is not what
         # hides the section, and the fit keeps its freedom.
