@@ -446,3 +446,34 @@ def test_brightness_says_nothing_without_intensities_or_when_clipped():
     np.testing.assert_allclose(got.relative, 0.4 / face.mean())
     assert got.face_sigma == pytest.approx(0.1, abs=0.02)
     assert got.n_face == 200
+
+
+def test_brightness_picks_the_shape_where_the_grid_hides_a_narrow_section():
+    """A 4 mm x 4 mm V seen by a nearly ideal beam (0.14 mm blur, the scan's measured
+    one) at 1 mm spacing: judged by its count width (2 mm) too narrow to resolve, and its
+    blur too small to pin against the grid, its fit keeps a free blur; the brightness
+    still makes it a V, 0.3 mm of width (depth alone: a rectangle about 2 mm narrow)."""
+    from crackwatch.daemon.measure.section import (
+        Brightness,
+        ScanBlur,
+        fit_section,
+        model_brightness,
+        model_depth,
+    )
+
+    width, depth, sigma = 4e-3, 4e-3, 0.14e-3
+    blur = ScanBlur(0.15, 0.2, 0.15)
+    errors, blind_errors, v_count = [], [], 0
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        v = rng.uniform(-6e-3, 6e-3, 600)
+        d = model_depth(v, "v", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
+        b = model_brightness(v, "v", width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+        blind = fit_section(v, d, 2e-3, 2e-3, 0.94e-3, 1e-3, blur)
+        fit = fit_section(v, d, 2e-3, 2e-3, 0.94e-3, 1e-3, blur, Brightness(b, 0.15, 200))
+        blind_errors.append(blind.width_m - width)
+        errors.append(abs(fit.width_m - width))
+        v_count += fit.shape == "v"
+    assert v_count >= 9
+    assert np.median(errors) < 0.3e-3
+    assert np.median(blind_errors) < -1.5e-3

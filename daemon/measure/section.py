@@ -365,20 +365,20 @@ def fit_section(
     """Fit every shape to offsets `v` and depths `d` (metres); keep the best.
 
     The shape is told apart by the depths only on a break wide enough to show
-    it (`resolved`). A narrower one is fitted with its blur pinned to the scan's
-    (`blur.ratio` times `sigma0`; default: the nominal `sigma0`) where that blur,
-    not the point spacing, is what hides the section; it is taken as rectangular
-    (blurred, a narrow V and a narrower rectangle look alike) unless the scan's
-    blur was measured and `brightness` is given, which then picks the shape as
-    below. On a resolved one the blur
-    is free up to SIGMA_SLACK times the nominal, or up to the widest the scan's
-    resolved sections showed (`blur.max_ratio`) where given, and the shapes that
-    explain the beams alike (sums of squares within SHAPE_CHI2 times the best
-    fit's residual variance of the best's: a chi-square of one degree of freedom
-    at about 3 sigma) compete: those whose blur is pinned at its upper bound drop
-    out when another is not; of the rest, the one whose modelled brightness is
-    nearest the beams' `brightness` ((n,) intensity over the face's, where the
-    scan has it), else the rectangle, else the best fit.
+    it (`resolved`). A narrower one has its blur pinned to the scan's footprint
+    (`blur.pin_ratio` times `sigma0`; default: the nominal `sigma0`) where that
+    blur, not the point spacing, is what hides the section (else the blur stays
+    free); it is taken as rectangular (blurred, a narrow V and a narrower
+    rectangle look alike) unless the scan's blur was measured and `brightness`
+    is given, which then picks the shape as below. On a resolved one the blur is
+    free up to SIGMA_SLACK times the nominal, or up to the widest the scan's
+    resolved sections showed (`blur.max_ratio`) where given. With `brightness`
+    (the beams' intensity over the face's), the shape kept is the one with the
+    least sum of its depth chi-square (against the best fit's residual variance)
+    and its dimming chi-square (`_choose`), among those whose blur is not at its
+    upper bound where any is not. Without it, the shapes that explain the depths
+    alike (within SHAPE_CHI2: one degree of freedom at about 3 sigma) compete,
+    those at the blur's bound drop out, and the rectangle wins a tie.
     """
     if not resolved(width0, sigma0, spacing_m):
         pin_m = sigma0 if blur is None else min(blur.pin_ratio, SIGMA_SLACK) * sigma0
@@ -386,7 +386,7 @@ def fit_section(
         # spacing / sqrt(12)); where that spread is the wider, the blur is not what
         # hides the section, and the fit keeps its freedom.
         pin = pin_m if pin_m >= spacing_m / np.sqrt(12.0) else None
-        if pin is None or brightness is None or blur is None:
+        if brightness is None or blur is None:
             return _fit("rect", v, d, width0, depth0, sigma0, pinned_sigma=pin)
         mixing = np.inf if blur.mixing_ratio is None else blur.mixing_ratio * sigma0
         # Blurred, a narrow V and a narrower rectangle give alike depths, but the
