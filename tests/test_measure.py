@@ -275,6 +275,20 @@ def test_a_groove_narrower_than_the_footprint_is_measured_with_the_scans_blur(sc
     assert abs(got_narrow.width_median_m - 0.003) < 0.0005
 
 
+def _noisy_beams(
+    shape: str, width: float, depth: float, sigma: float, seed: int, span: float, n: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n beams at random offsets within +-span across a modelled section: their depths
+    with 0.3 mm of range noise and their brightness with 15 % (grain) noise."""
+    from crackwatch.daemon.measure.section import model_brightness, model_depth
+
+    rng = np.random.default_rng(seed)
+    v = rng.uniform(-span, span, n)
+    d = model_depth(v, shape, width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
+    b = model_brightness(v, shape, width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+    return v, d, b
+
+
 def test_the_walls_brightness_tells_a_v_from_a_rectangle():
     """A 5 mm V under a 0.94 mm blur, 20 noisy draws. Its tilted walls return less than
     the face, which pulls the straddling beams' depths up: in depth alone it looks like
@@ -285,17 +299,12 @@ def test_the_walls_brightness_tells_a_v_from_a_rectangle():
         Brightness,
         ScanBlur,
         fit_section,
-        model_brightness,
-        model_depth,
     )
 
     width, depth, sigma = 5e-3, 4e-3, 0.94e-3
     depth_only_err, bright_err, bright_v = [], [], 0
     for seed in range(20):
-        rng = np.random.default_rng(seed)
-        v = rng.uniform(-7e-3, 7e-3, 1500)
-        d = model_depth(v, "v", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
-        b = model_brightness(v, "v", width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+        v, d, b = _noisy_beams("v", width, depth, sigma, seed, 7e-3, 1500)
         depth_only = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3)
         bright = fit_section(
             v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0), Brightness(b, 0.15, 200)
@@ -316,17 +325,12 @@ def test_brightness_keeps_a_rectangle_a_rectangle():
     from crackwatch.daemon.measure.section import (
         Brightness,
         fit_section,
-        model_brightness,
-        model_depth,
     )
 
     width, depth, sigma = 5e-3, 4e-3, 0.94e-3
     errors, rect = [], 0
     for seed in range(20):
-        rng = np.random.default_rng(seed)
-        v = rng.uniform(-7e-3, 7e-3, 1500)
-        d = model_depth(v, "rect", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
-        b = model_brightness(v, "rect", width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+        v, d, b = _noisy_beams("rect", width, depth, sigma, seed, 7e-3, 1500)
         fit = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, None, Brightness(b, 0.15, 200))
         errors.append(abs(fit.width_m - width))
         rect += fit.shape == "rect"
@@ -343,18 +347,13 @@ def test_brightness_shows_a_v_too_narrow_to_resolve():
         Brightness,
         ScanBlur,
         fit_section,
-        model_brightness,
-        model_depth,
     )
 
     sigma = 0.94e-3
     for shape, width, depth in (("v", 2.5e-3, 2.5e-3), ("rect", 2.4e-3, 2.5e-3)):
         width_err, depth_err, right, blind_err = [], [], 0, []
         for seed in range(20):
-            rng = np.random.default_rng(seed)
-            v = rng.uniform(-5e-3, 5e-3, 600)
-            d = model_depth(v, shape, width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
-            b = model_brightness(v, shape, width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+            v, d, b = _noisy_beams(shape, width, depth, sigma, seed, 5e-3, 600)
             blind = fit_section(v, d, 1.5e-3, 1.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0))
             fit = fit_section(
                 v, d, 1.5e-3, 1.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0), Brightness(b, 0.15, 200)
@@ -457,18 +456,13 @@ def test_brightness_picks_the_shape_where_the_grid_hides_a_narrow_section():
         Brightness,
         ScanBlur,
         fit_section,
-        model_brightness,
-        model_depth,
     )
 
     width, depth, sigma = 4e-3, 4e-3, 0.14e-3
     blur = ScanBlur(0.15, 0.2, 0.15)
     errors, blind_errors, v_count = [], [], 0
     for seed in range(10):
-        rng = np.random.default_rng(seed)
-        v = rng.uniform(-6e-3, 6e-3, 600)
-        d = model_depth(v, "v", width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
-        b = model_brightness(v, "v", width, depth, 0.0, sigma) * rng.normal(1, 0.15, v.size)
+        v, d, b = _noisy_beams("v", width, depth, sigma, seed, 6e-3, 600)
         blind = fit_section(v, d, 2e-3, 2e-3, 0.94e-3, 1e-3, blur)
         fit = fit_section(v, d, 2e-3, 2e-3, 0.94e-3, 1e-3, blur, Brightness(b, 0.15, 200))
         blind_errors.append(blind.width_m - width)
