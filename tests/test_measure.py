@@ -429,13 +429,14 @@ def test_a_v_beside_a_rectangle_reads_its_width_and_depth(scene, beam):
 
 
 def test_brightness_says_nothing_without_intensities_or_when_clipped():
-    """A constant intensity (a file that carries none), a face clipped at the top value,
-    or too few face beams give no brightness; a textured face gives its level and
-    scatter."""
+    """A constant intensity (a file that carries none), a face of one value, a face
+    clipped at the top value, or too few face beams give no brightness; a textured face
+    gives its level and scatter."""
     from crackwatch.daemon.measure.profile import relative_brightness
 
     rng = np.random.default_rng(0)
     assert relative_brightness(np.full(50, 0.5), np.full(200, 0.5)) is None
+    assert relative_brightness(np.linspace(0.2, 0.6, 50), np.full(200, 0.5)) is None
     clipped = np.minimum(rng.normal(0.95, 0.1, 200), 1.0)
     assert relative_brightness(np.full(50, 0.6), clipped) is None
     face = rng.normal(0.8, 0.08, 200)

@@ -114,9 +114,9 @@ def relative_brightness(beams: FloatArray, face: FloatArray) -> Brightness | Non
     """Intensities `beams` over the face's mean (`face`: the intensities of beams
     clear of the break), or None where they say nothing: too few face beams to set
     the level, a level clipped at the instrument's top (a saturated return hides
-    how much less a wall returns), or one value throughout (a file without
-    intensities, written as a constant)."""
-    if len(face) < MIN_FACE_BEAMS or np.ptp(np.r_[beams, face]) == 0:
+    how much less a wall returns), or a face of one value (a file without
+    intensities, written as a constant: no scatter to weigh the beams by)."""
+    if len(face) < MIN_FACE_BEAMS or np.ptp(face) == 0:
         return None
     top = max(float(beams.max()), float(face.max()))
     level = float(np.mean(face))
