@@ -407,8 +407,7 @@ def test_smeared_model_is_the_mixed_footprint_then_the_offsets_smeared(shape):
 def test_a_v_beside_a_rectangle_reads_its_width_and_depth(scene, beam):
     """An 8 mm x 6 mm V beside a 7 mm x 4 mm rectangle, 1.5 mrad. With the HDS 7000's
     footprint the V's tilted walls dim the beams that straddle them; with the ideal beam
-    nothing mixes, and the fitted blur is the smear of collapsing the break onto one
-    section. Both read the V within 0.6 mm of width and depth, as a V."""
+    nothing mixes. Both read the V within 0.6 mm of width and depth, as a V."""
     from crackwatch.sim.backend import BEAMS
 
     v_groove = Groove(
@@ -472,3 +471,61 @@ def test_brightness_picks_the_shape_where_the_grid_hides_a_narrow_section():
     assert v_count >= 9
     assert np.median(errors) < 0.3e-3
     assert np.median(blind_errors) < -1.5e-3
+
+
+def test_an_ideal_beams_smear_is_not_read_as_the_footprints_mixing():
+    """Paper Scan 2 with the ideal beam, 1 mrad: its V break narrows (6 -> 2.5 mm) and
+    deepens along its length, and collapsed onto one section it shows a blur of about
+    0.9 mm that no footprint made (its rectangles show 0.1-0.2 mm). Read as mixing, the
+    power weighting made that V about 1.4 mm too deep; read as a smear, within 0.3 mm."""
+    from crackwatch.sim.backend import BEAMS
+    from crackwatch.sim.scene import builtin_scene
+
+    scene = builtin_scene("paper-scan2")
+    scan, truth = simulate_scan(scene, scene.epoch, step_rad=1e-3, seed=0, beam=BEAMS["ideal"])
+    got = _match(analyze(scan).measurement.breaks, truth)[0]
+    true_depth = float(np.median(truth.grooves[0].depth_profile_m))
+    assert got.shape == "v"
+    assert abs(got.depth_m - true_depth) < 0.0003
+
+
+def test_the_share_of_a_section_its_beams_show():
+    """Oracle: a 3 mm x 3 mm V under a 0.9 mm footprint, its beams' power-weighted depths
+    summed directly over a dense section and integrated across: the walls' weaker
+    returns hide part of its area (the width integral is divided by that share). A
+    rectangle's beams show all of it, and so does an unblurred beam."""
+    from crackwatch.daemon.measure.section import section, seen_fraction
+
+    width, depth, sigma = 3e-3, 3e-3, 0.9e-3
+    edges = np.linspace(-width / 2, width / 2, 20_001)
+    y = (edges[1:] + edges[:-1]) / 2
+    profile = depth * section("v", y / (width / 2))
+    weight = np.full_like(y, 1 / np.hypot(1, 2 * depth / width))
+    v = np.linspace(-8e-3, 8e-3, 1601)
+    kernel = np.exp(-0.5 * ((v[:, None] - y[None, :]) / sigma) ** 2) * (edges[1] - edges[0])
+    kernel /= sigma * np.sqrt(2 * np.pi)
+    seen = kernel @ (weight * profile) / (1 - kernel @ (1 - weight))
+    expected = np.trapezoid(seen, v) / (0.5 * width * depth)
+    assert expected < 0.9
+    assert seen_fraction("v", width, depth, 0.0, sigma) == pytest.approx(expected, abs=0.005)
+    assert seen_fraction("rect", width, depth, 0.0, sigma) == pytest.approx(1.0, abs=1e-4)
+    assert seen_fraction("v", width, depth, 0.0, 0.0) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_floor_share_is_what_the_floor_beams_read_of_the_depth():
+    """Unblurred and evenly sampled, a rectangle's floor beams read its whole depth; a V's
+    are those at least 0.45 D deep (half the 0.9 quantile), uniform in depth up to D:
+    their median 0.725 D; a rounded section's, the median of sqrt(1 - x^2) over the x
+    where it is at least half its own 0.9 quantile (taken numerically)."""
+    from crackwatch.daemon.measure.section import ScanBlur, floor_share
+
+    assert floor_share("rect", 0.9) == pytest.approx(1.0)
+    assert floor_share("v", 0.9) == pytest.approx(0.725, abs=1e-3)
+    x = np.linspace(0, 1, 1_000_001)
+    f = np.sqrt(1 - x**2)
+    assert floor_share("rounded", 0.9) == pytest.approx(
+        float(np.median(f[f >= 0.5 * np.quantile(f, 0.9)])), abs=2e-3
+    )
+    # The blur pinned on narrow sections is the footprint's where rectangles showed it.
+    assert ScanBlur(1.1, 1.2, 0.9).pin_ratio == 0.9
+    assert ScanBlur(1.1, 1.2).pin_ratio == 1.1
