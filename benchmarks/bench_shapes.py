@@ -61,13 +61,32 @@ def scenes() -> dict[str, Scene]:
     }
 
 
+def _positive_mrad(text: str) -> float:
+    """argparse type: a positive finite step, mrad."""
+    value = float(text)
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive step in mrad, got {text!r}")
+    return value
+
+
+def _seeds(text: str) -> list[int]:
+    """argparse type: comma-separated non-negative integers."""
+    try:
+        seeds = [int(s) for s in text.split(",")]
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"must be comma-separated integers, got {text!r}") from exc
+    if any(s < 0 for s in seeds):
+        raise argparse.ArgumentTypeError(f"seeds must be >= 0, got {text!r}")
+    return seeds
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--step-mrad", type=float, default=1.0)
+    parser.add_argument("--step-mrad", type=_positive_mrad, default=1.0)
     parser.add_argument("--beam", choices=sorted(BEAMS), default="hds7000")
-    parser.add_argument("--seeds", default="0,1", help="comma-separated")
+    parser.add_argument("--seeds", type=_seeds, default="0,1", help="comma-separated")
     args = parser.parse_args()
-    seeds = [int(s) for s in args.seeds.split(",")]
+    seeds = args.seeds
     print(f"{'scene':<24} {'seed':>4} {'qual':>6}  width/depth err mm per true break; shapes read")
     for name, scene in scenes().items():
         for seed in seeds:

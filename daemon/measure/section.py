@@ -91,6 +91,10 @@ class ScanBlur:
     max_ratio: float
     mixing_ratio: float | None = None
 
+    def mixing_m(self, sigma0: float) -> float:
+        """The footprint's mixing blur for a nominal `sigma0`, metres (inf: unknown)."""
+        return np.inf if self.mixing_ratio is None else self.mixing_ratio * sigma0
+
     @property
     def pin_ratio(self) -> float:
         """The blur pinned on a section too narrow to show its own: the footprint's
@@ -139,11 +143,16 @@ def surface_weight(shape: str, width: float, depth: float, x: FloatArray) -> Flo
     if shape == "rect":
         return np.ones_like(x)
     if shape == "v":
-        return np.full_like(x, width / np.hypot(width, 2.0 * depth))
+        return np.full_like(x, _v_wall_weight(width, depth))
     # d = D sqrt(1 - x^2): slope^2 = (2 D / w)^2 x^2 / (1 - x^2), and 1 / sqrt(1 + slope^2)
     # is this, finite up to the vertical edge.
     height = np.sqrt(np.clip(1.0 - x**2, 0.0, None))
     return height / np.hypot(height, 2.0 * depth / width * x)
+
+
+def _v_wall_weight(width: float, depth: float) -> float:
+    """A V's walls' power over the face's: the cosine of their slope 2 D / w."""
+    return float(width / np.hypot(width, 2.0 * depth))
 
 
 def model_depth(
@@ -238,7 +247,7 @@ def _footprint_means(
         # and a ramp blurred by a Gaussian has a closed form: exact, and a third of
         # the quadrature's cost in the fit. Its walls' weight q is one constant, so the
         # footprint's weight is 1 less (1 - q) times its share inside the mouth.
-        q = width / np.hypot(width, 2.0 * depth)
+        q = _v_wall_weight(width, depth)
         ramps = _blurred_ramp(u + half, sigma) - 2 * _blurred_ramp(u, sigma)
         blurred = depth / half * (ramps + _blurred_ramp(u - half, sigma))
         if sigma <= 0:
@@ -388,7 +397,7 @@ def fit_section(
         pin = pin_m if pin_m >= spacing_m / np.sqrt(12.0) else None
         if brightness is None or blur is None:
             return _fit("rect", v, d, width0, depth0, sigma0, pinned_sigma=pin)
-        mixing = np.inf if blur.mixing_ratio is None else blur.mixing_ratio * sigma0
+        mixing = blur.mixing_m(sigma0)
         # Blurred, a narrow V and a narrower rectangle give alike depths, but the
         # V's walls still dim the beams that see them; what they show is read
         # through the scan's measured blur only (a nominal one may be far off: an
@@ -398,7 +407,7 @@ def fit_section(
         }
         return _choose(fits, v, brightness, spacing_m, tan_across)
     cap = None if blur is None else blur.max_ratio * sigma0
-    mixing = np.inf if blur is None or blur.mixing_ratio is None else blur.mixing_ratio * sigma0
+    mixing = np.inf if blur is None else blur.mixing_m(sigma0)
     fits = {s: _fit(s, v, d, width0, depth0, sigma0, max_sigma=cap, mixing=mixing) for s in FILL}
     return _choose(fits, v, brightness, spacing_m, tan_across)
 
@@ -472,6 +481,7 @@ def model_dimming_m(fit: SectionFit, centre: float, half: float, tan_across: flo
     if fit.shape == "rect":
         return dimming + fit.depth_m * t * (1.0 - t)
     if fit.shape == "v":
-        slope = 2.0 * fit.depth_m / fit.width_m
-        return dimming - 2.0 * fit.depth_m * t**2 * slope / np.hypot(1.0, slope)
+        # sin(slope) = sqrt(1 - cos^2), the cosine being the walls' weight.
+        sine = np.sqrt(1.0 - _v_wall_weight(fit.width_m, fit.depth_m) ** 2)
+        return dimming - 2.0 * fit.depth_m * t**2 * sine
     return dimming
