@@ -26,16 +26,17 @@ The paper's four steps ("Building the Mesh 3D Model"):
    of every alpha at once follows from a minimum spanning forest of the tetrahedra's face
    adjacency weighted by max(R_u, R_v) (Kruskal: components(alpha) = #{R <= alpha} -
    #{forest edges <= alpha}). Only alphas from the covering one a0 on matter, so the
-   components at a0 come from one linear pass, are contracted to one node each, and the
-   forest is grown over the tetrahedra added above a0 only, within a bound (half of the
-   rest, `SEARCH_SHARE`; the forest of everything if nothing fits there): the adjacency is
-   needed among the tetrahedra below the bound only. So the smallest alpha meeting (a)
-   and (b) is found exactly, with searches in sorted arrays and no walk among the hull
-   slivers at all. (c) needs the count at every candidate (the whole forest) and is
-   evaluated by galloping and bisection over the candidates that meet (a) and (b), one
-   linear pass a step, never above `upper_m` (where only slivers still change class);
-   (c) is not monotone either, so its result is a transition (rejected at the preceding
-   candidate, accepted at the result), not always the smallest.
+   forest is taken over the tetrahedra below a bound only (a0 plus half of those still
+   exterior at a0, `SEARCH_SHARE`; the forest of everything if nothing fits there), with
+   every weight below a0 read as a0 (which leaves the counts from a0 on unchanged and
+   spares sorting the tetrahedra below a0): the adjacency is needed among the tetrahedra
+   below the bound only. So the smallest alpha meeting (a) and (b) is found exactly, with
+   searches in sorted arrays and no walk among the hull slivers at all. (c) needs the
+   count at every candidate (the whole forest) and is evaluated by galloping and
+   bisection over the candidates that meet (a) and (b), one linear pass a step, never
+   above `upper_m` (where only slivers still change class); (c) is not monotone either,
+   so its result is a transition (rejected at the preceding candidate, accepted at the
+   result), not always the smallest.
 
 Why (c) is optional: the boundary of a union of tetrahedra is always closed (every edge
 has an even number of faces) but at a covering alpha it is usually not manifold where
@@ -241,16 +242,7 @@ class AlphaComplex:
         span every component of the interior tetrahedra at alpha, so components(alpha)
         is #{R <= alpha} - #{forest edges <= alpha}.
         """
-        r, nb = self.tet_radius_m, self.neighbors
-        u, k = np.nonzero(nb > np.arange(r.size, dtype=nb.dtype)[:, None])
-        v = nb[u, k]
-        del k
-        w = np.maximum(r[u], r[v])
-        keep = np.isfinite(w)
-        graph = csr_array((w[keep], (u[keep], v[keep])), shape=(r.size, r.size))
-        del u, v, w, keep
-        forest = minimum_spanning_tree(graph, overwrite=True)
-        return np.sort(forest.data)
+        return _forest_weights(self.tet_radius_m, self.neighbors)
 
     def _adjacency(self, upper_m: float) -> _Adjacency:
         """The face adjacency among the tetrahedra with R <= upper_m (the last one if wider)."""
@@ -269,11 +261,8 @@ class AlphaComplex:
         self._adjacencies[:] = [adjacency]
         return adjacency
 
-    def _component_labels(self, adjacency: _Adjacency, alpha: float) -> tuple[int, IndexArray]:
-        """Components of the interior tetrahedra at alpha <= adjacency.upper_m, and labels.
-
-        Labels are per tetrahedron of `adjacency`; the others get labels of their own.
-        """
+    def _component_count(self, adjacency: _Adjacency, alpha: float) -> int:
+        """Components of the interior tetrahedra at alpha <= adjacency.upper_m: one pass."""
         nb = adjacency.neighbors
         k = nb.shape[0]
         keep = self.tet_radius_m[adjacency.tets] <= alpha
@@ -292,8 +281,8 @@ class AlphaComplex:
             shape=(k, k),
         )
         # The graph is symmetric, so its strong components are its components.
-        count, labels = connected_components(graph, directed=True, connection="strong")
-        return int(count) - int(k - np.count_nonzero(keep)), labels
+        count = connected_components(graph, directed=True, connection="strong")[0]
+        return int(count) - int(k - np.count_nonzero(keep))
 
     def _components_from(
         self, cand: FloatArray, max_components: int
@@ -301,55 +290,24 @@ class AlphaComplex:
         """Component counts at the candidates `cand` (ascending) up to the first that fits.
 
         Returns the counts and how many candidates they cover (all of them, or up to and
-        including the first with at most `max_components`). Exact: the components at
-        cand[0] come from one linear pass; above it, a minimum spanning forest of those
-        components and the tetrahedra added up to a bound (`SEARCH_SHARE` of the rest)
-        gives every count up to the bound, and only if none fits there does the forest of
-        all tetrahedra decide.
+        including the first with at most `max_components`). Exact: the minimum spanning
+        forest of the tetrahedra up to a bound (`SEARCH_SHARE` of those still exterior at
+        cand[0]) gives every count up to the bound, and only if none fits there does the
+        forest of all tetrahedra decide.
         """
-        alpha0 = float(cand[0])
         radius = self._sorted_radius_m
-        k0 = int(np.searchsorted(radius, alpha0, side="right"))
+        k0 = int(np.searchsorted(radius, float(cand[0]), side="right"))
         k_upper = min(radius.size, k0 + int(np.ceil(SEARCH_SHARE * (radius.size - k0))))
         upper = min(float(radius[k_upper - 1]), float(cand[-1]))
         adjacency = self._adjacency(upper)
-        c0, labels = self._component_labels(adjacency, alpha0)
-        if c0 <= max_components:
-            return np.array([c0]), 1
-        r_local = self.tet_radius_m[adjacency.tets]
-        old = r_local <= alpha0
-        node = np.empty(r_local.size, dtype=np.intp)
-        # Components at alpha0 become nodes 0..c0-1, each later tetrahedron a node after.
-        present = np.zeros(int(labels.max()) + 1, dtype=bool)
-        present[labels[old]] = True
-        node[old] = (np.cumsum(present) - 1)[labels[old]]
-        n_new = r_local.size - int(np.count_nonzero(old))
-        node[~old] = c0 + np.arange(n_new)
-        # The edges with a later tetrahedron at one end at least, each once: seen from the
-        # later end, and from the smaller one where both are later.
-        new = np.flatnonzero(~old)
-        nb = adjacency.neighbors[new]
-        row, k = np.nonzero(nb >= 0)
-        u, v = new[row], nb[row, k]
-        del nb, row, k
-        once = old[v] | (v > u)
-        u, v = u[once], v[once]
-        w = np.maximum(r_local[u], r_local[v])
-        a, b = node[u], node[v]
-        lo, hi = np.minimum(a, b), np.maximum(a, b)
-        del u, v, a, b
-        # A later tetrahedron touching an old component through several faces gives equal
-        # edges (weight: its own R); csr_array would add them up, so keep one.
-        _, first = np.unique(lo * (c0 + n_new) + hi, return_index=True)
-        n_nodes = c0 + n_new
-        graph = csr_array((w[first], (lo[first], hi[first])), shape=(n_nodes, n_nodes))
-        forest = np.sort(minimum_spanning_tree(graph, overwrite=True).data)
-        new_radius = np.sort(r_local[~old])
+        # Faces towards the tetrahedra left out read as hull faces: those are exterior at
+        # every alpha <= upper, so the forest below upper is that of all tetrahedra.
+        forest = _forest_weights(
+            self.tet_radius_m[adjacency.tets], adjacency.neighbors, float(cand[0])
+        )
         within = cand[: int(np.searchsorted(cand, upper, side="right"))]
-        comp = (
-            c0
-            + np.searchsorted(new_radius, within, side="right")
-            - np.searchsorted(forest, within, side="right")
+        comp = np.searchsorted(radius, within, side="right") - np.searchsorted(
+            forest, within, side="right"
         )
         fits = comp <= max_components
         if fits.any():
@@ -439,7 +397,7 @@ class AlphaComplex:
             if "_forest_m" in self.__dict__:
                 counts[alpha] = int(self.n_components(np.array([alpha]))[0])
             else:
-                counts[alpha] = self._component_labels(self._adjacency(alpha), alpha)[0]
+                counts[alpha] = self._component_count(self._adjacency(alpha), alpha)
         return counts[alpha]
 
     def n_outside(self, alpha: float, inner: BoolArray | None = None) -> int:
@@ -880,6 +838,60 @@ def _sub(u: Vec, v: Vec) -> Vec:
 
 def _cross(u: Vec, v: Vec) -> Vec:
     return [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+
+
+def _forest_weights(
+    radius: FloatArray, neighbors: IndexArray, floor_m: float = -np.inf
+) -> FloatArray:
+    """Sorted edge weights of a minimum spanning forest of the face adjacency of k tetrahedra.
+
+    `radius` (k,) is their R, metres (a flat one, R = inf, takes no part); `neighbors`
+    (k, 4) the position across each face, -1 where none. Tetrahedra u, v sharing a face are
+    joined at max(R_u, R_v), read as `floor_m` where lower: the counts of forest edges
+    <= alpha are then exact for every alpha >= floor_m (each is k minus the components of
+    the edges <= alpha, the same edges either way).
+
+    Each face is stored once, in the row of whichever of u, v comes later in the row
+    order, weighted by that row's R: first the tetrahedra with R <= floor_m in their own
+    order (only the others are sorted), then the others by R. So the weights ascend in
+    storage order, which the stable argsort inside scipy's Kruskal passes in linear time
+    (4x faster than on rows in index order); and no edge list is sorted or deduplicated
+    here, as two tetrahedra share at most one face.
+    """
+    k = radius.size
+    low = radius <= floor_m
+    high = np.flatnonzero(~low)
+    # Ties in R may go either way: each face is still stored exactly once.
+    order = np.concatenate([np.flatnonzero(low), high[np.argsort(radius[high])]])
+    del low, high
+    row_radius = np.maximum(np.take(radius, order), floor_m)
+    n_rows = int(np.searchsorted(row_radius, np.inf))
+    index = np.int32 if 4 * k < 2**31 else np.intp
+    rank = np.empty(k + 1, dtype=index)
+    rank[order] = np.arange(k, dtype=index)
+    # A missing neighbour (-1) reads this: later than every row, so never stored.
+    rank[k] = k
+    # np.take, np.compress and column sums: 4-7x faster than fancy indexing, a boolean
+    # mask and count_nonzero(axis=1) on these (k, 4) arrays.
+    ends = np.take(rank, np.take(neighbors, order[:n_rows], axis=0))
+    del order, rank
+    earlier = ends < np.arange(n_rows, dtype=index)[:, None]
+    flags = earlier.view(np.uint8)
+    counts = flags[:, 0] + flags[:, 1] + flags[:, 2] + flags[:, 3]
+    indptr = np.zeros(k + 1, dtype=index)
+    np.cumsum(counts, dtype=index, out=indptr[1 : n_rows + 1])
+    indptr[n_rows + 1 :] = indptr[n_rows]
+    graph = csr_array(
+        (
+            np.repeat(row_radius[:n_rows], counts),
+            np.compress(earlier.reshape(-1), ends.reshape(-1)),
+            indptr,
+        ),
+        shape=(k, k),
+    )
+    del ends, earlier, flags, counts, indptr
+    # Already ascending as scipy keeps the storage order, which costs the sort little.
+    return np.sort(minimum_spanning_tree(graph, overwrite=True).data)
 
 
 def _count_nonmanifold_edges(faces: IndexArray) -> int:

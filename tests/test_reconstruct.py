@@ -29,7 +29,7 @@ from crackwatch.daemon.delaunay import (
     key_faces,
     tetrahedralize,
 )
-from crackwatch.daemon.reconstruct import alpha_complex, alpha_shape
+from crackwatch.daemon.reconstruct import _forest_weights, alpha_complex, alpha_shape
 from crackwatch.drivers.errors import GeometryError, InputError
 
 Face = tuple[int, int, int]
@@ -594,6 +594,25 @@ def test_component_search_agrees_with_the_forest_of_all_tetrahedra(
     assert steps[-2].reason.startswith(f"{counts[np.argmax(counts <= 1) - 1]} components")
     assert alpha == cand[np.argmax(counts <= 1)]
     assert cx.shape(alpha, count_components=True).n_components == counts[np.argmax(counts <= 1)]
+
+
+@pytest.mark.parametrize("floor_share", [0.0, 0.4])
+def test_forest_weights_count_the_oracle_components_from_their_floor(floor_share: float) -> None:
+    # floor_share 0: no floor (-inf); else weights below a mid filtration value read as it.
+    pts = sphere(150, 0.02, 9)
+    oracle = Oracle(pts)
+    cx = alpha_complex(pts, backend="qhull")
+    filtration = np.unique(oracle.radius)
+    mids = (filtration[:-1] + filtration[1:]) / 2
+    floor = float(mids[int(floor_share * mids.size)]) if floor_share else -np.inf
+    forest = _forest_weights(cx.tet_radius_m, cx.neighbors, floor)
+    assert np.all(np.diff(forest) >= 0)
+    radius = np.sort(cx.tet_radius_m)
+    for alpha in mids[mids >= floor][::7]:
+        n = np.searchsorted(radius, alpha, side="right") - np.searchsorted(
+            forest, alpha, side="right"
+        )
+        assert n == oracle.n_components(alpha)
 
 
 def test_face_keys_pack_each_face_and_its_tag() -> None:
