@@ -46,6 +46,12 @@ DEFAULT_QHULL_OPTIONS = "Qbb Qc Qz Q12"
 # Face k of a tetrahedron is the face opposite vertex k: these are the other three columns.
 _OPPOSITE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], dtype=np.intp)
 
+# Rows per block of the sorting network in `_sorted_rows`: its (block,) columns stay in the
+# core's caches (8192 measured 1.5x faster than 131072 at 1M points).
+SORT_BLOCK_ROWS = 8192
+# A sorting network for four values: compare-exchange these pairs of columns in turn.
+_SORT4 = ((0, 1), (2, 3), (0, 2), (1, 3), (1, 2))
+
 # A face key holds three vertex ids of 21 bits and one tag bit: 64 bits.
 MAX_KEYED_POINTS = 2**21
 _SHIFT_A, _SHIFT_B, _SHIFT_C = np.uint64(43), np.uint64(22), np.uint64(1)
@@ -169,7 +175,9 @@ def _cgal(centred: FloatArray) -> Tetrahedralization:
         raise GeometryError("Delaunay triangulation (CGAL) is not 3D: the points are planar")
     n = centred.shape[0]
     dtype = np.int32 if n < 2**31 else np.intp
-    raw = by_dim[3].astype(dtype)
+    # Sorted rows make every face (the other three columns) a sorted triple, which is what
+    # matching faces between tetrahedra needs; orientation is recomputed from coordinates.
+    raw = _sorted_rows(by_dim[3], dtype)
     # Every triangle lies on two tetrahedra, except the hull's on one.
     n_hull = 2 * len(by_dim[2]) - 4 * raw.shape[0]
     del by_dim
@@ -182,11 +190,29 @@ def _cgal(centred: FloatArray) -> Tetrahedralization:
         # joined (which one of a group is kept is the triangulator's choice, as in Qhull).
         kept = np.flatnonzero(used).astype(dtype)
         dropped = np.c_[lost, kept[KDTree(points[kept]).query(points[lost])[1]]]
-    # Sorted rows make every face (the other three columns) a sorted triple, which is what
-    # matching faces between tetrahedra needs; orientation is recomputed from coordinates.
     # The neighbours are left to first use: a fixed-alpha shape does without them.
-    raw.sort(axis=1)
     return Tetrahedralization(raw, dropped, "cgal", n, n_hull, True)
+
+
+def _sorted_rows(rows: IndexArray, dtype: type[np.signedinteger]) -> IndexArray:
+    """(m, 4) `rows` with every row sorted ascending, as `dtype`.
+
+    A sorting network of five compare-exchanges on the columns of blocks of
+    SORT_BLOCK_ROWS rows: 4x faster than np.sort(axis=1), which sorts each row of four on
+    its own (0.035 s against 0.142 s for the 6.5M rows of 1M points).
+    """
+    out = np.empty(rows.shape, dtype=dtype)
+    for start in range(0, rows.shape[0], SORT_BLOCK_ROWS):
+        block = rows[start : start + SORT_BLOCK_ROWS]
+        column = [block[:, j].astype(dtype) for j in range(4)]
+        for i, j in _SORT4:
+            low = np.minimum(column[i], column[j])
+            np.maximum(column[i], column[j], out=column[j])
+            column[i] = low
+        target = out[start : start + SORT_BLOCK_ROWS]
+        for j in range(4):
+            target[:, j] = column[j]
+    return out
 
 
 def face_keys(
@@ -288,8 +314,9 @@ def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
         # Slot k m + t is face k of tetrahedron t.
         keys = face_keys(sorted_simplices).reshape(-1)
         order = np.argsort(keys)
-        # A second (vectorised) sort is cheaper than gathering keys[order] at random.
-        keys.sort()
+        # np.take gathers the sorted keys faster than a second sort (0.20 s against 0.31 s
+        # for 22M keys, 1M points) or than keys[order].
+        keys = np.take(keys, order)
         same = keys[1:] == keys[:-1]
         del keys
     else:
@@ -300,11 +327,12 @@ def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
         del faces
     first = np.flatnonzero(same)
     del same
-    a, b = order[first], order[first + 1]
+    # np.take and np.put: 1.5-2x faster than the same gathers and scatters by indexing.
+    a, b = np.take(order, first), np.take(order, first + 1)
     del order, first
     dtype = sorted_simplices.dtype
     neighbors = np.full((4, m), -1, dtype=dtype)
     flat = neighbors.reshape(-1)
-    flat[a] = b % m
-    flat[b] = a % m
+    np.put(flat, a, b % m)
+    np.put(flat, b, a % m)
     return np.ascontiguousarray(neighbors.T)

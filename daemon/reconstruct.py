@@ -201,13 +201,15 @@ class AlphaComplex:
         inner tetrahedra, slivers, still change class. The manifold search stops there; it
         is also a scale for callers (a slider, a sanity check).
         """
-        radius = self.tet_radius_m
-        finite = np.isfinite(radius)
-        off_hull = ~hull_tetrahedra(self.tetrahedra, self.points - self.points.mean(axis=0))
-        off_hull &= finite
-        return float(
-            np.quantile(radius[off_hull] if off_hull.any() else radius[finite], UPPER_QUANTILE)
-        )
+        hull = hull_tetrahedra(self.tetrahedra, self.points - self.points.mean(axis=0))
+        on_hull = np.sort(self.tet_radius_m[hull])
+        on_hull = on_hull[np.isfinite(on_hull)]
+        # A quantile depends on the multiset only: the sorted finite radii less those of the
+        # hull tetrahedra (few) stand for a masked copy of all radii.
+        radius = self._sorted_radius_m
+        if on_hull.size < radius.size:
+            radius = _less(radius, on_hull)
+        return float(np.quantile(radius, UPPER_QUANTILE))
 
     def interval(self, lam: float = 0.6, mu: float = 1.3) -> tuple[float, float]:
         """The paper's interval [A, B] = [lam * r_min, mu * r_max], metres."""
@@ -249,13 +251,15 @@ class AlphaComplex:
         if self._adjacencies and self._adjacencies[-1].upper_m >= upper_m:
             return self._adjacencies[-1]
         tets = np.flatnonzero(self.tet_radius_m <= upper_m)
+        # np.take: rows of a (m, 4) array 4-5x faster than by indexing.
         if self.tetrahedra.neighbors_known:
             position = np.full(self.simplices.shape[0] + 1, -1, dtype=self.simplices.dtype)
             position[tets] = np.arange(tets.size, dtype=position.dtype)
             # nb == -1 reads the last entry, which is -1.
-            neighbors = position[self.neighbors[tets]]
+            neighbors = np.take(position, np.take(self.neighbors, tets, axis=0))
         else:
-            neighbors = face_neighbors(self.simplices[tets], self.points.shape[0])
+            rows = np.take(self.simplices, tets, axis=0)
+            neighbors = face_neighbors(rows, self.points.shape[0])
         adjacency = _Adjacency(upper_m, tets, neighbors)
         # Only the widest is kept: it serves every alpha up to its bound.
         self._adjacencies[:] = [adjacency]
@@ -892,6 +896,13 @@ def _forest_weights(
     del ends, earlier, flags, counts, indptr
     # Already ascending as scipy keeps the storage order, which costs the sort little.
     return np.sort(minimum_spanning_tree(graph, overwrite=True).data)
+
+
+def _less(values: FloatArray, removed: FloatArray) -> FloatArray:
+    """Ascending `values` less one entry per entry of `removed` (ascending, a sub-multiset)."""
+    # The i-th of k equal entries of `removed` takes the i-th of the equal `values`.
+    tie = np.arange(removed.size) - np.searchsorted(removed, removed)
+    return np.delete(values, np.searchsorted(values, removed) + tie)
 
 
 def _count_nonmanifold_edges(faces: IndexArray) -> int:

@@ -8,6 +8,7 @@ take a `backend` run on Qhull and, where the diode package is installed, on CGAL
 
 from __future__ import annotations
 
+import collections
 import itertools
 import pickle
 
@@ -22,6 +23,8 @@ from scipy.spatial import ConvexHull, Delaunay
 
 from crackwatch.daemon.delaunay import (
     MAX_KEYED_POINTS,
+    SORT_BLOCK_ROWS,
+    _sorted_rows,
     cgal_available,
     face_keys,
     face_neighbors,
@@ -29,7 +32,7 @@ from crackwatch.daemon.delaunay import (
     key_faces,
     tetrahedralize,
 )
-from crackwatch.daemon.reconstruct import _forest_weights, alpha_complex, alpha_shape
+from crackwatch.daemon.reconstruct import _forest_weights, _less, alpha_complex, alpha_shape
 from crackwatch.drivers.errors import GeometryError, InputError
 
 Face = tuple[int, int, int]
@@ -427,6 +430,33 @@ def test_upper_end_ignores_hull_slivers_on_a_noisy_plane() -> None:
     assert tight_alpha >= alpha
 
 
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("which", ["sphere", "grid"])
+def test_upper_end_is_the_quantile_of_the_radii_off_the_hull(backend: str, which: str) -> None:
+    # A sphere has many hull tetrahedra; a grid's radii, on the hull too, are a few values.
+    if which == "sphere":
+        pts = sphere(400, 0.02, 3)
+    else:
+        pts = np.mgrid[0:6, 0:6, 0:6].reshape(3, -1).T * 1e-2
+    cx = alpha_complex(pts, backend=backend)
+    off_hull = ~(cx.neighbors < 0).any(axis=1) & np.isfinite(cx.tet_radius_m)
+    expected = np.quantile(cx.tet_radius_m[off_hull], 0.99)
+    # The neighbours (CGAL: matched here) must not change which way the hull is found.
+    fresh = alpha_complex(pts, backend=backend)
+    assert fresh.upper_m == expected
+
+
+@settings(max_examples=50, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 60), k=st.integers(0, 60))
+def test_less_removes_a_sub_multiset(seed: int, n: int, k: int) -> None:
+    rng = np.random.default_rng(seed)
+    values = np.sort(rng.integers(0, 6, n).astype(np.float64))
+    removed = np.sort(rng.choice(values, size=min(k, n), replace=False))
+    left = collections.Counter(values.tolist())
+    left.subtract(removed.tolist())
+    np.testing.assert_array_equal(_less(values, removed), sorted(left.elements()))
+
+
 def test_faces_of_all_tetrahedra_account_for_r_min() -> None:
     pts = cloud(13, 30)
     cx = alpha_complex(pts)
@@ -613,6 +643,15 @@ def test_forest_weights_count_the_oracle_components_from_their_floor(floor_share
             forest, alpha, side="right"
         )
         assert n == oracle.n_components(alpha)
+
+
+def test_sorted_rows_equal_numpy_row_sort() -> None:
+    # Several blocks and a partial last one; small ids give ties within rows.
+    rng = np.random.default_rng(5)
+    rows = rng.integers(0, 9, size=(2 * SORT_BLOCK_ROWS + 17, 4))
+    out = _sorted_rows(rows, np.int32)
+    assert out.dtype == np.int32
+    np.testing.assert_array_equal(out, np.sort(rows, axis=1))
 
 
 def test_face_keys_pack_each_face_and_its_tag() -> None:
