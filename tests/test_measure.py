@@ -59,6 +59,38 @@ def test_connected_regions_follow_edges_and_drop_small_groups():
     assert [sorted(r.tolist()) for r in regions] == [[7, 8, 9, 10], [0, 1, 2]]
 
 
+def test_seeded_regions_keep_only_groups_with_a_strong_point():
+    """Hysteresis: weak points form the groups, and a group without any strong point
+    (noise that passed only the weak test) is no break."""
+    candidate = np.array([1, 1, 1, 0, 1, 1, 1, 0, 1, 1, 1], dtype=bool)
+    seed = np.zeros(11, dtype=bool)
+    seed[[1, 9]] = True
+    edges = np.array([[0, 1], [1, 2], [4, 5], [5, 6], [8, 9], [9, 10]])
+    regions = connected_regions(candidate, edges, seed=seed)
+    assert [sorted(r.tolist()) for r in regions] == [[0, 1, 2], [8, 9, 10]]
+
+
+def test_growth_threshold_is_below_the_detection_and_keeps_noise_clusters_small():
+    """On a face of pure Gaussian noise on an 8-neighbour grid, the growth threshold
+    lets each beam have GROWTH_RATE deeper neighbours on average, at most 3 sigma."""
+    from crackwatch.daemon.measure.segment import GROWTH_RATE, growth_threshold_m
+
+    sigma = 0.0003
+    growth = growth_threshold_m(sigma, 8.0)
+    assert 1.5 * sigma < growth < detection_threshold_m(sigma, 10_000)
+    assert growth_threshold_m(sigma, 1e6) == pytest.approx(3 * sigma)
+    depth = np.random.default_rng(1).normal(0.0, sigma, (400, 400))
+    deeper = depth > growth
+    # Each beam's eight neighbours, counted through the interior of the grid.
+    neighbours = sum(
+        np.roll(np.roll(deeper, di, 0), dj, 1)[1:-1, 1:-1]
+        for di in (-1, 0, 1)
+        for dj in (-1, 0, 1)
+        if (di, dj) != (0, 0)
+    )
+    assert np.mean(neighbours) == pytest.approx(GROWTH_RATE, rel=0.05)
+
+
 def test_grooves_of_known_width_are_measured_within_tolerance(fine_scan):
     scan, truth = fine_scan
     result = analyze(scan)
@@ -440,11 +472,30 @@ def test_brightness_says_nothing_without_intensities_or_when_clipped():
     assert relative_brightness(np.full(50, 0.6), clipped) is None
     face = rng.normal(0.8, 0.08, 200)
     assert relative_brightness(np.full(50, 0.4), face[:10]) is None
+    # Few face beams, stored to four decimals as PTX does: the one or two at the
+    # face's maximum are no clipping.
+    stored = np.round(face[:60], 4)
+    stored[np.argsort(stored)[-2]] = stored.max()
+    assert relative_brightness(np.full(50, 0.4), stored) is not None
     got = relative_brightness(np.full(50, 0.4), face)
     assert got is not None
     np.testing.assert_allclose(got.relative, 0.4 / face.mean())
     assert got.face_sigma == pytest.approx(0.1, abs=0.02)
     assert got.n_face == 200
+
+
+def test_a_rectangles_far_wall_dims_no_more_than_its_mouth():
+    """At oblique incidence a rectangle's far wall shows over D tan of its mouth, but
+    never over more than all of it: a narrow, deep slot cannot pass for a V's dimming
+    by its depth alone."""
+    from crackwatch.daemon.measure.section import SectionFit, model_dimming_m
+
+    for width, depth, tan in ((1e-3, 20e-3, 0.3), (4e-3, 2e-3, 0.3), (2e-3, 50e-3, 0.9)):
+        slot = SectionFit("rect", width, depth, 0.0, 0.3e-3, 0.0, np.inf)
+        dimming = model_dimming_m(slot, 0.0, 5e-3, tan)
+        assert 0.0 < dimming <= width * (1.0 - tan) + 1e-9
+    wide = SectionFit("rect", 4e-3, 2e-3, 0.0, 0.3e-3, 0.0, np.inf)
+    assert model_dimming_m(wide, 0.0, 5e-3, 0.3) == pytest.approx(2e-3 * 0.3 * 0.7, rel=1e-3)
 
 
 def test_brightness_picks_the_shape_where_the_grid_hides_a_narrow_section():

@@ -11,7 +11,12 @@ from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.analysis import detect_panel
-from crackwatch.daemon.measure.centerline import distance_to, split_at_turns, trace_paths
+from crackwatch.daemon.measure.centerline import (
+    distance_to,
+    split_at_turns,
+    trace_paths,
+    trimmed_at_junctions,
+)
 from crackwatch.daemon.measure.mixed import mixed_pixels
 from crackwatch.daemon.measure.segment import merge_fragments
 from crackwatch.daemon.pipeline import analyze
@@ -78,6 +83,29 @@ def test_a_branch_is_split_off_and_joined_to_its_parent():
     d = np.array([0.06, 0.05]) / np.hypot(0.06, 0.05)
     rel = branch_path[1:] - np.array([0.1, 0.0])
     assert np.abs(rel @ np.array([-d[1], d[0]])).max() < 0.001
+
+
+def test_a_branch_is_trimmed_to_where_it_leaves_its_parents_mouth():
+    """A branch's path starts on its parent's centreline; the stretch inside the
+    parent's reach is the parent's. The ends of two paths cut at a corner stay, and a
+    spur inside its parent goes."""
+    parent = np.column_stack([np.linspace(0.0, 0.2, 201), np.zeros(201)])
+    angle = np.deg2rad(20.0)
+    t = np.linspace(0.0, 0.05, 51)[:, None]
+    branch = np.array([0.1, 0.0]) + t * np.array([np.cos(angle), np.sin(angle)])
+    spur = np.column_stack([np.linspace(0.05, 0.052, 3), np.full(3, 0.001)])
+    corner = np.column_stack([np.full(101, 0.2), np.linspace(0.0, 0.1, 101)])
+    reach = 0.0045
+    got_parent, got_branch, got_spur, got_corner = trimmed_at_junctions(
+        [parent, branch, spur, corner], [reach, 0.0025, 0.0025, 0.0025], SPACING / 4
+    )
+    np.testing.assert_array_equal(got_parent, parent)
+    np.testing.assert_array_equal(got_corner, corner)
+    assert got_spur is None
+    np.testing.assert_array_equal(got_branch, branch[-len(got_branch) :])
+    # Its first sample is the first beyond the parent's reach.
+    assert got_branch[0, 1] > reach
+    assert branch[-len(got_branch) - 1, 1] <= reach
 
 
 def test_a_path_is_cut_where_it_turns_into_another_break():
@@ -150,6 +178,44 @@ def test_a_branched_break_is_measured_as_two_breaks(scene):
         mid = (g.start_m + g.end_m) / 2
         b = min(breaks, key=lambda b: np.linalg.norm(b.centerline_m.mean(0) - mid))
         assert abs(b.width_median_m - g.width_m) < max(0.0005, 3 * b.width_sigma_m)
+
+
+@pytest.mark.parametrize(("angle_deg", "seed"), [(25.0, 1), (20.0, 2)])
+def test_a_narrow_fork_is_measured_as_its_own_v(scene, angle_deg, seed):
+    """A V branch leaving a 7 mm rectangle at 20-25 degrees, 4 -> 1.6 mm wide and deep,
+    at 1 mrad through the HDS 7000's 3.8 mm footprint. It reads a third of its depth
+    or less, so it passes the detection threshold only in places, and for its first
+    centimetre it lies in its parent's blur. It is found as a break of its own (not
+    fragments, not its parent), a V, its width and depth within 0.5 mm of the truth's
+    median (before: a rectangle 1.9-2.7 mm too deep, its parent's beams counted in)."""
+    panel = dataclasses.replace(scene.panel, width_m=0.24, height_m=0.14)
+    parent = Groove(start_m=(-0.10, -0.03), end_m=(0.10, 0.0), width_m=0.007, depth_m=0.006)
+    heading = np.arctan2(0.03, 0.2) + np.deg2rad(angle_deg)
+    start = np.array([0.0, -0.015])
+    along = np.array([np.cos(heading), np.sin(heading)])
+    branch = Groove(
+        start_m=tuple(start),
+        end_m=tuple(start + 0.045 * along),
+        via_m=(tuple(start + 0.025 * along),),
+        width_m=0.004,
+        depth_m=0.004,
+        shape="v",
+        width_profile=(1.0, 0.75, 0.4),
+        depth_profile=(1.0, 0.75, 0.4),
+        parent=0,
+    )
+    s = dataclasses.replace(scene, panel=panel, grooves=(parent, branch))
+    scan, truth = simulate_scan(s, s.epoch, step_rad=1e-3, seed=seed, beam=BEAMS["hds7000"])
+    breaks = analyze(scan).measurement.breaks
+    assert len(breaks) == 2
+    fork = cKDTree(truth.grooves[1].centerline_m)
+    got = min(breaks, key=lambda b: np.mean(fork.query(b.centerline_m)[0]))
+    assert np.mean(fork.query(got.centerline_m)[0]) < 1e-3
+    assert got.shape == "v"
+    assert got.depth_m == pytest.approx(np.median(truth.grooves[1].depth_profile_m), abs=5e-4)
+    assert got.width_median_m == pytest.approx(
+        np.median(truth.grooves[1].width_profile_m), abs=5e-4
+    )
 
 
 def test_a_v_section_is_measured_as_a_v(scene):

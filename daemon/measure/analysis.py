@@ -20,7 +20,12 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
-from crackwatch.daemon.measure.centerline import densify_uv, distance_to, trace_paths
+from crackwatch.daemon.measure.centerline import (
+    densify_uv,
+    distance_to,
+    trace_paths,
+    trimmed_at_junctions,
+)
 from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
 from crackwatch.daemon.measure.mixed import mixed_pixels
 from crackwatch.daemon.measure.profile import ProfileSettings, measure_path
@@ -30,6 +35,7 @@ from crackwatch.daemon.measure.segment import (
     MIN_REGION_POINTS,
     connected_regions,
     detection_threshold_m,
+    growth_threshold_m,
     inside_outline,
     merge_fragments,
 )
@@ -132,7 +138,10 @@ def measure_breaks(
         raise GeometryError(
             f"mesh has {len(mesh.vertices)} vertices but the panel {len(index)} points"
         )
-    candidate = panel.on_panel & (panel.depth_m > panel.detection_m)
+    seed = panel.on_panel & (panel.depth_m > panel.detection_m)
+    mean_degree = 2.0 * len(panel.grid_edges) / len(panel.depth_m)
+    growth = growth_threshold_m(panel.plane.noise_sigma_m, mean_degree)
+    candidate = panel.on_panel & (panel.depth_m > growth)
     # The surface's edges join what the alpha shape keeps on its boundary; where
     # it closes over a break's floor (the paper's "lowest point" problem) those
     # floor points are inside the solid, so the grid's neighbours join them too.
@@ -143,40 +152,38 @@ def measure_breaks(
     mouth = panel.mouths.xyz
     short = np.linalg.norm(mouth[mesh_edges[:, 0]] - mouth[mesh_edges[:, 1]], axis=1) <= longest
     edges = np.vstack([mesh_edges[short], panel.grid_edges])
-    fragments = connected_regions(candidate, edges, min_points=1)
+    fragments = connected_regions(candidate, edges, min_points=1, seed=seed)
     regions = [
         r
         for r in merge_fragments(fragments, panel.mouths.uv, panel.mouths.spacing_m)
         if len(r) >= MIN_REGION_POINTS
     ]
     spacing = panel.mouths.spacing_m
+    uv, area = panel.mouths.uv, panel.mouths.area_m2
     paths: list[FloatArray] = []
-    owners: list[npt.NDArray[np.intp]] = []
-    for r in regions:
-        traced = trace_paths(panel.mouths.uv[r], panel.mouths.area_m2[r], spacing)
-        # Each beam of the region belongs to the path nearest to it.
-        nearest = np.argmin(
-            np.column_stack([distance_to(p, panel.mouths.uv[r], spacing / 4) for p in traced]),
-            axis=1,
-        )
+    of_region: list[int] = []
+    for i, r in enumerate(regions):
+        traced = trace_paths(uv[r], area[r], spacing)
         paths += traced
-        owners += [r[nearest == k] for k in range(len(traced))]
+        of_region += [i] * len(traced)
     if not paths:
         return ScanMeasurement(panel=panel, breaks=())
+    owners = _owners(paths, of_region, regions, uv, spacing)
+    widths = _widths(paths, owners, area, spacing)
+    trimmed = trimmed_at_junctions(paths, [w / 2 + spacing for w in widths], spacing / 4)
+    of_region = [i for i, p in zip(of_region, trimmed, strict=True) if p is not None]
+    paths = [p for p in trimmed if p is not None]
+    owners = _owners(paths, of_region, regions, uv, spacing)
+    widths = _widths(paths, owners, area, spacing)
     # A beam is integrated across the break whose path is nearest to it, so
     # breaks that meet or run close do not count each other's beams.
     # Beams beyond any break's reach (its width, the footprint, a spacing or two)
     # are no one's: bounding the search keeps it cheap on a fine scan.
     dense = [densify_uv(p, spacing / 4)[0] for p in paths]
-    widths = [
-        panel.mouths.area_m2[o].sum()
-        / max(np.linalg.norm(np.diff(p, axis=0), axis=1).sum(), spacing)
-        for p, o in zip(paths, owners, strict=True)
-    ]
     range_m = float(np.median(np.linalg.norm(panel.mouths.xyz - panel.scanner_position, axis=1)))
     bound = max(widths) + 3 * footprint_sigma_m(range_m) + 2 * spacing
     labels = np.append(np.repeat(np.arange(len(paths)), [len(d) for d in dense]), -1)
-    _, j = cKDTree(np.vstack(dense)).query(panel.mouths.uv, distance_upper_bound=bound)
+    _, j = cKDTree(np.vstack(dense)).query(uv, distance_upper_bound=bound)
     nearest_path = labels[np.minimum(j, len(labels) - 1)]
 
     def measure(k: int, blur: ScanBlur | None) -> MeasuredBreak | None:
@@ -209,6 +216,40 @@ def measure_breaks(
         blur = ScanBlur(float(np.median(ratios)), float(np.max(ratios)), mixing)
         measured = [b if _keeps(b, mixing) else measure(k, blur) for k, b in enumerate(measured)]
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))
+
+
+def _owners(
+    paths: list[FloatArray],
+    of_region: list[int],
+    regions: list[npt.NDArray[np.intp]],
+    uv: FloatArray,
+    spacing_m: float,
+) -> list[npt.NDArray[np.intp]]:
+    """The beams of each path: those of its region nearest to it of the region's paths."""
+    owners: list[npt.NDArray[np.intp]] = [np.zeros(0, dtype=np.intp)] * len(paths)
+    for i, r in enumerate(regions):
+        ks = [k for k, region in enumerate(of_region) if region == i]
+        if not ks:
+            continue
+        distance = np.column_stack([distance_to(paths[k], uv[r], spacing_m / 4) for k in ks])
+        nearest = np.argmin(distance, axis=1)
+        for n, k in enumerate(ks):
+            owners[k] = r[nearest == n]
+    return owners
+
+
+def _widths(
+    paths: list[FloatArray],
+    owners: list[npt.NDArray[np.intp]],
+    area_m2: FloatArray,
+    spacing_m: float,
+) -> list[float]:
+    """Each path's rough width, metres: its beams' area over its length."""
+    lengths = [float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in paths]
+    return [
+        float(area_m2[o].sum()) / max(length, spacing_m)
+        for length, o in zip(lengths, owners, strict=True)
+    ]
 
 
 def _resolved_rect(b: MeasuredBreak | None) -> bool:

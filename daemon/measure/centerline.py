@@ -273,6 +273,29 @@ def split_at_turns(path: FloatArray, lag: int) -> list[FloatArray]:
     return sorted(out, key=len, reverse=True)
 
 
+def trimmed_at_junctions(
+    paths: list[FloatArray], reaches_m: list[float], step_m: float
+) -> list[FloatArray | None]:
+    """Each (k, 2) path without the stretches at its ends that lie within another
+    path's reach where that one runs on past them: a branch starts in its parent's
+    mouth, and the beams there are the parent's. None where nothing is left (a spur
+    inside its parent). An end shared with another path's end (a path cut at a
+    turn) is kept. Loops over pairs of paths (a handful), never over points."""
+    out: list[FloatArray | None] = []
+    for k, path in enumerate(paths):
+        inside = np.zeros(len(path), dtype=bool)
+        for j, other in enumerate(paths):
+            if j == k or len(other) < 2:
+                continue
+            dense, arc, _ = densify_uv(other, step_m)
+            d, i = cKDTree(dense).query(path)
+            runs_on = (arc[i] > reaches_m[j]) & (arc[i] < arc[-1] - reaches_m[j])
+            inside |= (d <= reaches_m[j]) & runs_on
+        outside = np.flatnonzero(~inside)
+        out.append(path[outside[0] : outside[-1] + 1] if len(outside) else None)
+    return out
+
+
 def _joined(path: FloatArray, parent: FloatArray, gap_m: float) -> tuple[FloatArray, int | None]:
     """`path` started at the parent's nearest sample (index returned), when one of its
     ends lies within `gap_m` of it (a branch starts in its parent's mouth); else

@@ -65,10 +65,12 @@ MIN_MEMBER_POINTS = 3
 # four parameters, and it bounds the fit's cost on fine scans.
 MAX_FIT_BEAMS = 1500
 # The face's intensity level is the median of at least this many beams clear of
-# the break; it is taken as clipped when more than this share sit at the top value
-# (continuous intensities tie at their maximum only when clipped).
+# the break; it is taken as clipped when more than this share, and more than one
+# beam, sit at the top value: clipping piles the face up there (the 0.8 m scene:
+# all of it), while one beam is always at the maximum and intensities stored to
+# four decimals (PTX) tie there now and then.
 MIN_FACE_BEAMS = 20
-SATURATED_SHARE = 0.01
+SATURATED_SHARE = 0.05
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,8 @@ def relative_brightness(beams: FloatArray, face: FloatArray) -> Brightness | Non
         return None
     top = max(float(beams.max()), float(face.max()))
     level = float(np.mean(face))
-    if not level > 0 or np.mean(face >= top) > SATURATED_SHARE:
+    at_top = np.count_nonzero(face >= top)
+    if not level > 0 or at_top > max(1.0, SATURATED_SHARE * len(face)):
         return None
     return Brightness(beams / level, float(np.std(face / level)), len(face))
 
@@ -249,12 +252,18 @@ def measure_path(
     along_band, offset_band, foot = along_near[inside], offset_near[inside], foot[inside]
     thin = slice(None, None, max(1, len(band) // MAX_FIT_BEAMS))
     fit_sample = band[thin]
-    # One section for the whole break: each station's offsets scaled to the
-    # median width, so a break that narrows and widens still collapses to one
-    # shape (the local width from the deep beams' area is good enough to scale).
-    local = np.interp(along_band[thin], stations, count_profile)
-    scale = count_width / np.clip(local, count_width / 4, None)
+    # One section for the whole break: on a resolved one each station's offsets
+    # are scaled to the median width, so a break that narrows and widens still
+    # collapses to one shape (the local width from the deep beams' area is good
+    # enough to scale). On an unresolved one that area is the footprint's blur
+    # over the few beams deep enough, not the section's width: scaling by it
+    # would smear the section, and the fit would read the smear as shape.
     width0 = max(count_width, spacing / 4)
+    section_resolved = resolved(width0, sigma0, spacing)
+    scale = 1.0
+    if section_resolved:
+        local = np.interp(along_band[thin], stations, count_profile)
+        scale = count_width / np.clip(local, count_width / 4, None)
     tan_across = _tan_incidence_across(mouths.xyz[band], scanner_position, plane, tangents[foot])
     brightness = None
     if intensity is not None:
@@ -278,7 +287,6 @@ def measure_path(
         brightness,
         tan_across,
     )
-    section_resolved = resolved(width0, sigma0, spacing)
     measured_blur = fit.sigma_m / sigma0 if section_resolved and not fit.at_bound else None
 
     by_u = np.argsort(along_band)

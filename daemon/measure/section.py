@@ -343,9 +343,24 @@ def _fit(
     pinned_sigma: float | None = None,
     max_sigma: float | None = None,
     mixing: float = np.inf,
+    dimming: Dimming | None = None,
+    start_fit: SectionFit | None = None,
 ) -> SectionFit:
-    def residual(p: FloatArray) -> FloatArray:
+    """Least-squares fit of one shape's (width, depth, centre, blur) to the depths;
+    with `dimming`, to its integral too, weighed against the depths by their
+    scatter about `start_fit` (the fit to the depths alone, where it starts)."""
+
+    def depth_residual(p: FloatArray) -> FloatArray:
         return model_depth(v, shape, p[0], p[1], p[2], p[3], mixing) - d
+
+    residual = depth_residual
+    if dimming is not None and start_fit is not None:
+        scale = max(start_fit.rms_m, 1e-9) / dimming.sigma_m
+
+        def residual(p: FloatArray) -> FloatArray:
+            trial = SectionFit(shape, p[0], p[1], p[2], p[3], 0.0, np.inf, mixing)
+            modelled = model_dimming_m(trial, dimming.centre_m, dimming.half_m, dimming.tan)
+            return np.append(depth_residual(p), scale * (modelled - dimming.seen_m))
 
     lo = [1e-5, 1e-5, -width0, 0.0]
     top = SIGMA_SLACK * sigma0 if max_sigma is None else min(SIGMA_SLACK * sigma0, max_sigma)
@@ -353,10 +368,13 @@ def _fit(
     if pinned_sigma is not None:
         # least_squares needs lo < hi: a band far inside the blur's own uncertainty.
         lo[3], hi[3] = pinned_sigma * (1 - 1e-6), pinned_sigma * (1 + 1e-6) + 1e-12
-    start = np.clip([width0, depth0, 0.0, sigma0], lo, hi)
+    first = [width0, depth0, 0.0, sigma0]
+    if start_fit is not None:
+        first = [start_fit.width_m, start_fit.depth_m, start_fit.centre_m, start_fit.sigma_m]
+    start = np.clip(first, lo, hi)
     sol = least_squares(residual, start, bounds=(lo, hi), x_scale="jac", max_nfev=MAX_EVALUATIONS)
     w, dd, c, s = sol.x
-    rms = float(np.sqrt(np.mean(sol.fun**2)))
+    rms = float(np.sqrt(np.mean(depth_residual(sol.x) ** 2)))
     return SectionFit(shape, float(w), float(dd), float(c), float(s), rms, float(hi[3]), mixing)
 
 
@@ -405,7 +423,16 @@ def fit_section(
         fits = {
             s: _fit(s, v, d, width0, depth0, sigma0, pinned_sigma=pin, mixing=mixing) for s in FILL
         }
-        return _choose(fits, v, brightness, spacing_m, tan_across)
+        # The depths of a section this narrow tell its area, hardly its width and
+        # depth apart (a narrower, deeper one reads alike); the dimming, an
+        # integral of the walls' slope, tells them apart, so each shape is fitted
+        # to both.
+        dimming = _seen_dimming(v, brightness, fits, spacing_m, tan_across)
+        fits = {
+            s: _fit(s, v, d, width0, depth0, sigma0, pin, None, mixing, dimming, f)
+            for s, f in fits.items()
+        }
+        return _choose(fits, v, brightness, spacing_m, tan_across, dimming)
     cap = None if blur is None else blur.max_ratio * sigma0
     mixing = np.inf if blur is None else blur.mixing_m(sigma0)
     fits = {s: _fit(s, v, d, width0, depth0, sigma0, max_sigma=cap, mixing=mixing) for s in FILL}
@@ -418,8 +445,10 @@ def _choose(
     brightness: Brightness | None,
     bin_m: float,
     tan_across: float,
+    dimming: Dimming | None = None,
 ) -> SectionFit:
-    """The shape `fit_section` keeps of `fits`, one per shape (see there)."""
+    """The shape `fit_section` keeps of `fits`, one per shape (see there); `dimming`
+    the beams' dimming the fits were made to (default: read over these fits)."""
     best = min(fits.values(), key=lambda f: f.rms_m)
     variance = max(best.rms_m, 1e-9) ** 2
     chi2 = {s: len(v) * (f.rms_m**2 - best.rms_m**2) / variance for s, f in fits.items()}
@@ -431,12 +460,12 @@ def _choose(
         # much as the face, a V's or a rounded section's tilted walls less.
         # Compared as integrals across the break, which no blur changes (nor a
         # fitted blur that stands for something else, such as a bend).
-        seen, sigma, centre, half = _seen_dimming(v, brightness, fits, bin_m)
+        seen = dimming or _seen_dimming(v, brightness, fits, bin_m, tan_across)
         free = {s: f for s, f in fits.items() if not f.at_bound} or fits
 
         def score(f: SectionFit) -> float:
-            modelled = model_dimming_m(f, centre, half, tan_across)
-            return chi2[f.shape] + ((modelled - seen) / sigma) ** 2
+            modelled = model_dimming_m(f, seen.centre_m, seen.half_m, seen.tan)
+            return chi2[f.shape] + ((modelled - seen.seen_m) / seen.sigma_m) ** 2
 
         return min(free.values(), key=score)
     alike = {s: f for s, f in fits.items() if chi2[s] <= SHAPE_CHI2}
@@ -446,12 +475,32 @@ def _choose(
     return min(pool.values(), key=lambda f: f.rms_m)
 
 
+@dataclass(frozen=True)
+class Dimming:
+    """The beams' integral of 1 - brightness across a break, metres.
+
+    Attributes:
+        seen_m, sigma_m: the integral and its standard uncertainty.
+        centre_m, half_m: the window it was taken over (offset and half-width).
+        tan: tangent of the beams' incidence across the break (`model_dimming_m`).
+    """
+
+    seen_m: float
+    sigma_m: float
+    centre_m: float
+    half_m: float
+    tan: float
+
+
 def _seen_dimming(
-    v: FloatArray, brightness: Brightness, fits: dict[str, SectionFit], bin_m: float
-) -> tuple[float, float, float, float]:
-    """The beams' integral of 1 - brightness across the break and its standard
-    uncertainty, metres, over a window (centre, half-width) that holds every fit's
-    section and its blur, as far as the beams reach."""
+    v: FloatArray,
+    brightness: Brightness,
+    fits: dict[str, SectionFit],
+    bin_m: float,
+    tan_across: float,
+) -> Dimming:
+    """The beams' dimming over a window that holds every fit's section and its
+    blur, as far as the beams reach."""
     centre = min(fits.values(), key=lambda f: f.rms_m).centre_m
     offset = v - centre
     widest = max(f.width_m / 2 + 3.0 * f.sigma_m for f in fits.values()) + bin_m
@@ -465,21 +514,22 @@ def _seen_dimming(
     # error runs through the whole window.
     spread = bin_m**2 * np.sum(1.0 / count[seen]) + (2 * half) ** 2 / brightness.n_face
     sigma = brightness.face_sigma * np.sqrt(spread)
-    return float((total[seen] / count[seen]).sum() * bin_m), float(sigma), centre, half
+    integral = float((total[seen] / count[seen]).sum() * bin_m)
+    return Dimming(integral, float(sigma), centre, half, tan_across)
 
 
 def model_dimming_m(fit: SectionFit, centre: float, half: float, tan_across: float) -> float:
     """The integral of 1 - `model_brightness` of `fit` over [centre - half, centre +
     half], metres, with what a beam oblique by `tan_across` across the break changes:
-    on a rectangle it hits the far wall over D tan of the mouth, which returns tan
-    of the floor's power; on a V one wall turns towards it and one away, which
-    returns 2 D tan^2 sin(slope) more in all."""
+    on a rectangle it hits the far wall over D tan of the mouth (at most all of
+    it), which returns tan of the floor's power; on a V one wall turns towards it
+    and one away, which returns 2 D tan^2 sin(slope) more in all."""
     v = np.linspace(centre - half, centre + half, 1201)
     power = model_brightness(v, *fit.model_args)
     dimming = float(np.trapezoid(1.0 - power, v))
     t = min(abs(tan_across), 1.0)
     if fit.shape == "rect":
-        return dimming + fit.depth_m * t * (1.0 - t)
+        return dimming + min(fit.depth_m * t, fit.width_m) * (1.0 - t)
     if fit.shape == "v":
         # sin(slope) = sqrt(1 - cos^2), the cosine being the walls' weight.
         sine = np.sqrt(1.0 - _v_wall_weight(fit.width_m, fit.depth_m) ** 2)

@@ -5,6 +5,10 @@ reference plane than the surface noise explains, inside the panel's outline.
 
 - The depth threshold is derived from the measured noise: the Gaussian quantile
   at which fewer than one of the n points is expected to exceed it by chance.
+  A region grows from those points through neighbours deeper than a lower
+  growth threshold (hysteresis, `growth_threshold_m`): a narrow break seen
+  through a wide footprint (a V as wide as the footprint reads a third of its
+  depth) passes the first only in places, and would fall apart into fragments.
 - Connectivity is the mesh's: two candidate points are neighbours when an edge
   of the reconstructed surface joins them.
 - The panel's outline is the 2D convex hull of the face's inliers on the plane,
@@ -34,6 +38,8 @@ IntArray = npt.NDArray[np.intp]
 BoolArray = npt.NDArray[np.bool_]
 
 MIN_REGION_POINTS = 3
+# Expected number of a face beam's neighbours that pass the growth threshold.
+GROWTH_RATE = 0.2
 
 
 def detection_threshold_m(noise_sigma_m: float, n_points: int) -> float:
@@ -44,6 +50,20 @@ def detection_threshold_m(noise_sigma_m: float, n_points: int) -> float:
     """
     k = max(3.0, float(-ndtri(1.0 / max(n_points, 2))))
     return k * noise_sigma_m
+
+
+def growth_threshold_m(noise_sigma_m: float, mean_degree: float) -> float:
+    """Depth above which a point joins a break it touches, metres (hysteresis).
+
+    The Gaussian quantile at which a beam of the face has, among its
+    `mean_degree` neighbours, GROWTH_RATE of one deeper than it by chance: a
+    break's edge then gathers clusters of noise of GROWTH_RATE / (1 - GROWTH_RATE)
+    beams per edge beam on average (a subcritical branching process), while the
+    beams of a break too faint to pass `detection_threshold_m` everywhere still
+    join its deeper ones. Never above 3 sigma (the face's band).
+    """
+    k = float(-ndtri(GROWTH_RATE / max(mean_degree, 1.0)))
+    return min(3.0, max(k, 0.0)) * noise_sigma_m
 
 
 def inside_outline(uv: FloatArray, outline_uv: FloatArray, margin_m: float) -> BoolArray:
@@ -64,10 +84,15 @@ def inside_outline(uv: FloatArray, outline_uv: FloatArray, margin_m: float) -> B
 
 
 def connected_regions(
-    candidate: BoolArray, edges: IntArray, min_points: int = MIN_REGION_POINTS
+    candidate: BoolArray,
+    edges: IntArray,
+    min_points: int = MIN_REGION_POINTS,
+    seed: BoolArray | None = None,
 ) -> list[IntArray]:
     """Connected groups of candidate points, joined by (m, 2) point-index edges.
 
+    With `seed` (n,), only the groups holding at least one seed point are kept
+    (hysteresis: `candidate` is the weak test, `seed` the strong one).
     Returns index arrays (into the points) of the groups with at least
     `min_points` points, largest first.
     """
@@ -78,6 +103,10 @@ def connected_regions(
     _, labels = csgraph.connected_components(graph, directed=False)
     labels = np.where(candidate, labels, -1)
     ids, counts = np.unique(labels[candidate], return_counts=True)
+    if seed is not None:
+        seeded = np.unique(labels[seed & candidate])
+        keep_ids = np.isin(ids, seeded)
+        ids, counts = ids[keep_ids], counts[keep_ids]
     ids = ids[counts >= min_points]
     counts = counts[counts >= min_points]
     order = np.argsort(-counts, kind="stable")
