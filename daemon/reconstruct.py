@@ -350,8 +350,8 @@ class AlphaComplex:
         `neighbors` are of the tetrahedra `tets` (all when None), in positions of `tets`.
         """
         inside = inner if tets is None else inner[tets]
-        # A hull face (nb == -1) reads inside[-1], the last tetrahedron: mask those after.
-        open_side = ~inside[neighbors] | (neighbors < 0)
+        # A hull face (nb == -1) reads the appended False: no interior tetrahedron across.
+        open_side = ~np.take(np.append(inside, False), neighbors)
         open_side &= inside[:, None]
         tet, local = np.nonzero(open_side)
         if tets is not None:
