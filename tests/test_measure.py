@@ -204,6 +204,27 @@ def test_collinear_fragments_merge_and_parallel_breaks_stay_apart():
     assert len(merge_fragments(far, uv_far, spacing)) == 2
 
 
+def test_fragments_merge_by_their_strong_points_not_the_noise_they_grew():
+    """Two pieces of one break in line at the card's 7 mm spacing, the second with a
+    cluster of weak (grown) beams at the side of its near end: read from its strong
+    beams it still points at the first, and they merge; read from all its beams it
+    would turn aside and stay apart."""
+    from crackwatch.daemon.measure.segment import merge_fragments
+
+    spacing = 0.007
+    first = np.column_stack([np.arange(0, 0.05, spacing), np.zeros(8)])
+    second = np.column_stack([np.arange(0.084, 0.12, spacing), np.zeros(6)])
+    grown = np.array(
+        [[0.084, 0.007], [0.084, 0.014], [0.091, 0.014], [0.084, 0.021], [0.091, 0.021]]
+    )
+    uv = np.vstack([first, second, grown])
+    strong = np.r_[np.ones(14, dtype=bool), np.zeros(5, dtype=bool)]
+    regions = [np.arange(8), np.arange(8, 19)]
+    assert len(merge_fragments(regions, uv, spacing)) == 2
+    (merged,) = merge_fragments(regions, uv, spacing, strong)
+    assert sorted(merged.tolist()) == list(range(19))
+
+
 def test_a_break_running_off_the_panel_edge_is_not_confused_with_the_edge(scene):
     """The groove opens the panel's side: it ends at the edge, and the edge (where
     the beams fall past the panel) is no break."""
@@ -524,20 +545,26 @@ def test_brightness_picks_the_shape_where_the_grid_hides_a_narrow_section():
     assert np.median(blind_errors) < -1.5e-3
 
 
-def test_an_ideal_beams_smear_is_not_read_as_the_footprints_mixing():
+@pytest.mark.parametrize("seed", [0, 2])
+def test_an_ideal_beams_smear_is_not_read_as_the_footprints_mixing(seed):
     """Paper Scan 2 with the ideal beam, 1 mrad: its V break narrows (6 -> 2.5 mm) and
     deepens along its length, and collapsed onto one section it shows a blur of about
     0.9 mm that no footprint made (its rectangles show 0.1-0.2 mm). Read as mixing, the
-    power weighting made that V about 1.4 mm too deep; read as a smear, within 0.3 mm."""
+    power weighting made that V about 1.4 mm too deep; read as a smear, within 0.3 mm.
+    The collapse scales each station's offsets by its width and its depths by its
+    depth (seed 2: scaled by the count of deep beams alone, which is a shrinking share
+    of a V's width as it gets shallower, it read 2.4 mm narrow and 3.8 mm deep)."""
     from crackwatch.sim.backend import BEAMS
     from crackwatch.sim.scene import builtin_scene
 
     scene = builtin_scene("paper-scan2")
-    scan, truth = simulate_scan(scene, scene.epoch, step_rad=1e-3, seed=0, beam=BEAMS["ideal"])
+    scan, truth = simulate_scan(scene, scene.epoch, step_rad=1e-3, seed=seed, beam=BEAMS["ideal"])
     got = _match(analyze(scan).measurement.breaks, truth)[0]
     true_depth = float(np.median(truth.grooves[0].depth_profile_m))
+    true_width = float(np.median(truth.grooves[0].width_profile_m))
     assert got.shape == "v"
     assert abs(got.depth_m - true_depth) < 0.0003
+    assert abs(got.width_median_m - true_width) < 0.0004
 
 
 def test_the_share_of_a_section_its_beams_show():

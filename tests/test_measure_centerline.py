@@ -218,6 +218,34 @@ def test_a_narrow_fork_is_measured_as_its_own_v(scene, angle_deg, seed):
     )
 
 
+@pytest.mark.parametrize("shape", ["v", "rect"])
+def test_a_lone_break_near_the_resolution_limit_reads_its_shape(scene, shape):
+    """One break, 6 -> 2.7 mm wide and 4.5 -> 2 mm deep, at 1 mrad with the HDS 7000:
+    its median count width is just under three footprint sigmas, and no other break
+    measures the scan's blur. The instrument's nominal footprint stands in for it, so
+    the walls' dimming still tells a V from a rectangle (before: the V read as a
+    rectangle, 1.7 mm narrow and 1.1 mm shallow); each within 0.3 mm."""
+    panel = dataclasses.replace(scene.panel, width_m=0.26, height_m=0.12)
+    g = Groove(
+        start_m=(-0.11, -0.02),
+        end_m=(0.11, 0.03),
+        via_m=((0.0, 0.01),),
+        width_m=0.006,
+        depth_m=0.0045,
+        shape=shape,
+        width_profile=(1.0, 0.8, 0.45),
+        depth_profile=(1.0, 0.8, 0.45),
+    )
+    s = dataclasses.replace(scene, panel=panel, grooves=(g,))
+    scan, truth = simulate_scan(s, s.epoch, step_rad=1e-3, seed=1, beam=BEAMS["hds7000"])
+    (got,) = analyze(scan).measurement.breaks
+    assert got.shape == shape
+    assert got.width_median_m == pytest.approx(
+        np.median(truth.grooves[0].width_profile_m), abs=3e-4
+    )
+    assert got.depth_m == pytest.approx(np.median(truth.grooves[0].depth_profile_m), abs=3e-4)
+
+
 def test_a_v_section_is_measured_as_a_v(scene):
     """Blurred by the footprint, a smaller rounded section mimics a V only with the
     widest blur allowed; the V, fitting without, is chosen and its width is right."""

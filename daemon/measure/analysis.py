@@ -30,7 +30,7 @@ from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
 from crackwatch.daemon.measure.mixed import mixed_pixels
 from crackwatch.daemon.measure.profile import ProfileSettings, measure_path
 from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
-from crackwatch.daemon.measure.section import ScanBlur, footprint_sigma_m
+from crackwatch.daemon.measure.section import NOMINAL_BLUR, ScanBlur, footprint_sigma_m
 from crackwatch.daemon.measure.segment import (
     MIN_REGION_POINTS,
     connected_regions,
@@ -155,7 +155,7 @@ def measure_breaks(
     fragments = connected_regions(candidate, edges, min_points=1, seed=seed)
     regions = [
         r
-        for r in merge_fragments(fragments, panel.mouths.uv, panel.mouths.spacing_m)
+        for r in merge_fragments(fragments, panel.mouths.uv, panel.mouths.spacing_m, seed)
         if len(r) >= MIN_REGION_POINTS
     ]
     spacing = panel.mouths.spacing_m
@@ -206,15 +206,17 @@ def measure_breaks(
     # The beam's blur is a property of the instrument and the scan, not of one
     # break: where the scan's resolved breaks measured it, the breaks that did not
     # (too narrow to show their own, or a fit that ran to the blur's bound) are
-    # measured again with it (README, "Measured accuracy").
-    # The footprint's own blur shows on the rectangular sections (their floor
-    # returns as the face does); the other shapes' fits are made again with it.
+    # measured again with it (README, "Measured accuracy"); where none did, with
+    # the instrument's nominal footprint. The footprint's own blur shows on the
+    # rectangular sections (their floor returns as the face does); the other
+    # shapes' fits are made again with it.
     ratios = [b.blur_ratio for b in measured if b is not None and b.blur_ratio is not None]
     rect = [b.blur_ratio for b in measured if _resolved_rect(b)]
+    mixing = float(np.median(rect)) if rect else None
+    blur = NOMINAL_BLUR
     if ratios:
-        mixing = float(np.median(rect)) if rect else None
         blur = ScanBlur(float(np.median(ratios)), float(np.max(ratios)), mixing)
-        measured = [b if _keeps(b, mixing) else measure(k, blur) for k, b in enumerate(measured)]
+    measured = [b if _keeps(b, mixing) else measure(k, blur) for k, b in enumerate(measured)]
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))
 
 

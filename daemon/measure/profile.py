@@ -89,6 +89,25 @@ def _window_sums(
     return cumulative[i_hi] - cumulative[i_lo]
 
 
+def _window_quantile(
+    sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: FloatArray, q: float
+) -> FloatArray:
+    """The q-quantile of `values` of points with sorted_u in [lo, hi), per station
+    (NaN where none)."""
+    i_lo = np.searchsorted(sorted_u, lo, side="left")
+    i_hi = np.searchsorted(sorted_u, hi, side="left")
+    size = i_hi - i_lo
+    out = np.full(len(lo), np.nan)
+    if not len(values) or size.max() == 0:
+        return out
+    index = i_lo[:, None] + np.arange(size.max())[None, :]
+    inside = index < i_hi[:, None]
+    table = np.where(inside, values[np.minimum(index, len(values) - 1)], np.nan)
+    some = size > 0
+    out[some] = np.nanquantile(table[some], q, axis=1)
+    return out
+
+
 def _edge_resolution_m(
     v_near: FloatArray, edges_v: tuple[float, float], spacing: float, blur_m: float
 ) -> float:
@@ -203,6 +222,7 @@ def measure_path(
     u, v, _ = project(mouths.uv[members])
     order = np.argsort(u)
     u, v, area = u[order], v[order], area[order]
+    member_depth = depth_m[members][order]
 
     # The break runs half a spacing past its outermost beams; stations cover
     # it end to end, each window clipped to the break, so the ends get widths
@@ -259,11 +279,28 @@ def measure_path(
     # over the few beams deep enough, not the section's width: scaling by it
     # would smear the section, and the fit would read the smear as shape.
     width0 = max(count_width, spacing / 4)
-    section_resolved = resolved(width0, sigma0, spacing)
+    section_resolved = resolved(width0, sigma0, spacing, blur)
     scale = 1.0
+    by_u = np.argsort(along_band)
+    integral = _window_sums(
+        along_band[by_u], (mouths.area_m2[band] * depth_m[band])[by_u, None], lo, hi
+    )[:, 0]
+    depth_scale = np.ones(len(stations))
     if section_resolved:
-        local = np.interp(along_band[thin], stations, count_profile)
-        scale = count_width / np.clip(local, count_width / 4, None)
+        deep = _window_quantile(u, member_depth, lo, hi, settings.deep_quantile)
+        known = np.isfinite(deep)
+        if known.any():
+            deep = np.interp(stations, stations[known], deep[known])
+            depth_scale = np.clip(deep / np.median(deep), 0.5, 2.0)
+        # The local width is the local area over the local depth: no threshold
+        # in it (a V's count of deep beams is a share of its width that shrinks
+        # as it gets shallower).
+        width_scale = np.clip(integral / (hi - lo), 0.0, None) / depth_scale
+        middle = float(np.median(width_scale[seen]))
+        if middle > 0:
+            width_scale = np.clip(width_scale / middle, 0.25, 4.0)
+            scale = 1.0 / np.interp(along_band[thin], stations, width_scale)
+    fit_depth_scale = np.interp(along_band[thin], stations, depth_scale)
     tan_across = _tan_incidence_across(mouths.xyz[band], scanner_position, plane, tangents[foot])
     brightness = None
     if intensity is not None:
@@ -278,7 +315,7 @@ def measure_path(
         brightness = relative_brightness(intensity[fit_sample], intensity[face])
     fit = fit_section(
         offset_band[thin] * scale,
-        depth_m[fit_sample],
+        depth_m[fit_sample] / fit_depth_scale,
         width0,
         d_floor,
         sigma0,
@@ -289,10 +326,6 @@ def measure_path(
     )
     measured_blur = fit.sigma_m / sigma0 if section_resolved and not fit.at_bound else None
 
-    by_u = np.argsort(along_band)
-    integral = _window_sums(
-        along_band[by_u], (mouths.area_m2[band] * depth_m[band])[by_u, None], lo, hi
-    )[:, 0]
     # A rectangular floor is read from the beams that see it alone: two
     # footprint sigmas inside both edges, clear of the far wall's shadow. On a
     # break too narrow for that (or not rectangular) the fitted D is the depth.
@@ -312,8 +345,10 @@ def measure_path(
     wall_loss = 0.0 if fit.shape == "v" else depth * tan_across / 2
     # Surface noise integrates to either sign; a width is never negative, and a
     # region whose median width is not positive was noise, not a break.
+    local_depth = depth * depth_scale
     profile = np.maximum(
-        (integral / (hi - lo) / fit.seen + wall_loss * depth) / (depth * fit.fill), 0.0
+        (integral / (hi - lo) / fit.seen + wall_loss * local_depth) / (local_depth * fit.fill),
+        0.0,
     )
     if not np.median(profile) > 0:
         return None

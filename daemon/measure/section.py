@@ -65,12 +65,6 @@ def footprint_sigma_m(range_m: float) -> float:
     return diameter / 4.0
 
 
-def resolved(width0: float, sigma0: float, spacing_m: float) -> bool:
-    """True when a section `width0` wide shows its shape and its blur: at least
-    RESOLVE_WIDTHS footprint sigmas and point spacings across."""
-    return width0 >= RESOLVE_WIDTHS * max(sigma0, spacing_m)
-
-
 @dataclass(frozen=True)
 class ScanBlur:
     """The beam's blur as measured on one scan's resolved sections, over the nominal.
@@ -85,11 +79,14 @@ class ScanBlur:
             alone, and the blur of another shape is the footprint's up to this, a
             smear of the beams' offsets beyond (a bend, a narrowing break collapsed
             onto one section, which keeps each beam's own return).
+        measured: False for `NOMINAL_BLUR`, the instrument's footprint as specified,
+            which stands in where no section of the scan measured it.
     """
 
     ratio: float
     max_ratio: float
     mixing_ratio: float | None = None
+    measured: bool = True
 
     def mixing_m(self, sigma0: float) -> float:
         """The footprint's mixing blur for a nominal `sigma0`, metres (inf: unknown)."""
@@ -100,6 +97,20 @@ class ScanBlur:
         """The blur pinned on a section too narrow to show its own: the footprint's
         (`mixing_ratio`) where the rectangles measured it, else `ratio`."""
         return self.ratio if self.mixing_ratio is None else self.mixing_ratio
+
+
+# The nominal footprint (FOOTPRINT_M, DIVERGENCE_RAD): what a scan with no
+# resolved section has to go by.
+NOMINAL_BLUR = ScanBlur(1.0, SIGMA_SLACK, None, measured=False)
+
+
+def resolved(width0: float, sigma0: float, spacing_m: float, blur: ScanBlur | None = None) -> bool:
+    """True when a section `width0` wide shows its shape and its blur: at least
+    RESOLVE_WIDTHS footprint sigmas and point spacings across. The footprint is
+    the nominal `sigma0`, or the scan's as its resolved sections measured it
+    (`blur`: an ideal beam's is a tenth of the nominal)."""
+    footprint = sigma0 if blur is None else blur.pin_ratio * sigma0
+    return width0 >= RESOLVE_WIDTHS * max(footprint, spacing_m)
 
 
 @dataclass(frozen=True, eq=False)
@@ -407,13 +418,15 @@ def fit_section(
     alike (within SHAPE_CHI2: one degree of freedom at about 3 sigma) compete,
     those at the blur's bound drop out, and the rectangle wins a tie.
     """
-    if not resolved(width0, sigma0, spacing_m):
+    if not resolved(width0, sigma0, spacing_m, blur):
         pin_m = sigma0 if blur is None else min(blur.pin_ratio, SIGMA_SLACK) * sigma0
         # The grid spreads a section too, as a box of one spacing (standard deviation
         # spacing / sqrt(12)); where that spread is the wider, the blur is not what
         # hides the section, and the fit keeps its freedom.
         pin = pin_m if pin_m >= spacing_m / np.sqrt(12.0) else None
-        if brightness is None or blur is None:
+        # A free blur is the measured one's stand-in only: left free under a
+        # nominal one, the fits slide along the area's ridge.
+        if brightness is None or blur is None or (pin is None and not blur.measured):
             return _fit("rect", v, d, width0, depth0, sigma0, pinned_sigma=pin)
         mixing = blur.mixing_m(sigma0)
         # Blurred, a narrow V and a narrower rectangle give alike depths, but the

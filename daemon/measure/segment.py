@@ -173,7 +173,9 @@ def _joins(
     return along > 0 and lateral <= spacing_m + along * np.tan(MERGE_ANGLE_RAD / 2)
 
 
-def merge_fragments(regions: list[IntArray], uv: FloatArray, spacing_m: float) -> list[IntArray]:
+def merge_fragments(
+    regions: list[IntArray], uv: FloatArray, spacing_m: float, strong: BoolArray | None = None
+) -> list[IntArray]:
     """Join regions that are pieces of one break: end to end, in line, with a short gap.
 
     A break narrower than the footprint and the spacing, or a V whose shallow
@@ -182,10 +184,16 @@ def merge_fragments(regions: list[IntArray], uv: FloatArray, spacing_m: float) -
     when an end of one lies within MERGE_GAP_SPACINGS spacings of an end of the
     other and the step between them keeps within MERGE_ANGLE_RAD of both ends'
     outward directions; a speck of one or two beams joins a fragment's end
-    only near its line (a spacing, or half that angle, from it). Loops over regions (tens),
-    never over points.
+    only near its line (a spacing, or half that angle, from it). With `strong` (n,), a
+    region's ends and directions are read from its points that pass it (the
+    detection threshold): the beams a region gathered by growth are noise at its
+    sides as much as break, and would turn a short piece's direction. Loops over
+    regions (tens), never over points.
     """
-    ends = [_ends(uv[r], spacing_m) for r in regions]
+    pieces = (
+        regions if strong is None else [r[strong[r]] if strong[r].any() else r for r in regions]
+    )
+    ends = [_ends(uv[r], spacing_m) for r in pieces]
     parent = list(range(len(regions)))
 
     def root(i: int) -> int:
