@@ -47,7 +47,7 @@ DEFAULT_QHULL_OPTIONS = "Qbb Qc Qz Q12"
 _OPPOSITE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], dtype=np.intp)
 
 # Rows per block of the sorting network in `_sorted_rows`: its (block,) columns stay in the
-# core's caches (8192 measured 1.5x faster than 131072 at 1M points).
+# core's caches (8192 measured 1.3x faster than 131072 at 1M points).
 SORT_BLOCK_ROWS = 8192
 # A sorting network for four values: compare-exchange these pairs of columns in turn.
 _SORT4 = ((0, 1), (2, 3), (0, 2), (1, 3), (1, 2))
@@ -198,8 +198,9 @@ def _sorted_rows(rows: IndexArray, dtype: type[np.signedinteger]) -> IndexArray:
     """(m, 4) `rows` with every row sorted ascending, as `dtype`.
 
     A sorting network of five compare-exchanges on the columns of blocks of
-    SORT_BLOCK_ROWS rows: 4x faster than np.sort(axis=1), which sorts each row of four on
-    its own (0.035 s against 0.142 s for the 6.5M rows of 1M points).
+    SORT_BLOCK_ROWS rows, cast on the way: 2-3x faster than a cast and np.sort(axis=1),
+    which sorts each row of four on its own (0.11 s against 0.26 s for the 6.5M rows of
+    1M points).
     """
     out = np.empty(rows.shape, dtype=dtype)
     for start in range(0, rows.shape[0], SORT_BLOCK_ROWS):
@@ -315,7 +316,7 @@ def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
         keys = face_keys(sorted_simplices).reshape(-1)
         order = np.argsort(keys)
         # np.take gathers the sorted keys faster than a second sort (0.20 s against 0.31 s
-        # for 22M keys, 1M points) or than keys[order].
+        # for 20M keys, 1M points) or than keys[order].
         keys = np.take(keys, order)
         same = keys[1:] == keys[:-1]
         del keys
@@ -327,7 +328,7 @@ def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
         del faces
     first = np.flatnonzero(same)
     del same
-    # np.take and np.put: 1.5-2x faster than the same gathers and scatters by indexing.
+    # np.take and np.put: up to 1.5x faster than indexing here (115.6k points; equal at 1M).
     a, b = np.take(order, first), np.take(order, first + 1)
     del order, first
     dtype = sorted_simplices.dtype

@@ -251,7 +251,7 @@ class AlphaComplex:
         if self._adjacencies and self._adjacencies[-1].upper_m >= upper_m:
             return self._adjacencies[-1]
         tets = np.flatnonzero(self.tet_radius_m <= upper_m)
-        # np.take: rows of a (m, 4) array 4-5x faster than by indexing.
+        # np.take: rows of a (m, 4) array 2-6x faster than by indexing.
         if self.tetrahedra.neighbors_known:
             position = np.full(self.simplices.shape[0] + 1, -1, dtype=self.simplices.dtype)
             position[tets] = np.arange(tets.size, dtype=position.dtype)
@@ -914,8 +914,8 @@ def _forest_weights(
     rank[order] = np.arange(k, dtype=index)
     # A missing neighbour (-1) reads this: later than every row, so never stored.
     rank[k] = k
-    # np.take, np.compress and column sums: 4-7x faster than fancy indexing, a boolean
-    # mask and count_nonzero(axis=1) on these (k, 4) arrays.
+    # np.take, np.compress and column sums: 1.4-11x faster than fancy indexing, a
+    # boolean mask and count_nonzero(axis=1) on these (k, 4) arrays (115.6k points).
     ends = np.take(rank, np.take(neighbors, order[:n_rows], axis=0))
     del order, rank
     earlier = ends < np.arange(n_rows, dtype=index)[:, None]
