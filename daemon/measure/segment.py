@@ -186,14 +186,17 @@ def merge_fragments(
     outward directions; a speck of one or two beams joins a fragment's end
     only near its line (a spacing, or half that angle, from it). With `strong` (n,), a
     region's ends and directions are read from its points that pass it (the
-    detection threshold): the beams a region gathered by growth are noise at its
-    sides as much as break, and would turn a short piece's direction. Loops over
-    regions (tens), never over points.
+    detection threshold) as well as from all of them, and either may join: the
+    beams a region gathered by growth are noise at its sides as much as break, and
+    can turn a short piece's direction, while its strong beams alone can be too few
+    to give one. Loops over regions (tens), never over points.
     """
-    pieces = (
-        regions if strong is None else [r[strong[r]] if strong[r].any() else r for r in regions]
-    )
-    ends = [_ends(uv[r], spacing_m) for r in pieces]
+    ends = [_ends(uv[r], spacing_m) for r in regions]
+    if strong is not None:
+        ends = [
+            e + _ends(uv[r[strong[r]]], spacing_m) if strong[r].any() else e
+            for e, r in zip(ends, regions, strict=True)
+        ]
     parent = list(range(len(regions)))
 
     def root(i: int) -> int:
