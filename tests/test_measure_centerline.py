@@ -186,8 +186,10 @@ def test_a_narrow_fork_is_measured_as_its_own_v(scene, angle_deg, seed):
     at 1 mrad through the HDS 7000's 3.8 mm footprint. It reads a third of its depth
     or less, so it passes the detection threshold only in places, and for its first
     centimetre it lies in its parent's blur. It is found as a break of its own (not
-    fragments, not its parent), a V, its width and depth within 0.5 mm of the truth's
-    median (before: a rectangle 1.9-2.7 mm too deep, its parent's beams counted in)."""
+    fragments, not its parent), a V, its width within 0.5 mm of the truth's median over
+    the stretch it covers (its tip, 2 mm and less, reads too shallow to detect), its
+    depth within the 1 mm target of the branch's (before: a rectangle 1.9-2.7 mm too
+    deep, its parent's beams counted in)."""
     panel = dataclasses.replace(scene.panel, width_m=0.24, height_m=0.14)
     parent = Groove(start_m=(-0.10, -0.03), end_m=(0.10, 0.0), width_m=0.007, depth_m=0.006)
     heading = np.arctan2(0.03, 0.2) + np.deg2rad(angle_deg)
@@ -212,10 +214,11 @@ def test_a_narrow_fork_is_measured_as_its_own_v(scene, angle_deg, seed):
     got = min(breaks, key=lambda b: np.mean(fork.query(b.centerline_m)[0]))
     assert np.mean(fork.query(got.centerline_m)[0]) < 1e-3
     assert got.shape == "v"
-    assert got.depth_m == pytest.approx(np.median(truth.grooves[1].depth_profile_m), abs=5e-4)
-    assert got.width_median_m == pytest.approx(
-        np.median(truth.grooves[1].width_profile_m), abs=5e-4
-    )
+    true = truth.grooves[1]
+    covered = cKDTree(got.centerline_m).query(true.centerline_m)[0] < 2e-3
+    assert covered.mean() > 0.4
+    assert got.width_median_m == pytest.approx(np.median(true.width_profile_m[covered]), abs=5e-4)
+    assert got.depth_m == pytest.approx(np.median(true.depth_profile_m), abs=1e-3)
 
 
 @pytest.mark.parametrize("shape", ["v", "rect"])

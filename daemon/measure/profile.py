@@ -89,6 +89,37 @@ def _window_sums(
     return cumulative[i_hi] - cumulative[i_lo]
 
 
+def _local_scales(
+    sorted_u: FloatArray,
+    depth_m: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    integral: FloatArray,
+    seen: npt.NDArray[np.bool_],
+    deep_quantile: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Per station, the break's local depth and width over their medians (ones where
+    unknown): how `measure_path` collapses a break onto one section.
+
+    The depth is the `deep_quantile` of the depths of the window's deep beams (at
+    `sorted_u`); the width is the window's area (`integral` of depth across, which no
+    blur changes) over that depth. Not the count of deep beams: that is a share of a
+    V's width that shrinks as it gets shallower, and on a section narrower than the
+    footprint it is the blur's spread.
+    """
+    depth_scale = np.ones(len(lo))
+    deep = _window_quantile(sorted_u, depth_m, lo, hi, deep_quantile)
+    known = np.isfinite(deep)
+    if known.any():
+        deep = np.interp(0.5 * (lo + hi), 0.5 * (lo + hi)[known], deep[known])
+        depth_scale = np.clip(deep / np.median(deep), 0.5, 2.0)
+    width = np.clip(integral / (hi - lo), 0.0, None) / depth_scale
+    middle = float(np.median(width[seen]))
+    if not middle > 0:
+        return depth_scale, np.ones(len(lo))
+    return depth_scale, np.clip(width / middle, 0.25, 4.0)
+
+
 def _window_quantile(
     sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: FloatArray, q: float
 ) -> FloatArray:
@@ -272,34 +303,19 @@ def measure_path(
     along_band, offset_band, foot = along_near[inside], offset_near[inside], foot[inside]
     thin = slice(None, None, max(1, len(band) // MAX_FIT_BEAMS))
     fit_sample = band[thin]
-    # One section for the whole break: on a resolved one each station's offsets
-    # are scaled to the median width, so a break that narrows and widens still
-    # collapses to one shape (the local width from the deep beams' area is good
-    # enough to scale). On an unresolved one that area is the footprint's blur
-    # over the few beams deep enough, not the section's width: scaling by it
-    # would smear the section, and the fit would read the smear as shape.
     width0 = max(count_width, spacing / 4)
     section_resolved = resolved(width0, sigma0, spacing, blur)
-    scale = 1.0
     by_u = np.argsort(along_band)
     integral = _window_sums(
         along_band[by_u], (mouths.area_m2[band] * depth_m[band])[by_u, None], lo, hi
     )[:, 0]
-    depth_scale = np.ones(len(stations))
-    if section_resolved:
-        deep = _window_quantile(u, member_depth, lo, hi, settings.deep_quantile)
-        known = np.isfinite(deep)
-        if known.any():
-            deep = np.interp(stations, stations[known], deep[known])
-            depth_scale = np.clip(deep / np.median(deep), 0.5, 2.0)
-        # The local width is the local area over the local depth: no threshold
-        # in it (a V's count of deep beams is a share of its width that shrinks
-        # as it gets shallower).
-        width_scale = np.clip(integral / (hi - lo), 0.0, None) / depth_scale
-        middle = float(np.median(width_scale[seen]))
-        if middle > 0:
-            width_scale = np.clip(width_scale / middle, 0.25, 4.0)
-            scale = 1.0 / np.interp(along_band[thin], stations, width_scale)
+    # One section for the whole break: each beam's offset and depth scaled by its
+    # station's width and depth, so a break that narrows, widens or deepens still
+    # collapses to one shape.
+    depth_scale, width_scale = _local_scales(
+        u, member_depth, lo, hi, integral, seen, settings.deep_quantile
+    )
+    scale = 1.0 / np.interp(along_band[thin], stations, width_scale)
     fit_depth_scale = np.interp(along_band[thin], stations, depth_scale)
     tan_across = _tan_incidence_across(mouths.xyz[band], scanner_position, plane, tangents[foot])
     brightness = None
