@@ -442,7 +442,18 @@ def fit_section(
         # to both.
         dimming = _seen_dimming(v, brightness, fits, spacing_m, tan_across)
         fits = {
-            s: _fit(s, v, d, width0, depth0, sigma0, pin, None, mixing, dimming, f)
+            s: _fit(
+                s,
+                v,
+                d,
+                width0,
+                depth0,
+                sigma0,
+                pinned_sigma=pin,
+                mixing=mixing,
+                dimming=dimming,
+                start_fit=f,
+            )
             for s, f in fits.items()
         }
         return _choose(fits, v, brightness, spacing_m, tan_across, dimming)
