@@ -26,12 +26,11 @@ import numpy.typing as npt
 from scipy.spatial import ConvexHull, Delaunay, KDTree, QhullError
 
 from crackwatch.daemon.pages import with_small_pages
+from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import GeometryError, InputError
 
-FloatArray = npt.NDArray[np.float64]
 IndexArray = npt.NDArray[np.int32] | npt.NDArray[np.intp]
 UIntArray = npt.NDArray[np.uint64]
-BoolArray = npt.NDArray[np.bool_]
 
 Backend = Literal["auto", "qhull", "cgal"]
 

@@ -74,6 +74,7 @@ from crackwatch.daemon.delaunay import (
     tetrahedralize,
 )
 from crackwatch.daemon.pages import with_small_pages
+from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import GeometryError, InputError
 
 __all__ = [
@@ -85,8 +86,6 @@ __all__ = [
     "alpha_shape",
 ]
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 # Simplices per chunk when computing radii: small enough that the few dozen (chunk,)
 # temporaries of a chunk stay in the core's caches (measured 25% faster than chunks of

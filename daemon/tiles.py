@@ -93,6 +93,7 @@ from crackwatch.daemon.reconstruct import (
     _radii,
     flatness,
 )
+from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import GeometryError, InputError
 
 __all__ = [
@@ -107,8 +108,6 @@ __all__ = [
     "tiled_alpha_shape",
 ]
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 # Core points per tile for tiles="auto": a worker then peaks near 210 MB (Qhull), and at 1M
 # points 50k tiles ran 8% faster than 100k ones (smaller Delaunays, ~9% margin points).

@@ -76,12 +76,11 @@ from crackwatch.daemon.tiles import (
     _tile_delaunay,
     _tile_jobs,
 )
+from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import GeometryError, InputError
 
 __all__ = ["MAX_MARGIN_DOUBLINGS", "PROBE_FACTOR", "TiledSearch", "tiled_auto_alpha"]
 
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 # First margin over the probe tile's own automatic alpha: the whole cloud's alpha is
 # usually a little larger (sparser places, components joined across tiles).

@@ -13,9 +13,8 @@ time, depth growth, closing below zero (callers reject non-positive results).
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from crackwatch.drivers.arrays import FloatArray
 
 
 def grown(value: float, rate_per_s: float, accel_per_s2: float, elapsed_s: float) -> float:

@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scan import Scan, ScanSettings
 from crackwatch.sim.noise import dropout_probability, range_sigma_m
@@ -37,8 +38,6 @@ from crackwatch.sim.optics import BeamProfile, combine, reflectance_of, sub_rays
 from crackwatch.sim.raycast import Surface, cast_detailed, cast_rays
 from crackwatch.sim.scene import Scene
 from crackwatch.sim.truth import Truth, truth_at
-
-FloatArray = npt.NDArray[np.float64]
 
 SCANNER_NAME = "sim-hds7000"
 MARGIN_STEPS = 3

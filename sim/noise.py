@@ -17,9 +17,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.sim.optics import BeamProfile
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def range_sigma_m(power: npt.ArrayLike, scene_sigma_m: float, beam: BeamProfile) -> FloatArray:

@@ -26,12 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.sim.raycast import Hits, Surface
 from crackwatch.sim.scene import Scene
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 _GOLDEN_ANGLE_RAD = math.pi * (3.0 - math.sqrt(5.0))
 # Identity codes of `combine`: surfaces keep their code, break k becomes this + k.

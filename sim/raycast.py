@@ -28,11 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from crackwatch.drivers.arrays import FloatArray, IntArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.sim.scene import Scene
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.intp]
 
 
 class Surface(enum.IntEnum):

@@ -25,11 +25,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.sim.growth import extend_tip, grown
 from crackwatch.sim.texture import Roughness, grain_reflectance, make_roughness
-
-FloatArray = npt.NDArray[np.float64]
 
 # Cross-sections across the centreline: rectangular (vertical walls, flat floor), V (two
 # planes meeting at the depth) and rounded (a half ellipse of the width and the depth).

@@ -16,9 +16,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from crackwatch.drivers.arrays import FloatArray
 
 # Few waves keep the height field cheap to evaluate on millions of sub-rays (its cosines
 # are most of the cost of a scan); four already look random at the scale of a footprint.

@@ -22,14 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 
+from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.atomic import atomic_write_text
 from crackwatch.drivers.errors import InputError
 from crackwatch.sim.scene import Scene, clip_to_face
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 SAMPLE_SPACING_M = 1e-3
 

@@ -31,8 +31,7 @@ from crackwatch.daemon.store.identity import (
 from crackwatch.daemon.store.models import Break
 from crackwatch.daemon.store.packing import pack_centrelines, unpack_centrelines
 from crackwatch.daemon.store.status import status
-
-FloatArray = npt.NDArray[np.float64]
+from crackwatch.drivers.arrays import FloatArray
 
 T0 = dt.datetime(2027, 3, 1, 8, 0, tzinfo=dt.UTC)
 DAY = dt.timedelta(days=1)

@@ -39,11 +39,9 @@ from crackwatch.daemon.measure.segment import (
     inside_outline,
     merge_fragments,
 )
+from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import GeometryError
 from crackwatch.drivers.scan import Scan
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 # Points of the face: within this many noise sigmas of the reference plane.
 FACE_SIGMAS = 3.0

@@ -24,13 +24,11 @@ Measuring across a path is `profile.py`'s job. Geometry only: loops over paths
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.intp]
+from crackwatch.drivers.arrays import FloatArray, IntArray
 
 # A group of beams is a branch when it reaches this many point spacings (or
 # its reach) beyond the reach: a noise spike or a ragged edge is a spacing or two.

@@ -26,9 +26,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
-
-FloatArray = npt.NDArray[np.float64]
 
 BUFFER_M = 0.005
 # Densification step: far below the buffer, so the matched lengths are exact

@@ -17,10 +17,9 @@ import numpy as np
 import numpy.typing as npt
 
 from crackwatch.daemon.measure.reference import ReferencePlane
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import GeometryError
 from crackwatch.drivers.scan import Scan
-
-FloatArray = npt.NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)

@@ -22,12 +22,9 @@ Works on the organized grid only; this module flags, it does not measure.
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 
+from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.scan import Scan
-
-FloatArray = npt.NDArray[np.float64]
-BoolArray = npt.NDArray[np.bool_]
 
 # Opposite neighbours: along rows, along columns and both diagonals.
 _DIRECTIONS = ((0, 1), (1, 0), (1, 1), (1, -1))

@@ -49,9 +49,7 @@ from crackwatch.daemon.measure.section import (
     footprint_sigma_m,
     resolved,
 )
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.intp]
+from crackwatch.drivers.arrays import FloatArray, IntArray
 
 # Stations are one point spacing apart and each averages over this many
 # spacings of centreline: fewer beams per window make the width a count of one

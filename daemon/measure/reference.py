@@ -15,11 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import GeometryError
-
-FloatArray = npt.NDArray[np.float64]
 
 # Coordinates in files are written to 1 µm; noise below that cannot be measured.
 RESOLUTION_FLOOR_M = 1e-6

@@ -25,17 +25,13 @@ This module only groups points; measuring them is `profile.py`'s job.
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 from scipy import sparse
 from scipy.sparse import csgraph
 from scipy.spatial import ConvexHull
 from scipy.special import ndtri
 
+from crackwatch.drivers.arrays import BoolArray, FloatArray, IntArray
 from crackwatch.drivers.errors import GeometryError
-
-FloatArray = npt.NDArray[np.float64]
-IntArray = npt.NDArray[np.intp]
-BoolArray = npt.NDArray[np.bool_]
 
 MIN_REGION_POINTS = 3
 # Expected number of a face beam's neighbours that pass the growth threshold.

@@ -30,9 +30,9 @@ from sqlalchemy.orm import Session
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, Target, as_utc
 from crackwatch.daemon.store.trends import Trend, fit_trend
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
 
-FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 TimeArray = npt.NDArray[np.datetime64]
 

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-FloatArray = npt.NDArray[np.float64]
+from crackwatch.drivers.arrays import FloatArray
 
 # The scatter of a centreline between scans of a hairline crack is a few mm.
 MIN_MATCH_BUFFER_M = 0.005

@@ -16,8 +16,6 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-import numpy as np
-import numpy.typing as npt
 from sqlalchemy import (
     JSON,
     CheckConstraint,
@@ -35,9 +33,8 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
 from crackwatch.daemon.store.packing import PackedCentreline, PackedProfile
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
-
-FloatArray = npt.NDArray[np.float64]
 
 SCAN_STATUSES = ("kept", "processed", "failed")
 BREAK_STATUSES = ("active", "merged")

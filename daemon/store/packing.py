@@ -19,13 +19,11 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import numpy.typing as npt
 from sqlalchemy import Dialect, LargeBinary
 from sqlalchemy.types import TypeDecorator
 
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import StoreError
-
-FloatArray = npt.NDArray[np.float64]
 
 CENTRELINE_UNIT_M = 1e-6
 PROFILE_UNIT_M = 1e-7

@@ -39,7 +39,6 @@ from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 from sqlalchemy import (
     Column,
     Connection,
@@ -75,9 +74,8 @@ from crackwatch.daemon.store.models import (
     utc_now,
 )
 from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles, unpack_centrelines
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
-
-FloatArray = npt.NDArray[np.float64]
 
 EPOCH = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
 # The running sums of trends.FitSums, as Break.fit_<name> columns.

@@ -22,10 +22,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 from scipy import stats
 
-FloatArray = npt.NDArray[np.float64]
+from crackwatch.drivers.arrays import FloatArray
 
 CONFIDENCE = 0.95
 
