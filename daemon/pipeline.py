@@ -59,7 +59,7 @@ class Analysis:
     seconds: dict[str, float]
 
     def to_json(self, source: str | None = None) -> dict[str, Any]:
-        """The result JSON of DESIGN.md."""
+        """The result JSON of `analyze` (docs/result.schema.json)."""
         mesh = self.shape.mesh
         rows, cols = self.scan.shape
         return {

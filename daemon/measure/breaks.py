@@ -56,7 +56,7 @@ class MeasuredBreak:
         return float(np.max(self.width_profile_m))
 
     def to_json(self, break_id: str) -> dict[str, Any]:
-        """The break's entry in the result JSON of DESIGN.md (millimetres)."""
+        """The break's entry in the result JSON (docs/result.schema.json), millimetres."""
         return {
             "id": break_id,
             "centerline": np.round(self.centerline_m, 6).tolist(),

@@ -57,7 +57,7 @@ class HistoryRow(NamedTuple):
     depth_mm: float
 
     def to_json(self) -> dict[str, Any]:
-        """The record of `history --format json` (DESIGN.md); micrometre resolution."""
+        """The record of `history --format json` (docs/history.schema.json), to a micrometre."""
         return {
             "target": self.target,
             "break": self.break_label,
