@@ -216,25 +216,9 @@ def cmd_db_downgrade(args: argparse.Namespace) -> int:
 
 
 def cmd_sim_scan(args: argparse.Namespace) -> int:
-    from crackwatch.drivers.ptx import write_ptx
-    from crackwatch.sim.backend import BEAMS
-    from crackwatch.sim.instrument import simulate_scan
-    from crackwatch.sim.scene import default_scene, load_scene
-    from crackwatch.sim.truth import write_truth
+    from crackwatch.sim.command import run_scan
 
-    scene = load_scene(args.scene) if args.scene else default_scene()
-    at = args.at or scene.epoch
-    scan, truth = simulate_scan(
-        scene, at, step_rad=args.step_mrad * 1e-3, seed=args.seed, beam=BEAMS[args.beam]
-    )
-    write_ptx(args.out, scan)
-    if args.truth:
-        write_truth(args.truth, truth)
-    print(
-        f"{args.out}: {len(scan.points)} points, {scan.shape[0]}x{scan.shape[1]} grid, "
-        f"at {at.isoformat()}"
-    )
-    return 0
+    return run_scan(args)
 
 
 def cmd_sim_serve(args: argparse.Namespace) -> int:
@@ -253,6 +237,8 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from crackwatch.sim.command import add_scan_arguments
+
     parser = argparse.ArgumentParser(
         prog="crackwatch",
         description="Unattended crack monitoring with terrestrial laser scanners.",
@@ -359,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--beam", choices=("ideal", "hds7000"), default="ideal",
         help="ideal single ray, or the HDS 7000 footprint with mixed pixels",
     )  # fmt: skip
+    add_scan_arguments(s)
     s.set_defaults(func=cmd_sim_scan)
     s = ssub.add_parser("serve", help="the virtual HDS 7000 on a TCP port or a pty")
     s.add_argument("--host", default="127.0.0.1")

@@ -11,11 +11,17 @@
   range noise and dropouts that depend on the returned power (`crackwatch.sim.noise`),
   and the truth flags the mixed pixels.
 
+`ScanOptions` varies the instrument: the range mixing of the footprint's sub-rays
+(`crackwatch.sim.mixing`), the intensity transfer (`crackwatch.sim.intensity`) and the
+scanner's pose, a small rotation of the scanner about its origin (a series of scans
+from a tripod that settles): beams keep their grid directions in the scanner's frame,
+the scene stays put, and points and truth are given in the rotated scanner's frame.
+
 The noise comes from `seed` and the microsecond of the scan time only, so equal seed and
 time give identical scans; the work is split into chunks of beams, which changes nothing
 in the result. Not modelled: the instrument's scan timing (every beam is taken at the
-same instant), angular jitter, tilt compensation, the 360 degree panorama (a window
-only).
+same instant), angular jitter within a scan, tilt compensation, the 360 degree panorama
+(a window only).
 """
 
 from __future__ import annotations
@@ -25,14 +31,17 @@ import math
 import os
 from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
+from scipy.spatial.transform import Rotation
 
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scan import Scan, ScanSettings
+from crackwatch.sim.intensity import IntensityTransfer
+from crackwatch.sim.mixing import Mixing
 from crackwatch.sim.noise import dropout_probability, range_sigma_m
 from crackwatch.sim.optics import BeamProfile, combine, reflectance_of, sub_rays
 from crackwatch.sim.raycast import Surface, cast_detailed, cast_rays
@@ -87,6 +96,39 @@ class InstrumentProfile:
             )
 
 
+@dataclass(frozen=True)
+class ScanOptions:
+    """Variations of the instrument for one scan (the defaults are the plain simulator).
+
+    Attributes:
+        mixing: how a footprint's sub-ray returns mix into one (beam model only; the
+            ideal single ray has nothing to mix).
+        intensity: the intensity column as a function of returned power and range.
+        pose_rad: rotation vector (3,) of the scanner about its origin, radians, in the
+            scene's frame: world -> scanner is this rotation's inverse applied to
+            directions cast, so a point's scanner coordinates turn by its inverse.
+    """
+
+    mixing: Mixing = field(default_factory=Mixing)
+    intensity: IntensityTransfer = field(default_factory=IntensityTransfer)
+    pose_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        try:
+            pose = tuple(float(v) for v in self.pose_rad)
+        except (TypeError, ValueError):
+            raise InputError(f"pose_rad must be three numbers, got {self.pose_rad!r}") from None
+        if len(pose) != 3 or not all(math.isfinite(v) for v in pose):
+            raise InputError(f"pose_rad must be three finite numbers, got {self.pose_rad!r}")
+        if math.hypot(*pose) > 0.05:
+            raise InputError(f"pose_rad must be a small rotation (<= 0.05 rad), got {pose}")
+        object.__setattr__(self, "pose_rad", pose)
+
+    def world_to_scanner(self) -> FloatArray:
+        """(3, 3) matrix taking scene-frame vectors to the scanner's frame."""
+        return Rotation.from_rotvec(self.pose_rad).as_matrix().T
+
+
 # The card's 7 mrad step and finer ones by halving; the names are the simulator's, not
 # Leica's resolution table. The vertical field of view is the HDS 7000's 320 degrees
 # (Leica datasheet): 70 degrees below the horizon up to the zenith.
@@ -113,13 +155,16 @@ def simulate_scan(
     window_rad: tuple[float, float, float, float] | None = None,
     seed: int = 0,
     beam: BeamProfile | None = None,
+    options: ScanOptions | None = None,
 ) -> tuple[Scan, Truth]:
     """One simulated scan of `scene` at time `at` (timezone-aware).
 
     `window_rad` is (az_min, az_max, el_min, el_max); columns start at az_min and rows at
     el_max, stepping by exactly `step_rad` while inside the window. `beam` None is the
-    ideal single-ray instrument, a `BeamProfile` the footprint model.
+    ideal single-ray instrument, a `BeamProfile` the footprint model; `options` the
+    instrument's variations (None: the defaults).
     """
+    options = options or ScanOptions()
     if at.tzinfo is None:
         raise InputError("scan time must be timezone-aware (UTC)")
     if not (math.isfinite(step_rad) and step_rad > 0.0):
@@ -131,17 +176,21 @@ def simulate_scan(
     cos_el = np.cos(el)
     directions = np.stack([cos_el * np.sin(az), cos_el * np.cos(az), np.sin(el)], -1)
     directions = directions.reshape(-1, 3)
+    to_scanner = options.world_to_scanner()
+    # Row vectors: scanner-frame directions d_s cast along to_scanner.T @ d_s in the scene.
+    cast_along = directions @ to_scanner
     rows, cols = el.shape
     rng = np.random.default_rng([seed % 2**64, _micros(at) % 2**64])
 
     if beam is None:
-        hits = cast_detailed(directions, scene, at)
+        hits = cast_detailed(cast_along, scene, at)
         valid = hits.surface != Surface.NONE
         noisy_range = hits.range_m + scene.range_noise_m * rng.standard_normal(rows * cols)
-        intensity = np.clip(reflectance_of(hits, scene) * hits.cos_incidence, 0.0, 1.0)
+        power = reflectance_of(hits, scene) * hits.cos_incidence
+        intensity = options.intensity(power, hits.range_m)
         mixed = np.zeros(rows * cols, dtype=bool)
     else:
-        range_m, power, mixed = _beam_returns(directions, scene, at, beam)
+        range_m, power, mixed = _beam_returns(cast_along, scene, at, beam, options.mixing)
         # Both draws cover every beam, so a beam's noise does not depend on the others.
         gauss = rng.standard_normal(rows * cols)
         uniform = rng.random(rows * cols)
@@ -149,7 +198,7 @@ def simulate_scan(
         safe_power = np.where(returned, power, 1.0)
         valid = returned & (uniform >= dropout_probability(safe_power, beam))
         noisy_range = range_m + range_sigma_m(safe_power, scene.range_noise_m, beam) * gauss
-        intensity = np.clip(power, 0.0, 1.0)
+        intensity = options.intensity(power, range_m)
         mixed &= valid
     xyz = directions * noisy_range[:, None]
     xyz[~valid] = np.nan
@@ -169,12 +218,33 @@ def simulate_scan(
         time=at,
         settings=settings,
     )
-    truth = replace(truth_at(scene, at), mixed=mixed.reshape(rows, cols))
+    truth = replace(rotated_truth(truth_at(scene, at), to_scanner), mixed=mixed.reshape(rows, cols))
     return scan, truth
 
 
+def rotated_truth(truth: Truth, to_scanner: FloatArray) -> Truth:
+    """`truth` with its points and normal turned by `to_scanner` (3, 3)."""
+    if np.array_equal(to_scanner, np.eye(3)):
+        return truth
+    grooves = tuple(
+        replace(
+            g,
+            start_m=to_scanner @ g.start_m,
+            end_m=to_scanner @ g.end_m,
+            centerline_m=None if g.centerline_m is None else g.centerline_m @ to_scanner.T,
+        )
+        for g in truth.grooves
+    )
+    return replace(
+        truth,
+        grooves=grooves,
+        face_center_m=to_scanner @ truth.face_center_m,
+        face_normal=to_scanner @ truth.face_normal,
+    )
+
+
 def _beam_returns(
-    directions: FloatArray, scene: Scene, at: dt.datetime, beam: BeamProfile
+    directions: FloatArray, scene: Scene, at: dt.datetime, beam: BeamProfile, mixing: Mixing
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     """Mixed range, power and mixed flag of each beam, in chunks of beams."""
     n = directions.shape[0]
@@ -187,7 +257,7 @@ def _beam_returns(
         part = slice(start, min(n, start + per_chunk))
         origins, rays = sub_rays(directions[part], beam)
         hits = cast_rays(origins, rays, scene, at)
-        returns = combine(hits, reflectance_of(hits, scene), beam)
+        returns = combine(hits, reflectance_of(hits, scene), beam, mixing)
         range_m[part] = returns.range_m
         power[part] = returns.power
         mixed[part] = returns.mixed

@@ -9,13 +9,15 @@ sub-ray starts at its offset in the exit aperture and leaves with the divergence
 offset from the beam axis is that of the footprint at every range. `combine` turns the
 sub-rays' hits into one return per beam: the power of each sub-ray is its energy share x
 reflectance x |cos incidence| x (reference range / range)^2 (a Lambertian target), the
-beam's range is the power-weighted mean of its sub-rays' ranges, and the beam is a mixed
-pixel when its returning sub-rays hit more than one surface (the face, one break, the
-panel's side, the background).
+beam's range and power come from its sub-rays' by the range mixing of
+`crackwatch.sim.mixing` (power-weighted mean by default, or a phase-based scanner's
+phasor sum, or the strongest echo), and the beam is a mixed pixel when its returning
+sub-rays hit more than one surface (the face, one break, the panel's side, the
+background). Inside a break the wood reflects the scene's `interior_reflectance` times
+what the face does.
 
-Not modelled: speckle, the instrument's range-measurement principle (phase unwrapping,
-multiple returns), near-field optics of the receiver, polarisation, a sub-ray pattern
-that turns with the mirror.
+Not modelled: speckle, multiple returns reported together, near-field optics of the
+receiver, polarisation, a sub-ray pattern that turns with the mirror.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy.typing as npt
 
 from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import InputError
+from crackwatch.sim.mixing import Mixing
 from crackwatch.sim.raycast import Hits, Surface
 from crackwatch.sim.scene import Scene
 
@@ -131,8 +134,10 @@ class BeamReturns:
     """Per-beam results of `combine`.
 
     Attributes:
-        range_m: (n,) power-weighted range, NaN where no sub-ray returned.
-        power: (n,) received power (reference target at the reference range = 1).
+        range_m: (n,) the mixed range, NaN where no sub-ray returned (or a phasor sum
+            cancelled).
+        power: (n,) received power of that return (reference target at the reference
+            range = 1).
         mixed: (n,) the returning sub-rays hit more than one surface.
         spread_m: (n,) max - min range over returning sub-rays (0 when unmixed and flat).
     """
@@ -143,8 +148,11 @@ class BeamReturns:
     spread_m: FloatArray
 
 
-def combine(hits: Hits, reflectance: FloatArray, beam: BeamProfile) -> BeamReturns:
-    """Mix the sub-ray `hits` (beam-major, `beam.sub_rays` per beam) into beam returns."""
+def combine(
+    hits: Hits, reflectance: FloatArray, beam: BeamProfile, mixing: Mixing | None = None
+) -> BeamReturns:
+    """Mix the sub-ray `hits` (beam-major, `beam.sub_rays` per beam) into beam returns by
+    `mixing` (None: the power-weighted mean)."""
     k = beam.sub_rays
     r = hits.range_m.reshape(-1, k)
     returned = np.isfinite(r)
@@ -158,9 +166,7 @@ def combine(hits: Hits, reflectance: FloatArray, beam: BeamProfile) -> BeamRetur
         0.0,
     )
     returned &= power > 0.0
-    total = power.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        range_m = np.where(total > 0.0, (power * safe_r).sum(axis=1) / total, np.nan)
+    range_m, total = (mixing or Mixing()).mix(safe_r, power)
     identity = np.where(
         hits.groove >= 0, _BREAK_IDENTITY + hits.groove.astype(np.int32), hits.surface
     ).reshape(-1, k)
@@ -173,9 +179,12 @@ def combine(hits: Hits, reflectance: FloatArray, beam: BeamProfile) -> BeamRetur
 
 
 def reflectance_of(hits: Hits, scene: Scene) -> FloatArray:
-    """Reflectance (n,) of each hit: the wood's with its grain, or the wall's; 0 for none."""
+    """Reflectance (n,) of each hit: the wood's with its grain (times the interior factor
+    inside a break), or the wall's; 0 for none."""
     out = np.zeros(hits.range_m.shape[0])
     panel = np.flatnonzero(np.isfinite(hits.face_ab_m[:, 0]))
     out[panel] = scene.wood_reflectance_at(hits.face_ab_m[panel])
+    if scene.interior_reflectance != 1.0:
+        out[hits.groove >= 0] *= scene.interior_reflectance
     out[hits.surface == Surface.BACKGROUND] = scene.background_reflectance
     return out

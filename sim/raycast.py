@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import datetime as dt
 import enum
-import functools
 import math
 from dataclasses import dataclass
 
@@ -31,6 +30,7 @@ import numpy.typing as npt
 from crackwatch.drivers.arrays import FloatArray, IntArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.sim.scene import Scene
+from crackwatch.sim.segments import Segments, break_depth, segment_table, slot_grid
 
 
 class Surface(enum.IntEnum):
@@ -48,7 +48,6 @@ class Surface(enum.IntEnum):
     BACKGROUND = 5
 
 
-_SHAPE_CODES = {"rect": 0, "v": 1, "rounded": 2}
 _DEPTH_AXIS = 2
 # Bracket width (metres along the ray) at which bisection hands over to exact steps.
 _BRACKET_TOL_M = 1e-9
@@ -61,7 +60,6 @@ _GRADIENT_STEP_M = 1e-6
 _VOID_TOL_M = 1e-12
 _FLOOR_MARGIN_M = 1e-6
 _MAX_MARCH_STEP_M = 2.5e-4
-_MAX_GRID_CELLS = 250_000
 _NEWTON_ITERATIONS = 12
 _NEWTON_TOL_M = 1e-12
 
@@ -134,7 +132,7 @@ def cast_rays(origins: FloatArray, directions: FloatArray, scene: Scene, at: dt.
     # the (rough) face; rays meeting the face inside a break's mouth are cast on into it.
     t_hit, code, normal = _face_or_side(o, d, t_in, t_out, axis_in, scene)
     hit_groove = np.full(on_box.size, -1, dtype=np.int16)
-    table = _segment_table(scene, at)
+    table = segment_table(scene, at)
     if table is not None:
         into = _into_breaks(o, d, t_in, t_out, t_hit, code, z_top, table, scene, at)
         if into is not None:
@@ -222,102 +220,6 @@ def _face_or_side(
 
 
 @dataclass(frozen=True, eq=False)
-class _Segments:
-    """The breaks at one time as straight segments, each with linear width and depth."""
-
-    start: FloatArray  # (s, 2)
-    tangent: FloatArray  # (s, 2) unit
-    length: FloatArray  # (s,)
-    width0: FloatArray
-    width1: FloatArray
-    depth0: FloatArray
-    depth1: FloatArray
-    shape: IntArray
-    square_start: npt.NDArray[np.bool_]  # the segment starts a break: its end is cut square
-    square_end: npt.NDArray[np.bool_]
-    groove: IntArray
-
-    @property
-    def depth(self) -> FloatArray:
-        return np.maximum(self.depth0, self.depth1)
-
-
-@functools.lru_cache(maxsize=8)
-def _segment_table(scene: Scene, at: dt.datetime) -> _Segments | None:
-    rows: list[tuple[float, ...]] = []
-    for k, g in enumerate(scene.grooves):
-        vertices, widths, depths = g.profile_at(at)
-        last = len(vertices) - 2
-        for i in range(len(vertices) - 1):
-            step = vertices[i + 1] - vertices[i]
-            length = float(np.hypot(*step))
-            rows.append(
-                (
-                    *vertices[i],
-                    *(step / length),
-                    length,
-                    widths[i],
-                    widths[i + 1],
-                    depths[i],
-                    depths[i + 1],
-                    _SHAPE_CODES[g.shape],
-                    i == 0,
-                    i == last,
-                    k,
-                )
-            )
-    if not rows:
-        return None
-    a = np.array(rows, dtype=np.float64)
-    return _Segments(
-        start=a[:, 0:2],
-        tangent=a[:, 2:4],
-        length=a[:, 4],
-        width0=a[:, 5],
-        width1=a[:, 6],
-        depth0=a[:, 7],
-        depth1=a[:, 8],
-        shape=a[:, 9].astype(np.intp),
-        square_start=a[:, 10] > 0.5,
-        square_end=a[:, 11] > 0.5,
-        groove=a[:, 12].astype(np.intp),
-    )
-
-
-@functools.lru_cache(maxsize=8)
-def _slot_grid(scene: Scene, at: dt.datetime, margin_mm: int) -> tuple[float, int, int, IntArray]:
-    """A grid over the face: cell size, cells along a and b, and per cell the (cells, m)
-    indices (-1 padded) of the segments whose mouth lies within `margin_mm` of it."""
-    table = _segment_table(scene, at)
-    assert table is not None
-    half = scene.face_half_m
-    margin_m = margin_mm * 1e-3
-    cell = max(2e-3, math.sqrt(4 * half[0] * half[1] / _MAX_GRID_CELLS))
-    n_a = math.ceil(2 * half[0] / cell)
-    n_b = math.ceil(2 * half[1] / cell)
-    ca = (np.arange(n_a) + 0.5) * cell - half[0]
-    cb = (np.arange(n_b) + 0.5) * cell - half[1]
-    centres = np.stack(np.meshgrid(ca, cb, indexing="ij"), -1).reshape(-1, 2)
-    reach = margin_m + cell * math.sqrt(0.5)
-    near = np.zeros((table.length.size, centres.shape[0]), dtype=bool)
-    for s in range(table.length.size):
-        rel = centres - table.start[s]
-        u = np.clip(
-            rel[:, 0] * table.tangent[s, 0] + rel[:, 1] * table.tangent[s, 1], 0.0, table.length[s]
-        )
-        gap = np.hypot(*(rel - u[:, None] * table.tangent[s]).T)
-        near[s] = gap <= 0.5 * max(table.width0[s], table.width1[s]) + reach
-    count = near.sum(0)
-    slots = np.full((centres.shape[0], max(int(count.max()), 1)), -1, dtype=np.intp)
-    filled = np.zeros(centres.shape[0], dtype=np.intp)
-    for s in range(table.length.size):
-        cells = np.flatnonzero(near[s])
-        slots[cells, filled[cells]] = s
-        filled[cells] += 1
-    return cell, n_a, n_b, slots
-
-
-@dataclass(frozen=True, eq=False)
 class _InBreak:
     """Hits of rays cast on inside breaks (NaN t and code NONE for rays that left)."""
 
@@ -335,7 +237,7 @@ def _into_breaks(
     t_hit: FloatArray,
     code: npt.NDArray[np.int8],
     z_top: float,
-    table: _Segments,
+    table: Segments,
     scene: Scene,
     at: dt.datetime,
 ) -> tuple[IntArray, _InBreak] | None:
@@ -350,7 +252,7 @@ def _into_breaks(
     reach = (np.minimum(t_out, t_bot) - t_in) * np.hypot(d[:, 0], d[:, 1])
     # Rounded up to whole millimetres so that the chunks of one scan share one grid.
     margin_mm = math.ceil(float(reach.max(initial=0.0)) * 1e3)
-    cell, n_a, n_b, slots = _slot_grid(scene, at, margin_mm)
+    cell, n_a, n_b, slots = slot_grid(scene, at, margin_mm)
     hit = np.flatnonzero(code != Surface.NONE)
     ab = o[hit, :2] + t_hit[hit, None] * d[hit, :2]
     ia = np.clip(((ab[:, 0] + half[0]) / cell).astype(np.intp), 0, n_a - 1)
@@ -358,7 +260,7 @@ def _into_breaks(
     ray_slots = slots[ia * n_b + ib]
     near = ray_slots[:, 0] >= 0
     hit, ab, ray_slots = hit[near], ab[near], ray_slots[near]
-    depth = _break_depth(ab, ray_slots, table)[0]
+    depth = break_depth(ab, ray_slots, table)[0]
     z = o[hit, 2] + t_hit[hit] * d[hit, 2]
     rough = scene.roughness.height_m(ab) if scene.roughness is not None else 0.0
     # In a void: the wood below this face point lies deeper than the ray is (by more than
@@ -373,60 +275,9 @@ def _into_breaks(
     )
 
 
-def _break_depth(
-    ab: FloatArray, slots: IntArray, table: _Segments
-) -> tuple[FloatArray, IntArray, FloatArray]:
-    """Depth of the deepest break at face points (n, 2) among their slot segments, the
-    slot column giving it, and that segment's local full depth (for the floor test)."""
-    n = ab.shape[0]
-    depth, col, full = np.zeros(n), np.zeros(n, dtype=np.intp), np.zeros(n)
-    # Most points have one segment near them; only those near a joint need the rest.
-    several = slots[:, 1] >= 0 if slots.shape[1] > 1 else np.zeros(n, dtype=bool)
-    one = np.flatnonzero(~several)
-    d1, f1 = _segment_depths(ab[one], slots[one, :1], table)
-    depth[one], full[one] = d1[:, 0], f1[:, 0]
-    many = np.flatnonzero(several)
-    if many.size:
-        dm, fm = _segment_depths(ab[many], slots[many], table)
-        cm = np.argmax(dm, axis=1)
-        rows = np.arange(many.size)
-        depth[many], col[many], full[many] = dm[rows, cm], cm, fm[rows, cm]
-    return depth, col, full
-
-
-def _segment_depths(
-    ab: FloatArray, slots: IntArray, table: _Segments
-) -> tuple[FloatArray, FloatArray]:
-    """(n, m) depth of each slot segment's void at face points (n, 2), and the segment's
-    full depth there."""
-    valid = slots >= 0
-    s = np.where(valid, slots, 0)
-    rel_a = ab[:, 0, None] - table.start[s, 0]
-    rel_b = ab[:, 1, None] - table.start[s, 1]
-    ta, tb = table.tangent[s, 0], table.tangent[s, 1]
-    length = table.length[s]
-    u_raw = rel_a * ta + rel_b * tb
-    u = np.clip(u_raw, 0.0, length)
-    v = np.hypot(rel_a - u * ta, rel_b - u * tb)
-    f = u / length
-    half_w = 0.5 * (table.width0[s] + f * (table.width1[s] - table.width0[s]))
-    full = table.depth0[s] + f * (table.depth1[s] - table.depth0[s])
-    x = v / half_w
-    shape = table.shape[s]
-    profile = np.where(
-        shape == 0,
-        np.where(x <= 1.0, 1.0, 0.0),
-        np.where(shape == 1, np.maximum(1.0 - x, 0.0), np.sqrt(np.maximum(1.0 - x * x, 0.0))),
-    )
-    cut = (
-        (table.square_start[s] & (u_raw < 0.0)) | (table.square_end[s] & (u_raw > length)) | ~valid
-    )
-    return np.where(cut, 0.0, full * profile), full
-
-
-def _height(ab: FloatArray, slots: IntArray, table: _Segments, scene: Scene) -> FloatArray:
+def _height(ab: FloatArray, slots: IntArray, table: Segments, scene: Scene) -> FloatArray:
     """Depth of the surface below the nominal face at face points (n, 2)."""
-    depth = _break_depth(ab, slots, table)[0]
+    depth = break_depth(ab, slots, table)[0]
     if scene.roughness is not None:
         depth = depth - scene.roughness.height_m(ab)
     return depth
@@ -438,7 +289,7 @@ def _cast_in_breaks(
     t_start: FloatArray,
     t_end: FloatArray,
     slots: IntArray,
-    table: _Segments,
+    table: Segments,
     scene: Scene,
 ) -> _InBreak:
     """March rays that are in a break's void at `t_start` until they are in wood (by
@@ -491,7 +342,7 @@ def _cast_in_breaks(
     # Vertical walls: the exact crossing of the wall of the break the ray was in.
     walls = np.flatnonzero(jump)
     pb = o[bracket[walls]] + blo[walls, None] * d[bracket[walls]]
-    _, col_b, _ = _break_depth(pb[:, :2], slots[bracket[walls]], table)
+    _, col_b, _ = break_depth(pb[:, :2], slots[bracket[walls]], table)
     wall_seg = slots[bracket[walls], col_b]
     t_wall = _wall_crossing(o[bracket[walls]], d[bracket[walls]], bhi[walls], wall_seg, table)
     good = (t_wall >= blo[walls] - _BRACKET_TOL_M) & (t_wall <= bhi[walls] + _BRACKET_TOL_M)
@@ -499,7 +350,7 @@ def _cast_in_breaks(
 
     p = o[bracket] + t_hit[:, None] * d[bracket]
     sl = slots[bracket]
-    depth_h, col_h, full_h = _break_depth(p[:, :2], sl, table)
+    depth_h, col_h, full_h = break_depth(p[:, :2], sl, table)
     seg = sl[np.arange(bracket.size), col_h]
     seg[walls] = wall_seg
     floor = ~jump & (depth_h > 0.0) & (depth_h >= full_h * (1.0 - 1e-9))
@@ -525,7 +376,7 @@ def _secant(lo: FloatArray, hi: FloatArray, g_lo: FloatArray, g_hi: FloatArray) 
 
 
 def _wall_crossing(
-    o: FloatArray, d: FloatArray, t_near: FloatArray, seg: IntArray, table: _Segments
+    o: FloatArray, d: FloatArray, t_near: FloatArray, seg: IntArray, table: Segments
 ) -> FloatArray:
     """Where rays leave the void of segment `seg` through a vertical wall near `t_near`:
     its side (a plane, the width being linear along the segment), its square end (a
@@ -565,7 +416,7 @@ def _surface_normals(
     slots: IntArray,
     seg: IntArray,
     is_jump: npt.NDArray[np.bool_],
-    table: _Segments,
+    table: Segments,
     scene: Scene,
 ) -> FloatArray:
     """Unit normals at hits inside breaks: a vertical wall's, or the height field's from

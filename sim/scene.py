@@ -13,7 +13,6 @@ This module does no ray casting and no I/O besides reading scene files.
 from __future__ import annotations
 
 import datetime as dt
-import itertools
 import math
 import tomllib
 from collections.abc import Callable, Mapping
@@ -27,158 +26,29 @@ import numpy.typing as npt
 
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
-from crackwatch.sim.growth import extend_tip, grown
+from crackwatch.sim.groove import GROOVE_SHAPES, Groove
+from crackwatch.sim.polyline import clip_to_face, distance_to_polyline, polylines_overlap
 from crackwatch.sim.texture import Roughness, grain_reflectance, make_roughness
 
-# Cross-sections across the centreline: rectangular (vertical walls, flat floor), V (two
-# planes meeting at the depth) and rounded (a half ellipse of the width and the depth).
-GROOVE_SHAPES = ("rect", "v", "rounded")
+__all__ = [
+    "BUILTIN_SCENES",
+    "GROOVE_SHAPES",
+    "Groove",
+    "Panel",
+    "PanelFrame",
+    "Scene",
+    "builtin_scene",
+    "clip_to_face",
+    "default_scene",
+    "load_scene",
+    "scene_names",
+]
 # Built-in scenes: name -> packaged TOML file.
 BUILTIN_SCENES = {
     "default": "default.toml",
     "paper-scan1": "paper_scan1.toml",
     "paper-scan2": "paper_scan2.toml",
 }
-
-
-@dataclass(frozen=True)
-class Groove:
-    """A break cut into the panel's face.
-
-    Attributes:
-        start_m, end_m: centreline endpoints in face coordinates (a, b), metres; a along
-            the panel's width, b along its height, origin at the face centre.
-        width_m: nominal width across the centreline at `epoch`; the width at a centreline
-            vertex is this times its `width_profile` factor.
-        depth_m: nominal depth below the face (times the `depth_profile` factor).
-        width_rate_m_per_s, width_accel_m_per_s2: growth of the nominal width (negative
-            closes the break); the whole width profile scales with it.
-        shape: cross-section, one of GROOVE_SHAPES.
-        epoch: when the break has `width_m` and its epoch length; None means the scene's
-            epoch, which `Scene` fills in.
-        via_m: interior centreline vertices between start and end (a deformed break).
-        width_profile, depth_profile: one factor per vertex (start, via..., end), linear
-            in between along the centreline; empty means all 1.
-        length_rate_m_per_s, length_accel_m_per_s2: growth of the length; the end tip moves
-            along the last segment.
-        parent: index of the break this one branches off (its start lies in the parent's
-            mouth), or None.
-
-    The ends of the centreline are cut square (an end wall across the break); the break
-    may run past the panel's edge, where it opens the panel's side.
-    """
-
-    start_m: tuple[float, float]
-    end_m: tuple[float, float]
-    width_m: float
-    depth_m: float
-    width_rate_m_per_s: float = 0.0
-    shape: str = "rect"
-    epoch: dt.datetime | None = None
-    via_m: tuple[tuple[float, float], ...] = ()
-    width_profile: tuple[float, ...] = ()
-    depth_profile: tuple[float, ...] = ()
-    width_accel_m_per_s2: float = 0.0
-    length_rate_m_per_s: float = 0.0
-    length_accel_m_per_s2: float = 0.0
-    parent: int | None = None
-
-    def __post_init__(self) -> None:
-        start = _pair(self.start_m, "start_m")
-        end = _pair(self.end_m, "end_m")
-        via = tuple(_pair(v, f"via_m[{i}]") for i, v in enumerate(self.via_m))
-        object.__setattr__(self, "start_m", start)
-        object.__setattr__(self, "end_m", end)
-        object.__setattr__(self, "via_m", via)
-        for name in (
-            "width_m",
-            "depth_m",
-            "width_rate_m_per_s",
-            "width_accel_m_per_s2",
-            "length_rate_m_per_s",
-            "length_accel_m_per_s2",
-        ):
-            if not math.isfinite(getattr(self, name)):
-                raise InputError(f"groove {name} must be finite, got {getattr(self, name)}")
-        if self.shape not in GROOVE_SHAPES:
-            raise InputError(
-                f"groove shape {self.shape!r} is not supported; known: {', '.join(GROOVE_SHAPES)}"
-            )
-        if self.width_m <= 0.0:
-            raise InputError(f"groove width_m must be positive, got {self.width_m}")
-        if self.depth_m <= 0.0:
-            raise InputError(f"groove depth_m must be positive, got {self.depth_m}")
-        n_vertices = len(via) + 2
-        for name in ("width_profile", "depth_profile"):
-            factors = tuple(float(f) for f in getattr(self, name))
-            if factors and len(factors) != n_vertices:
-                raise InputError(
-                    f"groove {name} has {len(factors)} factors for {n_vertices} vertices"
-                )
-            if not all(math.isfinite(f) and f > 0.0 for f in factors):
-                raise InputError(f"groove {name} factors must be positive, got {factors}")
-            object.__setattr__(self, name, factors)
-        steps = np.diff(self.vertices_m, axis=0)
-        if np.any(np.hypot(steps[:, 0], steps[:, 1]) <= 0.0):
-            raise InputError(f"groove start_m and end_m must differ, both are {start}")
-        if self.epoch is not None and self.epoch.tzinfo is None:
-            raise InputError("groove epoch must be timezone-aware (UTC)")
-        if self.parent is not None and (isinstance(self.parent, bool) or self.parent < 0):
-            raise InputError(f"groove parent must be a break index >= 0, got {self.parent}")
-
-    @property
-    def vertices_m(self) -> FloatArray:
-        """(k, 2) centreline vertices at the epoch: start, via..., end."""
-        return np.array([self.start_m, *self.via_m, self.end_m], dtype=np.float64)
-
-    @property
-    def length_m(self) -> float:
-        """Centreline length at the epoch."""
-        steps = np.diff(self.vertices_m, axis=0)
-        return float(np.hypot(steps[:, 0], steps[:, 1]).sum())
-
-    def _elapsed_s(self, t: dt.datetime, moving: bool) -> float:
-        if not moving:
-            return 0.0
-        if self.epoch is None:
-            raise InputError("groove has a growth rate but no epoch; put it in a Scene")
-        if t.tzinfo is None:
-            raise InputError("time must be timezone-aware (UTC)")
-        return (t - self.epoch).total_seconds()
-
-    def width_at(self, t: dt.datetime) -> float:
-        """Nominal width at time `t` (timezone-aware)."""
-        moving = self.width_rate_m_per_s != 0.0 or self.width_accel_m_per_s2 != 0.0
-        elapsed = self._elapsed_s(t, moving)
-        return grown(self.width_m, self.width_rate_m_per_s, self.width_accel_m_per_s2, elapsed)
-
-    def length_at(self, t: dt.datetime) -> float:
-        """Centreline length at time `t`."""
-        moving = self.length_rate_m_per_s != 0.0 or self.length_accel_m_per_s2 != 0.0
-        elapsed = self._elapsed_s(t, moving)
-        return grown(self.length_m, self.length_rate_m_per_s, self.length_accel_m_per_s2, elapsed)
-
-    def profile_at(self, t: dt.datetime) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Centreline vertices (k, 2), widths (k,) and depths (k,) at time `t`."""
-        vertices = extend_tip(self.vertices_m, self.length_at(t) - self.length_m)
-        k = vertices.shape[0]
-        widths = self.width_at(t) * (
-            np.array(self.width_profile) if self.width_profile else np.ones(k)
-        )
-        depths = self.depth_m * (np.array(self.depth_profile) if self.depth_profile else np.ones(k))
-        return vertices, widths, depths
-
-    @property
-    def max_depth_m(self) -> float:
-        return self.depth_m * (max(self.depth_profile) if self.depth_profile else 1.0)
-
-    def corners_m(self, width_m: float) -> FloatArray:
-        """(4, 2) face coordinates of the mouth's corners of a straight break of `width_m`."""
-        start = np.array(self.start_m)
-        along = (np.array(self.end_m) - start) / math.dist(self.start_m, self.end_m)
-        across = np.array([-along[1], along[0]]) * (width_m / 2.0)
-        end = np.array(self.end_m)
-        return np.array([start - across, end - across, end + across, start + across])
 
 
 @dataclass(frozen=True)
@@ -276,6 +146,8 @@ class Scene:
     The face has RMS roughness `roughness_m` with correlation length `roughness_length_m`;
     wood reflects `wood_reflectance` modulated by grain stripes of relative amplitude
     `grain_contrast`, `grain_period_m` apart; the wall reflects `background_reflectance`.
+    Inside a break the wood reflects `interior_reflectance` times what the face does
+    (dirt, moisture, shade: 0.3-1.5).
     `texture_seed` fixes roughness and grain (they are the scene, not the noise).
 
     Grooves without an epoch of their own get this one when the scene is built; a later
@@ -292,6 +164,7 @@ class Scene:
     grain_contrast: float = 0.0
     grain_period_m: float = 0.004
     wood_reflectance: float = 0.8
+    interior_reflectance: float = 1.0
     background_reflectance: float = 0.35
     texture_seed: int = 0
     frame: PanelFrame = field(init=False, repr=False, compare=False)
@@ -318,6 +191,12 @@ class Scene:
             value = getattr(self, name)
             if not (math.isfinite(value) and 0.0 < value <= 1.0):
                 raise InputError(f"{name} must be in (0, 1], got {value}")
+        interior = self.interior_reflectance
+        if not (math.isfinite(interior) and 0.3 <= interior <= 1.5):
+            raise InputError(
+                f"interior_reflectance must be in [0.3, 1.5] (times the face's), got "
+                f"{self.interior_reflectance}"
+            )
         if self.grain_contrast >= 1.0:
             raise InputError(f"grain_contrast must be below 1, got {self.grain_contrast}")
         object.__setattr__(
@@ -387,7 +266,7 @@ class Scene:
             if g.parent is None:
                 continue
             vertices, widths = profiles[g.parent]
-            gap, width = _distance_to_polyline(profiles[i][0][0], vertices, widths)
+            gap, width = distance_to_polyline(profiles[i][0][0], vertices, widths)
             if gap > width / 2.0:
                 raise InputError(
                     f"groove[{i}]: branch start is {gap * 1e3:.2f} mm from the centreline of "
@@ -397,92 +276,10 @@ class Scene:
             for j in range(i + 1, len(profiles)):
                 if self.grooves[j].parent == i or self.grooves[i].parent == j:
                     continue
-                if _polylines_overlap(profiles[i], profiles[j]):
+                if polylines_overlap(profiles[i], profiles[j]):
                     raise InputError(f"groove[{i}] and groove[{j}] overlap at {t.isoformat()}")
 
 
-def clip_to_face(vertices_m: FloatArray, half_m: FloatArray) -> list[tuple[int, float, float]]:
-    """The parts of a polyline (k, 2) on the face |a|, |b| <= half, as (segment, u0, u1):
-    segment i from vertex i to i + 1 lies on the face for parameters u0 < u <= u1 in [0, 1]."""
-    pieces = []
-    for i, (p, q) in enumerate(itertools.pairwise(vertices_m)):
-        d = q - p
-        lo, hi = 0.0, 1.0
-        for axis in (0, 1):
-            if d[axis] == 0.0:
-                if abs(p[axis]) > half_m[axis]:
-                    lo, hi = 1.0, 0.0
-                continue
-            t1 = (-half_m[axis] - p[axis]) / d[axis]
-            t2 = (half_m[axis] - p[axis]) / d[axis]
-            lo, hi = max(lo, min(t1, t2)), min(hi, max(t1, t2))
-        if hi > lo:
-            pieces.append((i, float(lo), float(hi)))
-    return pieces
-
-
-def _distance_to_polyline(
-    point: FloatArray, vertices: FloatArray, widths: FloatArray
-) -> tuple[float, float]:
-    """Distance from `point` to the polyline and the interpolated width at the nearest point."""
-    p, q = vertices[:-1], vertices[1:]
-    d = q - p
-    u = np.clip(np.einsum("ij,ij->i", point - p, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
-    gaps = np.linalg.norm(p + u[:, None] * d - point, axis=1)
-    k = int(np.argmin(gaps))
-    return float(gaps[k]), float(widths[k] + u[k] * (widths[k + 1] - widths[k]))
-
-
-def _segment_distance(p0: FloatArray, p1: FloatArray, q0: FloatArray, q1: FloatArray) -> float:
-    """Smallest distance between two segments in the plane (0 where they cross)."""
-
-    def cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    if (cross(p0, p1, q0) * cross(p0, p1, q1) < 0.0) and (
-        cross(q0, q1, p0) * cross(q0, q1, p1) < 0.0
-    ):
-        return 0.0
-
-    def to_segment(x: FloatArray, a: FloatArray, b: FloatArray) -> float:
-        ab = b - a
-        u = min(max(float((x - a) @ ab / (ab @ ab)), 0.0), 1.0)
-        return float(np.linalg.norm(a + u * ab - x))
-
-    return min(
-        to_segment(p0, q0, q1),
-        to_segment(p1, q0, q1),
-        to_segment(q0, p0, p1),
-        to_segment(q1, p0, p1),
-    )
-
-
-def _polylines_overlap(
-    first: tuple[FloatArray, FloatArray], second: tuple[FloatArray, FloatArray]
-) -> bool:
-    """Whether two breaks' mouths may overlap: some pair of segments closer than the sum of
-    their largest half-widths (conservative at square ends); touching does not overlap."""
-    (pv, pw), (qv, qw) = first, second
-    for i in range(len(pv) - 1):
-        for j in range(len(qv) - 1):
-            reach = (max(pw[i], pw[i + 1]) + max(qw[j], qw[j + 1])) / 2.0
-            if _segment_distance(pv[i], pv[i + 1], qv[j], qv[j + 1]) < reach:
-                return True
-    return False
-
-
-def _pair(value: Any, name: str) -> tuple[float, float]:
-    try:
-        a, b = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise InputError(f"groove {name} must be two numbers (a, b), got {value!r}") from None
-    if not (math.isfinite(a) and math.isfinite(b)):
-        raise InputError(f"groove {name} must be finite, got {value!r}")
-    return (a, b)
-
-
-# TOML schema. Users write a unit in each key (width_mm or width_m); each field has a
-# kind, and the kind lists the accepted unit suffixes with their factor to SI.
 _DAY_S = 86400.0
 _UNITS: dict[str, dict[str, float]] = {
     "length": {"_m": 1.0, "_mm": 1e-3},
@@ -527,6 +324,7 @@ _SCENE_FIELDS: dict[str, tuple[str, bool]] = {
     "grain_contrast": ("number", False),
     "grain_period": ("length", False),
     "wood_reflectance": ("number", False),
+    "interior_reflectance": ("number", False),
     "background_reflectance": ("number", False),
     "texture_seed": ("integer", False),
 }

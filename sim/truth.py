@@ -5,7 +5,8 @@ that lies on the face, sampled at most `SAMPLE_SPACING_M` apart along its length
 scanner frame, on the face (the break's mouth) like the centreline of the result JSON,
 with the true width and depth at each sample. `width_m` is the length-weighted median of
 that width profile (the nominal width for a break of constant width), `depth_m` its
-largest depth, `length_m` the centreline length on the face. The mixed-pixel mask has one
+largest depth, `length_m` the centreline length on the face, `shape` the section's kind
+and `section` its kind with parameters. The mixed-pixel mask has one
 flag per beam of the scan grid (True: a valid point whose footprint straddled surfaces);
 the JSON stores it run-length encoded in row-major order.
 
@@ -44,6 +45,7 @@ class GrooveTruth:
     length_m: float
     shape: str = "rect"
     parent: int | None = None
+    section: dict[str, Any] | None = None
     centerline_m: FloatArray | None = None
     arc_m: FloatArray | None = None
     width_profile_m: FloatArray | None = None
@@ -58,6 +60,7 @@ class GrooveTruth:
             "depth_m": self.depth_m,
             "length_m": self.length_m,
             "shape": self.shape,
+            "section": self.section,
             "parent": self.parent,
         }
         for name in ("centerline_m", "arc_m", "width_profile_m", "depth_profile_m"):
@@ -127,8 +130,9 @@ def truth_at(scene: Scene, at: dt.datetime) -> Truth:
                 width_m=_weighted_median(w, arc),
                 depth_m=float(d.max()),
                 length_m=float(arc[-1]),
-                shape=g.shape,
+                shape=g.section.kind,
                 parent=g.parent,
+                section=g.section.to_json(),
                 centerline_m=centreline,
                 arc_m=arc,
                 width_profile_m=w,
