@@ -1,7 +1,8 @@
 """Atomic file writes: a temporary file beside the target, fsync, then rename.
 
 A reader (or a crash) sees either the old file or the complete new one, never
-a half-written file. The containing directory is fsynced too, so the rename
+a half-written file. The new file has the mode an ordinary file would get (0666 less
+the umask), not the temporary file's 0600. The containing directory is fsynced too, so the rename
 itself survives a power cut.
 """
 
@@ -15,6 +16,20 @@ from pathlib import Path
 from typing import IO, Any
 
 from crackwatch.drivers.errors import InputError
+
+_FILE_MODE = 0o666
+
+
+def _umask() -> int:
+    """The process's umask, without changing it where the system can tell (Linux)."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    # Elsewhere only setting it tells it; set it straight back.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 @contextlib.contextmanager
@@ -31,6 +46,8 @@ def atomic_write(path: str | Path, *, binary: bool = False) -> Iterator[IO[Any]]
         raise InputError(f"{path}: cannot write here: {exc.strerror}") from None
     tmp = Path(tmp_name)
     try:
+        # mkstemp makes the file 0600; the result is an ordinary file, as open() would make it.
+        os.fchmod(fd, _FILE_MODE & ~_umask())
         with os.fdopen(fd, "wb" if binary else "w", encoding=None if binary else "utf-8") as f:
             yield f
             f.flush()

@@ -5,46 +5,53 @@ The suffix picks the reader:
 - `.ptx`: Leica PTX (crackwatch.drivers.ptx), organized, one or more scans;
 - `.xyz`, `.txt`, `.asc`: plain text, `x y z [intensity] [r g b]` per line (3, 4, 6 or 7
   numbers; `#` starts a comment);
-- `.pts`: Leica PTS, a point count line and then `x y z intensity [r g b]` lines;
+- `.pts`: Leica PTS, a point count line and then `x y z [intensity] [r g b]` lines (3, 4,
+  6 or 7 numbers); fewer lines than the count is an error, more are ignored (as PDAL
+  does) with a warning;
 - `.ply`: PLY (ASCII or binary) through trimesh; an `intensity` (or `scalar_intensity`)
   vertex property is kept;
-- `.e57`: ASTM E57 through pye57, every scan of the file, organized where the file has
-  row and column indices; optional, needs `pip install pye57`;
-- `.las`, `.laz`: ASPRS LAS through laspy (LAZ also needs lazrs); optional.
+- `.e57`: ASTM E57 through pye57 (crackwatch.drivers.e57), every scan of the file,
+  cartesian or spherical, organized where the file has row and column indices (the
+  angular step then estimated as for PTX); fields crackwatch does not use are skipped;
+  optional, needs `pip install pye57`;
+- `.las`, `.laz`: ASPRS LAS through laspy (LAZ also needs lazrs), one scan per point
+  source id (crackwatch.drivers.las); optional.
 
 Optional libraries are looked up when a file needs them, so importing this module never
 fails. Unorganized clouds (XYZ, PTS, PLY, LAS, E57 without indices) become a one-row
-grid; intensity is kept on the file's own scale (0 where the file has none); the time is
-the file's modification time. Every flaw raises `ScanFormatError` naming the file and,
-for a text format, the 1-based line (for a binary one, the scan or point); a file is read
-whole or not at all.
+grid, with `position_known` False except for an E57 scan with a pose; intensity is kept
+on the file's own scale (0 where the file has none); the time is the file's modification
+time. Every flaw raises `ScanFormatError` naming the file and, for a text format, the
+1-based line (for a binary one, the scan or point); a file is read whole or not at all.
 
 Not here: writing (PTX only, in ptx.py), streaming of files larger than memory.
 """
 
 from __future__ import annotations
 
-import datetime as dt
-import importlib
 import io
-import os
+import logging
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 
+from crackwatch.drivers.arrays import FloatArray
+from crackwatch.drivers.e57 import read_e57
 from crackwatch.drivers.errors import ScanFormatError
+from crackwatch.drivers.las import read_las
+from crackwatch.drivers.loading import cloud_scan, file_time, has_module, optional_module
 from crackwatch.drivers.ptx import NUMBER_TOKEN, read_ptx_scans, show_token
-from crackwatch.drivers.scan import FloatArray, Scan, ScanSettings
+from crackwatch.drivers.scan import Scan
 
 Reader = Callable[[Path], list[Scan]]
+log = logging.getLogger(__name__)
 
 # What numpy.loadtxt accepts as a float; the diagnosis must agree with the fast path.
 _XYZ_WIDTHS = (3, 4, 6, 7)
-_PTS_WIDTHS = (4, 7)
+_PTS_WIDTHS = _XYZ_WIDTHS
 _INTENSITY_NAMES = ("intensity", "scalar_intensity", "scalar_Intensity", "reflectance")
 
 
@@ -65,14 +72,10 @@ def read_scan(path: str | Path) -> list[Scan]:
 
 def available_suffixes() -> list[str]:
     """The suffixes whose reader can run here (optional libraries installed)."""
-    return [s for s in READERS if _OPTIONAL.get(s) is None or _has(_OPTIONAL[s])]
+    return [s for s in READERS if _OPTIONAL.get(s) is None or has_module(_OPTIONAL[s])]
 
 
 # --------------------------------------------------------------------------- text tables
-
-
-def _mtime(path: Path) -> dt.datetime:
-    return dt.datetime.fromtimestamp(path.stat().st_mtime, dt.UTC)
 
 
 def _table(path: Path, data: bytes, widths: tuple[int, ...], skip_lines: int) -> FloatArray:
@@ -115,9 +118,8 @@ def _diagnose(path: Path, data: bytes, widths: tuple[int, ...], skip_lines: int)
         if not tokens:
             continue
         if len(tokens) not in widths:
-            allowed = ", ".join(map(str, widths))
             return ScanFormatError(
-                path, f"expected {allowed} numbers per point, got {len(tokens)}", line=number
+                path, f"expected {_counts(widths)} per point, got {len(tokens)}", line=number
             )
         if first_width is None:
             first_width = (len(tokens), number)
@@ -138,20 +140,16 @@ def _diagnose(path: Path, data: bytes, widths: tuple[int, ...], skip_lines: int)
     return ScanFormatError(path, "cannot read the point lines", line=skip_lines + 1)
 
 
+def _counts(widths: tuple[int, ...]) -> str:
+    """The accepted column counts in words, with what the columns hold for a point table."""
+    listed = ", ".join(map(str, widths[:-1])) + f" or {widths[-1]}" if len(widths) > 1 else ""
+    if widths == _XYZ_WIDTHS:
+        return f"{listed} numbers (x y z [intensity] [r g b])"
+    return f"{listed or widths[0]} numbers"
+
+
 def _show(token: bytes) -> str:
     return show_token(token, width=40)
-
-
-def _cloud(xyz: FloatArray, intensity: FloatArray | None, time: dt.datetime, kind: str) -> Scan:
-    """An unorganized cloud as a one-row scan."""
-    n = len(xyz)
-    return Scan(
-        xyz=np.asarray(xyz, dtype=np.float64).reshape(1, n, 3),
-        intensity=(np.zeros(n) if intensity is None else intensity).reshape(1, n),
-        valid=np.ones((1, n), dtype=bool),
-        time=time,
-        settings=ScanSettings(scanner=kind),
-    )
 
 
 def read_xyz(path: Path) -> list[Scan]:
@@ -159,11 +157,11 @@ def read_xyz(path: Path) -> list[Scan]:
     data = path.read_bytes()
     values = _table(path, data, _XYZ_WIDTHS, 0)
     intensity = values[:, 3] if values.shape[1] in (4, 7) else None
-    return [_cloud(values[:, :3], intensity, _mtime(path), "xyz")]
+    return [cloud_scan(values[:, :3], intensity, file_time(path), "xyz", position_known=False)]
 
 
 def read_pts(path: Path) -> list[Scan]:
-    """Leica PTS: the number of points, then `x y z intensity [r g b]` lines."""
+    """Leica PTS: the number of points, then `x y z [intensity] [r g b]` lines."""
     data = path.read_bytes()
     head = data.split(b"\n", 1)[0].strip()
     if not head.isdigit():
@@ -172,13 +170,25 @@ def read_pts(path: Path) -> list[Scan]:
         )
     declared = int(head)
     values = _table(path, data, _PTS_WIDTHS, 1)
-    if len(values) != declared:
+    if len(values) < declared:
         raise ScanFormatError(
             path,
             f"header declares {declared} points, but the file holds {len(values)} point lines",
             line=1,
         )
-    return [_cloud(values[:, :3], values[:, 3], _mtime(path), "pts")]
+    if len(values) > declared:
+        # PDAL reads such a file (its own bunny_8.pts) as the header's count; so do we.
+        log.warning(
+            "%s:1: header declares %d points, the file holds %d point lines; the lines after "
+            "the first %d are ignored",
+            path,
+            declared,
+            len(values),
+            declared,
+        )
+        values = values[:declared]
+    intensity = values[:, 3] if values.shape[1] in (4, 7) else None
+    return [cloud_scan(values[:, :3], intensity, file_time(path), "pts", position_known=False)]
 
 
 # --------------------------------------------------------------------------- PLY
@@ -197,7 +207,7 @@ def read_ply(path: Path) -> list[Scan]:
     ascii_format = any(line.split()[:2] == ["format", "ascii"] for line in header)
     if ascii_format:
         _check_ascii_ply(path, data, header, header_lines)
-    trimesh = _optional("trimesh", path)
+    trimesh = optional_module("trimesh", path)
     try:
         loaded = trimesh.load(io.BytesIO(data), file_type="ply", process=False)
     except Exception as exc:  # trimesh raises anything from a damaged file
@@ -210,7 +220,8 @@ def read_ply(path: Path) -> list[Scan]:
         k = int(np.argmax(bad))
         # ASCII vertex lines were checked with their line numbers above
         raise ScanFormatError(path, f"vertex {k}: non-finite coordinate (NaN or infinity)")
-    return [_cloud(vertices, _ply_intensity(loaded, len(vertices)), _mtime(path), "ply")]
+    intensity = _ply_intensity(loaded, len(vertices))
+    return [cloud_scan(vertices, intensity, file_time(path), "ply", position_known=False)]
 
 
 def _check_ascii_ply(path: Path, data: bytes, header: list[str], header_lines: int) -> None:
@@ -260,110 +271,7 @@ def _ply_intensity(loaded: Any, n: int) -> FloatArray | None:
     return None
 
 
-# --------------------------------------------------------------------------- E57
-
-
-def read_e57(path: Path) -> list[Scan]:
-    """Every scan of an E57 file, in the scanner's frame with its pose; needs pye57."""
-    pye57 = _optional("pye57", path)
-    try:
-        e57 = pye57.E57(os.fspath(path))
-    except Exception as exc:  # libE57Format's errors carry no common base
-        raise ScanFormatError(path, f"E57 cannot be opened: {exc}") from None
-    try:
-        if e57.scan_count == 0:
-            raise ScanFormatError(path, "E57 file holds no scans")
-        return [_e57_scan(path, e57, i) for i in range(e57.scan_count)]
-    finally:
-        e57.close()
-
-
-def _e57_scan(path: Path, e57: Any, index: int) -> Scan:
-    where = f"scan {index + 1}"
-    try:
-        header = e57.get_header(index)
-        raw = e57.read_scan_raw(index)
-        pose = np.eye(4)
-        pose[:3, :3] = header.rotation_matrix
-        pose[:3, 3] = header.translation
-    except ScanFormatError:
-        raise
-    except Exception as exc:
-        raise ScanFormatError(path, f"{where}: cannot be read: {exc}") from None
-    if not all(k in raw for k in ("cartesianX", "cartesianY", "cartesianZ")):
-        raise ScanFormatError(path, f"{where}: no cartesian coordinates (spherical only?)")
-    xyz = np.stack(
-        [np.asarray(raw[f"cartesian{axis}"], dtype=np.float64) for axis in "XYZ"], axis=-1
-    )
-    n = len(xyz)
-    present = np.ones(n, dtype=bool)
-    if "cartesianInvalidState" in raw:
-        present = np.asarray(raw["cartesianInvalidState"]) == 0
-    bad = present & ~np.isfinite(xyz).all(axis=1)
-    if bad.any():
-        raise ScanFormatError(path, f"{where}, point {int(np.argmax(bad))}: non-finite coordinate")
-    intensity = np.asarray(raw.get("intensity", np.zeros(n)), dtype=np.float64)
-    time = _mtime(path)
-    if "rowIndex" not in raw or "columnIndex" not in raw:
-        scan = _cloud(xyz[present], intensity[present], time, "e57")
-        return Scan(scan.xyz, scan.intensity, scan.valid, pose, time, scan.settings)
-    row = np.asarray(raw["rowIndex"], dtype=np.int64)
-    col = np.asarray(raw["columnIndex"], dtype=np.int64)
-    if n and (row.min() < 0 or col.min() < 0):
-        raise ScanFormatError(path, f"{where}: negative row or column index")
-    shape = (int(row.max()) + 1, int(col.max()) + 1) if n else (1, 1)
-    grid = np.full((*shape, 3), np.nan)
-    grid_intensity = np.zeros(shape)
-    valid = np.zeros(shape, dtype=bool)
-    grid[row[present], col[present]] = xyz[present]
-    grid_intensity[row, col] = intensity
-    valid[row[present], col[present]] = True
-    return Scan(grid, grid_intensity, valid, pose, time, ScanSettings(scanner="e57"))
-
-
-# --------------------------------------------------------------------------- LAS
-
-
-def read_las(path: Path) -> list[Scan]:
-    """LAS or LAZ through laspy; intensity scaled from 16 bits to 0..1."""
-    laspy = _optional("laspy", path)
-    try:
-        las = laspy.read(os.fspath(path))
-        xyz = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=-1)
-        intensity = np.asarray(las.intensity, dtype=np.float64) / 65535.0
-    except Exception as exc:  # laspy and its LAZ backends raise many kinds
-        raise ScanFormatError(path, f"LAS cannot be read: {exc}") from None
-    declared = int(las.header.point_count)
-    if len(xyz) != declared:
-        raise ScanFormatError(
-            path, f"header declares {declared} points, but {len(xyz)} could be read"
-        )
-    if len(xyz) == 0:
-        raise ScanFormatError(path, "LAS file holds no points")
-    bad = ~np.isfinite(xyz).all(axis=1)
-    if bad.any():
-        raise ScanFormatError(path, f"point {int(np.argmax(bad))}: non-finite coordinate")
-    return [_cloud(xyz, intensity, _mtime(path), "las")]
-
-
 # --------------------------------------------------------------------------- registry
-
-
-def _has(module: str) -> bool:
-    try:
-        importlib.import_module(module)
-    except ImportError:
-        return False
-    return True
-
-
-def _optional(module: str, path: Path) -> ModuleType:
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        raise ScanFormatError(
-            path, f"reading this format needs the optional package {module!r}: pip install {module}"
-        ) from None
 
 
 READERS: dict[str, Reader] = {

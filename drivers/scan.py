@@ -58,6 +58,9 @@ class Scan:
         settings: how the scan was taken.
         scanner_position: (3,) metres, the scanner origin in the scanner frame
             (PTX stores it; zero for a scan in its own frame).
+        position_known: False where the file stores no scanner position (XYZ, PTS,
+            PLY, LAS, an E57 cloud without a pose): `scanner_position` is then only
+            a placeholder, to be given by the user before the scan is measured.
     """
 
     xyz: FloatArray
@@ -67,6 +70,7 @@ class Scan:
     time: dt.datetime = field(default_factory=lambda: dt.datetime.now(dt.UTC))
     settings: ScanSettings = field(default_factory=ScanSettings)
     scanner_position: FloatArray = field(default_factory=lambda: np.zeros(3))
+    position_known: bool = True
 
     def __post_init__(self) -> None:
         xyz = np.asarray(self.xyz, dtype=np.float64)

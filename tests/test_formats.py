@@ -57,7 +57,11 @@ def test_xyz_of_every_width_reads_exactly(tmp_path: Path, width: int) -> None:
     [
         ("1 2 3\n1 2 x\n", 2, "not a number: 'x'"),
         ("1 2 3\n\n1 2 nan\n", 3, "non-finite"),
-        ("1 2 3\n1 2\n", 2, "expected 3, 4, 6, 7 numbers per point, got 2"),
+        (
+            "1 2 3\n1 2\n",
+            2,
+            r"expected 3, 4, 6 or 7 numbers \(x y z \[intensity\] \[r g b\]\) per point, got 2",
+        ),
         ("1 2 3 4\n1 2 3\n", 2, "mixed column counts"),
         ("1 2 3\r4 5 6\n", 1, "carriage return"),
         ("", 1, "no point lines"),
@@ -86,7 +90,7 @@ def test_pts_reads_count_and_points(tmp_path: Path) -> None:
         ("4\n1 2 3 0\n1 2 3 0\n1 2 3 0\n", 1, "declares 4 points, but the file holds 3"),
         ("three\n1 2 3 0\n", 1, "number of points"),
         ("2\n1 2 3 0\n1 2 3 zero\n", 3, "not a number"),
-        ("2\n1 2 3 0\n1 2 3\n", 3, "expected 4, 7 numbers"),
+        ("2\n1 2 3 0 1\n1 2 3 0 1\n", 2, r"expected 3, 4, 6 or 7 numbers .* got 5"),
         ("1\n1 2 inf 0\n", 2, "non-finite"),
     ],
     ids=["truncated", "bad-count", "non-numeric", "width", "inf"],

@@ -55,7 +55,12 @@ def beam_mouths(scan: Scan, plane: ReferencePlane) -> Mouths:
     area = np.abs(d_row[..., 0] * d_col[..., 1] - d_row[..., 1] * d_col[..., 0])[scan.valid]
     finite = np.isfinite(area) & (area > 0)
     if not finite.any():
-        raise GeometryError("no two neighbouring beams are valid: beam areas unknown")
+        # np.gradient takes central differences: a beam's area needs its neighbours on
+        # both sides in its column and in its row (the one inside at the grid's edge).
+        raise GeometryError(
+            "no valid beam has valid neighbours on both sides in its column and in its row "
+            "(one side at the grid's edge), with mouths apart: beam areas unknown"
+        )
     typical = float(np.median(area[finite]))
     # A beam beside a missing return has no neighbour on that side; it stands
     # for a typical cell, which is what its valid neighbours stand for too.
