@@ -10,6 +10,7 @@ import argparse
 import datetime as dt
 import json
 import logging
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -42,6 +43,17 @@ def _parse_alpha(text: str) -> float | str:
     if not value > 0:
         raise argparse.ArgumentTypeError(f"alpha must be positive, got {text!r}")
     return value
+
+
+def _parse_position(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z (three numbers, metres), got {text!r}")
+    return values  # type: ignore[return-value]
 
 
 def _add_state_dir(p: argparse.ArgumentParser) -> None:
@@ -114,7 +126,7 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from crackwatch.daemon.pipeline import analyze
+    from crackwatch.daemon.pipeline import ScanView, analyze
     from crackwatch.drivers.formats import read_scan
 
     scans = read_scan(args.scan)
@@ -123,11 +135,14 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     index = args.index or 0
     if not 0 <= index < len(scans):
         raise InputError(f"{args.scan}: --index {index} out of range (0..{len(scans) - 1})")
-    result = analyze(scans[index], args.alpha, workers=args.workers, dask_address=args.dask)
+    view = ScanView(scanner_position=args.scanner_position, source=str(args.scan))
+    result = analyze(
+        scans[index], args.alpha, workers=args.workers, dask_address=args.dask, view=view
+    )
     if args.mesh:
         import trimesh
 
-        data = trimesh.exchange.ply.export_ply(result.shape.mesh, encoding="binary")
+        data = trimesh.exchange.ply.export_ply(result.mesh_in_file_frame(), encoding="binary")
         with atomic_write(args.mesh, binary=True) as f:
             f.write(data)
     if args.plot:
@@ -293,6 +308,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="ADDRESS",
         help="reconstruct tile by tile on this Dask scheduler, e.g. tcp://host:8786"
         " (needs dask[distributed])",
+    )
+    p.add_argument(
+        "--scanner-position",
+        type=_parse_position,
+        metavar="X,Y,Z",
+        help="where the scanner stood, metres in the file's frame (for a cloud whose file"
+        " stores no position, or in place of the file's)",
     )
     p.set_defaults(func=cmd_analyze)
 

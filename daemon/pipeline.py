@@ -13,12 +13,14 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import trimesh
 
+from crackwatch.daemon.frame import LocalFrame, check_range, local_frame, with_scanner_position
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
 from crackwatch.daemon.pages import with_small_pages
 from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
@@ -36,6 +38,7 @@ from crackwatch.daemon.store.record import (
     scans_to_process,
 )
 from crackwatch.daemon.tiles import TILED_ABOVE_POINTS, tiled_alpha_shape
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.drivers.scan import Scan
@@ -51,12 +54,22 @@ SCAN_TIME_FORMAT = "%Y%m%dT%H%M%S.%fZ"
 
 @dataclass(frozen=True, eq=False)
 class Analysis:
-    """The result of reconstructing and measuring one scan."""
+    """The result of reconstructing and measuring one scan.
+
+    The shape and the panel are in the local frame the scan was measured in
+    (`frame.offset_m` less than the file's); the breaks' centrelines are in the file's."""
 
     scan: Scan
     shape: AlphaShape
     measurement: ScanMeasurement
     seconds: dict[str, float]
+    frame: LocalFrame = field(default_factory=lambda: LocalFrame(offset_m=np.zeros(3)))
+
+    def mesh_in_file_frame(self) -> trimesh.Trimesh:
+        """The reconstructed surface with its vertices in the file's frame."""
+        mesh = self.shape.mesh.copy()
+        mesh.apply_translation(self.frame.offset_m)
+        return mesh
 
     def to_json(self, source: str | None = None) -> dict[str, Any]:
         """The result JSON of `analyze` (docs/result.schema.json)."""
@@ -81,9 +94,24 @@ class Analysis:
                 "backend": self.shape.backend,
             },
             "reference": self.measurement.to_json(),
+            "frame": self.frame.to_json(),
             "timings_s": {k: round(v, 4) for k, v in self.seconds.items()},
             "breaks": [b.to_json(f"B{i + 1}") for i, b in enumerate(self.measurement.breaks)],
         }
+
+
+@dataclass(frozen=True)
+class ScanView:
+    """How to look at a scan file's points.
+
+    Attributes:
+        scanner_position: (3,) metres in the file's frame, in place of the file's own
+            (or where the file has none); None: the file's.
+        source: what names the scan in errors (its file).
+    """
+
+    scanner_position: FloatArray | None = None
+    source: str = "the scan"
 
 
 @with_small_pages
@@ -94,17 +122,27 @@ def analyze(
     *,
     workers: int | None = None,
     dask_address: str | None = None,
+    view: ScanView | None = None,
 ) -> Analysis:
     """Find the panel in `scan`, reconstruct it with alpha shapes, measure its breaks.
+
+    `view` says where the scanner stood where the file does not, and names the scan in
+    errors. The scan is measured in a local frame (crackwatch.daemon.frame); the breaks'
+    centrelines come back in the file's frame.
 
     `backend` is the Delaunay backend ("auto": CGAL when installed, else Qhull). The
     reconstruction is tiled (`tiles.tiled_alpha_shape`, the same faces) when `workers` or
     `dask_address` is given or the panel has more than TILED_ABOVE_POINTS points.
     """
     t0 = time.perf_counter()
-    panel = detect_panel(scan)
+    view = view or ScanView()
+    source = view.source
+    seen = with_scanner_position(scan, view.scanner_position, source)
+    check_range(seen, source)
+    local, frame = local_frame(seen)
+    panel = detect_panel(local)
     t1 = time.perf_counter()
-    points = scan.points[panel.on_panel]
+    points = local.points[panel.on_panel]
     if workers is not None or dask_address is not None or len(points) > TILED_ABOVE_POINTS:
         shape = tiled_alpha_shape(
             points, alpha, workers=workers, dask_address=dask_address, backend=backend
@@ -112,13 +150,15 @@ def analyze(
     else:
         shape = alpha_shape(points, alpha, backend=backend)
     t2 = time.perf_counter()
-    measurement = measure_breaks(panel, shape.mesh)
+    measured = measure_breaks(panel, shape.mesh)
+    measurement = ScanMeasurement(panel, frame.breaks_in_file_frame(measured.breaks))
     t3 = time.perf_counter()
     return Analysis(
-        scan=scan,
+        scan=seen,
         shape=shape,
         measurement=measurement,
         seconds={"detect": t1 - t0, "reconstruct": t2 - t1, "measure": t3 - t2},
+        frame=frame,
     )
 
 

@@ -81,7 +81,7 @@ def plot_analysis(analysis: Analysis, path: str | Path) -> None:
     art = ax.scatter(uv[:, 0], uv[:, 1], c=depth, s=size, cmap="viridis_r", linewidths=0)
     fig.colorbar(art, ax=ax, label="depth below the reference plane (mm)")
     for i, b in enumerate(analysis.measurement.breaks):
-        rel = b.centerline_m - panel.plane.origin
+        rel = b.centerline_m - analysis.frame.offset_m - panel.plane.origin
         line = np.column_stack([rel @ e1, rel @ e2]) * 1e3
         ax.plot(line[:, 0], line[:, 1], color="red", lw=1.2)
         ax.annotate(
