@@ -126,16 +126,19 @@ def cmd_scan(args: argparse.Namespace) -> int:
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
-    from crackwatch.daemon.pipeline import ScanView, analyze
+    from crackwatch.daemon.frame import ScanView
+    from crackwatch.daemon.pipeline import analyze
+    from crackwatch.daemon.region import parse_region
     from crackwatch.drivers.formats import read_scan
 
+    region = None if args.region is None else parse_region(args.region)
     scans = read_scan(args.scan)
     if len(scans) > 1 and args.index is None:
         raise InputError(f"{args.scan}: holds {len(scans)} scans; choose one with --index")
     index = args.index or 0
     if not 0 <= index < len(scans):
         raise InputError(f"{args.scan}: --index {index} out of range (0..{len(scans) - 1})")
-    view = ScanView(scanner_position=args.scanner_position, source=str(args.scan))
+    view = ScanView(scanner_position=args.scanner_position, source=str(args.scan), region=region)
     result = analyze(
         scans[index], args.alpha, workers=args.workers, dask_address=args.dask, view=view
     )
@@ -315,6 +318,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="X,Y,Z",
         help="where the scanner stood, metres in the file's frame (for a cloud whose file"
         " stores no position, or in place of the file's)",
+    )
+    p.add_argument(
+        "--region",
+        metavar="BOX|FILE",
+        help="measure only this part of the scan (the file's frame): a box"
+        " xmin,ymin,zmin,xmax,ymax,zmax in metres, or a JSON polygon file"
+        ' {"polygon": [[x, y, z], ...], "thickness_m": T} (docs/drivers.md)',
     )
     p.set_defaults(func=cmd_analyze)
 

@@ -12,6 +12,9 @@ configuration from one line. The file looks like:
     interval_s = 3600                       # seconds between cycles
     max_cycle_s = 3600                      # optional; a cycle running longer is hung
     alpha = "auto"                          # or a radius in metres
+    region = "-1,0.5,-1,1,1.5,1"            # optional: a box xmin,ymin,zmin,xmax,ymax,zmax,
+                                            # or a polygon file (relative to this file)
+    scanner_position = [0.0, 0.0, 0.0]      # optional: for clouds whose files store none
     [target.scanner]                        # options passed to the backend
     step_mrad = 7.0
 
@@ -26,12 +29,17 @@ This module reads and checks only; it starts nothing.
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from crackwatch.daemon.frame import ScanView
+from crackwatch.daemon.region import Region, parse_region
 from crackwatch.daemon.store.alerts import AlertThresholds, parse_alert_thresholds
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scanner import backend_options, make_scanner, required_backend_options
@@ -57,6 +65,15 @@ class TargetConfig:
     # A cycle running longer than this is hung (a read that never returns): the
     # daemon stops feeding the systemd watchdog, so the service is restarted.
     max_cycle_s: float = 3600.0
+    # The part of each scan that is this target's surface (None: the whole scan), and
+    # where the scanner stands for clouds whose files store no position.
+    region: Region | None = None
+    scanner_position: tuple[float, float, float] | None = None
+
+    def view(self) -> ScanView:
+        """How the pipeline looks at this target's scans."""
+        position = None if self.scanner_position is None else np.array(self.scanner_position)
+        return ScanView(scanner_position=position, source=f"target {self.name}", region=self.region)
 
 
 @dataclass(frozen=True)
@@ -68,7 +85,16 @@ class Config:
 
 
 _TOP_KEYS = {"state_dir", "log_level", "target", "alerts"}
-_TARGET_KEYS = {"name", "backend", "interval_s", "max_cycle_s", "alpha", "scanner"}
+_TARGET_KEYS = {
+    "name",
+    "backend",
+    "interval_s",
+    "max_cycle_s",
+    "alpha",
+    "scanner",
+    "region",
+    "scanner_position",
+}
 
 
 def _check_type(path: Path, key: str, value: Any, types: tuple[type, ...], what: str) -> None:
@@ -139,6 +165,8 @@ def _target(path: Path, i: int, raw: Any) -> TargetConfig:
         )
     _check_backend(path, where, raw["backend"], scanner)
     return TargetConfig(
+        region=_region(path, where, raw.get("region")),
+        scanner_position=_position(path, where, raw.get("scanner_position")),
         name=raw["name"],
         backend=raw["backend"],
         interval_s=float(raw["interval_s"]),
@@ -146,6 +174,34 @@ def _target(path: Path, i: int, raw: Any) -> TargetConfig:
         scanner=dict(scanner),
         max_cycle_s=float(max_cycle_s),
     )
+
+
+def _region(path: Path, where: str, raw: Any) -> Region | None:
+    if raw is None:
+        return None
+    if isinstance(raw, list) and len(raw) == 6:
+        raw = ",".join(str(v) for v in raw)
+    _check_type(path, f"{where}.region", raw, (str,), "a box (six numbers) or a polygon file")
+    try:
+        return parse_region(raw, base=path.parent)
+    except InputError as exc:
+        raise ConfigError(path, f"{where}.region", str(exc)) from None
+
+
+def _position(path: Path, where: str, raw: Any) -> tuple[float, float, float] | None:
+    if raw is None:
+        return None
+    ok = (
+        isinstance(raw, list)
+        and len(raw) == 3
+        and all(isinstance(v, int | float) and not isinstance(v, bool) for v in raw)
+        and all(math.isfinite(v) for v in raw)
+    )
+    if not ok:
+        raise ConfigError(
+            path, f"{where}.scanner_position", f"must be [x, y, z] metres, got {raw!r}"
+        )
+    return (float(raw[0]), float(raw[1]), float(raw[2]))
 
 
 def load_config(path: str | Path) -> Config:

@@ -1,4 +1,5 @@
-"""The local frame a scan is measured in, and the checks on where its scanner stands.
+"""How a scan is looked at (`ScanView`: the scanner's position, the region), the local
+frame it is measured in, and the checks on where its scanner stands.
 
 Georeferenced coordinates sit hundreds or thousands of kilometres from the origin;
 squared there (as a Delaunay in-sphere test or a cross product does), a float64 keeps
@@ -24,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.region import Region
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scan import Scan
@@ -31,6 +33,22 @@ from crackwatch.drivers.scan import Scan
 # The longest-ranging terrestrial scanners reach about 6 km; points ten kilometres and
 # more from the scanner position were not scanned from there.
 LONGEST_RANGE_M = 10_000.0
+
+
+@dataclass(frozen=True)
+class ScanView:
+    """How to look at a scan file's points.
+
+    Attributes:
+        scanner_position: (3,) metres in the file's frame, in place of the file's own
+            (or where the file has none); None: the file's.
+        source: what names the scan in errors (its file).
+        region: the part of the scan to measure (file frame); None: the whole scan.
+    """
+
+    scanner_position: FloatArray | None = None
+    source: str = "the scan"
+    region: Region | None = None
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,10 +21,17 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from crackwatch.daemon.frame import LocalFrame, check_range, local_frame, with_scanner_position
+from crackwatch.daemon.frame import (
+    LocalFrame,
+    ScanView,
+    check_range,
+    local_frame,
+    with_scanner_position,
+)
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
 from crackwatch.daemon.pages import with_small_pages
 from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
+from crackwatch.daemon.region import Region, crop
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle
@@ -38,7 +46,6 @@ from crackwatch.daemon.store.record import (
     scans_to_process,
 )
 from crackwatch.daemon.tiles import TILED_ABOVE_POINTS, tiled_alpha_shape
-from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.drivers.scan import Scan
@@ -64,6 +71,17 @@ class Analysis:
     measurement: ScanMeasurement
     seconds: dict[str, float]
     frame: LocalFrame = field(default_factory=lambda: LocalFrame(offset_m=np.zeros(3)))
+    region: Region | None = None
+
+    def _region_json(self) -> dict[str, Any]:
+        if self.region is not None:
+            return self.region.to_json()
+        # Without a region the panel is what detect_panel finds in the whole scan.
+        return {
+            "given": None,
+            "surface": "the dominant plane of the whole scan (least median of squares) and "
+            "the beams within its outline; give --region to choose the monitored surface",
+        }
 
     def mesh_in_file_frame(self) -> trimesh.Trimesh:
         """The reconstructed surface with its vertices in the file's frame."""
@@ -95,23 +113,10 @@ class Analysis:
             },
             "reference": self.measurement.to_json(),
             "frame": self.frame.to_json(),
+            "region": self._region_json(),
             "timings_s": {k: round(v, 4) for k, v in self.seconds.items()},
             "breaks": [b.to_json(f"B{i + 1}") for i, b in enumerate(self.measurement.breaks)],
         }
-
-
-@dataclass(frozen=True)
-class ScanView:
-    """How to look at a scan file's points.
-
-    Attributes:
-        scanner_position: (3,) metres in the file's frame, in place of the file's own
-            (or where the file has none); None: the file's.
-        source: what names the scan in errors (its file).
-    """
-
-    scanner_position: FloatArray | None = None
-    source: str = "the scan"
 
 
 @with_small_pages
@@ -138,6 +143,8 @@ def analyze(
     view = view or ScanView()
     source = view.source
     seen = with_scanner_position(scan, view.scanner_position, source)
+    if view.region is not None:
+        seen = crop(seen, view.region, source)
     check_range(seen, source)
     local, frame = local_frame(seen)
     panel = detect_panel(local)
@@ -159,6 +166,7 @@ def analyze(
         measurement=measurement,
         seconds={"detect": t1 - t0, "reconstruct": t2 - t1, "measure": t3 - t2},
         frame=frame,
+        region=view.region,
     )
 
 
@@ -210,13 +218,16 @@ def process_scan(
     alpha: float | str = "auto",
     alerts: AlertThresholds | None = None,
     cycle_id: int | None = None,
+    *,
+    view: ScanView | None = None,
 ) -> list[str]:
     """Reconstruct, measure and record a kept scan, then check the alert thresholds.
 
-    A processing failure is recorded on the scan (and its cycle), not raised.
+    `view` is the target's (its region, its scanner's position). A processing failure
+    is recorded on the scan (and its cycle), not raised.
     """
     try:
-        result = analyze(scan, alpha)
+        result = analyze(scan, alpha, view=view)
     except CrackwatchError as exc:
         log.warning("scan %d failed: %s", scan_id, exc)
         mark_scan(store, scan_id, "failed", error=str(exc))
@@ -264,6 +275,8 @@ def run_cycle(
     alpha: float | str = "auto",
     alerts: AlertThresholds | None = None,
     cycle_id: int | None = None,
+    *,
+    view: ScanView | None = None,
 ) -> tuple[int, list[str]]:
     """One monitoring cycle for `target`; returns the scan id and the break labels.
 
@@ -301,7 +314,7 @@ def run_cycle(
             else:
                 fail_cycle(store, cycle_id, f"processing failed: {error}", attempts=1)
         return scan_id, scan_labels(store, scan_id)
-    labels = process_scan(store, scan_id, scan, alpha, alerts, cycle_id)
+    labels = process_scan(store, scan_id, scan, alpha, alerts, cycle_id, view=view)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
     return scan_id, labels
 
@@ -311,8 +324,11 @@ def process_pending(
     state_dir: Path,
     alpha: float | str = "auto",
     alerts: AlertThresholds | None = None,
+    views: Mapping[str, ScanView] | None = None,
 ) -> int:
-    """Finish every scan that was kept but not processed (after a crash); count them."""
+    """Finish every scan that was kept but not processed (after a crash); count them.
+
+    `views` gives each target's region and scanner position, by target name."""
     pending = scans_to_process(store)
     for scan_id, target, rel_path in pending:
         path = state_dir / rel_path
@@ -322,5 +338,6 @@ def process_pending(
             mark_scan(store, scan_id, "failed", error=str(exc))
             continue
         log.info("recovering kept scan %d of %s", scan_id, target)
-        process_scan(store, scan_id, scans[0], alpha, alerts)
+        view = (views or {}).get(target)
+        process_scan(store, scan_id, scans[0], alpha, alerts, view=view)
     return len(pending)

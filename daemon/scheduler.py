@@ -108,6 +108,7 @@ class Daemon:
                         target.alpha,
                         self.config.alerts,
                         cycle_id,
+                        view=target.view(),
                     )
                 return
             except ScannerError as exc:
@@ -202,7 +203,10 @@ class Daemon:
         """Finish pending scans, then schedule every target (each runs at once)."""
         removed = remove_partial_writes(self.state_dir)
         adopted = adopt_orphan_scans(self.store, self.state_dir)
-        recovered = process_pending(self.store, self.state_dir, alerts=self.config.alerts)
+        views = {t.name: t.view() for t in self.config.targets}
+        recovered = process_pending(
+            self.store, self.state_dir, alerts=self.config.alerts, views=views
+        )
         settled = settle_interrupted_cycles(self.store)
         if removed or adopted or recovered or settled:
             log.info(

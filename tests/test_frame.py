@@ -11,8 +11,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from crackwatch.daemon.cli import main
-from crackwatch.daemon.frame import LONGEST_RANGE_M, check_range, local_frame
-from crackwatch.daemon.pipeline import ScanView, analyze
+from crackwatch.daemon.frame import LONGEST_RANGE_M, ScanView, check_range, local_frame
+from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scan import Scan
 from crackwatch.sim.truth import Truth
@@ -41,6 +41,7 @@ def test_a_georeferenced_turned_scan_measures_the_same(fine_scan: tuple[Scan, Tr
         # in the file's frame: the near scan's centreline moved the same way
         np.testing.assert_allclose((b.centerline_m - offset) @ rotation, a.centerline_m, atol=1e-8)
     doc = far.to_json()
+    assert doc["region"]["given"] is None and "whole scan" in doc["region"]["surface"]
     assert doc["frame"]["offset_m"] == [4999999.0, -3499999.0, 123.0]
     assert abs(doc["breaks"][0]["centerline"][0][0] - 5.0e6) < 100
     mesh = far.mesh_in_file_frame()
