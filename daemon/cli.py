@@ -134,7 +134,9 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     region = None if args.region is None else parse_region(args.region)
     scans = read_scan(args.scan)
     if len(scans) > 1 and args.index is None:
-        raise InputError(f"{args.scan}: holds {len(scans)} scans; choose one with --index")
+        raise InputError(
+            f"{args.scan}: holds {len(scans)} scans{_stations(scans)}; choose one with --index"
+        )
     index = args.index or 0
     if not 0 <= index < len(scans):
         raise InputError(f"{args.scan}: --index {index} out of range (0..{len(scans) - 1})")
@@ -156,6 +158,18 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     atomic_write_text(args.output, json.dumps(doc, indent=1) + "\n")
     print(report.analysis_summary(doc))
     return 0
+
+
+def _stations(scans: list) -> str:
+    """What a LAS file split by point source id holds, for the --index error."""
+    ids = [s.settings.scanner.partition(":")[2] for s in scans]
+    if not all(s.settings.scanner.startswith("las:") for s in scans):
+        return ""
+    shown = f"{ids[0]}..{ids[-1]}" if len(ids) > 3 else ", ".join(ids)
+    return (
+        f", one per point source id {shown} (a cloud merged from several stations: each is "
+        "measured from its own, given with --scanner-position)"
+    )
 
 
 def cmd_history(args: argparse.Namespace) -> int:

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from crackwatch.daemon.beams import grid_cloud
 from crackwatch.daemon.frame import (
     LocalFrame,
     ScanView,
@@ -146,6 +147,9 @@ def analyze(
     if view.region is not None:
         seen = crop(seen, view.region, source)
     check_range(seen, source)
+    if seen.shape[0] == 1:
+        # an unorganized cloud: its beams' grid from the scanner position
+        seen = grid_cloud(seen, source)
     local, frame = local_frame(seen)
     panel = detect_panel(local)
     t1 = time.perf_counter()
