@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import ScanFormatError
 from crackwatch.drivers.loading import cloud_scan, file_time, optional_module
 from crackwatch.drivers.scan import Scan
@@ -29,7 +31,7 @@ def read_las(path: Path) -> list[Scan]:
     laspy = optional_module("laspy", path)
     try:
         las = laspy.read(os.fspath(path))
-        xyz = np.stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)], axis=-1)
+        xyz = _coordinates(las)
         intensity = np.asarray(las.intensity, dtype=np.float64) / 65535.0
         source = np.asarray(las.point_source_id)
     except Exception as exc:  # laspy and its LAZ backends raise many kinds
@@ -41,16 +43,27 @@ def read_las(path: Path) -> list[Scan]:
         )
     if len(xyz) == 0:
         raise ScanFormatError(path, "LAS file holds no points")
-    bad = ~np.isfinite(xyz).all(axis=1)
-    if bad.any():
-        raise ScanFormatError(path, f"point {int(np.argmax(bad))}: non-finite coordinate")
+    # LAS stores integers: a point is finite wherever the header's scale and offset are
+    header = las.header
+    if not (np.isfinite(header.scales).all() and np.isfinite(header.offsets).all()):
+        raise ScanFormatError(path, "header: non-finite scale or offset")
     time = file_time(path)
-    ids = np.unique(source)
-    if len(ids) == 1:
+    if len(source) == 0 or source.min() == source.max():
         return [cloud_scan(xyz, intensity, time, "las", position_known=False)]
     return [
         cloud_scan(
             xyz[source == i], intensity[source == i], time, f"las:{int(i)}", position_known=False
         )
-        for i in ids
+        for i in np.unique(source)
     ]
+
+
+def _coordinates(las: Any) -> FloatArray:
+    """(n, 3) metres: the raw integers scaled and offset straight into one array (laspy's
+    `x`, `y`, `z` would each make a scaled copy first)."""
+    header = las.header
+    xyz = np.empty((len(las.points), 3))
+    for k, raw in enumerate((las.X, las.Y, las.Z)):
+        np.multiply(raw, header.scales[k], out=xyz[:, k])
+        xyz[:, k] += header.offsets[k]
+    return xyz
