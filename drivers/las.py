@@ -62,8 +62,9 @@ def _coordinates(las: Any) -> FloatArray:
     """(n, 3) metres: the raw integers scaled and offset straight into one array (laspy's
     `x`, `y`, `z` would each make a scaled copy first)."""
     header = las.header
-    xyz = np.empty((len(las.points), 3))
+    # one contiguous row an axis, given back transposed: strided writes are slower
+    axes = np.empty((3, len(las.points)))
     for k, raw in enumerate((las.X, las.Y, las.Z)):
-        np.multiply(raw, header.scales[k], out=xyz[:, k])
-        xyz[:, k] += header.offsets[k]
-    return xyz
+        np.multiply(raw, header.scales[k], out=axes[k])
+        axes[k] += header.offsets[k]
+    return axes.T
