@@ -14,7 +14,7 @@ import pytest
 from crackwatch.daemon.measure.footprint import beam_mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.drivers.atomic import atomic_write_text
-from crackwatch.drivers.errors import GeometryError
+from crackwatch.drivers.errors import GeometryError, ScanFormatError
 from crackwatch.drivers.formats import read_scan
 from crackwatch.drivers.scan import Scan
 
@@ -203,3 +203,20 @@ def test_written_files_get_the_mode_of_an_ordinary_file(tmp_path: Path, umask: i
         os.umask(old)
     mode = stat.S_IMODE((tmp_path / "result.json").stat().st_mode)
     assert mode == stat.S_IMODE((tmp_path / "ordinary.json").stat().st_mode) == 0o666 & ~umask
+
+
+def test_e57_with_two_points_in_one_cell_is_refused(tmp_path: Path) -> None:
+    pye57 = pytest.importorskip("pye57")
+    path = tmp_path / "twice.e57"
+    data = {
+        "cartesianX": np.array([1.0, 2.0, 3.0]),
+        "cartesianY": np.ones(3),
+        "cartesianZ": np.ones(3),
+        "rowIndex": np.array([0, 1, 1], dtype=np.int32),
+        "columnIndex": np.array([0, 0, 0], dtype=np.int32),
+    }
+    e57 = pye57.E57(str(path), mode="w")
+    e57.write_scan_raw(data)
+    e57.close()
+    with pytest.raises(ScanFormatError, match="scan 1: two points share one row and column"):
+        read_scan(path)
