@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import Delaunay
 
+from crackwatch.daemon.alpha import small_pages
 from crackwatch.daemon.measure.evaluate import score, summarize
-from crackwatch.daemon.pages import small_pages
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.atomic import atomic_write_text
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
@@ -112,7 +112,7 @@ def run(
             atomic_write_text(folder / "result.json", json.dumps(doc))
             total = min(total, time.perf_counter() - t0)
             points = read.points[result.measurement.panel.on_panel]
-            # The floor runs under the engine's memory policy too (daemon/pages.py).
+            # The floor runs under the engine's memory policy too (daemon/alpha/pages.py).
             with small_pages():
                 t1 = time.perf_counter()
                 Delaunay(points - points.mean(axis=0))

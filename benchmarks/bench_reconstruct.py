@@ -1,4 +1,4 @@
-"""Benchmark of crackwatch.daemon.reconstruct against the bare Delaunay and its peers.
+"""Benchmark of the alpha-shape engine (crackwatch.daemon.alpha) against bare Delaunay and peers.
 
 On one scan-like cloud per size (a jittered 2 mm grid on a noisy plane, metres from the
 scanner, optionally with a 5 mm step across it), each configuration runs in a fresh
@@ -89,15 +89,19 @@ def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, face
     """Run one configuration and print one JSON line; its faces go to `faces_out` (.npy)."""
     from scipy.spatial import Delaunay
 
-    from crackwatch.daemon.pages import small_pages
-    from crackwatch.daemon.reconstruct import DEFAULT_QHULL_OPTIONS, alpha_shape
+    from crackwatch.daemon.alpha import (
+        DEFAULT_QHULL_OPTIONS,
+        AlphaOptions,
+        alpha_shape,
+        small_pages,
+    )
 
     pts = scan_like_cloud(n, step_m, centred)
     faces: npt.NDArray[np.int64] | None = None
     info: dict[str, Any] = {}
     run: Callable[[], Any]
     if config == "delaunay":
-        # The floors run under the engine's memory policy too (daemon/pages.py), so that
+        # The floors run under the engine's memory policy too (daemon/alpha/pages.py), so that
         # a ratio measures the engine's own work, not numpy's page advice.
         def run() -> Any:
             with small_pages():
@@ -116,7 +120,7 @@ def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, face
         manifold = config == "auto-manifold"
 
         def run() -> Any:
-            return alpha_shape(pts, value, backend=backend, manifold=manifold)
+            return alpha_shape(pts, value, backend=backend, options=AlphaOptions(manifold=manifold))
 
     elif config == "open3d":
         import open3d as o3d

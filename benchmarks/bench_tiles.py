@@ -1,4 +1,4 @@
-"""Benchmark of tiled alpha shapes (crackwatch.daemon.tiles) against the untiled engine.
+"""Benchmark of tiled alpha shapes (crackwatch.daemon.alpha, tiles="auto") against untiled.
 
 On the scan-like cloud of bench_reconstruct.py (jittered 2 mm grid, 0.5 mm noise, 2-10 m
 from the origin), fixed alpha: scipy's bare Delaunay, the untiled engine, and the tiled
@@ -53,8 +53,7 @@ def worker(config: str, n: int, alpha: float, faces_out: str, no_faces: bool) ->
     """Run one configuration, print one JSON line; faces (sorted rows) go to faces_out."""
     from scipy.spatial import Delaunay
 
-    from crackwatch.daemon.reconstruct import DEFAULT_QHULL_OPTIONS, alpha_shape
-    from crackwatch.daemon.tiles import tiled_alpha_shape
+    from crackwatch.daemon.alpha import DEFAULT_QHULL_OPTIONS, alpha_shape
 
     pts = scan_like_cloud(n, 0.0, centred=False)
     backend = "cgal" if "cgal" in config else "qhull"
@@ -81,7 +80,7 @@ def worker(config: str, n: int, alpha: float, faces_out: str, no_faces: bool) ->
         chosen = "auto" if "-auto" in config else alpha
 
         def run() -> Any:
-            return tiled_alpha_shape(pts, chosen, workers=workers, backend=backend)
+            return alpha_shape(pts, chosen, tiles="auto", workers=workers, backend=backend)
 
     elif config == "open3d":
         import open3d as o3d

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from crackwatch.daemon.alpha import AlphaShape, alpha_shape, with_small_pages
 from crackwatch.daemon.beams import grid_cloud
 from crackwatch.daemon.frame import (
     LocalFrame,
@@ -30,8 +31,6 @@ from crackwatch.daemon.frame import (
     with_scanner_position,
 )
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
-from crackwatch.daemon.pages import with_small_pages
-from crackwatch.daemon.reconstruct import AlphaShape, alpha_shape
 from crackwatch.daemon.region import Region, crop
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
@@ -46,7 +45,6 @@ from crackwatch.daemon.store.record import (
     scan_status,
     scans_to_process,
 )
-from crackwatch.daemon.tiles import TILED_ABOVE_POINTS, tiled_alpha_shape
 from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.drivers.scan import Scan
@@ -137,8 +135,8 @@ def analyze(
     centrelines come back in the file's frame.
 
     `backend` is the Delaunay backend ("auto": CGAL when installed, else Qhull). The
-    reconstruction is tiled (`tiles.tiled_alpha_shape`, the same faces) when `workers` or
-    `dask_address` is given or the panel has more than TILED_ABOVE_POINTS points.
+    reconstruction is tiled (the same faces) when `workers` or `dask_address` is given or
+    the panel is too large to reconstruct whole (`alpha.alpha_shape`).
     """
     t0 = time.perf_counter()
     view = view or ScanView()
@@ -154,12 +152,7 @@ def analyze(
     panel = detect_panel(local)
     t1 = time.perf_counter()
     points = local.points[panel.on_panel]
-    if workers is not None or dask_address is not None or len(points) > TILED_ABOVE_POINTS:
-        shape = tiled_alpha_shape(
-            points, alpha, workers=workers, dask_address=dask_address, backend=backend
-        )
-    else:
-        shape = alpha_shape(points, alpha, backend=backend)
+    shape = alpha_shape(points, alpha, workers=workers, dask_address=dask_address, backend=backend)
     t2 = time.perf_counter()
     measured = measure_breaks(panel, shape.mesh)
     measurement = ScanMeasurement(panel, frame.breaks_in_file_frame(measured.breaks))

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from crackwatch.daemon.alpha import runner
 from crackwatch.daemon.cli import main
 from crackwatch.daemon.demo import DEMO_RATES_M_PER_S
 from crackwatch.drivers.ptx import read_ptx
@@ -205,3 +206,38 @@ def test_analyze_with_a_fixed_alpha(tmp_path: Path, capsys):
         main(["analyze", str(ptx), "--output", str(result), "--alpha", "-1"])
     assert exit_info.value.code == 2
     assert "alpha must be positive" in capsys.readouterr().err
+
+
+def test_cli_analyze_with_workers_gives_the_untiled_result(tmp_path: Path, capsys) -> None:
+    ptx = tmp_path / "s.ptx"
+    assert main(["sim", "scan", "--step-mrad", "4", "--out", str(ptx)]) == 0
+    docs = []
+    for extra in ([], ["--workers", "2"]):
+        out = tmp_path / f"r{len(extra)}.json"
+        code = main(["analyze", str(ptx), "--output", str(out), *extra])
+        assert code == 0, capsys.readouterr().err
+        docs.append(json.loads(out.read_text()))
+    untiled, tiled = docs
+    assert tiled["alpha"] == pytest.approx(untiled["alpha"], rel=1e-13)
+    assert tiled["mesh"]["faces"] == untiled["mesh"]["faces"] > 0
+    assert len(tiled["breaks"]) == len(untiled["breaks"]) == 2
+    for ours, theirs in zip(tiled["breaks"], untiled["breaks"], strict=True):
+        assert ours["width_mm"]["median"] == pytest.approx(theirs["width_mm"]["median"])
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "nonsense"])
+def test_cli_analyze_with_a_bad_dask_address_is_one_line_and_exit_2(
+    address: str, tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("distributed", reason="dask.distributed not installed")
+    monkeypatch.setattr(runner, "DASK_CONNECT_TIMEOUT_S", 0.5)
+    ptx = tmp_path / "s.ptx"
+    assert main(["sim", "scan", "--step-mrad", "7", "--out", str(ptx)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "r.json"
+    code = main(["analyze", str(ptx), "--output", str(out), "--dask", address])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and err.startswith("crackwatch analyze: error: dask scheduler")
+    assert address in err and "cannot connect" in err
+    assert not out.exists()

@@ -6,8 +6,8 @@ import threading
 
 import pytest
 
-from crackwatch.daemon import pages
-from crackwatch.daemon.pages import small_pages, with_small_pages
+from crackwatch.daemon.alpha import pages
+from crackwatch.daemon.alpha.pages import small_pages, with_small_pages
 
 pytestmark = pytest.mark.skipif(pages._SET_ADVICE is None, reason="numpy has no page switch")
 

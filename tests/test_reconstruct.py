@@ -1,4 +1,4 @@
-"""Tests of crackwatch.daemon.reconstruct against a slow, independent brute-force oracle.
+"""Tests of the untiled alpha-shape engine against a slow, independent brute-force oracle.
 
 The oracle triangulates with scipy's Delaunay itself (random points are in general
 position, so the triangulation is unique), solves the 4x4 circumsphere system for each
@@ -21,18 +21,19 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 from scipy.spatial import ConvexHull, Delaunay
 
-from crackwatch.daemon.delaunay import (
+from crackwatch.daemon.alpha import AlphaOptions, alpha_complex, alpha_shape
+from crackwatch.daemon.alpha.components import forest_weights, less
+from crackwatch.daemon.alpha.delaunay import (
     MAX_KEYED_POINTS,
     SORT_BLOCK_ROWS,
-    _sorted_rows,
     cgal_available,
     face_keys,
     face_neighbors,
     hull_tetrahedra,
     key_faces,
+    sorted_rows,
     tetrahedralize,
 )
-from crackwatch.daemon.reconstruct import _forest_weights, _less, alpha_complex, alpha_shape
 from crackwatch.drivers.errors import GeometryError, InputError
 
 Face = tuple[int, int, int]
@@ -276,7 +277,7 @@ def test_noisy_sphere_auto_is_closed_and_reports_its_nonmanifold_edges() -> None
 def test_noisy_sphere_auto_with_manifold_check_is_watertight() -> None:
     pts = sphere(2000, 0.005, 7)
     plain = alpha_shape(pts)
-    shape = alpha_shape(pts, manifold=True)
+    shape = alpha_shape(pts, options=AlphaOptions(manifold=True))
     assert shape.alpha > plain.alpha
     assert shape.n_nonmanifold_edges == 0
     assert shape.mesh.is_watertight
@@ -305,7 +306,7 @@ def test_torus_auto_is_one_component_and_closed() -> None:
     assert shape.mesh.volume > 0
     # The hole stays open: the torus axis is outside the solid.
     assert winding_number(shape.mesh, np.zeros(3)) == pytest.approx(0.0, abs=1e-6)
-    tight = alpha_shape(pts, manifold=True)
+    tight = alpha_shape(pts, options=AlphaOptions(manifold=True))
     assert tight.mesh.is_watertight
     assert tight.n_components == 1
     assert winding_number(tight.mesh, np.zeros(3)) == pytest.approx(0.0, abs=1e-6)
@@ -319,7 +320,7 @@ def test_auto_alpha_is_the_smallest_that_passes_the_oracle_predicate(
 ) -> None:
     pts = sphere(150, 0.02, 9)
     oracle = Oracle(pts)
-    shape = alpha_shape(pts, max_components=max_components, backend=backend)
+    shape = alpha_shape(pts, backend=backend, options=AlphaOptions(max_components=max_components))
     filtration = np.unique(oracle.radius)
     # Evaluate the oracle between its own filtration values, away from round-off ties.
     mids = (filtration + np.r_[filtration[1:], 2 * filtration[-1]]) / 2
@@ -403,8 +404,15 @@ def test_a_cloud_without_volume_is_named_for_what_it_is(pts, kind) -> None:
     ],
 )
 def test_bad_arguments_raise_input_error(kwargs: dict[str, object]) -> None:
-    with pytest.raises(InputError):
-        alpha_shape(cloud(0, 20), **kwargs)  # type: ignore[arg-type]
+    front = {k: kwargs.pop(k) for k in ("alpha", "backend") if k in kwargs}
+    name = next(iter({**front, **kwargs}))
+    with pytest.raises(InputError, match=f"{name} must be"):
+        alpha_shape(cloud(0, 20), **front, options=AlphaOptions(**kwargs))  # type: ignore[arg-type]
+
+
+def test_options_must_be_alpha_options() -> None:
+    with pytest.raises(InputError, match="options must be an AlphaOptions"):
+        alpha_shape(cloud(0, 20), options={"lam": 0.5})  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("pts", [np.zeros((10, 2)), np.zeros(12), [["a", "b", "c"]] * 5])
@@ -454,7 +462,7 @@ def test_less_removes_a_sub_multiset(seed: int, n: int, k: int) -> None:
     removed = np.sort(rng.choice(values, size=min(k, n), replace=False))
     left = collections.Counter(values.tolist())
     left.subtract(removed.tolist())
-    np.testing.assert_array_equal(_less(values, removed), sorted(left.elements()))
+    np.testing.assert_array_equal(less(values, removed), sorted(left.elements()))
 
 
 def test_faces_of_all_tetrahedra_account_for_r_min() -> None:
@@ -543,7 +551,7 @@ def test_max_outside_lets_a_stray_point_stay_outside() -> None:
     # A flying point 4 m from a unit sphere: covering it takes a huge alpha.
     pts = np.vstack([sphere(600, 0.01, 18), [[5.0, 0.0, 0.0]]])
     strict = alpha_shape(pts)
-    loose = alpha_shape(pts, max_outside=0.005)
+    loose = alpha_shape(pts, options=AlphaOptions(max_outside=0.005))
     alone = alpha_shape(pts[:-1])
     assert strict.n_points_outside == 0
     assert strict.alpha > 1.5
@@ -613,7 +621,7 @@ def test_component_search_agrees_with_the_forest_of_all_tetrahedra(
     backend: str, share: float, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # A tiny share leaves no fitting candidate within the bound: the whole forest decides.
-    monkeypatch.setattr("crackwatch.daemon.reconstruct.SEARCH_SHARE", share)
+    monkeypatch.setattr("crackwatch.daemon.alpha.complex.SEARCH_SHARE", share)
     pts = sphere(400, 0.03, 22)
     cx = alpha_complex(pts, backend=backend)
     alpha, steps = cx.auto()
@@ -635,7 +643,7 @@ def test_forest_weights_count_the_oracle_components_from_their_floor(floor_share
     filtration = np.unique(oracle.radius)
     mids = (filtration[:-1] + filtration[1:]) / 2
     floor = float(mids[int(floor_share * mids.size)]) if floor_share else -np.inf
-    forest = _forest_weights(cx.tet_radius_m, cx.neighbors, floor)
+    forest = forest_weights(cx.tet_radius_m, cx.neighbors, floor)
     assert np.all(np.diff(forest) >= 0)
     radius = np.sort(cx.tet_radius_m)
     for alpha in mids[mids >= floor][::7]:
@@ -649,7 +657,7 @@ def test_sorted_rows_equal_numpy_row_sort() -> None:
     # Several blocks and a partial last one; small ids give ties within rows.
     rng = np.random.default_rng(5)
     rows = rng.integers(0, 9, size=(2 * SORT_BLOCK_ROWS + 17, 4))
-    out = _sorted_rows(rows, np.int32)
+    out = sorted_rows(rows, np.int32)
     assert out.dtype == np.int32
     np.testing.assert_array_equal(out, np.sort(rows, axis=1))
 

@@ -1,19 +1,18 @@
-"""Tests of crackwatch.daemon.tiles and tiles_alpha: tiled alpha shapes equal the untiled ones.
+"""Tests of the tiled engine (crackwatch.daemon.alpha with tiles): it equals the untiled one.
 
-The reference is `reconstruct.alpha_shape` on the same points and alpha (itself tested
-against a brute-force oracle in test_reconstruct.py). Faces are compared as oriented
-triangles (rotated to start at their smallest vertex), so both the face set and the
-outward orientation must agree. Alphas are taken between consecutive tetrahedron radii,
-away from float64 ties between R and alpha (module doc of tiles).
+The reference is `alpha_shape` untiled on the same points and alpha (itself tested against
+a brute-force oracle in test_reconstruct.py). Faces are compared as oriented triangles
+(rotated to start at their smallest vertex), so both the face set and the outward
+orientation must agree. Alphas are taken between consecutive tetrahedron radii, away from
+float64 ties between R and alpha (docs/tiling.md).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 from collections.abc import Callable
-from pathlib import Path
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -21,17 +20,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from crackwatch.daemon import cli, tiles, tiles_alpha
-from crackwatch.daemon.delaunay import cgal_available
-from crackwatch.daemon.reconstruct import AlphaShape, _radii, alpha_complex, alpha_shape
-from crackwatch.daemon.tiles import (
+import crackwatch.daemon.alpha as engine
+from crackwatch.daemon.alpha import (
+    AlphaOptions,
+    AlphaShape,
     TilePlan,
-    _circumcentres,
+    alpha_complex,
+    alpha_shape,
+    cgal_available,
     owner_tiles,
     plan_tiles,
-    tiled_alpha_shape,
 )
-from crackwatch.daemon.tiles_alpha import gather_search
+from crackwatch.daemon.alpha import tiled_search as tiled_search_module
+from crackwatch.daemon.alpha.kernels import circumcentres, radii
+from crackwatch.daemon.alpha.runner import TileRunner
+from crackwatch.daemon.alpha.tiled_search import gather_search
 from crackwatch.drivers.errors import GeometryError, InputError
 
 Face = tuple[int, int, int]
@@ -40,6 +43,28 @@ needs_cgal = pytest.mark.skipif(
     not cgal_available(), reason="CGAL backend not installed (pip install 'crackwatch[cgal]')"
 )
 BACKENDS = ["qhull", pytest.param("cgal", marks=needs_cgal)]
+
+
+def tiled_shape(
+    pts: npt.NDArray[np.float64],
+    alpha: float | str,
+    *,
+    tiles: Any = "auto",
+    workers: int | None = None,
+    dask_address: Any = None,
+    backend: str = "auto",
+    **options: Any,
+) -> AlphaShape:
+    """`alpha_shape` with tiles; `options` are `AlphaOptions` fields."""
+    return alpha_shape(
+        pts,
+        alpha,  # type: ignore[arg-type]
+        tiles=tiles,
+        workers=workers,
+        dask_address=dask_address,
+        backend=backend,
+        options=AlphaOptions(**options),
+    )
 
 
 def oriented(faces: npt.NDArray[np.integer]) -> set[Face]:
@@ -97,7 +122,7 @@ def test_random_clouds_tiled_equal_untiled(
     alpha = between_radii(pts, quantile)
     # extra_margin 0 is margin == alpha exactly (the default), drawn twice as often.
     margin = alpha * (1.0 + extra_margin) if extra_margin else None
-    tiled = tiled_alpha_shape(pts, alpha, tiles=(nx, ny), margin_m=margin, workers=1)
+    tiled = tiled_shape(pts, alpha, tiles=(nx, ny), margin_m=margin, workers=1)
     assert_same_shape(tiled, alpha_shape(pts, alpha, backend="qhull"), pts)
 
 
@@ -109,7 +134,7 @@ def test_scan_like_clouds_tiled_equal_untiled(
 ) -> None:
     pts = scan_like(1, 60)
     untiled = alpha_shape(pts, alpha, backend=backend)
-    tiled = tiled_alpha_shape(pts, alpha, tiles=tiles, workers=1, backend=backend)
+    tiled = tiled_shape(pts, alpha, tiles=tiles, workers=1, backend=backend)
     assert len(untiled.mesh.faces) > 0
     assert tiled.backend == backend
     assert_same_shape(tiled, untiled, pts)
@@ -118,12 +143,12 @@ def test_scan_like_clouds_tiled_equal_untiled(
 def test_margin_equal_to_alpha_is_accepted_and_smaller_is_refused() -> None:
     pts = scan_like(2, 40)
     alpha = 0.005
-    plan = plan_tiles(pts, alpha, (3, 3), margin_m=alpha)
+    plan = plan_tiles(pts, alpha, (3, 3), options=AlphaOptions(margin_m=alpha))
     assert plan.margin_m == alpha
-    tiled = tiled_alpha_shape(pts, alpha, tiles=(3, 3), margin_m=alpha, workers=1)
+    tiled = tiled_shape(pts, alpha, tiles=(3, 3), margin_m=alpha, workers=1)
     assert_same_shape(tiled, alpha_shape(pts, alpha), pts)
     with pytest.raises(InputError, match="margin_m must be finite and >= alpha"):
-        tiled_alpha_shape(pts, alpha, tiles=(3, 3), margin_m=0.999 * alpha, workers=1)
+        tiled_shape(pts, alpha, tiles=(3, 3), margin_m=0.999 * alpha, workers=1)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -137,7 +162,7 @@ def test_whole_columns_of_points_exactly_on_tile_borders(backend: str) -> None:
     u = pts[:, plan.axes[0]] - plan.mean[plan.axes[0]]
     on_border = np.isin(u, plan.u_edges[1:-1])
     assert on_border.sum() > 100
-    tiled = tiled_alpha_shape(pts, alpha, tiles=plan, workers=1, backend=backend)
+    tiled = tiled_shape(pts, alpha, tiles=plan, workers=1, backend=backend)
     assert_same_shape(tiled, alpha_shape(pts, alpha, backend=backend), pts)
 
 
@@ -147,7 +172,7 @@ def test_circumcentre_exactly_on_a_border_is_owned_by_the_upper_tile() -> None:
     cx = alpha_complex(pts)
     inner = np.flatnonzero(cx.interior(alpha))
     centred = pts - pts.mean(axis=0)
-    centres = _circumcentres(centred, np.sort(cx.simplices[inner], axis=1))
+    centres = circumcentres(centred, np.sort(cx.simplices[inner], axis=1))
     base = plan_tiles(pts, alpha, (2, 2))
     # Put the strip border through the circumcentre of one interior tetrahedron, and the
     # tile border of each strip through another's: exactly, in the tiles' own arithmetic.
@@ -161,7 +186,7 @@ def test_circumcentre_exactly_on_a_border_is_owned_by_the_upper_tile() -> None:
     owners = owner_tiles(plan, pick)
     assert owners[0] // 2 == 1  # u exactly on the strip edge: the upper strip
     assert owners[1] % 2 == 1  # v exactly on the tile edge: the upper tile
-    tiled = tiled_alpha_shape(pts, alpha, tiles=plan, workers=1)
+    tiled = tiled_shape(pts, alpha, tiles=plan, workers=1)
     assert_same_shape(tiled, alpha_shape(pts, alpha), pts)
 
 
@@ -190,7 +215,7 @@ def test_exact_duplicates_map_to_their_lowest_index_copy(backend: str) -> None:
     _, first, inverse = np.unique(pts, axis=0, return_index=True, return_inverse=True)
     lowest = first[inverse.ravel()]
     untiled = alpha_shape(pts, alpha, backend=backend)
-    tiled = tiled_alpha_shape(pts, alpha, tiles=(3, 2), workers=1, backend=backend)
+    tiled = tiled_shape(pts, alpha, tiles=(3, 2), workers=1, backend=backend)
     assert oriented(tiled.mesh.faces) == oriented(lowest[untiled.mesh.faces])
     assert set(np.unique(tiled.mesh.faces)) <= set(first)
     assert tiled.n_points_outside == untiled.n_points_outside
@@ -206,7 +231,7 @@ def test_exact_lattice_with_cgal_tiles_equals_untiled_cgal() -> None:
     pts = np.stack(np.meshgrid(g, g, g[:5]), -1).reshape(-1, 3) + np.array([3.0, 1.0, 0.5])
     alpha = 0.25 * np.sqrt(3) / 2 * 1.01  # above a cube's R, away from the tie
     untiled = alpha_shape(pts, alpha, backend="cgal")
-    tiled = tiled_alpha_shape(pts, alpha, tiles=(3, 2), workers=1, backend="cgal")
+    tiled = tiled_shape(pts, alpha, tiles=(3, 2), workers=1, backend="cgal")
     assert len(untiled.mesh.faces) > 0
     assert_same_shape(tiled, untiled, pts)
 
@@ -214,8 +239,8 @@ def test_exact_lattice_with_cgal_tiles_equals_untiled_cgal() -> None:
 def test_process_pool_with_two_workers_gives_the_same_faces() -> None:
     pts = scan_like(7, 70)
     alpha = 0.005
-    inline = tiled_alpha_shape(pts, alpha, tiles=(3, 2), workers=1)
-    pooled = tiled_alpha_shape(pts, alpha, tiles=(3, 2), workers=2)
+    inline = tiled_shape(pts, alpha, tiles=(3, 2), workers=1)
+    pooled = tiled_shape(pts, alpha, tiles=(3, 2), workers=2)
     assert_same_shape(pooled, inline, pts)
     assert_same_shape(pooled, alpha_shape(pts, alpha), pts)
 
@@ -226,17 +251,15 @@ def test_dask_local_cluster_gives_the_same_faces_as_the_pool() -> None:
     )
     pts = scan_like(8, 50)
     alpha = 0.005
-    pooled = tiled_alpha_shape(pts, alpha, tiles=(2, 2), workers=2)
+    pooled = tiled_shape(pts, alpha, tiles=(2, 2), workers=2)
     with (
         distributed.LocalCluster(
             n_workers=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
         ) as cluster,
         distributed.Client(cluster) as client,
     ):
-        on_dask = tiled_alpha_shape(pts, alpha, tiles=(2, 2), dask_address=client)
-        by_address = tiled_alpha_shape(
-            pts, alpha, tiles=(2, 2), dask_address=cluster.scheduler_address
-        )
+        on_dask = tiled_shape(pts, alpha, tiles=(2, 2), dask_address=client)
+        by_address = tiled_shape(pts, alpha, tiles=(2, 2), dask_address=cluster.scheduler_address)
     assert_same_shape(on_dask, pooled, pts)
     assert_same_shape(by_address, pooled, pts)
 
@@ -246,19 +269,19 @@ def test_dask_requested_without_dask_is_a_clear_input_error(
 ) -> None:
     monkeypatch.setitem(sys.modules, "distributed", None)  # import then raises ImportError
     with pytest.raises(InputError, match=r"dask\[distributed\]"):
-        tiled_alpha_shape(cloud(9, 50), 0.3, tiles=(2, 1), dask_address="tcp://127.0.0.1:1")
+        tiled_shape(cloud(9, 50), 0.3, tiles=(2, 1), dask_address="tcp://127.0.0.1:1")
 
 
 def test_auto_tiles_bound_the_points_per_tile() -> None:
     pts = scan_like(10, 100)
     alpha = 0.004
-    plan = plan_tiles(pts, alpha, "auto", max_tile_points=1500)
+    plan = plan_tiles(pts, alpha, "auto", options=AlphaOptions(max_tile_points=1500))
     nx, ny = plan.shape
     assert nx * ny >= len(pts) / 1500
     counts = np.bincount(owner_tiles(plan, pts - plan.mean), minlength=nx * ny)
     assert counts.sum() == len(pts)
     assert counts.max() <= 1500
-    tiled = tiled_alpha_shape(pts, alpha, max_tile_points=1500, workers=1)
+    tiled = tiled_shape(pts, alpha, max_tile_points=1500, workers=1)
     assert_same_shape(tiled, alpha_shape(pts, alpha), pts)
 
 
@@ -280,7 +303,7 @@ def test_bad_arguments_raise_input_error(kwargs: dict[str, object], message: str
     args: dict[str, object] = {"alpha": 0.3, "workers": 1, **kwargs}
     alpha = args.pop("alpha")
     with pytest.raises(InputError, match=message):
-        tiled_alpha_shape(cloud(11, 30), alpha, **args)  # type: ignore[arg-type]
+        tiled_shape(cloud(11, 30), alpha, **args)  # type: ignore[arg-type]
 
 
 def untiled_search_reference(
@@ -292,7 +315,7 @@ def untiled_search_reference(
     the tiles (and the CGAL path) sort them, so the reference does too.
     """
     cx = alpha_complex(pts, backend=backend)
-    radius = _radii(pts - pts.mean(axis=0), np.sort(cx.simplices, axis=1))[0]
+    radius = radii(pts - pts.mean(axis=0), np.sort(cx.simplices, axis=1))[0]
     ref = dataclasses.replace(cx, tet_radius_m=radius)
     return ref.point_alpha_m, ref._sorted_radius_m, ref._forest_m
 
@@ -316,7 +339,7 @@ def test_tiles_gather_the_untiled_search_functions_below_the_margin(
     point_alpha, radii, forest = untiled_search_reference(pts, backend)
     margin = float(np.quantile(radii, margin_quantile))
     plan = plan_tiles(pts, margin, tiles)
-    search = gather_search(pts, plan, backend)
+    search = gather_search(pts, plan, backend, TileRunner(1), engine.DEFAULT_QHULL_OPTIONS)
     np.testing.assert_array_equal(search.radii_m, radii[radii <= margin])
     np.testing.assert_array_equal(search.forest_m, forest[forest <= margin])
     np.testing.assert_array_equal(
@@ -362,10 +385,8 @@ def test_tiled_auto_alpha_equals_untiled_auto_alpha(
 ) -> None:
     pts = cloud(seed, n)
     kwargs = {"max_components": max_components, "max_outside": max_outside}
-    untiled = alpha_shape(pts, "auto", backend=AUTO_BACKEND, **kwargs)
-    tiled = tiled_alpha_shape(
-        pts, "auto", tiles=(nx, ny), workers=1, backend=AUTO_BACKEND, **kwargs
-    )
+    untiled = alpha_shape(pts, "auto", backend=AUTO_BACKEND, options=AlphaOptions(**kwargs))
+    tiled = tiled_shape(pts, "auto", tiles=(nx, ny), workers=1, backend=AUTO_BACKEND, **kwargs)
     assert_same_auto(tiled, untiled, AUTO_BACKEND)
 
 
@@ -373,7 +394,7 @@ def test_tiled_auto_alpha_equals_untiled_auto_alpha(
 def test_tiled_auto_alpha_on_a_scan_with_a_step_equals_untiled(backend: str) -> None:
     pts = scan_like(15, 90)
     untiled = alpha_shape(pts, "auto", backend=backend)
-    tiled = tiled_alpha_shape(pts, "auto", tiles=(3, 2), workers=1, backend=backend)
+    tiled = tiled_shape(pts, "auto", tiles=(3, 2), workers=1, backend=backend)
     assert untiled.search[-2].reason.startswith("2 components")  # the step is bridged
     assert_same_auto(tiled, untiled, backend)
     lo, hi = tiled.search_interval
@@ -387,15 +408,15 @@ def test_a_guessed_margin_too_small_is_doubled_until_the_alpha_fits(
     pts = scan_like(16, 60)
     untiled = alpha_shape(pts, "auto")
     margins: list[float] = []
-    real = tiles_alpha.gather_search
+    real = tiled_search_module.gather_search
 
     def spy(pts_: npt.NDArray[np.float64], plan: TilePlan, *args: object) -> object:
         margins.append(plan.margin_m)
         return real(pts_, plan, *args)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(tiles_alpha, "PROBE_FACTOR", 0.3)
-    monkeypatch.setattr(tiles_alpha, "gather_search", spy)
-    tiled = tiled_alpha_shape(pts, "auto", tiles=(2, 2), workers=1)
+    monkeypatch.setattr(tiled_search_module, "PROBE_FACTOR", 0.3)
+    monkeypatch.setattr(tiled_search_module, "gather_search", spy)
+    tiled = tiled_shape(pts, "auto", tiles=(2, 2), workers=1)
     assert len(margins) >= 2 and margins[0] < untiled.alpha <= margins[-1]
     assert margins[1:] == [2.0 * m for m in margins[:-1]]
     assert_same_auto(tiled, untiled, AUTO_BACKEND)
@@ -405,8 +426,8 @@ def test_a_given_margin_below_the_automatic_alpha_is_refused() -> None:
     pts = scan_like(17, 40)
     untiled = alpha_shape(pts, "auto")
     with pytest.raises(GeometryError, match=r"above margin_m .* give a larger margin_m"):
-        tiled_alpha_shape(pts, "auto", tiles=(2, 2), margin_m=0.5 * untiled.alpha, workers=1)
-    tiled = tiled_alpha_shape(pts, "auto", tiles=(2, 2), margin_m=2 * untiled.alpha, workers=1)
+        tiled_shape(pts, "auto", tiles=(2, 2), margin_m=0.5 * untiled.alpha, workers=1)
+    tiled = tiled_shape(pts, "auto", tiles=(2, 2), margin_m=2 * untiled.alpha, workers=1)
     assert_same_auto(tiled, untiled, AUTO_BACKEND)
 
 
@@ -414,13 +435,11 @@ def test_tiled_auto_on_a_process_pool_and_on_dask_agree() -> None:
     distributed = pytest.importorskip("distributed", reason="dask.distributed not installed")
     pts = scan_like(18, 60)
     untiled = alpha_shape(pts, "auto")
-    pooled = tiled_alpha_shape(pts, "auto", tiles=(2, 2), workers=2)
+    pooled = tiled_shape(pts, "auto", tiles=(2, 2), workers=2)
     with distributed.LocalCluster(
         n_workers=1, processes=False, protocol="tcp", host="127.0.0.1", dashboard_address=None
     ) as cluster:
-        on_dask = tiled_alpha_shape(
-            pts, "auto", tiles=(2, 2), dask_address=cluster.scheduler_address
-        )
+        on_dask = tiled_shape(pts, "auto", tiles=(2, 2), dask_address=cluster.scheduler_address)
     assert_same_auto(pooled, untiled, AUTO_BACKEND)
     assert_same_auto(on_dask, untiled, AUTO_BACKEND)
 
@@ -430,47 +449,12 @@ def test_tiled_auto_on_a_process_pool_and_on_dask_agree() -> None:
     [
         ({"max_components": 0}, "max_components must be >= 1"),
         ({"max_outside": 1.0}, "max_outside must be a fraction"),
-        ({"margin_m": -1.0}, "margin_m must be positive"),
+        ({"margin_m": -1.0}, "margin_m must be finite and positive"),
     ],
 )
 def test_bad_search_options_raise_input_error(kwargs: dict[str, object], message: str) -> None:
     with pytest.raises(InputError, match=message):
-        tiled_alpha_shape(cloud(19, 40), "auto", workers=1, **kwargs)  # type: ignore[arg-type]
-
-
-def test_cli_analyze_with_workers_gives_the_untiled_result(tmp_path: Path, capsys) -> None:
-    ptx = tmp_path / "s.ptx"
-    assert cli.main(["sim", "scan", "--step-mrad", "4", "--out", str(ptx)]) == 0
-    docs = []
-    for extra in ([], ["--workers", "2"]):
-        out = tmp_path / f"r{len(extra)}.json"
-        code = cli.main(["analyze", str(ptx), "--output", str(out), *extra])
-        assert code == 0, capsys.readouterr().err
-        docs.append(json.loads(out.read_text()))
-    untiled, tiled = docs
-    assert tiled["alpha"] == pytest.approx(untiled["alpha"], rel=1e-13)
-    assert tiled["mesh"]["faces"] == untiled["mesh"]["faces"] > 0
-    assert len(tiled["breaks"]) == len(untiled["breaks"]) == 2
-    for ours, theirs in zip(tiled["breaks"], untiled["breaks"], strict=True):
-        assert ours["width_mm"]["median"] == pytest.approx(theirs["width_mm"]["median"])
-
-
-@pytest.mark.parametrize("address", ["tcp://127.0.0.1:1", "nonsense"])
-def test_cli_analyze_with_a_bad_dask_address_is_one_line_and_exit_2(
-    address: str, tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    pytest.importorskip("distributed", reason="dask.distributed not installed")
-    monkeypatch.setattr(tiles, "DASK_CONNECT_TIMEOUT_S", 0.5)
-    ptx = tmp_path / "s.ptx"
-    assert cli.main(["sim", "scan", "--step-mrad", "7", "--out", str(ptx)]) == 0
-    capsys.readouterr()
-    out = tmp_path / "r.json"
-    code = cli.main(["analyze", str(ptx), "--output", str(out), "--dask", address])
-    err = capsys.readouterr().err
-    assert code == 2
-    assert err.count("\n") == 1 and err.startswith("crackwatch analyze: error: dask scheduler")
-    assert address in err and "cannot connect" in err
-    assert not out.exists()
+        tiled_shape(cloud(19, 40), "auto", workers=1, **kwargs)  # type: ignore[arg-type]
 
 
 def test_auto_on_a_cloud_whose_sparsest_tile_is_flat_asks_for_a_margin() -> None:
@@ -482,31 +466,31 @@ def test_auto_on_a_cloud_whose_sparsest_tile_is_flat_asks_for_a_margin() -> None
     sheet = np.c_[rng.uniform(1.0, 9.0, 1001), rng.uniform(0.0, 1.0, 1001), np.zeros(1001)]
     pts = np.vstack([volume, sheet])
     with pytest.raises(GeometryError, match=r"cannot guess a margin .* give margin_m"):
-        tiled_alpha_shape(pts, "auto", workers=1, max_tile_points=1000)
+        tiled_shape(pts, "auto", workers=1, max_tile_points=1000)
 
 
-def test_analyze_tiles_a_large_scan_unasked_and_a_small_one_only_when_asked(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+def test_the_front_tiles_a_large_cloud_unasked_and_a_small_one_only_when_asked(
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    from crackwatch.daemon import pipeline
-    from crackwatch.drivers.ptx import read_ptx
+    pts = scan_like(21, 40)
+    calls: list[tuple[object, ...]] = []
+    real = engine.tiled_shape
 
-    ptx = tmp_path / "s.ptx"
-    assert cli.main(["sim", "scan", "--step-mrad", "7", "--out", str(ptx)]) == 0
-    scan = read_ptx(ptx)
-    calls: list[dict[str, object]] = []
-    real = pipeline.tiled_alpha_shape
+    def spy(*args: Any) -> AlphaShape:
+        calls.append(args)
+        return real(*args)
 
-    def spy(points: npt.NDArray[np.float64], alpha: object, **kwargs: object) -> AlphaShape:
-        calls.append(kwargs)
-        return real(points, alpha, **kwargs)  # type: ignore[arg-type]
-
-    monkeypatch.setattr(pipeline, "tiled_alpha_shape", spy)
-    small = pipeline.analyze(scan, 0.03)
+    monkeypatch.setattr(engine, "tiled_shape", spy)
+    small = alpha_shape(pts, 0.004)
     assert calls == []
-    pipeline.analyze(scan, 0.03, workers=1)
-    assert calls[-1]["workers"] == 1
-    monkeypatch.setattr(pipeline, "TILED_ABOVE_POINTS", 100)
-    large = pipeline.analyze(scan, 0.03)
-    assert len(calls) == 2 and calls[-1]["workers"] is None
-    assert oriented(large.shape.mesh.faces) == oriented(small.shape.mesh.faces)
+    alpha_shape(pts, 0.004, workers=1)
+    assert len(calls) == 1 and calls[-1][3].n_workers == 1
+    monkeypatch.setattr(engine, "TILED_ABOVE_POINTS", 100)
+    large = alpha_shape(pts, 0.004)
+    assert len(calls) == 2
+    assert oriented(large.mesh.faces) == oriented(small.mesh.faces)
+    # What tiles do not offer keeps a large cloud whole, and is refused when tiles are asked.
+    alpha_shape(pts, 0.004, options=AlphaOptions(manifold=True))
+    assert len(calls) == 2
+    with pytest.raises(InputError, match="tiles do not offer manifold"):
+        alpha_shape(pts, "auto", tiles=(2, 2), options=AlphaOptions(manifold=True))

@@ -1,47 +1,22 @@
 """Automatic alpha over tiles: the untiled engine's search, exactly, from per-tile radii.
 
-The untiled search (`reconstruct.AlphaComplex.auto`, without `manifold`) needs three
-functions of alpha over the whole cloud's Delaunay tetrahedra: the per-point alphas (the
-smallest R of a tetrahedron on each point), the sorted radii (the candidates, and
-#{R <= alpha}), and the sorted edge weights of a minimum spanning forest of the face
-adjacency weighted by max(R_u, R_v) (components(alpha) = #{R <= alpha} - #{forest edges
-<= alpha}). Below a margin m all three come from tiles (module doc of `tiles`): every
-global tetrahedron with R <= m is owned, whole, by exactly one tile.
-
-- Per-point alphas: each tile reports, for every point of an owned tetrahedron with
-  R <= m, the smallest such R; the parent takes the minimum over tiles. A per-point alpha
-  <= m is then exact; one above m reads inf.
-- Radii: each tile reports its owned radii <= m.
-- Spanning forest, without sending the adjacency: two owned tetrahedra of one tile that
-  share a face are neighbours in its triangulation (local edges); a face of an owned
-  tetrahedron whose neighbour there is not owned, and with no vertex deeper than m in the
-  core, may be shared with a tetrahedron owned by another tile (a cross face; a deeper
-  vertex rules that out, see `tiles._deep_points`). Owned tetrahedra with a cross face are
-  terminals. The tile takes the minimum spanning forest of its local edges (an edge
-  outside it is the heaviest on a cycle, so outside the global forest too), then contracts
-  Boruvka-style every supernode without a terminal along its lightest forest edge: all of
-  its edges are local, so by the cut property that edge is in a global minimum spanning
-  forest, and its weight is final. What is left, a small forest between supernodes that
-  hold terminals, and the cross faces (keyed by their sorted input indices) go to the
-  parent, which matches the cross faces (a face of two owned tetrahedra joins them at
-  max(R)), takes the spanning forest of that small graph and adds its weights to the
-  final ones. The multiset of forest weights is the untiled one, so the component count
-  agrees at every alpha <= m.
-
-The search itself is the untiled one over candidates <= m. If the answer is above m (more
-points outside than allowed at m, or too many components at every candidate <= m), a
-margin the caller gave is refused with a GeometryError, and a margin chosen here is
-doubled and the search repeated (at most MAX_MARGIN_DOUBLINGS times). The first margin is
-PROBE_FACTOR times the automatic alpha of one tile's core alone (the sparsest one).
+Below a margin m, every global Delaunay tetrahedron with R <= m is owned, whole, by one
+tile, so the three functions the search needs (per-point alphas, sorted radii, the sorted
+weights of a minimum spanning forest of the face adjacency) are gathered from tiles: each
+tile reports its owned radii and per-point minima, and its spanning forest reduced to the
+supernodes that touch faces possibly shared with another tile; the parent matches those
+faces and completes the forest (docs/tiling.md). The search itself is `search.first_fit`
+over candidates <= m. If the answer is above m, a margin the caller gave is refused; a
+margin guessed here (PROBE_FACTOR times the automatic alpha of the sparsest tile's core) is
+doubled and the search repeated, at most MAX_MARGIN_DOUBLINGS times.
 
 The paper's interval [0.6 r_min, 1.3 r_max] never binds for the default lam and mu (a
-tetrahedron's R is at least its faces' r, so every finite R lies in it); `lam` and `mu`
-are therefore not parameters here, and `manifold=True` (a walk over whole meshes) is not
-offered.
+tetrahedron's R is at least its faces' r, so every finite R lies in it): other lam, mu and
+`manifold=True` (a walk over whole meshes) are not offered over tiles.
 
-What this module does not do: it does not build the mesh (`tiles.tiled_alpha_shape` does,
-with the alpha found here) and holds no tetrahedra in the parent: per point one float,
-per owned tetrahedron with R <= m two floats (its radius and, at most, one forest weight).
+What this module does not do: it does not build the mesh (`tiled` does, with the alpha
+found here) and holds no tetrahedra in the parent: per point one float, per owned
+tetrahedron with R <= m two floats (its radius and, at most, one forest weight).
 """
 
 from __future__ import annotations
@@ -54,33 +29,35 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from scipy.sparse import csr_array
-from scipy.sparse.csgraph import connected_components, minimum_spanning_tree
+from scipy.sparse.csgraph import connected_components
 
-from crackwatch.daemon.delaunay import DEFAULT_QHULL_OPTIONS, IndexArray, resolve_backend
-from crackwatch.daemon.reconstruct import (
+from crackwatch.daemon.alpha.checks import AlphaOptions
+from crackwatch.daemon.alpha.complex import alpha_complex
+from crackwatch.daemon.alpha.components import spanning_forest
+from crackwatch.daemon.alpha.delaunay import OPPOSITE, IndexArray
+from crackwatch.daemon.alpha.runner import TileRunner
+from crackwatch.daemon.alpha.search import (
+    NotCovered,
     SearchStep,
-    _accepted_reason,
-    _allowed_outside,
-    _components_reason,
-    _outside_reason,
-    alpha_complex,
+    TooManyComponents,
+    accept,
+    allowed_outside,
+    components_reason,
+    first_fit,
+    outside_reason,
 )
-from crackwatch.daemon.tiles import (
-    DEFAULT_MAX_TILE_POINTS,
+from crackwatch.daemon.alpha.tiling import (
     TilePlan,
-    TileRunner,
-    _deep_points,
-    _plan,
-    _proven_owned,
-    _stack,
-    _tile_delaunay,
-    _tile_jobs,
+    TileSettings,
+    deep_points,
+    make_plan,
+    proven_owned,
+    stack,
+    tile_delaunay,
+    tile_jobs,
 )
 from crackwatch.drivers.arrays import BoolArray, FloatArray
-from crackwatch.drivers.errors import GeometryError, InputError
-
-__all__ = ["MAX_MARGIN_DOUBLINGS", "PROBE_FACTOR", "TiledSearch", "tiled_auto_alpha"]
-
+from crackwatch.drivers.errors import GeometryError
 
 # First margin over the probe tile's own automatic alpha: the whole cloud's alpha is
 # usually a little larger (sparser places, components joined across tiles).
@@ -89,12 +66,9 @@ PROBE_FACTOR = 2.0
 # Margin doublings before giving up: each costs one more pass over all tiles.
 MAX_MARGIN_DOUBLINGS = 3
 
-# Face k of a sorted tetrahedron (v0 < v1 < v2 < v3) is the sorted triple without v_k.
-_OPPOSITE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], dtype=np.intp)
-
 
 @dataclass(frozen=True, eq=False)
-class _SearchPiece:
+class SearchPiece:
     """One tile's share of the search, in region-local point indices."""
 
     point_ids: IndexArray
@@ -142,83 +116,51 @@ class TiledSearch:
         """`AlphaComplex.auto` (no manifold) over candidates <= margin.
 
         Raises:
-            _AboveMargin: the answer, if any, is above the margin.
+            AboveMargin: the answer, if any, is above the margin.
         """
-        n = self.point_alpha_m.size
-        allowed = _allowed_outside(max_outside, n)
-        cover = float(np.partition(self.point_alpha_m, n - 1 - allowed)[n - 1 - allowed])
-        if not cover <= self.margin_m:
-            n_out = int(np.count_nonzero(self.point_alpha_m > self.margin_m))
-            raise _AboveMargin(f"at alpha = margin {_outside_reason(n_out, allowed)}")
+        allowed = allowed_outside(max_outside, self.point_alpha_m.size)
         cand = self.filtration_m
-        steps: list[SearchStep] = []
-        start = int(np.searchsorted(cand, cover, side="left"))
-        if start > 0:
-            below = float(cand[start - 1])
-            n_out = int(np.count_nonzero(self.point_alpha_m > below))
-            steps.append(SearchStep(below, False, _outside_reason(n_out, allowed)))
-        comp = self.n_components(cand[start:])
-        fits = comp <= max_components
-        if not fits.any():
-            raise _AboveMargin(
-                f"at alpha = margin {_components_reason(int(comp[-1]), max_components)}"
-            )
-        first = int(np.argmax(fits))
-        if first > 0:
-            steps.append(
-                SearchStep(
-                    float(cand[start + first - 1]),
-                    False,
-                    _components_reason(int(comp[first - 1]), max_components),
-                )
-            )
-        alpha = float(cand[start + first])
-        n_out = int(np.count_nonzero(self.point_alpha_m > alpha))
-        steps.append(SearchStep(alpha, True, _accepted_reason(n_out, int(comp[first]), False)))
-        return alpha, steps
+        try:
+            found = first_fit(cand, self.point_alpha_m, allowed, self.n_components, max_components)
+        except NotCovered:
+            n_out = int(np.count_nonzero(self.point_alpha_m > self.margin_m))
+            raise AboveMargin(f"at alpha = margin {outside_reason(n_out, allowed)}") from None
+        except TooManyComponents as exc:
+            reason = components_reason(int(exc.counts[-1]), max_components)
+            raise AboveMargin(f"at alpha = margin {reason}") from None
+        return accept(found, cand, self.point_alpha_m)
 
 
-class _AboveMargin(Exception):
+class AboveMargin(Exception):
     """The automatic alpha is not below the margin searched (message: why)."""
 
 
 def tiled_auto_alpha(
     pts: FloatArray,
-    runner: TileRunner | None = None,
-    *,
-    tiles: Any = "auto",
-    margin_m: float | None = None,
-    backend: str = "auto",
-    max_tile_points: int = DEFAULT_MAX_TILE_POINTS,
-    qhull_options: str = DEFAULT_QHULL_OPTIONS,
-    max_components: int = 1,
-    max_outside: float = 0.0,
+    runner: TileRunner,
+    tiles: Any,
+    backend: str,
+    options: AlphaOptions,
 ) -> tuple[float, list[SearchStep], TiledSearch]:
     """The untiled engine's automatic alpha of validated points `pts`, found over tiles.
 
     Returns the alpha, the search steps (as `AlphaComplex.auto` gives them) and the
-    gathered search functions. Tiles run on `runner` (None: in this process); `tiles` is
-    "auto" or (nx, ny), the plan made for the margin. Called by
-    `tiles.tiled_alpha_shape(points, "auto")`, which validates.
+    gathered search functions. Tiles run on `runner`; `tiles` is "auto" or (nx, ny), the
+    plan made for the margin; `backend` is concrete; `options.margin_m` bounds the search.
 
     Raises:
         GeometryError: the automatic alpha is above a `margin_m` the caller gave, or
             above the margin after MAX_MARGIN_DOUBLINGS doublings.
     """
-    chosen = resolve_backend(backend)
-    runner = TileRunner(1) if runner is None else runner
-    margin = (
-        _probe_margin(pts, chosen, max_tile_points, max_components, max_outside, qhull_options)
-        if margin_m is None
-        else margin_m
-    )
+    margin_m = options.margin_m
+    margin = _probe_margin(pts, backend, options) if margin_m is None else float(margin_m)
     doublings = 0
     while True:
-        plan = _plan(pts, margin, tiles, None, max_tile_points, runner.n_workers)
-        search = gather_search(pts, plan, chosen, runner, qhull_options)
+        plan = make_plan(pts, margin, tiles, None, options.max_tile_points, runner.n_workers)
+        search = gather_search(pts, plan, backend, runner, options.qhull_options)
         try:
-            alpha, steps = search.auto(max_components, max_outside)
-        except _AboveMargin as exc:
+            alpha, steps = search.auto(options.max_components, options.max_outside)
+        except AboveMargin as exc:
             if margin_m is not None:
                 raise GeometryError(
                     f"tiled automatic alpha: the alpha is above margin_m = {margin} m"
@@ -238,28 +180,20 @@ def gather_search(
     pts: FloatArray,
     plan: TilePlan,
     backend: str,
-    runner: TileRunner | None = None,
-    qhull_options: str = DEFAULT_QHULL_OPTIONS,
+    runner: TileRunner,
+    qhull_options: str,
 ) -> TiledSearch:
     """Run the search task on every tile of `plan` (margin = plan.margin_m) and merge."""
-    args = (plan.mean, plan.margin_m, backend, qhull_options)
-    runner = TileRunner(1) if runner is None else runner
-    pieces = runner.run(_search_task, _tile_jobs(pts, plan), args)
-    return _merge_search(pts.shape[0], plan.margin_m, pieces)
+    settings = TileSettings(plan.mean, plan.margin_m, plan.margin_m, backend, qhull_options)
+    pieces = runner.run(search_task, tile_jobs(pts, plan), (settings,))
+    return merge_search(pts.shape[0], plan.margin_m, pieces)
 
 
-def _probe_margin(
-    pts: FloatArray,
-    backend: str,
-    max_tile_points: int,
-    max_components: int,
-    max_outside: float,
-    qhull_options: str,
-) -> float:
+def _probe_margin(pts: FloatArray, backend: str, options: AlphaOptions) -> float:
     """PROBE_FACTOR x the untiled automatic alpha of the sparsest tile's core points."""
-    n_tiles = max(1, math.ceil(pts.shape[0] / max_tile_points))
+    n_tiles = max(1, math.ceil(pts.shape[0] / options.max_tile_points))
     # A nominal tiny margin: the plan's only use of it is the tiles' minimum thickness.
-    plan = _plan(pts, 1e-300, "auto", None, max_tile_points, n_tiles)
+    plan = make_plan(pts, 1e-300, "auto", None, options.max_tile_points, n_tiles)
     centred = pts - plan.mean
     u, v = centred[:, plan.axes[0]], centred[:, plan.axes[1]]
     u_edges = np.clip(plan.u_edges, u.min(), u.max())
@@ -271,14 +205,14 @@ def _probe_margin(
     probe = pts[core]
     del centred, u, v, core
     try:
-        cx = alpha_complex(probe, qhull_options, backend)
+        cx = alpha_complex(probe, options.qhull_options, backend)
     except GeometryError as exc:
         raise GeometryError(
             f"tiled automatic alpha: cannot guess a margin from the sparsest tile ({exc});"
             " give margin_m"
         ) from None
     try:
-        alpha, _ = cx.auto(max_components=max_components, max_outside=max_outside)
+        alpha, _ = cx.auto(max_components=options.max_components, max_outside=options.max_outside)
     except GeometryError:
         alpha = float(np.max(cx.point_alpha_m, where=np.isfinite(cx.point_alpha_m), initial=0.0))
     if not (np.isfinite(alpha) and alpha > 0):
@@ -286,18 +220,13 @@ def _probe_margin(
     return PROBE_FACTOR * alpha
 
 
-def _search_task(
-    tile_pts: FloatArray,
-    bounds: FloatArray,
-    axes: tuple[int, int],
-    mean: FloatArray,
-    margin_m: float,
-    backend: str,
-    qhull_options: str,
-) -> _SearchPiece:
-    """One tile's per-point alphas, radii and reduced spanning forest (module doc)."""
-    tri = _tile_delaunay(tile_pts, mean, backend, qhull_options)
-    ids = np.flatnonzero(_proven_owned(tri, bounds, axes, margin_m))
+def search_task(
+    tile_pts: FloatArray, bounds: FloatArray, axes: tuple[int, int], settings: TileSettings
+) -> SearchPiece:
+    """One tile's per-point alphas, radii and reduced spanning forest (docs/tiling.md)."""
+    margin_m = settings.margin_m
+    tri = tile_delaunay(tile_pts, settings)
+    ids = np.flatnonzero(proven_owned(tri, bounds, axes, margin_m))
     n_owned = ids.size
     radius = tri.radius_m[ids]
     simplices = tri.simplices[ids]
@@ -314,18 +243,18 @@ def _search_task(
     del local
     u, k = np.nonzero(nb > np.arange(n_owned)[:, None])
     v = nb[u, k]
-    forest_u, forest_v, forest_w = _spanning_forest(n_owned, u, v, np.maximum(radius[u], radius[v]))
+    forest_u, forest_v, forest_w = spanning_forest(n_owned, u, v, np.maximum(radius[u], radius[v]))
     del u, v, k
 
     t, k = np.nonzero(nb < 0)
     del nb
-    faces = simplices[t[:, None], _OPPOSITE[k]]
-    may_cross = ~_deep_points(tri.sub, bounds, axes, margin_m)[faces].any(axis=1)
+    faces = simplices[t[:, None], OPPOSITE[k]]
+    may_cross = ~deep_points(tri.sub, bounds, axes, margin_m)[faces].any(axis=1)
     t, faces = t[may_cross], faces[may_cross]
     terminal = np.zeros(n_owned, dtype=bool)
     terminal[t] = True
-    final_w, super_of, edges, weights = _contract(n_owned, forest_u, forest_v, forest_w, terminal)
-    return _SearchPiece(
+    final_w, super_of, edges, weights = contract(n_owned, forest_u, forest_v, forest_w, terminal)
+    return SearchPiece(
         point_ids=keep[used],
         point_alpha_m=point_alpha[used],
         dropped=tri.dropped,
@@ -340,18 +269,7 @@ def _search_task(
     )
 
 
-def _spanning_forest(
-    n_nodes: int, u: IndexArray, v: IndexArray, w: FloatArray
-) -> tuple[IndexArray, IndexArray, FloatArray]:
-    """Edges (u, v, w) of a minimum spanning forest of the graph; w > 0."""
-    if u.size == 0:
-        return u, v, w
-    graph = csr_array((w, (u, v)), shape=(n_nodes, n_nodes))
-    forest = minimum_spanning_tree(graph, overwrite=True).tocoo()
-    return forest.row.astype(np.intp), forest.col.astype(np.intp), forest.data
-
-
-def _contract(
+def contract(
     n_nodes: int, u: IndexArray, v: IndexArray, w: FloatArray, terminal: BoolArray
 ) -> tuple[FloatArray, IndexArray, IndexArray, FloatArray]:
     """Contract the forest's terminal-free supernodes along their lightest edges.
@@ -409,8 +327,8 @@ def _contract(
     )
 
 
-def _merge_search(
-    n: int, margin_m: float, pieces: Iterator[tuple[npt.NDArray[np.intp], _SearchPiece]]
+def merge_search(
+    n: int, margin_m: float, pieces: Iterator[tuple[npt.NDArray[np.intp], SearchPiece]]
 ) -> TiledSearch:
     """Per-point alphas, radii and the spanning forest of the whole cloud from the tiles."""
     point_alpha = np.full(n, np.inf)
@@ -434,16 +352,16 @@ def _merge_search(
         cross_super.append(p.cross_super + offset)
         cross_r.append(p.cross_radius_m)
         offset += p.n_super
-    drop = _stack(dropped, 2)
+    drop = stack(dropped, 2)
     point_alpha[drop[:, 0]] = point_alpha[drop[:, 1]]
 
-    faces = _stack(cross, 3)
+    faces = stack(cross, 3)
     s, r = np.concatenate(cross_super), np.concatenate(cross_r)
     order = np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))
     faces, s, r = faces[order], s[order], r[order]
     pair = np.flatnonzero((faces[1:] == faces[:-1]).all(axis=1))
-    a = np.r_[_stack(super_edges, 2)[:, 0], s[pair]]
-    b = np.r_[_stack(super_edges, 2)[:, 1], s[pair + 1]]
+    a = np.r_[stack(super_edges, 2)[:, 0], s[pair]]
+    b = np.r_[stack(super_edges, 2)[:, 1], s[pair + 1]]
     w = np.r_[np.concatenate(super_w), np.maximum(r[pair], r[pair + 1])]
     del faces, s, r, order, pair
     # Two tiles can share several faces between the same two supernodes: keep the lightest
@@ -452,24 +370,10 @@ def _merge_search(
     order = np.lexsort((w, hi, lo))
     lo, hi, w = lo[order], hi[order], w[order]
     first = np.r_[True, (lo[1:] != lo[:-1]) | (hi[1:] != hi[:-1])] & (lo != hi)
-    _, _, top_w = _spanning_forest(offset, lo[first], hi[first], w[first])
+    _, _, top_w = spanning_forest(offset, lo[first], hi[first], w[first])
     forest.append(top_w)
     all_radii = np.concatenate(radii)
     all_radii.sort()
     all_forest = np.concatenate(forest)
     all_forest.sort()
     return TiledSearch(point_alpha, all_radii, all_forest, float(margin_m))
-
-
-def check_search_options(max_components: Any, max_outside: Any) -> None:
-    """The untiled engine's checks of the search options, with the tiled function's name."""
-    if isinstance(max_components, bool) or not isinstance(max_components, int | np.integer):
-        raise InputError(
-            f"tiled_alpha_shape: max_components must be an integer, got {max_components!r}"
-        )
-    if max_components < 1:
-        raise InputError(f"tiled_alpha_shape: max_components must be >= 1, got {max_components}")
-    if not (isinstance(max_outside, int | float) and 0.0 <= max_outside < 1.0):
-        raise InputError(
-            f"tiled_alpha_shape: max_outside must be a fraction in [0, 1), got {max_outside!r}"
-        )

@@ -4,13 +4,13 @@ Every backend returns the same `Tetrahedralization`: the tetrahedra as point ind
 tetrahedron across each face, and the input points that are a vertex of no tetrahedron
 (near duplicates) paired with the vertex they sit on. Qhull ships with scipy and is the
 default of a fresh install; CGAL's Delaunay (the `diode` package, the optional `cgal` extra,
-built against the system's CGAL) is 2-2.5x faster (README, "Alpha-shape reconstruction")
-and is picked by `backend="auto"` whenever it imports. CGAL gives no neighbours: they are
-matched from the faces (`face_neighbors`) on first use, and the face keys, the convex hull
-and the sorted rows let callers do without them where they can.
+built against the system's CGAL) is faster (benchmarks/RESULTS.md) and is picked by
+`backend="auto"` whenever it imports. CGAL gives no neighbours: they are matched from the
+faces (`face_neighbors`) on first use, and the face keys, the convex hull and the sorted
+rows let callers do without them where they can.
 
 What this module does not do: no radii, no classification, no validation of the points
-beyond what the triangulator itself rejects (`reconstruct` checks shape, finiteness and
+beyond what the triangulator itself rejects (`checks` tests shape, finiteness and
 flatness first); the points are expected already centred near the origin.
 """
 
@@ -25,7 +25,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import ConvexHull, Delaunay, KDTree, QhullError
 
-from crackwatch.daemon.pages import with_small_pages
+from crackwatch.daemon.alpha.pages import with_small_pages
 from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import GeometryError, InputError
 
@@ -43,10 +43,10 @@ Backend = Literal["auto", "qhull", "cgal"]
 DEFAULT_QHULL_OPTIONS = "Qbb Qc Qz Q12"
 
 # Face k of a tetrahedron is the face opposite vertex k: these are the other three columns.
-_OPPOSITE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], dtype=np.intp)
+OPPOSITE = np.array([[1, 2, 3], [0, 2, 3], [0, 1, 3], [0, 1, 2]], dtype=np.intp)
 
-# Rows per block of the sorting network in `_sorted_rows`: its (block,) columns stay in the
-# core's caches (8192 measured 1.3x faster than 131072 at 1M points).
+# Rows per block of the sorting network in `sorted_rows`: its (block,) columns stay in the
+# core's caches.
 SORT_BLOCK_ROWS = 8192
 # A sorting network for four values: compare-exchange these pairs of columns in turn.
 _SORT4 = ((0, 1), (2, 3), (0, 2), (1, 3), (1, 2))
@@ -176,7 +176,7 @@ def _cgal(centred: FloatArray) -> Tetrahedralization:
     dtype = np.int32 if n < 2**31 else np.intp
     # Sorted rows make every face (the other three columns) a sorted triple, which is what
     # matching faces between tetrahedra needs; orientation is recomputed from coordinates.
-    raw = _sorted_rows(by_dim[3], dtype)
+    raw = sorted_rows(by_dim[3], dtype)
     # Every triangle lies on two tetrahedra, except the hull's on one.
     n_hull = 2 * len(by_dim[2]) - 4 * raw.shape[0]
     del by_dim
@@ -193,13 +193,12 @@ def _cgal(centred: FloatArray) -> Tetrahedralization:
     return Tetrahedralization(raw, dropped, "cgal", n, n_hull, True)
 
 
-def _sorted_rows(rows: IndexArray, dtype: type[np.signedinteger]) -> IndexArray:
+def sorted_rows(rows: IndexArray, dtype: type[np.signedinteger]) -> IndexArray:
     """(m, 4) `rows` with every row sorted ascending, as `dtype`.
 
     A sorting network of five compare-exchanges on the columns of blocks of
-    SORT_BLOCK_ROWS rows, cast on the way: 2-3x faster than a cast and np.sort(axis=1),
-    which sorts each row of four on its own (0.11 s against 0.26 s for the 6.5M rows of
-    1M points).
+    SORT_BLOCK_ROWS rows, cast on the way: faster than a cast and np.sort(axis=1), which
+    sorts each row of four on its own.
     """
     out = np.empty(rows.shape, dtype=dtype)
     for start in range(0, rows.shape[0], SORT_BLOCK_ROWS):
@@ -230,7 +229,7 @@ def face_keys(
     m = sorted_simplices.shape[0]
     keys = np.empty((4, m), dtype=np.uint64)
     column = np.empty(m, dtype=np.uint64)
-    for k, vertices in enumerate(_OPPOSITE):
+    for k, vertices in enumerate(OPPOSITE):
         _pack(keys[k], column, *(sorted_simplices[:, j] for j in vertices))
         if tag is not None:
             np.bitwise_xor(tag, face_tag[k] if face_tag is not None else 0, out=column)
@@ -314,20 +313,19 @@ def face_neighbors(sorted_simplices: IndexArray, n_points: int) -> IndexArray:
         # Slot k m + t is face k of tetrahedron t.
         keys = face_keys(sorted_simplices).reshape(-1)
         order = np.argsort(keys)
-        # np.take gathers the sorted keys faster than a second sort (0.20 s against 0.31 s
-        # for 20M keys, 1M points) or than keys[order].
+        # np.take gathers the sorted keys faster than a second sort or than keys[order].
         keys = np.take(keys, order)
         same = keys[1:] == keys[:-1]
         del keys
     else:
-        faces = sorted_simplices[:, _OPPOSITE].transpose(1, 0, 2).reshape(-1, 3)
+        faces = sorted_simplices[:, OPPOSITE].transpose(1, 0, 2).reshape(-1, 3)
         order = np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))
         faces = faces[order]
         same = (faces[1:] == faces[:-1]).all(axis=1)
         del faces
     first = np.flatnonzero(same)
     del same
-    # np.take and np.put: up to 1.5x faster than indexing here (115.6k points; equal at 1M).
+    # np.take and np.put: faster than indexing here, never slower.
     a, b = np.take(order, first), np.take(order, first + 1)
     del order, first
     dtype = sorted_simplices.dtype

@@ -5,9 +5,7 @@ pages are `enabled=madvise` and `defrag=madvise` (Debian's and Ubuntu's defaults
 in such a region while no huge page is free stalls on synchronous compaction instead of
 falling back to small pages (numpy/numpy#31590). The reconstruction allocates and frees
 arrays of hundreds of MB in turn, right after a Delaunay triangulation has fragmented
-memory, so it meets that stall again and again: measured at 1M points, matching the faces
-of 5M tetrahedra took 3.5 s with numpy's default and 1.8 s without the advice
-(README, "Alpha-shape reconstruction").
+memory, so it meets that stall again and again (benchmarks/RESULTS.md has the figures).
 
 `small_pages` turns numpy's advice off for the extent of a call and restores it after; it
 nests and is safe across threads (the advice is off while any caller is inside). Only
