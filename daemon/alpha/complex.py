@@ -112,17 +112,12 @@ class AlphaComplex:
 
     @cached_property
     def upper_m(self) -> float:
-        """A meaningful upper end for alpha, metres.
+        """A meaningful upper end for alpha, metres: above it only slivers change class.
 
-        The paper's r_max is the largest radius of all, and that belongs to a convex-hull
-        sliver (four nearly coplanar hull points whose circumsphere can be kilometres wide
-        on a scan), so B = 1.3 r_max says nothing about the object. Slivers are not only on
-        the hull: on a noisy plane, four nearly cocircular neighbours anywhere give a flat
-        tetrahedron with a huge (hundreds of metres) but valid circumsphere. So the upper
-        end is the 99th percentile of the finite R of tetrahedra with no convex-hull face
-        (of all finite R if every tetrahedron has one): above it only the largest 1% of the
-        inner tetrahedra, slivers, still change class. The manifold search stops there; it
-        is also a scale for callers (a slider, a sanity check).
+        The 99th percentile (UPPER_QUANTILE) of the finite R of tetrahedra with no
+        convex-hull face (of all finite R if every tetrahedron has one); why not the
+        paper's r_max: docs/alpha-shapes.md. The manifold search stops there; it is also a
+        scale for callers (a slider, a sanity check).
         """
         hull = hull_tetrahedra(self.tetrahedra, self.points - self.points.mean(axis=0))
         on_hull = np.sort(self.tet_radius_m[hull])
@@ -178,7 +173,7 @@ class AlphaComplex:
         if self._adjacencies and self._adjacencies[-1].upper_m >= upper_m:
             return self._adjacencies[-1]
         tets = np.flatnonzero(self.tet_radius_m <= upper_m)
-        # np.take: rows of a (m, 4) array 2-6x faster than by indexing.
+        # np.take: rows of a (m, 4) array faster than by indexing.
         if self.tetrahedra.neighbors_known:
             position = np.full(self.simplices.shape[0] + 1, -1, dtype=self.simplices.dtype)
             position[tets] = np.arange(tets.size, dtype=position.dtype)
