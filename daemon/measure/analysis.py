@@ -96,6 +96,7 @@ class ScanMeasurement:
             "normal": np.round(plane.normal, 6).tolist(),
             "panel_points": int(self.panel.on_panel.sum()),
             "mixed_pixels": int((self.panel.mixed & self.panel.on_panel).sum()),
+            **plane.describe(),
         }
 
 

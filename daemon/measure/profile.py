@@ -367,8 +367,7 @@ def measure_path(
     if not np.median(profile) > 0:
         return None
 
-    e1, e2 = plane.basis()
-    centerline = plane.origin + line_uv[:, :1] * e1 + line_uv[:, 1:] * e2
+    centerline = plane.point_at(line_uv)
 
     # Two sources of uncertainty: the spread of the profile over independent
     # windows, and how finely the beams sample the break's two edges.

@@ -1,13 +1,22 @@
-"""The panel's reference surface: a robust plane, each beam's depth below it.
+"""The panel's reference surface: a robust plane, bent where the face is, and each
+beam's depth below it.
 
 The plane is found without a threshold by least median of squares over random
 point triplets (the panel face must be more than half of the points), then
 refined by least squares over the inliers, with the inlier band derived from the
-measured surface noise. It also gives each beam's "mouth": where the beam crosses
-the reference plane, which is where a break's width is measured.
+measured surface noise. A bowed, cupped or twisted face then gets a smooth height
+field over that plane (`surface.py`), fitted to the face with the breaks excluded
+(the inlier band shrinks with the noise as the fit improves), and kept only where the
+data say the face is curved: an F-test of the field against the plane on the same
+points, and a departure from the plane of at least half a noise sigma (below that
+no depth or detection changes). Depth is then measured along the surface's local
+normal. It also gives each beam's "mouth": where the beam crosses the reference
+surface, which is where a break's width is measured.
 
-This module fits a plane only; a curved or warped face needs a low-order surface
-(not done yet).
+Plane coordinates (`basis`) stay those of the plane: on a curved face a width or a
+length across a slope s reads shorter by cos(atan s) than along the surface. A face
+that is no height field over one plane (a column seen far round its side) is not
+modelled.
 """
 
 from __future__ import annotations
@@ -15,7 +24,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import f as f_distribution
 
+from crackwatch.daemon.measure.surface import MAX_DEGREE, HeightField, fit_height_field
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import GeometryError
 
@@ -27,6 +38,13 @@ _REFINE_ROUNDS = 4
 # Gaussian MAD to sigma.
 _MAD_TO_SIGMA = 1.4826
 _INLIER_SIGMAS = 3.0
+# A height field replaces the plane when the plane's extra residual is this unlikely
+# under the noise alone (F-test), and it departs from the plane by this many sigmas.
+CURVATURE_P_VALUE = 1e-6
+CURVATURE_SIGMAS = 0.5
+# Fixed-point rounds of a beam's crossing of a curved surface: each shrinks the error
+# by the slope times the tangent of the incidence, far below a micrometre after these.
+_MOUTH_ROUNDS = 8
 
 
 @dataclass(frozen=True)
@@ -38,16 +56,44 @@ class ReferencePlane:
         origin: (3,) a point on the plane (the inliers' centroid), metres.
         noise_sigma_m: robust standard deviation of the inliers' residuals.
         n_inliers: points used in the final fit.
+        height: the face's height field over the plane (None: the face is the plane).
     """
 
     normal: FloatArray
     origin: FloatArray
     noise_sigma_m: float
     n_inliers: int
+    height: HeightField | None = None
+
+    def uv(self, points: FloatArray) -> FloatArray:
+        """(n, 2) coordinates of (n, 3) points in the plane's basis, metres."""
+        e1, e2 = self.basis()
+        centred = points - self.origin
+        return np.column_stack([centred @ e1, centred @ e2])
 
     def depth(self, points: FloatArray) -> FloatArray:
-        """(n,) signed depth of (n, 3) points below the plane, metres (positive = deeper)."""
-        return (points - self.origin) @ self.normal
+        """(n,) signed depth of (n, 3) points below the reference surface, metres
+        (positive = deeper), along the surface's local normal."""
+        along = (points - self.origin) @ self.normal
+        if self.height is None:
+            return along
+        uv = self.uv(points)
+        slope2 = np.sum(self.height.gradient(uv) ** 2, axis=1)
+        return (along - self.height.value(uv)) / np.sqrt(1.0 + slope2)
+
+    def point_at(self, uv: FloatArray) -> FloatArray:
+        """(n, 3) points of the reference surface at (n, 2) plane coordinates, metres."""
+        e1, e2 = self.basis()
+        points = self.origin + uv[:, :1] * e1 + uv[:, 1:] * e2
+        if self.height is None:
+            return points
+        return points + self.height.value(uv)[:, None] * self.normal
+
+    def describe(self) -> dict[str, object]:
+        """What was fitted, for the result: the kind, its degree and its departure."""
+        if self.height is None:
+            return {"surface": "plane"}
+        return {"surface": "polynomial", "surface_degree": self.height.degree}
 
     def basis(self) -> tuple[FloatArray, FloatArray]:
         """Two unit vectors spanning the plane: seen from the scanner, right and up when
@@ -58,10 +104,15 @@ class ReferencePlane:
         return e1, np.cross(e1, self.normal)
 
     def mouth(self, points: FloatArray, scanner_position: FloatArray) -> FloatArray:
-        """(n, 3) where the beam from the scanner through each point crosses the plane."""
+        """(n, 3) where the beam from the scanner through each point crosses the surface."""
         rays = points - scanner_position
         along = rays @ self.normal
-        t = ((self.origin - scanner_position) @ self.normal) / along
+        base = (self.origin - scanner_position) @ self.normal
+        t = base / along
+        if self.height is not None:
+            for _ in range(_MOUTH_ROUNDS):
+                crossing = scanner_position + rays * t[:, None]
+                t = (base + self.height.value(self.uv(crossing))) / along
         return scanner_position + rays * t[:, None]
 
 
@@ -117,6 +168,45 @@ def fit_reference_plane(
         sigma = max(_MAD_TO_SIGMA * float(np.median(np.abs(residual))), RESOLUTION_FLOOR_M)
     if (origin - origin_scanner) @ normal < 0:
         normal = -normal
-    return ReferencePlane(
+    plane = ReferencePlane(
         normal=normal, origin=origin, noise_sigma_m=sigma, n_inliers=int(inliers.sum())
+    )
+    return _bent_where_curved(plane, points)
+
+
+def _bent_where_curved(plane: ReferencePlane, points: FloatArray) -> ReferencePlane:
+    """`plane` with a height field where its face is curved (module docstring)."""
+    uv = plane.uv(points)
+    along = (points - plane.origin) @ plane.normal
+    sigma = plane.noise_sigma_m
+    inliers = np.abs(along) <= _INLIER_SIGMAS * sigma
+    n_terms = len(fit_height_field(uv[:1], along[:1], MAX_DEGREE).coefficients)
+    if inliers.sum() <= 4 * n_terms:
+        return plane
+    for _ in range(_REFINE_ROUNDS):
+        field = fit_height_field(uv[inliers], along[inliers], MAX_DEGREE)
+        residual = along - field.value(uv)
+        sigma = max(_MAD_TO_SIGMA * float(np.median(np.abs(residual[inliers]))), RESOLUTION_FLOOR_M)
+        inliers = np.abs(residual) <= _INLIER_SIGMAS * sigma
+        if inliers.sum() <= 4 * n_terms:
+            return plane
+    field = fit_height_field(uv[inliers], along[inliers], MAX_DEGREE)
+    flat = fit_height_field(uv[inliers], along[inliers], 1)
+    rss_field = float(np.sum((along[inliers] - field.value(uv[inliers])) ** 2))
+    rss_flat = float(np.sum((along[inliers] - flat.value(uv[inliers])) ** 2))
+    n, extra = int(inliers.sum()), n_terms - 3
+    statistic = (rss_flat - rss_field) / extra / max(rss_field / (n - n_terms), 1e-30)
+    departure = float(np.max(np.abs(field.value(uv[inliers]) - flat.value(uv[inliers]))))
+    curved = (
+        statistic > f_distribution.isf(CURVATURE_P_VALUE, extra, n - n_terms)
+        and departure > CURVATURE_SIGMAS * sigma
+    )
+    if not curved:
+        return plane
+    return ReferencePlane(
+        normal=plane.normal,
+        origin=plane.origin,
+        noise_sigma_m=sigma,
+        n_inliers=n,
+        height=field,
     )

@@ -1,0 +1,135 @@
+"""The reference surface follows a bowed or twisted face: the height field against slow
+oracles, the plane kept where the face is flat, and breaks found on a bowed panel."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crackwatch.daemon.measure.analysis import detect_panel
+from crackwatch.daemon.measure.reference import fit_reference_plane
+from crackwatch.daemon.measure.surface import exponents, fit_height_field
+from crackwatch.daemon.pipeline import analyze
+from crackwatch.drivers.scan import Scan
+
+
+def panel_scan(
+    sag_m: float = 0.0,
+    twist_m: float = 0.0,
+    *,
+    groove_x_m: float = 0.05,
+    groove_width_m: float = 0.005,
+    groove_depth_m: float = 0.004,
+    groove_tilt_rad: float = 0.35,
+    step_rad: float = 2e-3,
+    noise_m: float = 0.3e-3,
+    seed: int = 0,
+) -> Scan:
+    """An ideal-beam scan of a 0.5 x 0.2 m panel 1 m along +y whose face recedes by
+    h = sag (1 - (2x/W)^2) + twist (2x/W)(2z/H), with one straight rectangular groove
+    through (groove_x_m, 0) leaning `groove_tilt_rad` from the vertical (so that the grid
+    crosses it at every phase), its walls square to the face's base plane. Rays are cast
+    exactly: face, floor, or the far wall where the floor lies beyond it."""
+    width, height, distance = 0.5, 0.2, 1.0
+    el, az = np.meshgrid(np.arange(-0.12, 0.12, step_rad), np.arange(-0.3, 0.3, step_rad),
+                         indexing="ij")  # fmt: skip
+    rays = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], -1)
+    cos, sin = np.cos(groove_tilt_rad), np.sin(groove_tilt_rad)
+
+    def across(t: np.ndarray) -> np.ndarray:
+        return (t * rays[..., 0] - groove_x_m) * cos - t * rays[..., 2] * sin
+
+    def crossing(extra_m: float) -> np.ndarray:
+        t = np.full(el.shape, distance)
+        for _ in range(40):
+            x, z = t * rays[..., 0], t * rays[..., 2]
+            bend = sag_m * (1 - (2 * x / width) ** 2) + twist_m * (2 * x / width) * (2 * z / height)
+            t = (distance + bend + extra_m) / rays[..., 1]
+        return t
+
+    t_face, t_floor = crossing(0.0), crossing(groove_depth_m)
+    half = groove_width_m / 2
+    mouth = np.abs(across(t_face)) < half
+    floor = mouth & (np.abs(across(t_floor)) < half)
+    wall = np.where(across(t_floor) >= half, half, -half)
+    wall_t = (wall + groove_x_m * cos) / (rays[..., 0] * cos - rays[..., 2] * sin)
+    t = np.where(floor, t_floor, np.where(mouth, wall_t, t_face))
+    x, z = t * rays[..., 0], t * rays[..., 2]
+    valid = (np.abs(x) <= width / 2) & (np.abs(z) <= height / 2)
+    t = t + noise_m * np.random.default_rng(seed).standard_normal(t.shape)
+    xyz = rays * t[..., None]
+    xyz[~valid] = np.nan
+    return Scan(xyz=xyz, intensity=np.where(valid, 0.5, 0.0), valid=valid)
+
+
+def slow_value(field, uv: np.ndarray) -> np.ndarray:
+    """The polynomial term by term, point by point: the oracle of HeightField.value."""
+    out = []
+    for u, v in uv:
+        x = min(max((u - field.centre_m[0]) / field.half_m[0], -1.0), 1.0)
+        y = min(max((v - field.centre_m[1]) / field.half_m[1], -1.0), 1.0)
+        total = field.coefficients[0]
+        for c, (i, j) in zip(field.coefficients[1:], exponents(field.degree), strict=True):
+            total += c * x**i * y**j
+        out.append(total)
+    return np.array(out)
+
+
+def test_height_field_matches_its_oracles():
+    rng = np.random.default_rng(3)
+    uv = rng.uniform(-0.2, 0.2, size=(400, 2))
+    height = 0.01 * uv[:, 0] ** 2 - 0.02 * uv[:, 0] * uv[:, 1] + 0.003 * uv[:, 1] ** 3
+    field = fit_height_field(uv, height, 4)
+    probe = rng.uniform(-0.19, 0.19, size=(50, 2))
+    assert field.value(probe) == pytest.approx(slow_value(field, probe), abs=1e-12)
+    assert field.value(uv) == pytest.approx(height, abs=1e-9)
+    step = 1e-6
+    for axis in (0, 1):
+        shift = np.zeros(2)
+        shift[axis] = step
+        numeric = (field.value(probe + shift) - field.value(probe - shift)) / (2 * step)
+        assert field.gradient(probe)[:, axis] == pytest.approx(numeric, abs=1e-7)
+    # Held at its edge outside the fitted extent: no extrapolated polynomial.
+    outside = np.array([[5.0, 0.0], [-5.0, 3.0]])
+    edge = np.array([[uv[:, 0].max(), 0.0], [uv[:, 0].min(), uv[:, 1].max()]])
+    assert field.value(outside) == pytest.approx(field.value(edge))
+    slope = field.gradient(outside)
+    assert slope[0, 0] == 0 and not slope[1].any()
+
+
+def test_a_flat_face_keeps_its_plane():
+    for seed in range(3):
+        plane = detect_panel(panel_scan(seed=seed)).plane
+        assert plane.height is None and plane.describe() == {"surface": "plane"}
+
+
+@pytest.mark.parametrize(("sag_m", "twist_m"), [(0.006, 0.0), (0.02, 0.0), (0.0, 0.004)])
+def test_a_bowed_or_twisted_face_gets_a_surface_and_its_true_noise(sag_m, twist_m):
+    scan = panel_scan(sag_m, twist_m)
+    plane = fit_reference_plane(scan.points)
+    assert plane.height is not None
+    assert plane.noise_sigma_m == pytest.approx(0.3e-3, rel=0.1)
+    # Off the groove every beam's depth is the noise alone.
+    x, z = scan.points[:, 0], scan.points[:, 2]
+    face = np.abs(x - 0.05 - z * np.tan(0.35)) > 0.012
+    depth = plane.depth(scan.points[face])
+    assert np.std(depth) == pytest.approx(0.3e-3, rel=0.1)
+    assert abs(np.mean(depth)) < 0.05e-3
+
+
+@pytest.mark.parametrize(
+    ("sag_m", "twist_m"), [(0.0, 0.0), (0.006, 0.0), (0.02, 0.0), (0.0, 0.004)]
+)
+def test_breaks_on_a_bowed_panel_are_found_and_measured(sag_m, twist_m):
+    result = analyze(panel_scan(sag_m, twist_m, step_rad=1e-3, seed=1))
+    breaks = result.measurement.breaks
+    assert len(breaks) == 1
+    (b,) = breaks
+    assert b.depth_m == pytest.approx(0.004, abs=0.2e-3)
+    assert b.length_m == pytest.approx(0.2 / np.cos(0.35), abs=0.01)
+    assert float(np.median(b.width_profile_m)) == pytest.approx(0.005, abs=0.4e-3)
+    # The centreline follows the groove, on the face's (bowed) mouth.
+    x, y, z = b.centerline_m.T
+    assert np.abs(x - 0.05 - z * np.tan(0.35)).max() < 1.5e-3
+    face_y = 1.0 + sag_m * (1 - (2 * x / 0.5) ** 2) + twist_m * (2 * x / 0.5) * (2 * z / 0.2)
+    assert np.abs(y - face_y).max() < 0.5e-3
