@@ -19,7 +19,7 @@ from pathlib import Path
 
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.scheduler import Daemon
-from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store import open_store, upgrade
 from crackwatch.sim.backend import SimScanner
 
 
@@ -41,7 +41,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         state = Path(tmp)
         store = open_store(state)
-        store.create_all()
+        upgrade(store)
         config = Config(targets=(TargetConfig("soak", "sim", interval_s=0.05),))
         daemon = Daemon(
             config,

@@ -51,6 +51,7 @@ from crackwatch.daemon.store import (
     open_store,
     record_measurements,
     record_scan,
+    upgrade,
 )
 from crackwatch.daemon.store.alerts import crossings
 from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles
@@ -79,7 +80,7 @@ def sql_time(when: dt.datetime) -> str:
 def fill_history(state: Path, n: int) -> None:
     """n scans of one target, each measuring B1 and B2 (setup, by raw inserts)."""
     store = open_store(state)
-    store.create_all()
+    upgrade(store)
     store.close()
     conn = sqlite3.connect(state / DB_FILENAME)
     line = json.dumps([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
@@ -191,7 +192,7 @@ def year_of_breaks(n_scans: int, seed: int = 2) -> list[list[MeasuredBreak]]:
 def record_api(state: Path, scans: list[list[MeasuredBreak]], *, one_transaction: bool) -> None:
     """Through the API as the daemon calls it (each call commits), or all in one session."""
     store = open_store(state)
-    store.create_all()
+    upgrade(store)
     with contextlib.ExitStack() as stack:
         target: Store | Session = store
         if one_transaction:
@@ -265,7 +266,7 @@ UPDATE_BREAK = (
 
 def raw_schema(state: Path) -> sqlite3.Connection:
     store = open_store(state)
-    store.create_all()
+    upgrade(store)
     store.close()
     conn = sqlite3.connect(state / DB_FILENAME, isolation_level=None)
     conn.execute("PRAGMA synchronous = NORMAL")

@@ -16,7 +16,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from crackwatch.daemon import logs, report
-from crackwatch.daemon.paths import ENV_STATE_DIR, resolve_state_dir
+from crackwatch.daemon.paths import (
+    ENV_DATABASE_URL,
+    ENV_STATE_DIR,
+    resolve_database,
+    resolve_state_dir,
+)
 from crackwatch.drivers.atomic import atomic_write, atomic_write_text
 from crackwatch.drivers.errors import CrackwatchError, InputError
 
@@ -59,17 +64,42 @@ def _parse_position(text: str) -> tuple[float, float, float]:
 def _add_state_dir(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--state-dir",
-        help=f"state directory (database and raw scans); default ${ENV_STATE_DIR} "
-        "or ~/.local/share/crackwatch",
+        help=f"state directory (raw scans, and the SQLite database unless a URL is given); "
+        f"default ${ENV_STATE_DIR} or ~/.local/share/crackwatch",
+    )
+    p.add_argument(
+        "--database-url",
+        metavar="URL",
+        help=f"a database server instead of the state directory's SQLite, e.g. "
+        f"postgresql+psycopg://user:password@host/crackwatch; default ${ENV_DATABASE_URL}",
     )
 
 
-def _store(args: argparse.Namespace, configured: Path | None = None):
+def _open(
+    args: argparse.Namespace,
+    configured_dir: Path | None = None,
+    configured_url: str | None = None,
+):
+    """The state directory and the store, opened but not migrated."""
     from crackwatch.daemon.store import open_store
 
-    state_dir = resolve_state_dir(args.state_dir, configured)
-    store = open_store(state_dir)
-    store.create_all()
+    state_dir = resolve_state_dir(args.state_dir, configured_dir)
+    return state_dir, open_store(resolve_database(args.database_url, configured_url, state_dir))
+
+
+def _store(args: argparse.Namespace):
+    """The store for a command that reads or edits it.
+
+    A state directory's SQLite is brought up to date on open, as it always
+    was; a shared database is only checked: migrating it is `db upgrade`'s.
+    """
+    from crackwatch.daemon.store.migrate import require_current, upgrade
+
+    state_dir, store = _open(args)
+    if store.shared:
+        require_current(store)
+    else:
+        upgrade(store)
     return state_dir, store
 
 
@@ -84,11 +114,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from crackwatch.daemon.config import load_config
     from crackwatch.daemon.scheduler import Daemon
+    from crackwatch.daemon.store.migrate import upgrade
 
     config = load_config(args.config)
     if not args.log_level:
         logging.getLogger().setLevel(config.log_level)
-    state_dir, store = _store(args, config.state_dir)
+    state_dir, store = _open(args, config.state_dir, config.database_url)
+    # A starting daemon may migrate: under the schema lock, so once for the fleet.
+    upgrade(store)
     Daemon(
         config,
         state_dir,
@@ -205,7 +238,12 @@ def cmd_status(args: argparse.Namespace) -> int:
         intervals = {t.name: t.interval_s for t in load_config(args.config).targets}
     print(
         report.status_text(
-            status(store), state_dir, open_alerts(store), intervals, cycle_counts(store)
+            status(store),
+            state_dir,
+            open_alerts(store),
+            intervals,
+            cycle_counts(store),
+            database=store.location if store.shared else None,
         )
     )
     return 0
@@ -228,22 +266,20 @@ def cmd_alerts(args: argparse.Namespace) -> int:
 
 
 def cmd_db_upgrade(args: argparse.Namespace) -> int:
-    from crackwatch.daemon.store import open_store
     from crackwatch.daemon.store.migrate import upgrade
 
-    state_dir = resolve_state_dir(args.state_dir)
-    revision = upgrade(open_store(state_dir))
-    print(f"{state_dir}: database at revision {revision}")
+    _, store = _open(args)
+    revision = upgrade(store)
+    print(f"{store.location}: database at revision {revision}")
     return 0
 
 
 def cmd_db_downgrade(args: argparse.Namespace) -> int:
-    from crackwatch.daemon.store import open_store
     from crackwatch.daemon.store.migrate import downgrade
 
-    state_dir = resolve_state_dir(args.state_dir)
-    revision = downgrade(open_store(state_dir), args.revision)
-    print(f"{state_dir}: database at revision {revision}")
+    _, store = _open(args)
+    revision = downgrade(store, args.revision)
+    print(f"{store.location}: database at revision {revision}")
     return 0
 
 

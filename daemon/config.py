@@ -4,10 +4,12 @@ Every error names the file, the key and the problem, so an operator can fix a
 configuration from one line. The file looks like:
 
     state_dir = "/var/lib/crackwatch"       # optional; else --state-dir or the default
+    database_url = "postgresql+psycopg://crackwatch@db.example/crackwatch"   # optional;
+                                            # else the state directory's SQLite
     log_level = "INFO"                      # optional
 
     [[target]]
-    name = "panel-a"
+    name = "panel-a"                        # unique in the database; a fleet: "site/panel-a"
     backend = "sim"                         # a registered scanner backend
     interval_s = 3600                       # seconds between cycles
     max_cycle_s = 3600                      # optional; a cycle running longer is hung
@@ -31,6 +33,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,10 +44,14 @@ import numpy as np
 from crackwatch.daemon.frame import ScanView
 from crackwatch.daemon.region import Region, parse_region
 from crackwatch.daemon.store.alerts import AlertThresholds, parse_alert_thresholds
+from crackwatch.daemon.store.db import mask_password
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scanner import backend_options, make_scanner, required_backend_options
 
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+# A target name is also its scans' folder under the state directory: "/"-separated
+# parts of letters, digits, ".", "_" and "-", none of them "." or "..".
+_NAME_PART = re.compile(r"[A-Za-z0-9_.-]+")
 
 
 class ConfigError(InputError):
@@ -82,9 +89,10 @@ class Config:
     state_dir: Path | None = None
     log_level: str = "INFO"
     alerts: AlertThresholds = field(default_factory=AlertThresholds)
+    database_url: str | None = None
 
 
-_TOP_KEYS = {"state_dir", "log_level", "target", "alerts"}
+_TOP_KEYS = {"state_dir", "database_url", "log_level", "target", "alerts"}
 _TARGET_KEYS = {
     "name",
     "backend",
@@ -118,6 +126,17 @@ def _check_backend(path: Path, where: str, backend: str, options: dict[str, Any]
             )
 
 
+def _check_name(path: Path, key: str, name: str) -> None:
+    parts = name.split("/")
+    if not all(_NAME_PART.fullmatch(p) and p not in (".", "..") for p in parts):
+        raise ConfigError(
+            path,
+            key,
+            f"{name!r} is not a target name: '/'-separated parts (site/panel) of letters, "
+            "digits, '.', '_' and '-', none empty, '.' or '..'",
+        )
+
+
 def _target(path: Path, i: int, raw: Any) -> TargetConfig:
     where = f"target[{i}]"
     if not isinstance(raw, dict):
@@ -129,6 +148,7 @@ def _target(path: Path, i: int, raw: Any) -> TargetConfig:
         if key not in raw:
             raise ConfigError(path, f"{where}.{key}", "missing")
     _check_type(path, f"{where}.name", raw["name"], (str,), "a string")
+    _check_name(path, f"{where}.name", raw["name"])
     _check_type(path, f"{where}.backend", raw["backend"], (str,), "a string")
     _check_type(path, f"{where}.interval_s", raw["interval_s"], (int, float), "a number")
     if raw["interval_s"] <= 0:
@@ -230,6 +250,16 @@ def load_config(path: str | Path) -> Config:
     state_dir = raw.get("state_dir")
     if state_dir is not None:
         _check_type(path, "state_dir", state_dir, (str,), "a path string")
+    database_url = raw.get("database_url")
+    if database_url is not None:
+        _check_type(path, "database_url", database_url, (str,), "a URL string")
+        if "://" not in database_url:
+            raise ConfigError(
+                path,
+                "database_url",
+                f"{mask_password(database_url)!r} is not a URL "
+                "(e.g. postgresql+psycopg://user@host/crackwatch)",
+            )
     alerts = raw.get("alerts", {})
     if not isinstance(alerts, dict):
         raise ConfigError(path, "alerts", "must be a table ([alerts])")
@@ -238,4 +268,5 @@ def load_config(path: str | Path) -> Config:
         state_dir=None if state_dir is None else Path(state_dir).expanduser(),
         log_level=level,
         alerts=parse_alert_thresholds(alerts, str(path)),
+        database_url=database_url,
     )

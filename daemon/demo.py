@@ -24,7 +24,7 @@ from pathlib import Path
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.report import alerts_text, history_table
 from crackwatch.daemon.scheduler import Daemon
-from crackwatch.daemon.store import AlertThresholds, open_alerts, open_store
+from crackwatch.daemon.store import AlertThresholds, open_alerts, open_store, upgrade
 from crackwatch.daemon.store.history import growth_rates, history
 from crackwatch.drivers.hds7000.driver import HDS7000Scanner
 from crackwatch.drivers.scanner import Scanner
@@ -71,7 +71,7 @@ def run_demo(state_dir: Path, *, cycles: int, interval_s: float, step_mrad: floa
     start = dt.datetime.now(dt.UTC)
     scene = demo_scene(start)
     store = open_store(state_dir)
-    store.create_all()
+    upgrade(store)
     config = Config(
         targets=(
             TargetConfig(name=DEMO_TARGET, backend="sim", interval_s=interval_s),

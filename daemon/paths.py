@@ -1,7 +1,10 @@
 """Where crackwatch keeps its state: `--state-dir`, `CRACKWATCH_STATE_DIR`, or the default.
 
 The default is the user's data directory (`$XDG_DATA_HOME/crackwatch`, else
-`~/.local/share/crackwatch`). The SQLite database and the raw scans live there.
+`~/.local/share/crackwatch`). The raw scans live there, and the SQLite
+database unless a database URL is given (`--database-url`,
+`CRACKWATCH_DATABASE_URL` or the configuration's `database_url`, in that
+order): then the database is that server's, and the raw scans stay here.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ import os
 from pathlib import Path
 
 ENV_STATE_DIR = "CRACKWATCH_STATE_DIR"
+ENV_DATABASE_URL = "CRACKWATCH_DATABASE_URL"
 
 
 def default_state_dir() -> Path:
@@ -26,3 +30,11 @@ def resolve_state_dir(explicit: str | Path | None, configured: Path | None = Non
     if configured is not None:
         return configured
     return default_state_dir()
+
+
+def resolve_database(explicit: str | None, configured: str | None, state_dir: Path) -> str | Path:
+    """The database: the explicit URL, the environment's, the configured, else the state dir's."""
+    for url in (explicit, os.environ.get(ENV_DATABASE_URL), configured):
+        if url:
+            return url
+    return state_dir

@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,7 @@ from crackwatch.daemon.region import Region, crop
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle
-from crackwatch.daemon.store.db import use_session
+from crackwatch.daemon.store.db import retry_conflicts, use_session
 from crackwatch.daemon.store.record import (
     mark_scan,
     record_measurements,
@@ -243,7 +243,9 @@ def process_scan(
         seconds=result.seconds,
     )
     try:
-        labels = record_measurements(store, scan_id, result.measurement.breaks)
+        labels = retry_conflicts(
+            lambda: record_measurements(store, scan_id, result.measurement.breaks)
+        )
     except StoreError:
         raise
     except CrackwatchError as exc:
@@ -257,7 +259,7 @@ def process_scan(
     if cycle_id is not None:
         advance_cycle(store, cycle_id, "recorded")
     if alerts is not None:
-        raised = check_alerts(store, scan_id, alerts)
+        raised = retry_conflicts(lambda: check_alerts(store, scan_id, alerts))
         for alert in raised:
             log.warning("alert %s %s: %s", alert.target, alert.break_label, alert.message)
         notify(raised, alerts)
@@ -322,11 +324,15 @@ def process_pending(
     alpha: float | str = "auto",
     alerts: AlertThresholds | None = None,
     views: Mapping[str, ScanView] | None = None,
+    targets: Collection[str] | None = None,
 ) -> int:
     """Finish every scan that was kept but not processed (after a crash); count them.
 
-    `views` gives each target's region and scanner position, by target name."""
-    pending = scans_to_process(store)
+    `views` gives each target's region and scanner position, by target name. With
+    `targets`, only theirs: on a shared database the other targets' scans are other
+    daemons' (their files on other hosts).
+    """
+    pending = [p for p in scans_to_process(store) if targets is None or p[1] in targets]
     for scan_id, target, rel_path in pending:
         path = state_dir / rel_path
         try:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+from collections.abc import Collection
 from pathlib import Path
 
 from sqlalchemy import select
@@ -31,25 +32,41 @@ from crackwatch.drivers.ptx import read_ptx_scans
 log = logging.getLogger(__name__)
 
 
-def remove_partial_writes(state_dir: Path) -> int:
-    """Delete temporary files left by interrupted scan writes; count them."""
+def remove_partial_writes(state_dir: Path, targets: Collection[str] | None = None) -> int:
+    """Delete temporary files left by interrupted scan writes; count them.
+
+    With `targets`, only in their folders: another daemon sharing the state
+    directory may be writing in its own.
+    """
     removed = 0
-    for tmp in (state_dir / SCANS_DIR).glob("*/.*.tmp"):
+    scans = state_dir / SCANS_DIR
+    for tmp in scans.glob("**/.*.tmp"):
+        if targets is not None and tmp.parent.relative_to(scans).as_posix() not in targets:
+            continue
         tmp.unlink(missing_ok=True)
         removed += 1
     return removed
 
 
-def adopt_orphan_scans(store: Store, state_dir: Path) -> int:
-    """Record every complete scan file that the store does not know; count them."""
+def adopt_orphan_scans(
+    store: Store, state_dir: Path, targets: Collection[str] | None = None
+) -> int:
+    """Record every complete scan file that the store does not know; count them.
+
+    A scan's folder under scans/ is its target's name ("panel", or "site/panel"
+    in a fleet). With `targets`, only their folders are adopted.
+    """
     with store.session() as session:
         known = set(session.scalars(select(ScanRecord.path)))
     adopted = 0
-    for path in sorted((state_dir / SCANS_DIR).glob("*/*.ptx")):
+    scans = state_dir / SCANS_DIR
+    for path in sorted(scans.glob("**/*.ptx")):
         rel = str(path.relative_to(state_dir))
         if rel in known:
             continue
-        target = path.parent.name
+        target = path.parent.relative_to(scans).as_posix()
+        if target == "." or (targets is not None and target not in targets):
+            continue
         try:
             time = dt.datetime.strptime(path.stem, SCAN_TIME_FORMAT).replace(tzinfo=dt.UTC)
         except ValueError:

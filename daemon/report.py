@@ -119,15 +119,21 @@ def status_text(
     alerts: Sequence[AlertRecord] = (),
     intervals_s: Mapping[str, float] | None = None,
     cycles: Mapping[str, Mapping[str, int]] | None = None,
+    *,
+    database: str | None = None,
 ) -> str:
     """The status page: the state directory, one block per target, the open alerts.
+
+    `database` names a database server the state directory's scans are recorded in
+    (its URL with the password masked, as `Store.location` gives it).
 
     With the targets' intervals (from the configuration) it shows each next run:
     the last scan plus the interval, or "due now" when that has passed.
     """
+    where = "" if database is None else f", database {database}"
     if not status:
-        return f"state directory {state_dir}: no targets yet"
-    lines = [f"state directory {state_dir}: {_disk_use_mb(state_dir):.1f} MB"]
+        return f"state directory {state_dir}{where}: no targets yet"
+    lines = [f"state directory {state_dir}: {_disk_use_mb(state_dir):.1f} MB{where}"]
     for t in status:
         lines.append(
             f"{t['target']}: {t['scans']} scans ({t['processed']} processed, "

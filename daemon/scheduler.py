@@ -19,8 +19,12 @@ after an upgrade), so there is nothing to go stale between versions.
   its target's `max_cycle_s` (a read that never returns): then systemd
   restarts the service, and recovery finishes what the hung cycle kept.
 
-On start, the state directory and the store are reconciled (`recovery.py`) and
-scans that were kept but not processed (a crash) are finished first.
+On start, the daemon claims its targets (`store.ownership`: one daemon a
+target, so several daemons can share one database, each on its own targets;
+a target another daemon holds stops this one with who holds it), then the
+state directory and the store are reconciled for those targets only
+(`recovery.py`) and scans that were kept but not processed (a crash) are
+finished first. Each cycle first checks that the claim still holds.
 Each target's first run is its last recorded scan plus its interval, or at once
 when that is past (or there is none): a restart neither skips nor repeats a cycle.
 """
@@ -28,6 +32,7 @@ when that is past (or there is none): a restart neither skips nor repeats a cycl
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import datetime as dt
 import logging
 import signal
@@ -50,7 +55,9 @@ from crackwatch.daemon.store.cycles import (
     fail_cycle,
     settle_interrupted_cycles,
     start_cycle,
+    targets_with_open_cycles,
 )
+from crackwatch.daemon.store.ownership import Claim, claim_targets
 from crackwatch.daemon.store.status import last_scan_times
 from crackwatch.drivers.errors import CrackwatchError, ScannerError, StoreError
 from crackwatch.drivers.scanner import Scanner, make_scanner
@@ -89,12 +96,15 @@ class Daemon:
         self.failures: dict[str, int] = {t.name: 0 for t in config.targets}
         self.reloader = reloader
         self.fatal: StoreError | None = None
+        self.claim: Claim | None = None
         self._running: dict[str, float] = {}
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._scheduler = BackgroundScheduler(timezone=dt.UTC)
 
     def _acquire_and_process(self, target: TargetConfig) -> None:
+        if self.claim is not None:
+            self.claim.check()
         cycle_id = start_cycle(self.store, target.name)
         for attempt in range(1, SCANNER_ATTEMPTS + 1):
             advance_cycle(self.store, cycle_id, "acquiring", attempts=attempt)
@@ -159,6 +169,8 @@ class Daemon:
 
     def _schedule(self, config: Config) -> None:
         """(Re)create one job per target of `config`, dropping jobs of removed targets."""
+        if self.claim is not None:
+            config = self._claim_new(config)
         now = dt.datetime.now(dt.UTC)
         last = last_scan_times(self.store)
         wanted = {t.name for t in config.targets}
@@ -187,6 +199,21 @@ class Daemon:
             )
         self.config = config
 
+    def _claim_new(self, config: Config) -> Config:
+        """`config` less the new targets another daemon owns (each logged); the rest claimed."""
+        assert self.claim is not None
+        kept = []
+        for target in config.targets:
+            try:
+                self.claim.claim([target.name])
+            except StoreError as exc:
+                log.error("target %s not scheduled: %s", target.name, exc)
+                continue
+            kept.append(target)
+        gone = set(self.claim.targets) - {t.name for t in kept}
+        self.claim.release(gone)
+        return dataclasses.replace(config, targets=tuple(kept))
+
     def reload(self, *_: Any) -> None:
         """Re-read the configuration (SIGHUP); keep the running one if the new one is bad."""
         if self.reloader is None:
@@ -200,14 +227,23 @@ class Daemon:
         log.info("configuration reloaded: %d target(s)", len(config.targets))
 
     def start(self) -> None:
-        """Finish pending scans, then schedule every target (each runs at once)."""
-        removed = remove_partial_writes(self.state_dir)
-        adopted = adopt_orphan_scans(self.store, self.state_dir)
+        """Claim the targets, finish their pending scans, then schedule them (each at once).
+
+        Raises StoreError, naming the target and its holder, when another daemon
+        owns one of the targets.
+        """
+        names = [t.name for t in self.config.targets]
+        self.claim = claim_targets(self.store, names)
+        removed = remove_partial_writes(self.state_dir, names)
+        adopted = adopt_orphan_scans(self.store, self.state_dir, names)
         views = {t.name: t.view() for t in self.config.targets}
         recovered = process_pending(
-            self.store, self.state_dir, alerts=self.config.alerts, views=views
+            self.store, self.state_dir, alerts=self.config.alerts, views=views, targets=names
         )
-        settled = settle_interrupted_cycles(self.store)
+        # Cycles of a target no daemon runs any more (taken out of the configuration)
+        # are settled too; those of another daemon's targets are its own.
+        orphans = self.claim.unowned(targets_with_open_cycles(self.store))
+        settled = settle_interrupted_cycles(self.store, [*names, *orphans])
         if removed or adopted or recovered or settled:
             log.info(
                 "recovery: %d unfinished write(s) removed, %d unrecorded scan(s) adopted, "
@@ -245,6 +281,8 @@ class Daemon:
                 last_ping = time.monotonic()
         notify("STOPPING=1")
         self._scheduler.shutdown(wait=True)
+        if self.claim is not None:
+            self.claim.release()
         log.info("daemon stopped")
 
     def run(self) -> None:

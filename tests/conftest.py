@@ -1,26 +1,97 @@
-"""Shared fixtures: simulated scans of the built-in scene (cached per session)."""
+"""Shared fixtures: the store on SQLite and on a throw-away PostgreSQL server, simulated scans.
+
+`store` (and `database`, what it is opened from) runs each test that takes it
+twice: on a SQLite file in a fresh state directory and on an empty database
+of a PostgreSQL server started for the session (pg_server.py). Where no
+server can be started the PostgreSQL half skips with the reason, except in
+CI (CI=true), where that is a failure.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-from collections.abc import Iterator
+import os
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from pg_server import PgServer, ServerUnavailable
 
-from crackwatch.daemon.store import Store, open_store
+from crackwatch.daemon.store import Store, open_store, upgrade
 from crackwatch.drivers.scan import Scan
 from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Scene, default_scene
 from crackwatch.sim.truth import Truth
 
+BACKENDS = ("sqlite", "postgresql")
+
+
+def _unavailable(reason: str) -> None:
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"CI needs the PostgreSQL tests: {reason}")
+    pytest.skip(f"no PostgreSQL server: {reason}")
+
+
+@pytest.fixture(scope="session")
+def pg_server() -> Iterator[PgServer | str]:
+    """The session's PostgreSQL server, or why there is none."""
+    try:
+        server = PgServer.start()
+    except ServerUnavailable as exc:
+        yield str(exc)
+        return
+    yield server
+    server.stop()
+
 
 @pytest.fixture
-def store(tmp_path: Path) -> Iterator[Store]:
-    """An empty store in a fresh state directory (real SQLite file)."""
+def pg_database(pg_server: PgServer | str) -> Iterator[Callable[[], str]]:
+    """Makes empty PostgreSQL databases (their URLs), dropped after the test."""
+    if isinstance(pg_server, str):
+        _unavailable(pg_server)
+    assert isinstance(pg_server, PgServer)
+    made: list[str] = []
+
+    def new() -> str:
+        made.append(pg_server.new_database())
+        return made[-1]
+
+    yield new
+    for url in made:
+        pg_server.drop_database(url)
+
+
+@pytest.fixture(params=BACKENDS)
+def new_database(request: pytest.FixtureRequest, tmp_path: Path) -> Callable[[], str | Path]:
+    """Makes empty databases of the test's backend: state directories, or PostgreSQL URLs."""
+    if request.param == "postgresql":
+        return request.getfixturevalue("pg_database")
+    # The first is tmp_path / "state", where the SQLite tests look for the file.
+    names = (f"state{i or ''}" for i in range(1_000_000))
+    return lambda: tmp_path / next(names)
+
+
+@pytest.fixture
+def database(new_database: Callable[[], str | Path]) -> str | Path:
+    """What `store` is opened from: a state directory (SQLite) or a PostgreSQL URL."""
+    return new_database()
+
+
+@pytest.fixture
+def store(database: str | Path) -> Iterator[Store]:
+    """An empty store at the newest schema, on each backend."""
+    s = open_store(database)
+    upgrade(s)
+    yield s
+    s.close()
+
+
+@pytest.fixture
+def sqlite_store(tmp_path: Path) -> Iterator[Store]:
+    """An empty store in `tmp_path / "state"` (real SQLite file), for SQLite's own behaviour."""
     s = open_store(tmp_path / "state")
-    s.create_all()
+    upgrade(s)
     yield s
     s.close()
 

@@ -12,7 +12,7 @@ import pytest
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.pipeline import keep_scan, process_pending, run_cycle, sha256_of
 from crackwatch.daemon.scheduler import Daemon
-from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store import open_store, upgrade
 from crackwatch.daemon.store.cycles import INTERRUPTED
 from crackwatch.daemon.store.history import history
 from crackwatch.daemon.store.record import record_scan, scans_to_process
@@ -37,7 +37,7 @@ class Clock:
 @pytest.fixture
 def store(tmp_path: Path):
     s = open_store(tmp_path)
-    s.create_all()
+    upgrade(s)
     yield s
     s.close()
 

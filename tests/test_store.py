@@ -25,6 +25,7 @@ from crackwatch.daemon.store import (
     record_measurements,
     record_scan,
     scans_to_process,
+    upgrade,
 )
 from crackwatch.daemon.store.identity import match_breaks, mean_distance_to_polyline
 from crackwatch.daemon.store.models import Break, Measurement, Reconstruction, ScanRecord
@@ -234,17 +235,36 @@ def test_a_driver_error_in_recording_is_a_store_error_and_rolls_back(
     # The hot statements go straight to the driver's cursor; its errors must still
     # come back as StoreError, with the whole scan's recording undone.
     scan = add_scan(store, 0)
-    raw = sqlite3.connect(tmp_path / "state" / DB_FILENAME)
-    raw.execute(
-        "CREATE TRIGGER refuse BEFORE INSERT ON measurements"
-        " BEGIN SELECT RAISE(ABORT, 'measurements refused'); END"
-    )
-    raw.commit()
-    with pytest.raises(StoreError, match="measurements refused"):
-        record_measurements(store, scan, [crack(0.0)])
-    raw.execute("DROP TRIGGER refuse")
-    raw.commit()
-    raw.close()
+    if store.shared:
+        with store.connection(write=True) as conn:
+            conn.execute(
+                text(
+                    "CREATE FUNCTION refuse() RETURNS trigger LANGUAGE plpgsql AS "
+                    "$$ BEGIN RAISE EXCEPTION 'measurements refused'; END $$"
+                )
+            )
+            conn.execute(
+                text(
+                    "CREATE TRIGGER refuse BEFORE INSERT ON measurements "
+                    "FOR EACH ROW EXECUTE FUNCTION refuse()"
+                )
+            )
+        with pytest.raises(StoreError, match="measurements refused"):
+            record_measurements(store, scan, [crack(0.0)])
+        with store.connection(write=True) as conn:
+            conn.execute(text("DROP TRIGGER refuse ON measurements"))
+    else:
+        raw = sqlite3.connect(tmp_path / "state" / DB_FILENAME)
+        raw.execute(
+            "CREATE TRIGGER refuse BEFORE INSERT ON measurements"
+            " BEGIN SELECT RAISE(ABORT, 'measurements refused'); END"
+        )
+        raw.commit()
+        with pytest.raises(StoreError, match="measurements refused"):
+            record_measurements(store, scan, [crack(0.0)])
+        raw.execute("DROP TRIGGER refuse")
+        raw.commit()
+        raw.close()
     assert scans_to_process(store) == [(scan, "panel-a", "scans/panel-a/0.ptx")]
     with store.session() as s:
         assert s.scalar(select(func.count()).select_from(Break)) == 0
@@ -343,7 +363,8 @@ def test_growth_rate_with_few_measurements() -> None:
     assert trends[("p", "B2")].n == 1
 
 
-def test_sqlite_settings(store: Store, tmp_path: Path) -> None:
+def test_sqlite_settings(sqlite_store: Store, tmp_path: Path) -> None:
+    store = sqlite_store
     with store.session() as s:
         assert s.execute(text("PRAGMA journal_mode")).scalar() == "wal"
         assert s.execute(text("PRAGMA busy_timeout")).scalar() == 5000
@@ -373,7 +394,8 @@ def _hold_write_lock(tmp_path: Path) -> sqlite3.Connection:
     return conn
 
 
-def test_reader_is_not_blocked_by_an_open_write(store: Store, tmp_path: Path) -> None:
+def test_reader_is_not_blocked_by_an_open_write(sqlite_store: Store, tmp_path: Path) -> None:
+    store = sqlite_store
     _fill_history(store)
     writer = _hold_write_lock(tmp_path)
     try:
@@ -387,7 +409,8 @@ def test_reader_is_not_blocked_by_an_open_write(store: Store, tmp_path: Path) ->
         writer.close()
 
 
-def test_writer_waits_for_the_lock(store: Store, tmp_path: Path) -> None:
+def test_writer_waits_for_the_lock(sqlite_store: Store, tmp_path: Path) -> None:
+    store = sqlite_store
     writer = _hold_write_lock(tmp_path)
     releaser = threading.Timer(0.5, writer.rollback)
     releaser.start()
@@ -414,6 +437,8 @@ def test_times_come_back_aware_utc(store: Store, tmp_path: Path) -> None:
         assert back.created_at.tzinfo is not None
     assert history(store)[0].time.tzinfo == dt.UTC
     assert history(store)[0].to_json()["time"] == "2026-12-12T10:30:15.250000+00:00"
+    if store.shared:
+        return
     # Kept as UTC text in the file, so SQL ordering and comparisons hold.
     raw = sqlite3.connect(tmp_path / "state" / DB_FILENAME)
     try:
@@ -437,11 +462,11 @@ def test_store_error_for_a_corrupt_database(tmp_path: Path) -> None:
         open_store(state)
 
 
-def test_reader_queries_while_the_daemon_writes(tmp_path: Path) -> None:
-    # Two stores on one file, as `crackwatch history` next to a running daemon.
-    writer = open_store(tmp_path / "state")
-    writer.create_all()
-    reader = open_store(tmp_path / "state")
+def test_reader_queries_while_the_daemon_writes(database: str | Path) -> None:
+    # Two stores on one database, as `crackwatch history` next to a running daemon.
+    writer = open_store(database)
+    upgrade(writer)
+    reader = open_store(database)
     errors: list[BaseException] = []
     n_scans = 40
 
@@ -471,4 +496,5 @@ def test_reader_queries_while_the_daemon_writes(tmp_path: Path) -> None:
     # The reader saw the writer's progress, not only the end.
     assert len(set(counts)) > 2
     writer.close()
+    reader.close()
     reader.close()

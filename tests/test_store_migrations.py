@@ -1,4 +1,8 @@
-"""Schema migrations on real SQLite files: the first release's database upgrades with its data."""
+"""Schema migrations on SQLite files and PostgreSQL: the first release's data upgrades with it.
+
+Also: migrations on a shared database run once, under a lock, and nothing but
+`upgrade` migrates it.
+"""
 
 from __future__ import annotations
 
@@ -6,13 +10,14 @@ import dataclasses
 import datetime as dt
 import json
 import sqlite3
+import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
-from sqlalchemy import select, text
+from sqlalchemy import inspect, select, text
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
@@ -26,7 +31,8 @@ from crackwatch.daemon.store import (
     scans_to_process,
     upgrade,
 )
-from crackwatch.daemon.store.migrate import downgrade
+from crackwatch.daemon.store.db import Store
+from crackwatch.daemon.store.migrate import downgrade, require_current
 from crackwatch.daemon.store.models import (
     Base,
     Break,
@@ -140,6 +146,76 @@ def first_release_database(state: Path) -> None:
     conn.close()
 
 
+def first_release_store(database: str | Path) -> Store:
+    """The first release's database (first_release_database) on either backend, opened.
+
+    On PostgreSQL, the first release's schema is revision 0001's, and the same rows
+    go in through SQL.
+    """
+    if isinstance(database, Path):
+        first_release_database(database)
+        return open_store(database)
+    store = open_store(database)
+    assert upgrade(store, "0001") == "0001"
+    with store.engine.begin() as conn:
+        conn.execute(text("DELETE FROM alembic_version"))
+        conn.execute(text("DROP TABLE alembic_version"))
+        day = [dt.datetime(2026, 12, d, 10, tzinfo=dt.UTC) for d in range(12, 16)]
+        conn.execute(text("INSERT INTO targets VALUES (1, 'panel-a')"))
+        conn.execute(
+            text(
+                "INSERT INTO scans VALUES (:id, 1, :t, :path, :sha, 1000, 0.007, :status, "
+                ":error, :alpha, :t)"
+            ),
+            [
+                {"id": 1, "t": day[0], "path": "scans/1.ptx", "sha": "a" * 64,
+                 "status": "processed", "error": None, "alpha": 0.011},
+                {"id": 2, "t": day[1], "path": "scans/2.ptx", "sha": "b" * 64,
+                 "status": "processed", "error": None, "alpha": 0.012},
+                {"id": 3, "t": day[2], "path": "scans/3.ptx", "sha": "c" * 64,
+                 "status": "failed", "error": "GeometryError: x", "alpha": None},
+                {"id": 4, "t": day[3], "path": "scans/4.ptx", "sha": "d" * 64,
+                 "status": "kept", "error": None, "alpha": None},
+            ],
+        )  # fmt: skip
+        conn.execute(
+            text("INSERT INTO breaks VALUES (:id, 1, :n, :label, :first, :last)"),
+            [
+                {"id": 1, "n": 1, "label": "B1", "first": day[0], "last": day[1]},
+                {"id": 2, "n": 2, "label": "B2", "first": day[1], "last": day[1]},
+            ],
+        )
+        conn.execute(
+            text(
+                "INSERT INTO measurements VALUES (:id, :b, :s, :w, :w, :top, 1e-4, 0.2, 0.004, "
+                "300, :line, :profile)"
+            ),
+            [
+                {"id": 1, "b": 1, "s": 1, "w": 0.0020, "top": 0.0024,
+                 "line": json.dumps(line(0.0)), "profile": "[0.002]"},
+                {"id": 2, "b": 1, "s": 2, "w": 0.0021, "top": 0.0025,
+                 "line": json.dumps(line(0.001)), "profile": "[0.0021]"},
+                {"id": 3, "b": 2, "s": 2, "w": 0.0030, "top": 0.0031,
+                 "line": json.dumps(line(0.1)), "profile": "[0.003]"},
+            ],
+        )  # fmt: skip
+        # Rows given their ids leave the id sequences behind; the first release's own
+        # inserts would have moved them.
+        for table in ("targets", "scans", "breaks", "measurements"):
+            conn.execute(
+                text(
+                    f"SELECT setval(pg_get_serial_sequence('{table}', 'id'), "
+                    f"(SELECT max(id) FROM {table}))"
+                )
+            )
+    return store
+
+
+def _columns(store: Store, table: str) -> set[str]:
+    with store.engine.connect() as conn:
+        return {c["name"] for c in inspect(conn).get_columns(table)}
+
+
 def crack(y_m: float) -> MeasuredBreak:
     c = np.array(line(y_m))
     return MeasuredBreak(c, np.full(len(c), 0.0022), 1e-4, 0.2, 0.004, 300)
@@ -219,52 +295,90 @@ def test_first_release_database_upgrades_with_its_data(tmp_path: Path) -> None:
     store.close()
 
 
-def test_revisions_from_empty_build_the_models_schema(tmp_path: Path) -> None:
-    store = open_store(tmp_path / "state")
+def test_revisions_from_empty_build_the_models_schema(new_database) -> None:
+    store = open_store(new_database())
     assert upgrade(store, "0001") == "0001"
-    with store.session() as s:
-        assert "alpha" in {row[1] for row in s.execute(text("PRAGMA table_info(scans)"))}
+    assert "alpha" in _columns(store, "scans")
     assert upgrade(store) == head_revision()
     assert schema_diff(store) == []
     # A fresh database takes the create_all shortcut; it must be the same schema.
-    fresh = open_store(tmp_path / "fresh")
-    fresh.create_all()
+    fresh = open_store(new_database())
+    upgrade(fresh)
     assert current_revision(fresh) == head_revision()
     assert schema_diff(fresh) == []
     store.close()
     fresh.close()
 
 
-def test_unknown_databases_are_refused(tmp_path: Path) -> None:
-    newer = open_store(tmp_path / "newer")
-    newer.create_all()
+def test_unknown_databases_are_refused(new_database) -> None:
+    newer = open_store(new_database())
+    upgrade(newer)
     with newer.session(write=True) as s:
         s.execute(text("UPDATE alembic_version SET version_num = '9999'"))
     with pytest.raises(StoreError, match="9999"):
         upgrade(newer)
+    with pytest.raises(StoreError, match="9999 is not one this crackwatch knows"):
+        require_current(newer)
     newer.close()
 
-    other = tmp_path / "other"
-    other.mkdir()
-    conn = sqlite3.connect(other / DB_FILENAME)
-    conn.execute("CREATE TABLE photos (id INTEGER)")
-    conn.close()
-    store = open_store(other)
+    store = open_store(new_database())
+    with store.connection(write=True) as conn:
+        conn.execute(text("CREATE TABLE photos (id INTEGER)"))
     with pytest.raises(StoreError, match="not a crackwatch database"):
         upgrade(store)
     # Nothing was changed (the upgrade is one transaction).
-    with store.session() as s:
-        names = {r[0] for r in s.execute(text("SELECT name FROM sqlite_master WHERE type='table'"))}
-    assert names == {"photos"}
+    with store.engine.connect() as conn:
+        assert set(inspect(conn).get_table_names()) == {"photos"}
     store.close()
 
 
-def test_packing_revision_converts_both_ways(tmp_path: Path) -> None:
+def test_require_current_says_what_to_run_and_migrates_nothing(new_database) -> None:
+    store = open_store(new_database())
+    with pytest.raises(StoreError, match=r"no crackwatch schema.*crackwatch db upgrade"):
+        require_current(store)
+    assert upgrade(store, "0003") == "0003"
+    with pytest.raises(StoreError, match=rf"revision 0003, older than .*{head_revision()}"):
+        require_current(store)
+    assert current_revision(store) == "0003"
+    upgrade(store)
+    require_current(store)
+    store.close()
+
+
+def test_concurrent_upgrades_migrate_once(new_database) -> None:
+    # Four processes' worth of upgrades at once: the lock makes one migrate and the
+    # others find the schema current; none fails, and the data is converted once.
+    database = new_database()
+    first = first_release_store(database)
+    first.close()
+    stores = [open_store(database) for _ in range(4)]
+    results: list[str | BaseException] = []
+    barrier = threading.Barrier(len(stores))
+
+    def run(store: Store) -> None:
+        barrier.wait()
+        try:
+            results.append(upgrade(store))
+        except BaseException as exc:  # reported by the test thread
+            results.append(exc)
+
+    threads = [threading.Thread(target=run, args=(s,)) for s in stores]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert results == [head_revision()] * 4
+    assert [r["width_mm"] for r in (x.to_json() for x in history(stores[0]))] == [2.0, 2.1, 3.0]
+    with stores[0].session() as s:
+        assert [b.fit_n for b in s.scalars(select(Break).order_by(Break.id))] == [2, 1]
+    for store in stores:
+        store.close()
+
+
+def test_packing_revision_converts_both_ways(database: str | Path) -> None:
     # At 0003 the centrelines are JSON; 0004 packs them and fills the fit sums from
     # the history; going back to 0003 gives the JSON again, and 0004 the same rows.
-    state = tmp_path / "state"
-    first_release_database(state)
-    store = open_store(state)
+    store = first_release_store(database)
     assert upgrade(store, "0003") == "0003"
 
     def rows() -> list[tuple]:
@@ -273,8 +387,13 @@ def test_packing_revision_converts_both_ways(tmp_path: Path) -> None:
                 text("SELECT id, centerline, width_profile_m FROM measurements ORDER BY id")
             ).all()
 
+    def parsed(value: object) -> object:
+        # SQLite gives the JSON text; PostgreSQL's driver parses its json columns.
+        return json.loads(value) if isinstance(value, str) else value
+
     as_json = rows()
-    assert json.loads(as_json[1][1]) == line(0.001)
+    assert parsed(as_json[1][1]) == line(0.001)
+    assert [r.to_json()["width_mm"] for r in history(store)] == [2.0, 2.1, 3.0]
     upgrade(store)
     packed = rows()
     assert all(isinstance(r[1], bytes) and len(r[1]) == 11 * 12 for r in packed)
@@ -282,13 +401,20 @@ def test_packing_revision_converts_both_ways(tmp_path: Path) -> None:
 
     assert downgrade(store, "0003") == "0003"
     back = rows()
-    assert [json.loads(r[1]) for r in back] == [json.loads(r[1]) for r in as_json]
-    assert [json.loads(r[2]) for r in back] == [json.loads(r[2]) for r in as_json]
-    with store.session() as s:
-        columns = {r[1] for r in s.execute(text("PRAGMA table_info(breaks)"))}
-    assert not {c for c in columns if c.startswith("fit_")}
+    assert [parsed(r[1]) for r in back] == [parsed(r[1]) for r in as_json]
+    assert [parsed(r[2]) for r in back] == [parsed(r[2]) for r in as_json]
+    assert not {c for c in _columns(store, "breaks") if c.startswith("fit_")}
 
     upgrade(store)
     assert rows() == packed
     assert schema_diff(store) == []
+    # Labels continue after the upgrade, on either backend.
+    scan = record_scan(
+        store, "panel-a", dt.datetime(2026, 12, 16, 10, tzinfo=dt.UTC), "s5.ptx", "e" * 64, 1, None
+    )
+    assert record_measurements(store, scan, [crack(0.1), crack(0.0015), crack(0.3)]) == [
+        "B2",
+        "B1",
+        "B3",
+    ]
     store.close()

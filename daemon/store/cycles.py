@@ -15,8 +15,9 @@ This module does not schedule anything; scheduler.py does.
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Collection
 
-from sqlalchemy import func, select, update
+from sqlalchemy import func, select, true, update
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
@@ -93,19 +94,28 @@ def adopt_into_cycle(
         return int(cycle_id)
 
 
-def settle_interrupted_cycles(store: Store | Session) -> int:
-    """After a crash: fail cycles left acquiring, close those whose scan is done; count."""
+def settle_interrupted_cycles(
+    store: Store | Session, targets: Collection[str] | None = None
+) -> int:
+    """After a crash: fail cycles left acquiring, close those whose scan is done; count.
+
+    With `targets`, only their cycles: on a shared database the others are other
+    daemons' cycles, running now.
+    """
     with use_session(store, write=True) as session:
         now = utc_now()
+        mine = Cycle.target_id.in_(
+            select(Target.id).where(true() if targets is None else Target.name.in_(targets))
+        )
         failed = session.execute(
             update(Cycle)
-            .where(Cycle.state == "acquiring")
+            .where(Cycle.state == "acquiring", mine)
             .values(state="failed", error=INTERRUPTED, updated_at=now)
         ).rowcount
         unfinished = session.execute(
             select(Cycle.id, ScanRecord.status)
             .join(ScanRecord, ScanRecord.id == Cycle.scan_id)
-            .where(Cycle.state.in_(("kept", "reconstructed", "measured")))
+            .where(Cycle.state.in_(("kept", "reconstructed", "measured")), mine)
             .where(ScanRecord.status != "kept")
         ).all()
         for cycle_id, scan_status in unfinished:
@@ -120,6 +130,18 @@ def settle_interrupted_cycles(store: Store | Session) -> int:
                 )
             )
     return int(failed or 0) + len(unfinished)
+
+
+def targets_with_open_cycles(store: Store | Session) -> list[str]:
+    """The targets with a cycle not yet recorded or failed (a crash's, or running now)."""
+    query = (
+        select(Target.name)
+        .join(Cycle, Cycle.target_id == Target.id)
+        .where(Cycle.state.not_in(("recorded", "failed")))
+        .distinct()
+    )
+    with use_session(store, write=False) as session:
+        return sorted(session.scalars(query))
 
 
 def cycle_counts(store: Store | Session) -> dict[str, dict[str, int]]:

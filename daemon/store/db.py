@@ -8,19 +8,25 @@ with WAL, and far fewer fsyncs per scan). Write transactions start with
 BEGIN IMMEDIATE so a read-then-write unit takes the write lock up front and
 waits on the busy timeout, instead of failing when it tries to upgrade.
 
+A URL's password never leaves this module: the store's `location` (what
+errors, logs and `status` name) is the URL with the password masked, and a
+driver's message is scrubbed of it before it becomes a StoreError.
+
 This module does not define tables (models.py), queries (record.py,
-history.py) nor migrations (migrate.py); `Store.create_all()` is kept as the
-name callers already use for "make the schema current", and runs them.
+history.py) nor migrations (migrate.py, which brings the schema up to date).
 """
 
 from __future__ import annotations
 
+import random
+import re
 import sqlite3
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Self
+from typing import Any, Self, TypeVar
 
 from sqlalchemy import Connection, Engine, create_engine, event, text
 from sqlalchemy.engine import URL, make_url
@@ -32,6 +38,9 @@ from crackwatch.drivers.errors import StoreError
 DB_FILENAME = "crackwatch.sqlite"
 BUSY_TIMEOUT_MS = 5000
 BEGIN_OPTION = "crackwatch_sqlite_begin"
+MASK = "***"
+# The password of a URL that does not parse: scheme://user:PASSWORD@host...
+_URL_PASSWORD = re.compile(r"(?P<head>://[^/:@\s]*:)(?P<password>[^@\s]*)(?=@)")
 
 
 class Store:
@@ -43,9 +52,10 @@ class Store:
     statements of the paths that run once a scan for years.
     """
 
-    def __init__(self, engine: Engine, location: str) -> None:
+    def __init__(self, engine: Engine, location: str, secret: str | None = None) -> None:
         self.engine = engine
         self.location = location
+        self._secret = secret
         self._read_sessions = sessionmaker(engine, expire_on_commit=False)
         self._write_engine = engine.execution_options(**{BEGIN_OPTION: "IMMEDIATE"})
         self._write_sessions = sessionmaker(self._write_engine, expire_on_commit=False)
@@ -69,13 +79,18 @@ class Store:
             yield
         except (SQLAlchemyError, sqlite3.Error) as exc:
             detail = exc.orig if isinstance(exc, DBAPIError) else exc
-            raise StoreError(f"{self.location}: {detail}") from exc
+            raise StoreError(f"{self.location}: {self.scrub(str(detail))}") from exc
 
-    def create_all(self) -> None:
-        """Bring the schema to the newest revision (`migrate.upgrade`); data is kept."""
-        from crackwatch.daemon.store.migrate import upgrade
+    @property
+    def shared(self) -> bool:
+        """A database server several daemons may write to (anything but a SQLite file)."""
+        return self.engine.dialect.name != "sqlite"
 
-        upgrade(self)
+    def scrub(self, text: str) -> str:
+        """`text` with the URL's password, wherever it appears, masked."""
+        if self._secret:
+            text = text.replace(self._secret, MASK)
+        return mask_password(text)
 
     def close(self) -> None:
         self.engine.dispose()
@@ -90,6 +105,36 @@ class Store:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+
+# PostgreSQL's serialization failure and deadlock: the transaction lost a race and
+# was rolled back whole; running it again is safe.
+RETRY_SQLSTATES = frozenset({"40001", "40P01"})
+RETRY_ATTEMPTS = 5
+T = TypeVar("T")
+
+
+def is_conflict(exc: BaseException) -> bool:
+    """A StoreError (or database error) of a transaction rolled back by a lost race."""
+    for cause in (exc, exc.__cause__, getattr(exc.__cause__, "orig", None)):
+        if getattr(cause, "sqlstate", None) in RETRY_SQLSTATES:
+            return True
+    return False
+
+
+def retry_conflicts(unit: Callable[[], T], *, attempts: int = RETRY_ATTEMPTS) -> T:
+    """Run `unit` (one whole transaction) again while it fails by a lost race.
+
+    Backs off a little more each time; the last failure is raised as it came.
+    """
+    for attempt in range(1, attempts + 1):
+        try:
+            return unit()
+        except StoreError as exc:
+            if attempt == attempts or not is_conflict(exc):
+                raise
+            time.sleep(0.01 * 2**attempt * random.random())
+    raise AssertionError("unreachable")
 
 
 @contextmanager
@@ -112,19 +157,33 @@ def use_connection(store_or_session: Store | Session, *, write: bool) -> Iterato
             yield connection
 
 
+def mask_password(text: str) -> str:
+    """`text` with the password of every `scheme://user:password@` in it masked."""
+    return _URL_PASSWORD.sub(lambda m: m["head"] + MASK, text)
+
+
+def is_url(url_or_path: str | Path) -> bool:
+    return isinstance(url_or_path, str) and "://" in url_or_path
+
+
 def open_store(url_or_path: str | Path) -> Store:
     """Open (and check) the store in a state directory, or at a database URL.
 
-    A string with "://" is a URL; anything else is a state directory, created
-    if missing. Raises StoreError naming the path when the directory cannot be
+    A string with "://" is a URL (`postgresql+psycopg://user:password@host/db`,
+    or `postgresql+psycopg:///db?host=/run/postgresql` for a unix socket);
+    anything else is a state directory, created if missing. Raises StoreError
+    naming the database (the password masked) when the directory cannot be
     created or the database cannot be opened or read.
     """
-    if isinstance(url_or_path, str) and "://" in url_or_path:
+    secret = None
+    if is_url(url_or_path):
+        assert isinstance(url_or_path, str)
         try:
             url = make_url(url_or_path)
-        except ArgumentError as exc:
-            raise StoreError(f"{url_or_path}: not a database URL ({exc})") from exc
+        except (ArgumentError, ValueError):
+            raise StoreError(f"{mask_password(url_or_path)}: not a database URL") from None
         location = url.render_as_string(hide_password=True)
+        secret = url.password
     else:
         state_dir = Path(url_or_path).expanduser()
         try:
@@ -136,12 +195,16 @@ def open_store(url_or_path: str | Path) -> Store:
         location = str(db_path)
 
     try:
-        engine = create_engine(url)
+        engine = create_engine(url, hide_parameters=True)
     except (SQLAlchemyError, ImportError) as exc:
-        raise StoreError(f"{location}: cannot open the database ({exc})") from exc
+        detail = str(exc).replace(secret, MASK) if secret else str(exc)
+        hint = " (pip install 'crackwatch[postgres]')" if isinstance(exc, ImportError) else ""
+        raise StoreError(
+            f"{location}: cannot open the database ({mask_password(detail)}){hint}"
+        ) from None
     if engine.dialect.name == "sqlite":
         _configure_sqlite(engine)
-    store = Store(engine, location)
+    store = Store(engine, location, None if secret is None else str(secret))
     # Connecting reads the file header, so a corrupt or unreadable file fails here,
     # at open, rather than in the middle of a monitoring cycle.
     with store.translate_errors(), engine.connect() as conn:

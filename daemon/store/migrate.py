@@ -10,9 +10,12 @@ crackwatch. `upgrade` handles three kinds of database:
   upgraded;
 - at a known revision: upgraded.
 
-The whole upgrade is one transaction that takes the write lock up front, so a
-second process upgrading at the same time waits and then finds nothing to do,
-and a failed revision leaves the old schema. On SQLite, foreign keys are off
+The whole upgrade is one transaction that takes the write lock up front (on
+PostgreSQL the schema's advisory lock, locks.py), so a second process
+upgrading at the same time waits and then finds nothing to do, and a failed
+revision leaves the old schema. `require_current` is what everything else
+runs on a shared database: it migrates nothing and says what to run when the
+schema is not this version's. On SQLite, foreign keys are off
 during the upgrade (batch mode copies tables, which would trip them) and
 checked afterwards.
 
@@ -33,6 +36,7 @@ from alembic.util.exc import CommandError
 from sqlalchemy import Connection, inspect
 
 from crackwatch.daemon.store.db import BEGIN_OPTION, Store
+from crackwatch.daemon.store.locks import schema_lock
 from crackwatch.daemon.store.models import Base
 from crackwatch.drivers.errors import StoreError
 
@@ -61,6 +65,31 @@ def current_revision(store: Store) -> str | None:
     """The database's revision; None for an empty database or one from the first release."""
     with store.translate_errors(), store.engine.connect() as conn:
         return MigrationContext.configure(conn).get_current_revision()
+
+
+def require_current(store: Store) -> None:
+    """Raise StoreError, saying what to run, unless the schema is this version's newest."""
+    known = current_revision(store)
+    head = head_revision()
+    if known == head:
+        return
+    if known is None:
+        state = "has no crackwatch schema"
+    elif known in _known_revisions():
+        state = f"is at schema revision {known}, older than this crackwatch's {head}"
+    else:
+        raise StoreError(
+            f"{store.location}: schema revision {known} is not one this crackwatch knows "
+            "(a newer crackwatch wrote it); upgrade crackwatch"
+        )
+    raise StoreError(
+        f"{store.location}: the database {state}; run `crackwatch db upgrade` against it "
+        "(one process migrates, under a lock) before anything else uses it"
+    )
+
+
+def _known_revisions() -> set[str]:
+    return {s.revision for s in ScriptDirectory.from_config(_config()).walk_revisions()}
 
 
 def upgrade(store: Store, revision: str = "head") -> str:
@@ -99,6 +128,8 @@ def _migrate(store: Store, run: Callable[[Connection], None]) -> str:
         try:
             conn = conn.execution_options(**{BEGIN_OPTION: "IMMEDIATE"})
             with conn.begin():
+                if not sqlite:
+                    schema_lock(conn)
                 run(conn)
                 if sqlite:
                     broken = conn.exec_driver_sql("PRAGMA foreign_key_check").fetchall()

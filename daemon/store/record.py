@@ -55,12 +55,13 @@ from sqlalchemy import (
     type_coerce,
     update,
 )
-from sqlalchemy.exc import DBAPIError
+from sqlalchemy.exc import DBAPIError, IntegrityError
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store.db import Store, use_connection, use_session
 from crackwatch.daemon.store.identity import MIN_MATCH_BUFFER_M, match_breaks
+from crackwatch.daemon.store.locks import lock_scan_target
 from crackwatch.daemon.store.models import (
     SCAN_STATUSES,
     Break,
@@ -402,6 +403,8 @@ def record_measurements(
     """
     measured = ScanBreaks.of(breaks, scan_id)
     with use_connection(store, write=True) as conn:
+        # Numbering and matching read the target's breaks: one writer a target at a time.
+        lock_scan_target(conn, scan_id)
         fetched = _driver_execute(conn, _SCAN_AND_BREAKS, {"scan_id": scan_id}).fetchall()
         if not fetched:
             raise InputError(f"no scan with id {scan_id} in the store")
@@ -689,7 +692,13 @@ def _get_or_create(
     found = conn.scalar(select(model.id).where(model.name == name))
     if found is not None:
         return int(found)
-    created = conn.scalar(insert(model).values(name=name).returning(model.id))
+    try:
+        # A savepoint: another writer creating the same name first (daemons sharing a
+        # database) fails this insert alone, and its row is read instead.
+        with conn.begin_nested():
+            created = conn.scalar(insert(model).values(name=name).returning(model.id))
+    except IntegrityError:
+        created = conn.scalar(select(model.id).where(model.name == name))
     assert created is not None
     return int(created)
 

@@ -1,0 +1,151 @@
+"""A throw-away PostgreSQL server for the tests: initdb in a temporary directory, socket only.
+
+`PgServer.start()` finds Debian's server binaries (/usr/lib/postgresql/N/bin,
+or `pg_config --bindir`, or PATH), runs initdb and pg_ctl as an unprivileged
+user (`postgres` or `nobody` through runuser when the tests run as root, as
+in CI), listens on a socket in the temporary directory only, and `stop()`
+shuts it down and removes everything. `new_database()` gives each test an
+empty database of its own. The server is throw-away, so it runs without
+fsync; its time zone is far from UTC, so a time read in the session's zone
+shows.
+
+This module knows nothing of crackwatch's schema.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import itertools
+import os
+import pwd
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+SUPERUSER = "crackwatch"
+
+
+class ServerUnavailable(Exception):
+    """No PostgreSQL server can be started here; the message says why."""
+
+
+def _bindir() -> Path:
+    found = sorted(
+        glob.glob("/usr/lib/postgresql/*/bin/initdb"),
+        key=lambda p: int(Path(p).parts[-3]) if Path(p).parts[-3].isdigit() else 0,
+    )
+    if found:
+        return Path(found[-1]).parent
+    pg_config = shutil.which("pg_config")
+    if pg_config:
+        out = subprocess.run([pg_config, "--bindir"], capture_output=True, text=True)
+        candidate = Path(out.stdout.strip())
+        if (candidate / "initdb").exists():
+            return candidate
+    initdb = shutil.which("initdb")
+    if initdb:
+        return Path(initdb).parent
+    raise ServerUnavailable("no initdb found (install the server: apt-get install -y postgresql)")
+
+
+def _unprivileged_user() -> str | None:
+    """The user to run the server as: None for the current one, unless that is root."""
+    if os.geteuid() != 0:
+        return None
+    for name in ("postgres", "nobody"):
+        with contextlib.suppress(KeyError):
+            pwd.getpwnam(name)
+            return name
+    raise ServerUnavailable("running as root and no unprivileged user (postgres, nobody)")
+
+
+@dataclass
+class PgServer:
+    root: Path
+    bindir: Path
+    user: str | None
+    _names: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
+
+    @property
+    def data(self) -> Path:
+        return self.root / "data"
+
+    @property
+    def socket_dir(self) -> Path:
+        return self.root
+
+    @classmethod
+    def start(cls) -> PgServer:
+        bindir = _bindir()
+        user = _unprivileged_user()
+        try:
+            import psycopg  # noqa: F401
+        except ImportError as exc:
+            raise ServerUnavailable(f"psycopg is not installed ({exc})") from None
+        root = Path(tempfile.mkdtemp(prefix="crackwatch-pg-"))
+        server = cls(root, bindir, user)
+        try:
+            if user is not None:
+                root.chmod(0o755)
+                shutil.chown(root, user)
+            server._run(
+                "initdb", "-D", str(server.data), "-U", SUPERUSER, "--auth=trust",
+                "-E", "UTF8", "--no-sync", "--no-instructions",
+            )  # fmt: skip
+            options = (
+                f"-k {server.socket_dir} -c listen_addresses= -c fsync=off "
+                "-c full_page_writes=off -c max_connections=200 "
+                # A zone far from UTC, odd minutes and all: times must come back UTC.
+                "-c TimeZone=Pacific/Chatham"
+            )
+            server._run(
+                "pg_ctl", "-D", str(server.data), "-o", options, "-w", "-t", "60",
+                "-l", str(root / "server.log"), "start",
+            )  # fmt: skip
+        except ServerUnavailable:
+            shutil.rmtree(root, ignore_errors=True)
+            raise
+        return server
+
+    def _run(self, program: str, *args: str) -> None:
+        command = [str(self.bindir / program), *args]
+        if self.user is not None:
+            command = ["runuser", "-u", self.user, "--", *command]
+        done = subprocess.run(command, capture_output=True, text=True, cwd=self.root)
+        if done.returncode != 0:
+            log = self.root / "server.log"
+            tail = log.read_text(errors="replace")[-2000:] if log.exists() else ""
+            raise ServerUnavailable(
+                f"{program} failed ({done.returncode}): {done.stderr.strip()[-2000:]} {tail}"
+            )
+
+    def url(self, database: str = "postgres") -> str:
+        return f"postgresql+psycopg://{SUPERUSER}@/{database}?host={self.socket_dir}"
+
+    def _admin(self):  # type: ignore[no-untyped-def]
+        import psycopg
+
+        return psycopg.connect(
+            host=str(self.socket_dir), user=SUPERUSER, dbname="postgres", autocommit=True
+        )
+
+    def new_database(self) -> str:
+        """An empty database of its own; its SQLAlchemy URL."""
+        name = f"test_{os.getpid()}_{next(self._names)}"
+        with self._admin() as conn:
+            conn.execute(f'CREATE DATABASE "{name}"')
+        return self.url(name)
+
+    def drop_database(self, url: str) -> None:
+        name = url.split("/")[-1].split("?")[0]
+        with self._admin() as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+    def stop(self) -> None:
+        try:
+            self._run("pg_ctl", "-D", str(self.data), "-m", "immediate", "-w", "stop")
+        finally:
+            shutil.rmtree(self.root, ignore_errors=True)
