@@ -283,6 +283,28 @@ def cmd_db_downgrade(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_db_copy(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store import open_store
+    from crackwatch.daemon.store.copy import copy_store
+    from crackwatch.daemon.store.db import mask_password
+
+    _, source = _store(args)
+    destination = open_store(args.to)
+    if not destination.shared:
+        raise InputError(
+            f"--to {mask_password(args.to)}: must be a database URL (postgresql+psycopg://...)"
+        )
+    report = copy_store(source, destination)
+    for table, n in report.rows.items():
+        print(f"{table}: {n} row(s) copied and verified")
+    print(
+        f"{source.location} -> {destination.location}: copied at revision {report.revision}; "
+        f"point the daemon at it (database_url, or --database-url); the raw scans stay "
+        f"in the state directory"
+    )
+    return 0
+
+
 def cmd_sim_scan(args: argparse.Namespace) -> int:
     from crackwatch.sim.command import run_scan
 
@@ -413,6 +435,14 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("revision", help='the schema revision, e.g. "0003"')
     _add_state_dir(d)
     d.set_defaults(func=cmd_db_downgrade)
+    d = dsub.add_parser(
+        "copy",
+        help="copy the store (the state directory's SQLite) into an empty database server, "
+        "verified row by row (stop the daemon first)",
+    )
+    d.add_argument("--to", required=True, metavar="URL", help="the empty database's URL")
+    _add_state_dir(d)
+    d.set_defaults(func=cmd_db_copy)
 
     p = sub.add_parser("sim", help="the simulator")
     ssub = p.add_subparsers(dest="sim_command", required=True, metavar="ACTION")
