@@ -78,7 +78,8 @@ class PgServer:
         return self.root
 
     @classmethod
-    def start(cls) -> PgServer:
+    def start(cls, *, fsync: bool = False) -> PgServer:
+        """Start a server; `fsync` for one whose commits cost what a real one's do."""
         bindir = _bindir()
         user = _unprivileged_user()
         try:
@@ -95,9 +96,10 @@ class PgServer:
                 "initdb", "-D", str(server.data), "-U", SUPERUSER, "--auth=trust",
                 "-E", "UTF8", "--no-sync", "--no-instructions",
             )  # fmt: skip
+            durability = "" if fsync else "-c fsync=off -c full_page_writes=off "
             options = (
-                f"-k {server.socket_dir} -c listen_addresses= -c fsync=off "
-                "-c full_page_writes=off -c max_connections=200 "
+                f"-k {server.socket_dir} -c listen_addresses= {durability}"
+                "-c max_connections=200 "
                 # A zone far from UTC, odd minutes and all: times must come back UTC.
                 "-c TimeZone=Pacific/Chatham"
             )
