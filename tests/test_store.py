@@ -18,6 +18,7 @@ from crackwatch.daemon.store import (
     DB_FILENAME,
     HistoryRow,
     Store,
+    break_series,
     growth_rates,
     history,
     mark_scan,
@@ -437,6 +438,9 @@ def test_times_come_back_aware_utc(store: Store, tmp_path: Path) -> None:
         assert back.created_at.tzinfo is not None
     assert history(store)[0].time.tzinfo == dt.UTC
     assert history(store)[0].to_json()["time"] == "2026-12-12T10:30:15.250000+00:00"
+    # The arrays read the time their own way on each backend: the same microsecond.
+    (series,) = break_series(store)
+    assert series.time.tolist() == [dt.datetime(2026, 12, 12, 10, 30, 15, 250000)]
     if store.shared:
         return
     # Kept as UTC text in the file, so SQL ordering and comparisons hold.

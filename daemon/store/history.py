@@ -24,7 +24,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import Select, String, select, type_coerce
+from sqlalchemy import BigInteger, Select, String, cast, func, select, type_coerce
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
@@ -157,10 +157,10 @@ def break_history(
     until: dt.datetime | None = None,
 ) -> BreakSeries:
     """One break's measurements in the window; InputError if the target has no such break."""
-    query = _select(target, break_label, since, until, with_names=False).order_by(
-        ScanRecord.time, ScanRecord.id
-    )
     with use_session(store, write=False) as session:
+        query = _select(
+            target, break_label, since, until, with_names=False, epoch_us=_epoch_us(session)
+        ).order_by(ScanRecord.time, ScanRecord.id)
         rows = _fetch(session, query)
         if not rows and not session.scalar(
             select(Break.id)
@@ -179,10 +179,10 @@ def break_series(
     until: dt.datetime | None = None,
 ) -> list[BreakSeries]:
     """A series per break with measurements in the window, by target name and break number."""
-    query = _select(target, None, since, until, with_names=True).order_by(
-        Target.name, Break.number, ScanRecord.time, ScanRecord.id
-    )
     with use_session(store, write=False) as session:
+        query = _select(
+            target, None, since, until, with_names=True, epoch_us=_epoch_us(session)
+        ).order_by(Target.name, Break.number, ScanRecord.time, ScanRecord.id)
         rows = _fetch(session, query)
     groups: dict[tuple[str, str], list[Sequence[Any]]] = {}
     for row in rows:
@@ -207,6 +207,12 @@ def growth_rates(rows: Iterable[HistoryRow]) -> dict[tuple[str, str], Trend]:
     return trends
 
 
+def _epoch_us(session: Session) -> bool:
+    """Whether to read times as whole microseconds since 1970 (PostgreSQL: an integer
+    the driver reads at once, instead of a timestamp to parse and convert per row)."""
+    return session.get_bind().dialect.name == "postgresql"
+
+
 def _fetch(session: Session, query: Select[Any]) -> list[tuple[Any, ...]]:
     """The rows as the driver's tuples: the columns need no conversion by SQLAlchemy
     (floats, ints, text; times are converted in bulk), so no Row object is made per row."""
@@ -225,9 +231,15 @@ def _select(
     *,
     with_names: bool,
     in_mm: bool = False,
+    epoch_us: bool = False,
 ) -> Select[Any]:
-    # The time as the driver gives it (ISO text on SQLite): parsed in bulk by numpy,
-    # rather than one datetime per row by the column type.
+    # The time as the driver gives it (ISO text on SQLite), or in microseconds since
+    # 1970 (`epoch_us`): parsed in bulk by numpy, rather than one datetime per row by
+    # the column type.
+    if epoch_us:
+        time: Any = cast(func.round(func.extract("epoch", ScanRecord.time) * 1e6), BigInteger)
+    else:
+        time = type_coerce(ScanRecord.time, String())
     metres = [
         Measurement.width_median_m,
         Measurement.width_sigma_m,
@@ -235,7 +247,7 @@ def _select(
         Measurement.depth_m,
     ]
     columns: list[Any] = [
-        type_coerce(ScanRecord.time, String()),
+        time,
         ScanRecord.id,
         *([c * 1e3 for c in metres] if in_mm else metres),
     ]
@@ -282,7 +294,10 @@ def _series(target: str, label: str, rows: Sequence[Sequence[Any]]) -> BreakSeri
 
 
 def _datetime64(values: Sequence[Any]) -> TimeArray:
-    """UTC datetime64[us] from the driver's values: ISO text (SQLite) or datetimes."""
+    """UTC datetime64[us] from the driver's values: ISO text (SQLite), microseconds since
+    1970 (`_select(epoch_us=True)`), or datetimes."""
+    if isinstance(values[0], int):
+        return np.array(values, dtype=np.int64).astype("datetime64[us]")
     if isinstance(values[0], str):
         return np.array(values, dtype="datetime64[us]")
     return np.array(
