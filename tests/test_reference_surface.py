@@ -10,56 +10,7 @@ from crackwatch.daemon.measure.analysis import detect_panel
 from crackwatch.daemon.measure.reference import fit_reference_plane
 from crackwatch.daemon.measure.surface import exponents, fit_height_field
 from crackwatch.daemon.pipeline import analyze
-from crackwatch.drivers.scan import Scan
-
-
-def panel_scan(
-    sag_m: float = 0.0,
-    twist_m: float = 0.0,
-    *,
-    groove_x_m: float = 0.05,
-    groove_width_m: float = 0.005,
-    groove_depth_m: float = 0.004,
-    groove_tilt_rad: float = 0.35,
-    step_rad: float = 2e-3,
-    noise_m: float = 0.3e-3,
-    seed: int = 0,
-) -> Scan:
-    """An ideal-beam scan of a 0.5 x 0.2 m panel 1 m along +y whose face recedes by
-    h = sag (1 - (2x/W)^2) + twist (2x/W)(2z/H), with one straight rectangular groove
-    through (groove_x_m, 0) leaning `groove_tilt_rad` from the vertical (so that the grid
-    crosses it at every phase), its walls square to the face's base plane. Rays are cast
-    exactly: face, floor, or the far wall where the floor lies beyond it."""
-    width, height, distance = 0.5, 0.2, 1.0
-    el, az = np.meshgrid(np.arange(-0.12, 0.12, step_rad), np.arange(-0.3, 0.3, step_rad),
-                         indexing="ij")  # fmt: skip
-    rays = np.stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)], -1)
-    cos, sin = np.cos(groove_tilt_rad), np.sin(groove_tilt_rad)
-
-    def across(t: np.ndarray) -> np.ndarray:
-        return (t * rays[..., 0] - groove_x_m) * cos - t * rays[..., 2] * sin
-
-    def crossing(extra_m: float) -> np.ndarray:
-        t = np.full(el.shape, distance)
-        for _ in range(40):
-            x, z = t * rays[..., 0], t * rays[..., 2]
-            bend = sag_m * (1 - (2 * x / width) ** 2) + twist_m * (2 * x / width) * (2 * z / height)
-            t = (distance + bend + extra_m) / rays[..., 1]
-        return t
-
-    t_face, t_floor = crossing(0.0), crossing(groove_depth_m)
-    half = groove_width_m / 2
-    mouth = np.abs(across(t_face)) < half
-    floor = mouth & (np.abs(across(t_floor)) < half)
-    wall = np.where(across(t_floor) >= half, half, -half)
-    wall_t = (wall + groove_x_m * cos) / (rays[..., 0] * cos - rays[..., 2] * sin)
-    t = np.where(floor, t_floor, np.where(mouth, wall_t, t_face))
-    x, z = t * rays[..., 0], t * rays[..., 2]
-    valid = (np.abs(x) <= width / 2) & (np.abs(z) <= height / 2)
-    t = t + noise_m * np.random.default_rng(seed).standard_normal(t.shape)
-    xyz = rays * t[..., None]
-    xyz[~valid] = np.nan
-    return Scan(xyz=xyz, intensity=np.where(valid, 0.5, 0.0), valid=valid)
+from crackwatch.sim.bowed import bowed_panel_scan as panel_scan
 
 
 def slow_value(field, uv: np.ndarray) -> np.ndarray:
