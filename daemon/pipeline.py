@@ -45,6 +45,7 @@ from crackwatch.daemon.store.record import (
     scan_status,
     scans_to_process,
 )
+from crackwatch.daemon.store.results import DepthMap, record_scan_result
 from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.drivers.scan import Scan
@@ -256,6 +257,14 @@ def process_scan(
         if cycle_id is not None:
             fail_cycle(store, cycle_id, f"measurements not recorded: {exc}", attempts=1)
         return []
+    panel = result.measurement.panel
+    record_scan_result(
+        store,
+        scan_id,
+        result.to_json(),
+        labels,
+        DepthMap.of(result.scan.valid, panel.depth_m, panel.on_panel),
+    )
     if cycle_id is not None:
         advance_cycle(store, cycle_id, "recorded")
     if alerts is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import datetime as dt
 from pathlib import Path
 
+import numpy as np
 import pytest
 from sqlalchemy import text
 from test_store_identity import crack
@@ -26,6 +27,7 @@ from crackwatch.daemon.store.copy import copy_store
 from crackwatch.daemon.store.cycles import advance_cycle, start_cycle
 from crackwatch.daemon.store.db import Store
 from crackwatch.daemon.store.models import Base
+from crackwatch.daemon.store.results import DepthMap, record_scan_result, scan_result
 from crackwatch.daemon.store.status import status
 from crackwatch.drivers.errors import StoreError
 
@@ -41,6 +43,12 @@ def _scan(store: Store, target: str, day: int, breaks) -> list[str]:
     )  # fmt: skip
     record_reconstruction(store, scan_id, 0.011, n_points=1000, seconds={"reconstruct": 1.5})
     labels = record_measurements(store, scan_id, breaks)
+    depth = DepthMap(np.where(np.eye(3, 4) > 0, np.nan, 0.001 * day))
+    result = {
+        "scan": {"rows": 3, "columns": 4},
+        "breaks": [{"id": f"B{i + 1}"} for i in range(len(labels))],
+    }
+    record_scan_result(store, scan_id, result, labels, depth)
     check_alerts(store, scan_id, AlertThresholds(width_mm=1.0))
     cycle = start_cycle(store, target)
     advance_cycle(store, cycle, "recorded", scan_id=scan_id, attempts=1)
@@ -76,6 +84,10 @@ def test_copy_to_postgresql_keeps_every_row(pg_database, tmp_path: Path) -> None
     report = copy_store(source, destination)
     assert report.rows["measurements"] == 9 and report.rows["breaks"] == 6
     assert report.rows["alerts"] > 0 and report.rows["cycles"] == 4
+    assert report.rows["scan_results"] == 4
+    kept = scan_result(destination, 2)
+    assert kept is not None and kept.labels == ["B2", "B3"]
+    assert np.isnan(kept.depth_map.depth_m).sum() == 3
     # The same rows, read back through the models on each backend.
     before, after = _dump(source), _dump(destination)
     for table in before:

@@ -2,7 +2,8 @@
 
 Targets (monitored panels), the scanners that scan them, the scans kept for
 them and their reconstructions, the breaks known on each target, one
-measurement per break per scan, and the alerts raised on breaks. Only portable
+measurement per break per scan, the alerts raised on breaks, and what a
+remote dashboard shows of each processed scan. Only portable
 column types, so the same models run on SQLite and PostgreSQL; times are
 timezone-aware UTC on the Python side whatever the database keeps.
 
@@ -25,6 +26,7 @@ from sqlalchemy import (
     ForeignKey,
     Index,
     Integer,
+    LargeBinary,
     String,
     Text,
     UniqueConstraint,
@@ -300,3 +302,23 @@ class Cycle(Base):
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     error: Mapped[str | None] = mapped_column(Text)
     scan_id: Mapped[int | None] = mapped_column(ForeignKey("scans.id"))
+
+
+class ScanResult(Base):
+    """What a remote dashboard shows of a processed scan (results.py reads and writes it).
+
+    `result` is the scan's result JSON, `labels` the store's label of each of its
+    breaks in the result's order, `depth_map` the panel's depth on the analysed
+    scan's (depth_rows, depth_columns) grid, packed by results.DepthMap.
+    """
+
+    __tablename__ = "scan_results"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"), unique=True)
+    result: Mapped[dict[str, Any]] = mapped_column(JSON)
+    labels: Mapped[list[str]] = mapped_column(JSON)
+    depth_rows: Mapped[int | None] = mapped_column(Integer)
+    depth_columns: Mapped[int | None] = mapped_column(Integer)
+    depth_map: Mapped[bytes | None] = mapped_column(LargeBinary)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
