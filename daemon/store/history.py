@@ -260,7 +260,10 @@ def _select(
         .join(Target, Target.id == Break.target_id)
     )
     if target is not None:
-        query = query.where(Target.name == target)
+        # Said of the scans too (their target is the break's): the planner then reads the
+        # target's scans by (target_id, time) instead of every scan of a shared database.
+        target_id = select(Target.id).where(Target.name == target).scalar_subquery()
+        query = query.where(Target.name == target, ScanRecord.target_id == target_id)
     if break_label is not None:
         query = query.where(Break.label == break_label)
     if since is not None:
