@@ -249,6 +249,25 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_serve(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.web.security import check_bind, read_token
+    from crackwatch.daemon.web.server import ServeOptions, serve
+
+    token = read_token(args.token_file) if args.token_file else None
+    check_bind(args.host, token)
+    intervals = {}
+    if args.config:
+        from crackwatch.daemon.config import load_config
+
+        config = load_config(args.config)
+        intervals = {t.name: t.interval_s for t in config.targets}
+        state_dir = resolve_state_dir(args.state_dir, config.state_dir)
+    else:
+        state_dir = resolve_state_dir(args.state_dir)
+    serve(ServeOptions(state_dir, args.host, args.port, token, intervals))
+    return 0
+
+
 def cmd_alerts(args: argparse.Namespace) -> int:
     from crackwatch.daemon.store.alerts import acknowledge_alert, open_alerts
 
@@ -415,6 +434,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="the daemon's configuration, to show each next run")
     p.set_defaults(func=cmd_status)
 
+    p = sub.add_parser("serve", help="the web dashboard and its JSON API over the store")
+    _add_state_dir(p)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8080, help="TCP port (default 8080; 0: any free)")
+    p.add_argument(
+        "--token-file",
+        help="file holding the access token every write needs (required off loopback)",
+    )
+    p.add_argument("--config", help="the daemon's configuration, to show each next scan")
+    p.set_defaults(func=cmd_serve)
+
     p = sub.add_parser("alerts", help="open alerts; acknowledge one with --ack ID")
     _add_state_dir(p)
     p.add_argument("--target", help="only this target")
@@ -478,7 +508,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.log_level:
         level = args.log_level
-    elif args.verbose or args.command in ("run", "demo"):
+    elif args.verbose or args.command in ("run", "demo", "serve"):
         level = "INFO"
     else:
         level = "WARNING"

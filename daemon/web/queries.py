@@ -1,0 +1,376 @@
+"""Read-only queries for the dashboard: target health, break summaries, alerts, scans.
+
+Each function is one or two SELECTs whose cost does not grow with a break's
+history: a break's latest figures come from its row (the running fit sums and
+`last_seen`) joined to the measurement of its latest scan; the history itself
+is read only for a break's own page (`history.break_history`).
+
+This module writes nothing and formats nothing.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import aliased
+
+from crackwatch.daemon.store.cycles import cycle_counts
+from crackwatch.daemon.store.db import Store, use_session
+from crackwatch.daemon.store.models import Alert, Break, Measurement, ScanRecord, Target
+from crackwatch.daemon.store.record import FIT_SUMS
+from crackwatch.daemon.store.status import status
+from crackwatch.daemon.store.trends import FitSums, RateFit, t_quantile
+from crackwatch.drivers.arrays import FloatArray
+
+# A target whose last scan is older than this many intervals is flagged overdue.
+OVERDUE_INTERVALS = 2.0
+
+
+@dataclass(frozen=True)
+class TargetHealth:
+    """One target's state: scans, cycles, last and next scan, open alerts."""
+
+    name: str
+    scans: int
+    processed: int
+    failed_scans: int
+    breaks: int
+    open_alerts: int
+    last_scan: dt.datetime | None
+    next_scan: dt.datetime | None
+    interval_s: float | None
+    cycles: Mapping[str, int]
+    last_error: str | None
+
+    def overdue_intervals(self, now: dt.datetime) -> float | None:
+        """How many intervals have passed since the last scan (None without an interval)."""
+        if self.interval_s is None or self.last_scan is None:
+            return None
+        return (now - self.last_scan).total_seconds() / self.interval_s
+
+    def is_overdue(self, now: dt.datetime) -> bool:
+        n = self.overdue_intervals(now)
+        return n is not None and n >= OVERDUE_INTERVALS
+
+    def to_json(self, now: dt.datetime) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "scans": self.scans,
+            "processed": self.processed,
+            "failed_scans": self.failed_scans,
+            "breaks": self.breaks,
+            "open_alerts": self.open_alerts,
+            "last_scan": None if self.last_scan is None else self.last_scan.isoformat(),
+            "next_scan": None if self.next_scan is None else self.next_scan.isoformat(),
+            "interval_s": self.interval_s,
+            "overdue": self.is_overdue(now),
+            "cycles": dict(self.cycles),
+            "last_error": self.last_error,
+        }
+
+
+@dataclass(frozen=True)
+class BreakSummary:
+    """A break's latest measurement and its growth rate over all its measurements."""
+
+    target: str
+    label: str
+    status: str
+    first_seen: dt.datetime
+    last_seen: dt.datetime
+    width_mm: float | None
+    width_sigma_mm: float | None
+    length_mm: float | None
+    depth_mm: float | None
+    last_scan_id: int | None
+    rate: RateFit
+
+    def rate_interval(self) -> tuple[float, float] | None:
+        """The 95 % interval of the rate with its full uncertainty (as the rate alert uses)."""
+        spread = self.rate.rate_uncertainty_mm_per_day()
+        rate = self.rate.rate_mm_per_day
+        if rate is None or spread is None:
+            return None
+        half = t_quantile(self.rate.n - 2) * spread
+        return rate - half, rate + half
+
+    def to_json(self) -> dict[str, Any]:
+        ci = self.rate_interval()
+        return {
+            "target": self.target,
+            "break": self.label,
+            "status": self.status,
+            "first_seen": self.first_seen.isoformat(),
+            "last_seen": self.last_seen.isoformat(),
+            "measurements": self.rate.n,
+            "width_mm": _round(self.width_mm),
+            "width_sigma_mm": _round(self.width_sigma_mm),
+            "length_mm": _round(self.length_mm),
+            "depth_mm": _round(self.depth_mm),
+            "last_scan": self.last_scan_id,
+            "rate_mm_per_day": self.rate.rate_mm_per_day,
+            "rate_uncertainty_mm_per_day": self.rate.rate_uncertainty_mm_per_day(),
+            "rate_ci95_mm_per_day": None if ci is None else list(ci),
+        }
+
+
+@dataclass(frozen=True)
+class AlertView:
+    """An alert as the pages show it, open or acknowledged; values in mm or mm/day."""
+
+    id: int
+    target: str
+    break_label: str | None
+    kind: str
+    value: float
+    uncertainty: float
+    threshold: float
+    message: str
+    raised_at: dt.datetime
+    acknowledged_at: dt.datetime | None
+
+    @property
+    def unit(self) -> str:
+        return "mm/day" if self.kind == "rate" else "mm"
+
+
+@dataclass(frozen=True)
+class ScanView:
+    """A kept scan and how far its processing got."""
+
+    id: int
+    target: str
+    time: dt.datetime
+    status: str
+    n_points: int
+    path: str
+    error: str | None
+
+
+@dataclass(frozen=True, eq=False)
+class ScanBreak:
+    """A break as measured in one scan: its centreline (k, 3) metres and its width."""
+
+    label: str
+    width_mm: float
+    width_sigma_mm: float
+    centerline_m: FloatArray
+
+
+def _round(value: float | None) -> float | None:
+    return None if value is None else round(value, 3)
+
+
+def _aware(value: dt.datetime | str | None) -> dt.datetime | None:
+    if value is None:
+        return None
+    if isinstance(value, str):
+        value = dt.datetime.fromisoformat(value)
+    return value.replace(tzinfo=dt.UTC) if value.tzinfo is None else value.astimezone(dt.UTC)
+
+
+def target_names(store: Store) -> list[str]:
+    with use_session(store, write=False) as session:
+        return list(session.scalars(select(Target.name).order_by(Target.name)))
+
+
+def target_health(store: Store, intervals_s: Mapping[str, float]) -> list[TargetHealth]:
+    """Every target's health; `intervals_s` (from the configuration) gives the next scans."""
+    cycles = cycle_counts(store)
+    out = []
+    for t in status(store):
+        last = _aware(t["last_scan"])
+        interval = intervals_s.get(t["target"])
+        next_scan = None
+        if interval is not None and last is not None:
+            next_scan = last + dt.timedelta(seconds=interval)
+        out.append(
+            TargetHealth(
+                name=t["target"],
+                scans=t["scans"],
+                processed=t["processed"],
+                failed_scans=t["failed"],
+                breaks=t["breaks"],
+                open_alerts=t["open_alerts"],
+                last_scan=last,
+                next_scan=next_scan,
+                interval_s=interval,
+                cycles=cycles.get(t["target"], {}),
+                last_error=t["last_error"],
+            )
+        )
+    return out
+
+
+def break_summaries(store: Store, target: str) -> list[BreakSummary]:
+    """The breaks of `target` by number, each with its latest measurement and rate."""
+    latest_scan = aliased(ScanRecord)
+    query = (
+        select(
+            Break.label,
+            Break.status,
+            Break.first_seen,
+            Break.last_seen,
+            Break.fit_n,
+            *(Break.__table__.c[f"fit_{n}"] for n in FIT_SUMS),
+            Measurement.width_median_m,
+            Measurement.width_sigma_m,
+            Measurement.length_m,
+            Measurement.depth_m,
+            Measurement.scan_id,
+        )
+        .join(Target, Target.id == Break.target_id)
+        .outerjoin(
+            latest_scan,
+            (latest_scan.target_id == Break.target_id) & (latest_scan.time == Break.last_seen),
+        )
+        .outerjoin(
+            Measurement,
+            (Measurement.break_id == Break.id) & (Measurement.scan_id == latest_scan.id),
+        )
+        .where(Target.name == target)
+        .order_by(Break.number)
+    )
+    with use_session(store, write=False) as session:
+        rows = session.execute(query).all()
+    k = len(FIT_SUMS)
+    out = []
+    for r in rows:
+        figures = [None if v is None else float(v) * 1e3 for v in r[5 + k : 9 + k]]
+        out.append(
+            BreakSummary(
+                target=target,
+                label=r[0],
+                status=r[1],
+                first_seen=r[2],
+                last_seen=r[3],
+                width_mm=figures[0],
+                width_sigma_mm=figures[1],
+                length_mm=figures[2],
+                depth_mm=figures[3],
+                last_scan_id=r[9 + k],
+                rate=FitSums(r[4], *r[5 : 5 + k]).rate(),
+            )
+        )
+    return out
+
+
+def break_exists(store: Store, target: str, label: str) -> bool:
+    with use_session(store, write=False) as session:
+        return bool(
+            session.scalar(
+                select(func.count(Break.id))
+                .join(Target, Target.id == Break.target_id)
+                .where(Target.name == target, Break.label == label)
+            )
+        )
+
+
+def _alert_query() -> Any:
+    return (
+        select(
+            Alert.id,
+            Target.name,
+            Break.label,
+            Alert.kind,
+            Alert.value,
+            Alert.uncertainty,
+            Alert.threshold,
+            Alert.message,
+            Alert.raised_at,
+            Alert.acknowledged_at,
+        )
+        .join(Target, Target.id == Alert.target_id)
+        .outerjoin(Break, Break.id == Alert.break_id)
+        .order_by(Alert.raised_at.desc(), Alert.id.desc())
+    )
+
+
+def alerts(
+    store: Store,
+    *,
+    target: str | None = None,
+    break_label: str | None = None,
+    open_only: bool = False,
+    limit: int | None = None,
+) -> list[AlertView]:
+    """Alerts newest first; filters combine."""
+    query = _alert_query()
+    if target is not None:
+        query = query.where(Target.name == target)
+    if break_label is not None:
+        query = query.where(Break.label == break_label)
+    if open_only:
+        query = query.where(Alert.acknowledged_at.is_(None))
+    if limit is not None:
+        query = query.limit(limit)
+    with use_session(store, write=False) as session:
+        return [AlertView(*row) for row in session.execute(query).all()]
+
+
+def alert_by_id(store: Store, alert_id: int) -> AlertView | None:
+    with use_session(store, write=False) as session:
+        row = session.execute(_alert_query().where(Alert.id == alert_id)).first()
+    return None if row is None else AlertView(*row)
+
+
+def recent_scans(store: Store, target: str, limit: int = 20) -> list[ScanView]:
+    """The target's latest scans, newest first."""
+    query = (
+        select(
+            ScanRecord.id,
+            Target.name,
+            ScanRecord.time,
+            ScanRecord.status,
+            ScanRecord.n_points,
+            ScanRecord.path,
+            ScanRecord.error,
+        )
+        .join(Target, Target.id == ScanRecord.target_id)
+        .where(Target.name == target)
+        .order_by(ScanRecord.time.desc())
+        .limit(limit)
+    )
+    with use_session(store, write=False) as session:
+        return [ScanView(*row) for row in session.execute(query).all()]
+
+
+def scan_by_id(store: Store, scan_id: int) -> ScanView | None:
+    query = (
+        select(
+            ScanRecord.id,
+            Target.name,
+            ScanRecord.time,
+            ScanRecord.status,
+            ScanRecord.n_points,
+            ScanRecord.path,
+            ScanRecord.error,
+        )
+        .join(Target, Target.id == ScanRecord.target_id)
+        .where(ScanRecord.id == scan_id)
+    )
+    with use_session(store, write=False) as session:
+        row = session.execute(query).first()
+    return None if row is None else ScanView(*row)
+
+
+def scan_breaks(store: Store, scan_id: int) -> list[ScanBreak]:
+    """The breaks measured in a scan, by number, with their centrelines."""
+    query = (
+        select(
+            Break.label,
+            Measurement.width_median_m,
+            Measurement.width_sigma_m,
+            Measurement.centerline,
+        )
+        .join(Break, Break.id == Measurement.break_id)
+        .where(Measurement.scan_id == scan_id)
+        .order_by(Break.number)
+    )
+    with use_session(store, write=False) as session:
+        rows = session.execute(query).all()
+    return [ScanBreak(r[0], r[1] * 1e3, r[2] * 1e3, r[3]) for r in rows]

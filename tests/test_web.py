@@ -1,0 +1,312 @@
+"""The dashboard's API, pages, guards and command line, through FastAPI's test client.
+
+The store is a real one (webstore.py: daily simulated scans through the daemon's cycle).
+The browser's view of the same pages is test_web_browser.py.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("fastapi", reason="the web extra is not installed")
+pytest.importorskip("httpx", reason="httpx (webtest extra) is not installed")
+
+from fastapi.testclient import TestClient
+from webstore import DAYS, TARGET, fill_store
+
+from crackwatch.daemon.cli import main
+from crackwatch.daemon.store import open_store
+from crackwatch.daemon.web.app import AppSettings, create_app
+from crackwatch.daemon.web.security import Guard, check_bind, is_loopback, read_token
+from crackwatch.drivers.errors import InputError
+
+TOKEN = "a-long-enough-test-token-0123456789"
+
+
+@pytest.fixture(scope="module")
+def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    state = tmp_path_factory.mktemp("webapi") / "state"
+    store = open_store(state)
+    store.create_all()
+    fill_store(store, state)
+    store.close()
+    return state
+
+
+@pytest.fixture
+def state(filled: Path, tmp_path: Path) -> Path:
+    copy = tmp_path / "state"
+    shutil.copytree(filled, copy)
+    return copy
+
+
+def _client(state: Path, token: str | None = None, **kw: object) -> Iterator[TestClient]:
+    store = open_store(state)
+    settings = AppSettings(
+        store=store,
+        state_dir=state,
+        token=token,
+        allowed_hosts=("testserver", "127.0.0.1"),
+        **kw,  # type: ignore[arg-type]
+    )
+    with TestClient(create_app(settings)) as client:
+        yield client
+    store.close()
+
+
+@pytest.fixture
+def client(state: Path) -> Iterator[TestClient]:
+    yield from _client(state)
+
+
+@pytest.fixture
+def token_client(state: Path) -> Iterator[TestClient]:
+    yield from _client(state, TOKEN)
+
+
+def test_targets_and_breaks(client: TestClient) -> None:
+    targets = client.get("/api/targets").json()
+    assert [t["name"] for t in targets] == [TARGET]
+    assert targets[0]["scans"] == DAYS and targets[0]["open_alerts"] == 1
+    breaks = client.get(f"/api/targets/{TARGET}/breaks").json()
+    assert [b["break"] for b in breaks] == ["B1", "B2"]
+    b1 = breaks[0]
+    assert b1["measurements"] == DAYS
+    # B1 widens 1 mm a day in the simulator; the interval holds it, B2's holds 0.
+    lo, hi = b1["rate_ci95_mm_per_day"]
+    assert lo < 1.0 < hi and lo > 0
+    lo2, hi2 = breaks[1]["rate_ci95_mm_per_day"]
+    assert lo2 < 0 < hi2
+
+
+def test_latest_figures_match_the_history(client: TestClient) -> None:
+    breaks = client.get(f"/api/targets/{TARGET}/breaks").json()
+    for b in breaks:
+        rows = client.get(f"/api/targets/{TARGET}/breaks/{b['break']}/history").json()
+        assert b["width_mm"] == rows[-1]["width_mm"]
+        assert b["width_sigma_mm"] == rows[-1]["width_sigma_mm"]
+        assert b["last_scan"] == rows[-1]["scan"]
+
+
+def test_history_is_the_cli_json(
+    client: TestClient, state: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    api = client.get(f"/api/targets/{TARGET}/breaks/B1/history").json()
+    assert main(["history", "--state-dir", str(state), "--break", "B1", "--format", "json"]) == 0
+    assert api == json.loads(capsys.readouterr().out)
+    since = api[2]["time"]
+    later = client.get(f"/api/targets/{TARGET}/breaks/B1/history", params={"since": since})
+    assert later.json() == api[2:]
+
+
+def test_unknown_names_are_404(client: TestClient) -> None:
+    assert client.get("/api/targets/nope/breaks").status_code == 404
+    assert client.get(f"/api/targets/{TARGET}/breaks/B9/history").status_code == 404
+    assert client.get(f"/targets/{TARGET}/breaks/B9").status_code == 404
+    assert client.get("/scans/999").status_code == 404
+    assert client.post("/api/alerts/999/ack", headers={"X-Requested-With": "t"}).status_code == 404
+
+
+def test_openapi_describes_the_api(client: TestClient) -> None:
+    doc = client.get("/api/openapi.json").json()
+    for path in (
+        "/api/targets",
+        "/api/targets/{target}/breaks",
+        "/api/targets/{target}/breaks/{label}/history",
+        "/api/alerts",
+        "/api/alerts/{alert_id}/ack",
+    ):
+        assert path in doc["paths"], path
+    assert "post" in doc["paths"]["/api/alerts/{alert_id}/ack"]
+    assert not any(p == "/" or p.startswith("/scans") for p in doc["paths"])
+    assert client.get("/docs").status_code == 404  # Swagger UI would fetch from the internet
+
+
+def test_api_ack_without_token(client: TestClient) -> None:
+    alerts = client.get("/api/alerts").json()
+    assert len(alerts) == 1 and alerts[0]["break"] == "B1" and alerts[0]["kind"] == "change"
+    alert_id = alerts[0]["id"]
+    # A plain cross-site form post carries no custom header: refused.
+    assert client.post(f"/api/alerts/{alert_id}/ack").status_code == 403
+    done = client.post(f"/api/alerts/{alert_id}/ack", headers={"X-Requested-With": "curl"})
+    assert done.status_code == 200 and done.json()["id"] == alert_id
+    assert client.get("/api/alerts").json() == []
+    again = client.post(f"/api/alerts/{alert_id}/ack", headers={"X-Requested-With": "curl"})
+    assert again.status_code == 409
+
+
+def test_api_ack_with_token(token_client: TestClient) -> None:
+    alert_id = token_client.get("/api/alerts").json()[0]["id"]
+    url = f"/api/alerts/{alert_id}/ack"
+    for headers in ({}, {"X-Requested-With": "x"}, {"Authorization": "Bearer wrong-token"}):
+        answer = token_client.post(url, headers=headers)
+        assert answer.status_code == 401 and TOKEN not in answer.text
+    assert token_client.post(url, headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+    assert token_client.get("/api/alerts").json() == []
+
+
+def test_api_ack_token_header(token_client: TestClient) -> None:
+    alert_id = token_client.get("/api/alerts").json()[0]["id"]
+    answer = token_client.post(f"/api/alerts/{alert_id}/ack", headers={"X-Crackwatch-Token": TOKEN})
+    assert answer.status_code == 200
+
+
+def _csrf(page: str) -> str:
+    found = re.search(r'name="csrf" value="([0-9a-f]+)"', page)
+    assert found
+    return found.group(1)
+
+
+def test_page_ack_needs_the_csrf_token(client: TestClient) -> None:
+    page = client.get("/")
+    assert page.status_code == 200 and "Acknowledge" in page.text
+    alert_id = client.get("/api/alerts").json()[0]["id"]
+    forged = client.post(f"/alerts/{alert_id}/ack", data={"csrf": "0" * 64, "next": "/"})
+    assert forged.status_code == 403
+    other = TestClient(client.app)  # another browser: no cookie
+    stolen = other.post(f"/alerts/{alert_id}/ack", data={"csrf": _csrf(page.text)})
+    assert stolen.status_code == 403
+    done = client.post(
+        f"/alerts/{alert_id}/ack",
+        data={"csrf": _csrf(page.text), "next": "//evil.example/"},
+        follow_redirects=False,
+    )
+    assert done.status_code == 303 and done.headers["location"] == "/"
+    assert "no open alerts" in client.get("/").text
+
+
+def test_page_login_with_token(token_client: TestClient) -> None:
+    page = token_client.get("/")
+    assert "log in" in page.text
+    alert_id = token_client.get("/api/alerts").json()[0]["id"]
+    refused = token_client.post(
+        f"/alerts/{alert_id}/ack", data={"csrf": _csrf(page.text)}, follow_redirects=False
+    )
+    assert refused.status_code == 303 and refused.headers["location"].startswith("/login")
+    form = token_client.get("/login")
+    bad = token_client.post("/login", data={"csrf": _csrf(form.text), "token": "nope"})
+    assert bad.status_code == 403 and "not accepted" in bad.text
+    good = token_client.post(
+        "/login", data={"csrf": _csrf(form.text), "token": TOKEN}, follow_redirects=False
+    )
+    assert good.status_code == 303
+    page = token_client.get("/")
+    assert "log out" in page.text and TOKEN not in page.text
+    done = token_client.post(
+        f"/alerts/{alert_id}/ack", data={"csrf": _csrf(page.text)}, follow_redirects=False
+    )
+    assert done.status_code == 303
+    assert token_client.get("/api/alerts").json() == []
+
+
+def test_pages_show_plots(client: TestClient) -> None:
+    index = client.get("/").text
+    assert TARGET in index and "B1" in index and "mm/day" in index
+    page = client.get(f"/targets/{TARGET}/breaks/B1").text
+    assert "<svg" in page and 'class="band"' in page and 'class="trend"' in page
+    scan_id = client.get(f"/api/targets/{TARGET}/scans").json()[0]["id"]
+    scan = client.get(f"/scans/{scan_id}").text
+    assert 'class="depthmap"' in scan and 'data-break="B1"' in scan
+    assert "data:image/png;base64," in scan
+
+
+def test_foreign_host_header_is_refused(state: Path) -> None:
+    store = open_store(state)
+    app = create_app(AppSettings(store=store, state_dir=state))
+    with TestClient(app, base_url="http://evil.example") as c:
+        assert c.get("/api/targets").status_code == 400
+    with TestClient(app, base_url="http://127.0.0.1:8080") as c:
+        assert c.get("/api/targets").status_code == 200
+    store.close()
+
+
+def test_missing_scan_file_is_said_on_its_page(client: TestClient, state: Path) -> None:
+    scan = client.get(f"/api/targets/{TARGET}/scans").json()[0]
+    for f in (state / "scans" / TARGET).glob("*.ptx"):
+        f.unlink()
+    page = client.get(f"/scans/{scan['id']}")
+    assert page.status_code == 200 and "no depth map" in page.text
+
+
+# ---- guards and the command line ---------------------------------------------------------
+
+
+def test_loopback() -> None:
+    assert all(map(is_loopback, ("127.0.0.1", "127.1.2.3", "::1", "[::1]", "localhost")))
+    assert not any(map(is_loopback, ("0.0.0.0", "::", "192.0.2.1", "example.org")))
+    check_bind("127.0.0.1", None)
+    check_bind("0.0.0.0", TOKEN)
+    with pytest.raises(InputError, match=r"refusing to listen on 0\.0\.0\.0 without --token-file"):
+        check_bind("0.0.0.0", None)
+
+
+def test_forged_cookie_is_no_session() -> None:
+    guard = Guard(TOKEN)
+    session, cookie = guard.new_session(authed=False)
+    assert guard.session(cookie) == session
+    nonce, _, signature = cookie.split(".")
+    assert guard.session(f"{nonce}.1.{signature}") is None
+    assert guard.session("garbage") is None
+    assert Guard(TOKEN).session(cookie) is None  # another server's key
+
+
+def test_token_file_rules(tmp_path: Path) -> None:
+    good = tmp_path / "token"
+    good.write_text(TOKEN + "\n")
+    good.chmod(0o600)
+    assert read_token(good) == TOKEN
+    cases = {
+        "short": ("abc\n", 0o600, "at least 16"),
+        "two": (f"{TOKEN}\nmore\n", 0o600, "one line"),
+        "open": (TOKEN, 0o644, "readable by others"),
+    }
+    for name, (text, mode, problem) in cases.items():
+        path = tmp_path / name
+        path.write_text(text)
+        path.chmod(mode)
+        with pytest.raises(InputError, match=problem) as err:
+            read_token(path)
+        assert TOKEN not in str(err.value)
+    with pytest.raises(InputError, match="cannot read the token file"):
+        read_token(tmp_path / "missing")
+
+
+def _serve(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str]:
+    code = main(["serve", *argv])
+    return code, capsys.readouterr().err
+
+
+def test_serve_refuses_bad_input(
+    filled: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, err = _serve(["--state-dir", str(filled), "--host", "0.0.0.0"], capsys)
+    assert code == 2 and "refusing to listen on 0.0.0.0 without --token-file" in err
+    assert len(err.strip().splitlines()) == 1
+    code, err = _serve(["--state-dir", str(tmp_path / "empty")], capsys)
+    assert code == 2 and "no crackwatch database here" in err
+    code, err = _serve(["--state-dir", str(filled), "--token-file", str(tmp_path / "no")], capsys)
+    assert code == 2 and "cannot read the token file" in err
+    code, err = _serve(["--state-dir", str(filled), "--port", "70000"], capsys)
+    assert code == 2 and "--port must be 0..65535" in err
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        port = busy.getsockname()[1]
+        code, err = _serve(["--state-dir", str(filled), "--port", str(port)], capsys)
+    assert code == 2 and f"cannot listen on 127.0.0.1:{port}" in err
+
+
+def test_schedule_shows_next_scan_and_overdue(state: Path) -> None:
+    for client in _client(state, intervals_s={TARGET: 86400.0}):
+        target = client.get("/api/targets").json()[0]
+        assert target["next_scan"] == "2026-12-07T10:00:00+00:00"
+        # The last scan is days old by now: the page says so even with no daemon running.
+        assert target["overdue"] is True
+        assert "no scan for" in client.get("/").text
