@@ -104,10 +104,15 @@ def _store(args: argparse.Namespace):
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from crackwatch.daemon.demo import run_demo
+    from crackwatch.daemon.demo import DAY_S, demo_state_dir, run_demo
 
-    state_dir = resolve_state_dir(args.state_dir)
-    run_demo(state_dir, cycles=args.cycles, interval_s=args.interval_s, step_mrad=args.step_mrad)
+    run_demo(
+        demo_state_dir(args.state_dir),
+        cycles=args.cycles,
+        interval_s=args.interval_s,
+        step_mrad=args.step_mrad,
+        scan_interval_s=args.scan_interval_days * DAY_S,
+    )
     return 0
 
 
@@ -359,10 +364,20 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("demo", help="the daemon against the simulator, then the width history")
-    _add_state_dir(p)
+    p.add_argument(
+        "--state-dir",
+        help=f"state directory (default ${ENV_STATE_DIR}, else a new demo-TIME folder in "
+        "~/.local/share/crackwatch)",
+    )
     p.add_argument("--cycles", type=int, default=6, help="cycles to run (default 6)")
     p.add_argument("--interval-s", type=float, default=2.0, help="seconds between cycles")
     p.add_argument("--step-mrad", type=float, default=2.0, help="angular step (default 2 mrad)")
+    p.add_argument(
+        "--scan-interval-days",
+        type=float,
+        default=1.0,
+        help="simulated time between the scans' stamps, in days (default 1; 0.25 is 6 h)",
+    )
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("run", help="run the monitoring daemon from a configuration file")

@@ -1,9 +1,8 @@
 """Read-only queries for the dashboard: target health, break summaries, alerts, scans.
 
-Each function is one or two SELECTs whose cost does not grow with a break's
-history: a break's latest figures come from its row (the running fit sums and
-`last_seen`) joined to the measurement of its latest scan; the history itself
-is read only for a break's own page (`history.break_history`).
+Each function is one or two SELECTs; the figures of breaks (latest width,
+growth rate and its interval) are those of the store's history API
+(`history.break_series` and `BreakSeries.trend`), never computed a second way.
 
 This module writes nothing and formats nothing.
 """
@@ -16,14 +15,13 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import func, select
-from sqlalchemy.orm import aliased
 
 from crackwatch.daemon.store.cycles import cycle_counts
 from crackwatch.daemon.store.db import Store, use_session
+from crackwatch.daemon.store.history import break_series
 from crackwatch.daemon.store.models import Alert, Break, Measurement, ScanRecord, Target
-from crackwatch.daemon.store.record import FIT_SUMS
 from crackwatch.daemon.store.status import status
-from crackwatch.daemon.store.trends import FitSums, RateFit, t_quantile
+from crackwatch.daemon.store.trends import RateFit, t_quantile
 from crackwatch.drivers.arrays import FloatArray
 
 # A target whose last scan is older than this many intervals is flagged overdue.
@@ -207,53 +205,38 @@ def target_health(store: Store, intervals_s: Mapping[str, float]) -> list[Target
 
 
 def break_summaries(store: Store, target: str) -> list[BreakSummary]:
-    """The breaks of `target` by number, each with its latest measurement and rate."""
-    latest_scan = aliased(ScanRecord)
+    """The breaks of `target` by number, each with its latest measurement and trend.
+
+    The figures are the store's own (`history.break_series` and its `trend()`), so
+    the page shows what `crackwatch history` prints.
+    """
     query = (
-        select(
-            Break.label,
-            Break.status,
-            Break.first_seen,
-            Break.last_seen,
-            Break.fit_n,
-            *(Break.__table__.c[f"fit_{n}"] for n in FIT_SUMS),
-            Measurement.width_median_m,
-            Measurement.width_sigma_m,
-            Measurement.length_m,
-            Measurement.depth_m,
-            Measurement.scan_id,
-        )
+        select(Break.label, Break.status, Break.first_seen, Break.last_seen)
         .join(Target, Target.id == Break.target_id)
-        .outerjoin(
-            latest_scan,
-            (latest_scan.target_id == Break.target_id) & (latest_scan.time == Break.last_seen),
-        )
-        .outerjoin(
-            Measurement,
-            (Measurement.break_id == Break.id) & (Measurement.scan_id == latest_scan.id),
-        )
         .where(Target.name == target)
         .order_by(Break.number)
     )
     with use_session(store, write=False) as session:
         rows = session.execute(query).all()
-    k = len(FIT_SUMS)
+    series = {s.break_label: s for s in break_series(store, target=target)}
     out = []
-    for r in rows:
-        figures = [None if v is None else float(v) * 1e3 for v in r[5 + k : 9 + k]]
+    for label, state, first_seen, last_seen in rows:
+        s = series.get(label)
+        if s is None or len(s) == 0:
+            continue
         out.append(
             BreakSummary(
                 target=target,
-                label=r[0],
-                status=r[1],
-                first_seen=r[2],
-                last_seen=r[3],
-                width_mm=figures[0],
-                width_sigma_mm=figures[1],
-                length_mm=figures[2],
-                depth_mm=figures[3],
-                last_scan_id=r[9 + k],
-                rate=FitSums(r[4], *r[5 : 5 + k]).rate(),
+                label=label,
+                status=state,
+                first_seen=first_seen,
+                last_seen=last_seen,
+                width_mm=float(s.width_mm[-1]),
+                width_sigma_mm=float(s.width_sigma_mm[-1]),
+                length_mm=float(s.length_mm[-1]),
+                depth_mm=float(s.depth_mm[-1]),
+                last_scan_id=int(s.scan_id[-1]),
+                rate=s.trend().rate_fit(),
             )
         )
     return out
@@ -369,8 +352,10 @@ def scan_breaks(store: Store, scan_id: int) -> list[ScanBreak]:
         )
         .join(Break, Break.id == Measurement.break_id)
         .where(Measurement.scan_id == scan_id)
-        .order_by(Break.number)
+        .order_by(Break.number, Measurement.id)
     )
     with use_session(store, write=False) as session:
         rows = session.execute(query).all()
-    return [ScanBreak(r[0], r[1] * 1e3, r[2] * 1e3, r[3]) for r in rows]
+    # A scan measured again (a newer method) has a row per measurement: the latest wins.
+    latest = {r[0]: ScanBreak(r[0], r[1] * 1e3, r[2] * 1e3, r[3]) for r in rows}
+    return list(latest.values())

@@ -2,8 +2,8 @@
 
 Drawn as text on the server (no plotting library, nothing for the browser to
 fetch): points and band coordinates are computed in one numpy pass and
-formatted into path data. The band is width ± 2 sigma; the trend line is the
-least-squares line (through the means, with the rate of `fit_trend`).
+formatted into path data. The band is width ± 2 sigma; the trend line has the
+break's growth rate (`BreakSeries.trend`) and passes through the means.
 
 This module reads no store; it takes arrays and returns markup.
 """
@@ -18,7 +18,6 @@ from html import escape
 import numpy as np
 
 from crackwatch.daemon.store.history import BreakSeries
-from crackwatch.daemon.store.trends import fit_trend
 from crackwatch.drivers.arrays import FloatArray
 
 _US_PER_DAY = 86400e6
@@ -114,7 +113,7 @@ def width_history_svg(series: BreakSeries, frame: Frame | None = None) -> str:
             f'<circle cx="{a:.2f}" cy="{b:.2f}" r="2.5" fill="#1f4e8c"/>'
             for a, b in zip(x.tolist(), py(w).tolist(), strict=True)
         ]
-    trend = fit_trend(days, w, s)
+    trend = series.trend()
     if trend.rate_mm_per_day is not None:
         intercept = float(w.mean() - trend.rate_mm_per_day * days.mean())
         ends = np.array([0.0, span])
@@ -125,7 +124,7 @@ def width_history_svg(series: BreakSeries, frame: Frame | None = None) -> str:
         )
     parts.append(
         f'<text x="{f.left + 8}" y="{f.top + 14}" font-size="12" fill="#333">'
-        "width (mm), band ±2σ, dashed: least-squares trend</text>"
+        "width (mm), band ±2σ, dashed: growth-rate trend</text>"
     )
     parts.append("</svg>")
     return "\n".join(parts)
