@@ -241,6 +241,8 @@ def cmd_status(args: argparse.Namespace) -> int:
         from crackwatch.daemon.config import load_config
 
         intervals = {t.name: t.interval_s for t in load_config(args.config).targets}
+    from crackwatch.daemon.idle import idle_tallies
+
     print(
         report.status_text(
             status(store),
@@ -248,9 +250,64 @@ def cmd_status(args: argparse.Namespace) -> int:
             open_alerts(store),
             intervals,
             cycle_counts(store),
+            idle_tallies(state_dir),
             database=store.location if store.shared else None,
         )
     )
+    return 0
+
+
+def cmd_export_history(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store.history import history
+
+    _, store = _store(args)
+    rows = history(
+        store, target=args.target, break_label=args.break_id, since=args.since, until=args.until
+    )
+    if not rows:
+        raise InputError("export history: no measurements match (check --target, --break, dates)")
+    if args.format == "json":
+        text = json.dumps([r.to_json() for r in rows], indent=1) + "\n"
+    else:
+        text = report.history_csv(rows)
+    atomic_write_text(args.out, text)
+    print(f"{args.out}: {len(rows)} measurements ({args.format})")
+    return 0
+
+
+def cmd_export_geometry(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.export.formats import write_dxf, write_geojson
+    from crackwatch.daemon.export.geometry import break_geometries, unrolled
+
+    state_dir, store = _store(args)
+    geometries = break_geometries(store, args.target)
+    if not geometries:
+        raise InputError("export geometry: the store holds no measured breaks")
+    if args.format == "geojson":
+        write_geojson(args.out, geometries)
+        print(f"{args.out}: {len(geometries)} break centrelines (GeoJSON, scan frame, metres)")
+        return 0
+    targets = sorted({g.target for g in geometries})
+    if args.target is None and len(targets) > 1:
+        raise InputError(
+            f"export geometry --format dxf draws one target: choose one with --target "
+            f"({', '.join(targets)})"
+        )
+    flat = unrolled(store, state_dir, targets[0])
+    write_dxf(args.out, flat, {g.label: g.width_mm for g in geometries})
+    print(
+        f"{args.out}: {len(flat.lines_mm)} breaks of {targets[0]} on its reference plane (DXF, mm)"
+    )
+    return 0
+
+
+def cmd_export_report(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.export.htmlreport import html_report
+
+    _, store = _store(args)
+    page = html_report(store, target=args.target, since=args.since, until=args.until)
+    atomic_write_text(args.out, page)
+    print(f"{args.out}: report written (open it in a browser; it prints on A4)")
     return 0
 
 
@@ -448,6 +505,34 @@ def build_parser() -> argparse.ArgumentParser:
     _add_state_dir(p)
     p.add_argument("--config", help="the daemon's configuration, to show each next run")
     p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("export", help="history, break geometry or a report to a file")
+    esub = p.add_subparsers(dest="export_command", required=True, metavar="WHAT")
+    e = esub.add_parser("history", help="the measurements as CSV or JSON (as `history`)")
+    _add_state_dir(e)
+    e.add_argument("--format", choices=("csv", "json"), default="csv")
+    e.add_argument("--target", help="only this target")
+    e.add_argument("--break", dest="break_id", help="only this break (e.g. B1)")
+    e.add_argument("--since", type=_parse_time, help="from this UTC time (ISO 8601)")
+    e.add_argument("--until", type=_parse_time, help="up to this UTC time (ISO 8601)")
+    e.add_argument("--out", required=True, help="file to write")
+    e.set_defaults(func=cmd_export_history)
+    e = esub.add_parser(
+        "geometry",
+        help="the breaks' latest centrelines: GeoJSON (scan frame, m) or DXF (unrolled, mm)",
+    )
+    _add_state_dir(e)
+    e.add_argument("--format", choices=("geojson", "dxf"), default="geojson")
+    e.add_argument("--target", help="only this target (DXF: required with several)")
+    e.add_argument("--out", required=True, help="file to write")
+    e.set_defaults(func=cmd_export_geometry)
+    e = esub.add_parser("report", help="an HTML report of a period: plots, tables, alerts")
+    _add_state_dir(e)
+    e.add_argument("--target", help="only this target")
+    e.add_argument("--since", type=_parse_time, help="from this UTC time (ISO 8601)")
+    e.add_argument("--until", type=_parse_time, help="up to this UTC time (ISO 8601)")
+    e.add_argument("--out", required=True, help="HTML file to write")
+    e.set_defaults(func=cmd_export_report)
 
     p = sub.add_parser("serve", help="the web dashboard and its JSON API over the store")
     _add_state_dir(p)

@@ -12,8 +12,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from crackwatch.daemon.idle import IdleTally
 from crackwatch.daemon.store.alerts import AlertRecord
 from crackwatch.daemon.store.history import HistoryRow, Trend
+
+# A target whose last scan is this many intervals old or more is overdue.
+OVERDUE_INTERVALS = 2.0
 
 CSV_FIELDS = (
     "target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm", "depth_mm",
@@ -119,6 +123,7 @@ def status_text(
     alerts: Sequence[AlertRecord] = (),
     intervals_s: Mapping[str, float] | None = None,
     cycles: Mapping[str, Mapping[str, int]] | None = None,
+    idle: Mapping[str, IdleTally] | None = None,
     *,
     database: str | None = None,
 ) -> str:
@@ -128,7 +133,10 @@ def status_text(
     (its URL with the password masked, as `Store.location` gives it).
 
     With the targets' intervals (from the configuration) it shows each next run:
-    the last scan plus the interval, or "due now" when that has passed.
+    the last scan plus the interval, or "due now" when that has passed, and
+    warns when no scan has come for OVERDUE_INTERVALS intervals or more (read
+    from the store, so it shows even when the daemon is not running). Idle
+    cycles (the scanner had nothing new) are listed apart from the cycles run.
     """
     where = "" if database is None else f", database {database}"
     if not status:
@@ -145,11 +153,22 @@ def status_text(
             lines.append(
                 "  cycles: " + ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
             )
+        tally = (idle or {}).get(t["target"])
+        if tally is not None:
+            lines.append(
+                f"  idle cycles: {tally.cycles} (nothing new from the scanner), latest "
+                f"{tally.last:%Y-%m-%d %H:%M:%S} UTC"
+            )
         interval = (intervals_s or {}).get(t["target"])
         if interval is not None and t["last_scan"]:
-            due = dt.datetime.fromisoformat(t["last_scan"]) + dt.timedelta(seconds=interval)
-            when = "due now" if due <= dt.datetime.now(dt.UTC) else due.isoformat()
+            last = dt.datetime.fromisoformat(t["last_scan"])
+            due = last + dt.timedelta(seconds=interval)
+            now = dt.datetime.now(dt.UTC)
+            when = "due now" if due <= now else due.isoformat()
             lines.append(f"  next run: {when}")
+            missed = (now - last).total_seconds() / interval
+            if missed >= OVERDUE_INTERVALS:
+                lines.append(f"  WARNING: no scan for {missed:.1f} intervals (since {last})")
         if t.get("last_error"):
             lines.append(f"  last failure: {t['last_error']}")
     lines.append(alerts_text(alerts))

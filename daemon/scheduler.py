@@ -10,7 +10,9 @@ after an upgrade), so there is nothing to go stale between versions.
 - `misfire_grace_time` is the whole interval: a run that is late by less than
   an interval still runs (APScheduler's default of 1 s would skip it).
 - Scanner errors are retried with backoff inside the cycle, then the cycle is
-  logged as failed; the schedule goes on. Nothing a cycle raises stops the daemon.
+  logged as failed; the schedule goes on. A scanner with nothing new (NoNewScan:
+  an empty watch folder) makes the cycle idle: not retried, not failed, tallied
+  in the state directory (idle.py). Nothing a cycle raises stops the daemon.
 - SIGTERM and SIGINT stop it after the running cycle; SIGHUP reloads the
   configuration (a bad new one is logged and the old one kept).
 - A StoreError (state directory unwritable, disk full, database unusable)
@@ -46,12 +48,14 @@ from apscheduler.schedulers.background import BackgroundScheduler
 from apscheduler.triggers.interval import IntervalTrigger
 
 from crackwatch.daemon.config import Config, TargetConfig
+from crackwatch.daemon.idle import note_idle
 from crackwatch.daemon.notify import notify, watchdog_interval_s
 from crackwatch.daemon.pipeline import process_pending, run_cycle
 from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.cycles import (
     advance_cycle,
+    discard_cycle,
     fail_cycle,
     settle_interrupted_cycles,
     start_cycle,
@@ -59,7 +63,7 @@ from crackwatch.daemon.store.cycles import (
 )
 from crackwatch.daemon.store.ownership import Claim, claim_targets
 from crackwatch.daemon.store.status import last_scan_times
-from crackwatch.drivers.errors import CrackwatchError, ScannerError, StoreError
+from crackwatch.drivers.errors import CrackwatchError, NoNewScan, ScannerError, StoreError
 from crackwatch.drivers.scanner import Scanner, make_scanner
 
 log = logging.getLogger(__name__)
@@ -120,6 +124,12 @@ class Daemon:
                         cycle_id,
                         view=target.view(),
                     )
+                return
+            except NoNewScan as exc:
+                # Nothing new to scan (an empty watch folder): idle, not failed, not retried.
+                discard_cycle(self.store, cycle_id)
+                tally = note_idle(self.state_dir, target.name)
+                log.info("target %s: idle cycle (%d so far): %s", target.name, tally.cycles, exc)
                 return
             except ScannerError as exc:
                 log.warning(

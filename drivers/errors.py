@@ -37,6 +37,13 @@ class ScannerTimeout(ScannerError):
     """The scanner did not answer in time."""
 
 
+class NoNewScan(ScannerTimeout):
+    """The scanner has nothing new to give (a watch folder with no new complete file).
+
+    The daemon counts such a cycle as idle, not failed, and does not retry it.
+    """
+
+
 class LinkError(ScannerError):
     """The link to the scanner cannot be opened or used (port, cable, socket)."""
 

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from crackwatch.drivers.atomic import atomic_write_text
-from crackwatch.drivers.errors import InputError, ScanFormatError, ScannerTimeout
+from crackwatch.drivers.errors import InputError, NoNewScan, ScanFormatError
 from crackwatch.drivers.formats import READERS, read_scan
 from crackwatch.drivers.scan import Scan
 from crackwatch.drivers.scanner import Scanner, register_backend
@@ -97,7 +97,7 @@ class FolderScanner(Scanner):
         return {"ready": self.folder.is_dir(), "waiting": len(self.complete_files())}
 
     def scan(self) -> Scan:
-        """The next scan from the folder; ScannerTimeout if none is complete in time;
+        """The next scan from the folder; NoNewScan if none is complete in time;
         ScanFormatError (after moving the file to rejected/) for an unreadable file."""
         self.connect()
         deadline = time.monotonic() + self.timeout_s
@@ -106,7 +106,7 @@ class FolderScanner(Scanner):
             if files:
                 return self._take(files[0])
             if time.monotonic() + self.poll_s > deadline:
-                raise ScannerTimeout(
+                raise NoNewScan(
                     f"folder scanner: no complete scan file in {self.folder} "
                     f"(suffixes {', '.join(READERS)})"
                 )

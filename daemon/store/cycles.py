@@ -17,7 +17,7 @@ from __future__ import annotations
 import datetime as dt
 from collections.abc import Collection
 
-from sqlalchemy import func, select, true, update
+from sqlalchemy import delete, func, select, true, update
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
@@ -66,6 +66,16 @@ def fail_cycle(store: Store | Session, cycle_id: int, error: str, *, attempts: i
             .where(Cycle.id == cycle_id)
             .values(state="failed", error=error, attempts=attempts, updated_at=utc_now())
         )
+
+
+def discard_cycle(store: Store | Session, cycle_id: int) -> None:
+    """Remove a cycle that acquired nothing because the scanner had nothing new (idle).
+
+    Idle cycles are tallied outside the database (daemon/idle.py); a cycle that
+    has kept a scan is never removed.
+    """
+    with use_session(store, write=True) as session:
+        session.execute(delete(Cycle).where(Cycle.id == cycle_id, Cycle.scan_id.is_(None)))
 
 
 def adopt_into_cycle(

@@ -114,7 +114,7 @@ def create_app(settings: AppSettings) -> FastAPI:
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def index(request: Request) -> Response:
-        health = queries.target_health(store, settings.intervals_s)
+        health = queries.target_health(store, settings.intervals_s, settings.state_dir)
         targets = [
             {
                 "health": h,
@@ -204,7 +204,10 @@ def create_app(settings: AppSettings) -> FastAPI:
     @app.get("/api/targets", tags=["targets"], summary="Targets and their health")
     def api_targets() -> list[dict[str, Any]]:
         now = _now()
-        return [h.to_json(now) for h in queries.target_health(store, settings.intervals_s)]
+        return [
+            h.to_json(now)
+            for h in queries.target_health(store, settings.intervals_s, settings.state_dir)
+        ]
 
     @app.get("/api/targets/{target}/breaks", tags=["breaks"], summary="A target's breaks")
     def api_breaks(target: str) -> list[dict[str, Any]]:

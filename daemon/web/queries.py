@@ -12,10 +12,13 @@ from __future__ import annotations
 import datetime as dt
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from sqlalchemy import func, select
 
+from crackwatch.daemon.idle import IdleTally, idle_tallies
+from crackwatch.daemon.report import OVERDUE_INTERVALS
 from crackwatch.daemon.store.cycles import cycle_counts
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.history import break_series
@@ -23,9 +26,6 @@ from crackwatch.daemon.store.models import Alert, Break, Measurement, ScanRecord
 from crackwatch.daemon.store.status import status
 from crackwatch.daemon.store.trends import RateFit, t_quantile
 from crackwatch.drivers.arrays import FloatArray
-
-# A target whose last scan is older than this many intervals is flagged overdue.
-OVERDUE_INTERVALS = 2.0
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,7 @@ class TargetHealth:
     interval_s: float | None
     cycles: Mapping[str, int]
     last_error: str | None
+    idle: IdleTally | None = None
 
     def overdue_intervals(self, now: dt.datetime) -> float | None:
         """How many intervals have passed since the last scan (None without an interval)."""
@@ -67,6 +68,7 @@ class TargetHealth:
             "interval_s": self.interval_s,
             "overdue": self.is_overdue(now),
             "cycles": dict(self.cycles),
+            "idle_cycles": None if self.idle is None else self.idle.to_json(),
             "last_error": self.last_error,
         }
 
@@ -176,9 +178,13 @@ def target_names(store: Store) -> list[str]:
         return list(session.scalars(select(Target.name).order_by(Target.name)))
 
 
-def target_health(store: Store, intervals_s: Mapping[str, float]) -> list[TargetHealth]:
-    """Every target's health; `intervals_s` (from the configuration) gives the next scans."""
+def target_health(
+    store: Store, intervals_s: Mapping[str, float], state_dir: Path | None = None
+) -> list[TargetHealth]:
+    """Every target's health; `intervals_s` (from the configuration) gives the next scans,
+    the state directory the idle cycles."""
     cycles = cycle_counts(store)
+    idle = idle_tallies(state_dir) if state_dir is not None else {}
     out = []
     for t in status(store):
         last = _aware(t["last_scan"])
@@ -199,6 +205,7 @@ def target_health(store: Store, intervals_s: Mapping[str, float]) -> list[Target
                 interval_s=interval,
                 cycles=cycles.get(t["target"], {}),
                 last_error=t["last_error"],
+                idle=idle.get(t["target"]),
             )
         )
     return out
