@@ -26,6 +26,9 @@ configuration from one line. The file looks like:
     change_mm = 1.0
     command = ["/usr/local/bin/page-someone"]   # gets the alert as JSON on stdin
 
+    [notify]                                # optional; see daemon/notifications/channels.py
+    urls_file = "/etc/crackwatch/notify-urls"   # apprise URLs, one a line (secrets)
+
 This module reads and checks only; it starts nothing.
 """
 
@@ -42,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from crackwatch.daemon.frame import ScanView
+from crackwatch.daemon.notifications.channels import NotifyConfig, parse_notify
 from crackwatch.daemon.region import Region, parse_region
 from crackwatch.daemon.store.alerts import AlertThresholds, parse_alert_thresholds
 from crackwatch.daemon.store.db import mask_password
@@ -90,9 +94,10 @@ class Config:
     log_level: str = "INFO"
     alerts: AlertThresholds = field(default_factory=AlertThresholds)
     database_url: str | None = None
+    notify: NotifyConfig | None = None
 
 
-_TOP_KEYS = {"state_dir", "database_url", "log_level", "target", "alerts"}
+_TOP_KEYS = {"state_dir", "database_url", "log_level", "target", "alerts", "notify"}
 _TARGET_KEYS = {
     "name",
     "backend",
@@ -269,4 +274,19 @@ def load_config(path: str | Path) -> Config:
         log_level=level,
         alerts=parse_alert_thresholds(alerts, str(path)),
         database_url=database_url,
+        notify=_notify(path, raw),
     )
+
+
+def _notify(path: Path, raw: dict[str, Any]) -> NotifyConfig | None:
+    """The `[notify]` table, its URLs checked readable (they are read again when used)."""
+    if "notify" not in raw:
+        return None
+    notify = parse_notify(raw["notify"], str(path))
+    from crackwatch.daemon.notifications.channels import read_urls
+
+    if not read_urls(notify):
+        raise ConfigError(
+            path, "notify", f"no URL in urls_file or ${notify.urls_env}: nothing would be sent"
+        )
+    return notify

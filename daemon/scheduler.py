@@ -13,6 +13,9 @@ after an upgrade), so there is nothing to go stale between versions.
   logged as failed; the schedule goes on. A scanner with nothing new (NoNewScan:
   an empty watch folder) makes the cycle idle: not retried, not failed, tallied
   in the state directory (idle.py). Nothing a cycle raises stops the daemon.
+- With `[notify]`, new alerts and health events (scanner unreachable for N
+  cycles, a scan with few points) are queued for every channel once each and
+  delivered in the background, retried until taken (notifications/).
 - SIGTERM and SIGINT stop it after the running cycle; SIGHUP reloads the
   configuration (a bad new one is logged and the old one kept).
 - A StoreError (state directory unwritable, disk full, database unusable)
@@ -49,10 +52,13 @@ from apscheduler.triggers.interval import IntervalTrigger
 
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.idle import note_idle
+from crackwatch.daemon.notifications.channels import read_urls
+from crackwatch.daemon.notifications.health import HealthWatch
+from crackwatch.daemon.notifications.outbox import Notifier
 from crackwatch.daemon.notify import notify, watchdog_interval_s
 from crackwatch.daemon.pipeline import process_pending, run_cycle
 from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
-from crackwatch.daemon.store import Store
+from crackwatch.daemon.store import Store, open_alerts
 from crackwatch.daemon.store.cycles import (
     advance_cycle,
     discard_cycle,
@@ -105,6 +111,15 @@ class Daemon:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._scheduler = BackgroundScheduler(timezone=dt.UTC)
+        self.notifier: Notifier | None = None
+        self.health: HealthWatch | None = None
+        if config.notify is not None:
+            self.notifier = Notifier(
+                state_dir, read_urls(config.notify), retry_s=config.notify.retry_s
+            )
+            self.health = HealthWatch(
+                config.notify.unreachable_cycles, config.notify.min_points_share
+            )
 
     def _acquire_and_process(self, target: TargetConfig) -> None:
         if self.claim is not None:
@@ -163,9 +178,13 @@ class Daemon:
         except CrackwatchError as exc:
             self.failures[target.name] += 1
             log.error("target %s: cycle failed: %s", target.name, exc)
-        except Exception:
+            self._tell_health(target.name, str(exc))
+        except Exception as exc:
             self.failures[target.name] += 1
             log.exception("target %s: unexpected error in cycle", target.name)
+            self._tell_health(target.name, type(exc).__name__)
+        else:
+            self._tell_health(target.name, None)
         finally:
             self._running.pop(target.name, None)
         with self._lock:
@@ -176,6 +195,34 @@ class Daemon:
                 self._stop.set()
             elif self.max_cycles is not None and self.cycles[target.name] >= self.max_cycles:
                 self._scheduler.remove_job(target.name)
+
+    def _tell_health(self, target: str, error: str | None) -> None:
+        """Queue the notifications of this cycle: new alerts, health events (if configured)."""
+        if self.notifier is None or self.health is None:
+            return
+        try:
+            events = [
+                self.health.cycle_failed(target, error)
+                if error is not None
+                else self.health.cycle_ok(target),
+                None if error is not None else self.health.few_points(self.store, target),
+            ]
+            for e in events:
+                if e is not None:
+                    self.notifier.post(e.key, e.title, e.body)
+            self._post_alerts()
+        except CrackwatchError as exc:
+            log.error("notify: cannot queue this cycle's notifications: %s", exc)
+
+    def _post_alerts(self) -> None:
+        """Every open alert not posted yet (each once: the outbox keeps the keys)."""
+        assert self.notifier is not None
+        for alert in reversed(open_alerts(self.store)):
+            self.notifier.post(
+                f"alert:{alert.id}",
+                f"crackwatch alert: {alert.target} {alert.break_label} {alert.kind}",
+                alert.message,
+            )
 
     def _schedule(self, config: Config) -> None:
         """(Re)create one job per target of `config`, dropping jobs of removed targets."""
@@ -260,6 +307,9 @@ class Daemon:
                 "%d kept scan(s) processed, %d interrupted cycle(s) settled",
                 removed, adopted, recovered, settled,
             )  # fmt: skip
+        if self.notifier is not None:
+            self._post_alerts()
+            self.notifier.start()
         self._schedule(self.config)
         self._scheduler.start()
         notify("READY=1")
@@ -291,6 +341,8 @@ class Daemon:
                 last_ping = time.monotonic()
         notify("STOPPING=1")
         self._scheduler.shutdown(wait=True)
+        if self.notifier is not None:
+            self.notifier.stop()
         if self.claim is not None:
             self.claim.release()
         log.info("daemon stopped")
