@@ -318,15 +318,16 @@ def cmd_serve(args: argparse.Namespace) -> int:
     token = read_token(args.token_file) if args.token_file else None
     check_bind(args.host, token)
     intervals = {}
+    configured_dir, configured_url = None, None
     if args.config:
         from crackwatch.daemon.config import load_config
 
         config = load_config(args.config)
         intervals = {t.name: t.interval_s for t in config.targets}
-        state_dir = resolve_state_dir(args.state_dir, config.state_dir)
-    else:
-        state_dir = resolve_state_dir(args.state_dir)
-    serve(ServeOptions(state_dir, args.host, args.port, token, intervals))
+        configured_dir, configured_url = config.state_dir, config.database_url
+    state_dir = resolve_state_dir(args.state_dir, configured_dir)
+    database = resolve_database(args.database_url, configured_url, state_dir)
+    serve(ServeOptions(state_dir, args.host, args.port, token, intervals, database=database))
     return 0
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from crackwatch.daemon.store import open_store
 from crackwatch.daemon.store.db import DB_FILENAME
+from crackwatch.daemon.store.migrate import require_current, upgrade
 from crackwatch.daemon.web.security import check_bind, is_loopback
 from crackwatch.drivers.errors import InputError
 
@@ -33,6 +34,8 @@ class ServeOptions:
     port: int = 8080
     token: str | None = None
     intervals_s: Mapping[str, float] = field(default_factory=dict)
+    # A database URL, or None for the state directory's SQLite.
+    database: str | Path | None = None
 
 
 def bind(host: str, port: int) -> socket.socket:
@@ -67,13 +70,19 @@ def serve(options: ServeOptions) -> None:
         raise InputError(
             f"serve needs the web extra ({exc.name} is missing): pip install 'crackwatch[web]'"
         ) from None
-    if not (options.state_dir / DB_FILENAME).is_file():
+    database = options.state_dir if options.database is None else options.database
+    if not isinstance(database, str) and not (Path(database) / DB_FILENAME).is_file():
         raise InputError(
-            f"{options.state_dir}: no crackwatch database here (run the daemon or "
+            f"{database}: no crackwatch database here (run the daemon or "
             "`crackwatch demo` first, or give --state-dir)"
         )
-    store = open_store(options.state_dir)
-    store.create_all()
+    store = open_store(database)
+    # A shared database is migrated by `db upgrade` only; a state directory's SQLite
+    # is brought up to date as every command does.
+    if store.shared:
+        require_current(store)
+    else:
+        upgrade(store)
     sock = bind(options.host, options.port)
     host, port = sock.getsockname()[:2]
     app = create_app(
