@@ -73,5 +73,6 @@ def note_idle(state_dir: Path, target: str, at: dt.datetime | None = None) -> Id
         tally = IdleTally((old.cycles if old else 0) + 1, old.first if old else at, at)
         tallies[target] = tally
         text = json.dumps({name: t.to_json() for name, t in sorted(tallies.items())}, indent=1)
+        state_dir.mkdir(parents=True, exist_ok=True)
         atomic_write_text(state_dir / IDLE_FILE, text + "\n")
     return tally

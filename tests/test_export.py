@@ -11,7 +11,7 @@ from sqlalchemy import select
 from webstore import DAYS, START, TARGET, fill_store
 
 from crackwatch.daemon.cli import main
-from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store import open_store, upgrade
 from crackwatch.daemon.store.models import Break, Measurement, ScanRecord
 
 
@@ -19,7 +19,7 @@ from crackwatch.daemon.store.models import Break, Measurement, ScanRecord
 def state(tmp_path_factory: pytest.TempPathFactory) -> Path:
     state = tmp_path_factory.mktemp("export") / "state"
     store = open_store(state)
-    store.create_all()
+    upgrade(store)
     fill_store(store, state)
     store.close()
     return state

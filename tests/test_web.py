@@ -22,7 +22,7 @@ from fastapi.testclient import TestClient
 from webstore import DAYS, TARGET, fill_store
 
 from crackwatch.daemon.cli import main
-from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store import open_store, upgrade
 from crackwatch.daemon.web.app import AppSettings, create_app
 from crackwatch.daemon.web.security import Guard, check_bind, is_loopback, read_token
 from crackwatch.drivers.errors import InputError
@@ -34,7 +34,7 @@ TOKEN = "a-long-enough-test-token-0123456789"
 def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
     state = tmp_path_factory.mktemp("webapi") / "state"
     store = open_store(state)
-    store.create_all()
+    upgrade(store)
     fill_store(store, state)
     store.close()
     return state

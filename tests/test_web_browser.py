@@ -15,7 +15,7 @@ import pytest
 from browser import chromium_driver, screenshot, serving
 from webstore import TARGET, fill_store
 
-from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store import open_store, upgrade
 
 pytestmark = pytest.mark.filterwarnings("ignore::ResourceWarning")
 
@@ -24,7 +24,7 @@ pytestmark = pytest.mark.filterwarnings("ignore::ResourceWarning")
 def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
     state = tmp_path_factory.mktemp("web") / "state"
     store = open_store(state)
-    store.create_all()
+    upgrade(store)
     fill_store(store, state)
     store.close()
     return state

@@ -120,6 +120,7 @@ class Notifier:
 
     def _save(self) -> None:
         doc = {"posted": self._posted[-KEPT_KEYS:], "pending": [asdict(p) for p in self._pending]}
+        self._path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self._path, json.dumps(doc, indent=1) + "\n")
 
     def post(self, key: str, title: str, body: str) -> bool:
