@@ -26,13 +26,13 @@ import numpy as np
 from scipy.spatial import Delaunay
 
 from crackwatch.daemon.alpha import small_pages
-from crackwatch.daemon.measure.evaluate import score, summarize
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.atomic import atomic_write_text
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.sim.backend import BEAMS
 from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Groove, Scene, builtin_scene, default_scene
+from crackwatch.sim.score import score, summarize
 
 
 def _groove(centre, angle_deg, length, width, depth) -> Groove:

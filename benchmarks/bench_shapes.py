@@ -16,11 +16,11 @@ import dataclasses
 
 from bench_measure import _groove
 
-from crackwatch.daemon.measure.evaluate import score
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.sim.backend import BEAMS
 from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Groove, Scene, default_scene
+from crackwatch.sim.score import score
 
 
 def _shaped(

@@ -13,12 +13,12 @@ from scipy.spatial.transform import Rotation
 from crackwatch.daemon.beams import grid_cloud, recover_grid
 from crackwatch.daemon.cli import main
 from crackwatch.daemon.frame import ScanView
-from crackwatch.daemon.measure.evaluate import score
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.formats import read_scan
 from crackwatch.drivers.loading import cloud_scan
 from crackwatch.drivers.scan import Scan
+from crackwatch.sim.score import score
 from crackwatch.sim.truth import Truth
 
 DATA = Path(__file__).parent / "data"

@@ -9,11 +9,15 @@ reference one. With both densified to short steps and a buffer distance b:
 
 where a piece of one network is matched when it lies within b of the other.
 Each true break is also paired with the extracted break that covers most of
-it, for the width error (extracted minus true, median and along the profile)
-and the depth error.
+it. Its width error is the extracted break's median width minus the true
+median width over the stretch of the true break that the extracted one covers
+(within b), so a piece of a break is judged against the width where it lies;
+its depth error is the extracted depth minus the true median depth; the
+profile error is the median absolute difference along the extracted profile.
 
-Works on the JSON documents only (the result of `analyze` and the simulator's
-truth), so it judges any producer of either.
+Works on the JSON documents only (the result of `analyze` and a truth in the
+simulator's format, or any truth converted to it), so it judges any producer of
+either. The measurement daemon does not use it; benchmarks and tests do.
 """
 
 from __future__ import annotations
@@ -46,6 +50,9 @@ class BreakScore:
     profile_abs_error_mm: float | None
     true_depth_mm: float
     depth_error_mm: float | None
+    covered_width_mm: float | None = None
+    width_sigma_mm: float | None = None
+    shape: str | None = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +114,13 @@ def _along(line: FloatArray, values: FloatArray, points: FloatArray) -> FloatArr
     return np.interp(dense_chain[nearest] * scale, chain, values)
 
 
+def _weighted_median(values: FloatArray, weights: FloatArray) -> float:
+    """The median of `values`, each standing for its `weights` (lengths)."""
+    order = np.argsort(values, kind="stable")
+    cumulative = np.cumsum(weights[order])
+    return float(values[order][np.searchsorted(cumulative, cumulative[-1] / 2.0)])
+
+
 def score(result: Mapping[str, Any], truth: Mapping[str, Any], buffer_m: float = BUFFER_M) -> Score:
     """Score the result JSON of `analyze` against a truth JSON."""
     reference = _truth_breaks(truth)
@@ -134,29 +148,36 @@ def score(result: Mapping[str, Any], truth: Mapping[str, Any], buffer_m: float =
     denominator = ext_len + unmatched_ref
 
     scores = []
-    for i, (r, (r_pts, _)) in enumerate(zip(reference, ref_dense, strict=True)):
-        best, cover = None, 0
+    for i, (r, (r_pts, r_len)) in enumerate(zip(reference, ref_dense, strict=True)):
+        best, cover, best_mask = None, 0, None
         for bid, line, doc in extracted:
-            covered = int(within(r_pts, densify(line)[0]).sum()) if len(line) else 0
-            if covered > cover:
-                best, cover = (bid, line, doc), covered
+            mask = within(r_pts, densify(line)[0]) if len(line) else np.zeros(len(r_pts), bool)
+            if int(mask.sum()) > cover:
+                best, cover, best_mask = (bid, line, doc), int(mask.sum()), mask
         true_w = float(np.median(r["widths"]))
         true_d = float(np.median(r["depths"]))
-        if best is None:
+        if best is None or best_mask is None:
             scores.append(BreakScore(i, None, true_w * 1e3, None, None, true_d * 1e3, None))
             continue
         bid, line, doc = best
         profile = np.asarray(doc["width_mm"]["profile_mm"], dtype=np.float64)
         true_along = _along(r["line"], r["widths"], line) * 1e3
+        covered_w = 1e3 * _weighted_median(
+            _along(r["line"], r["widths"], r_pts[best_mask]), r_len[best_mask]
+        )
+        sigma = doc["width_mm"].get("sigma")
         scores.append(
             BreakScore(
                 truth_index=i,
                 extracted_id=bid,
                 true_width_mm=true_w * 1e3,
-                width_error_mm=float(doc["width_mm"]["median"]) - true_w * 1e3,
+                width_error_mm=float(doc["width_mm"]["median"]) - covered_w,
                 profile_abs_error_mm=float(np.median(np.abs(profile - true_along))),
                 true_depth_mm=true_d * 1e3,
                 depth_error_mm=float(doc["depth_mm"]) - true_d * 1e3,
+                covered_width_mm=covered_w,
+                width_sigma_mm=None if sigma is None else float(sigma),
+                shape=doc.get("shape"),
             )
         )
     return Score(
