@@ -11,7 +11,8 @@ within the buffer (5 mm mean distance) of its truth, and judged:
 - |rate - true rate| / max(20 % of the true rate, 0.03 mm/day);
 - a break that does not grow must raise no alert (change 0.5 mm, rate 0.03 mm/day):
   0 alerts -> ratio 0, n alerts -> 1 + n;
-- one identity through the series: 1 label -> 0, k labels -> k (a missed break too).
+- one identity through the series: 1 label -> 0, k labels -> k (a missed break too);
+  a break no one label follows through every scan has no trend: scatter and rate "miss".
 
 No measurement constant is set here; the thresholds are the issue's.
 """
@@ -189,7 +190,7 @@ def series_row(cell: SeriesCell) -> str:
     per_break = "; ".join(
         f"B{b.truth_index} true {b.true_rate_mm_per_day:+.3f}/d: "
         + (
-            "miss"
+            "no label in every scan"
             if b.rate_mm_per_day is None
             else f"rate {b.rate_mm_per_day:+.3f}/d, scatter {b.scatter_mm:.3f} mm"
         )
