@@ -130,11 +130,12 @@ def _run_series(args: argparse.Namespace, scene: Scene, variation: Variation) ->
         raise InputError(f"{out}: --series needs --out to be a directory")
     stepped = replace(variation, step_mrad=args.step_mrad)
     start: dt.datetime | None = args.at
-    out.mkdir(parents=True, exist_ok=True)
     scans = simulate_series(
         scene, series, variation=stepped, seed=args.seed, beam=BEAMS[args.beam], start=start
     )
     for i, (scan, truth) in enumerate(scans):
+        # The series checks its geometry before its first scan: a bad one leaves no folder.
+        out.mkdir(parents=True, exist_ok=True)
         write_ptx(out / f"scan_{i:03d}.ptx", scan)
         write_truth(out / f"truth_{i:03d}.json", truth)
         print(f"{out / f'scan_{i:03d}.ptx'}: {len(scan.points)} points at {scan.time.isoformat()}")

@@ -324,3 +324,7 @@ def test_cli_scan_with_variations_and_a_series(
     assert main(["sim", "scan", "--jitter-pose-mrad", "0.1", "--out", str(bad)]) == 2
     assert "need --series" in capsys.readouterr().err
     assert not bad.exists()
+    grown = ["--series", "3", "--growth-mm-per-day", "-4", "--out", str(tmp_path / "closed")]
+    assert main(["sim", "scan", *grown]) == 2
+    assert "width at" in capsys.readouterr().err
+    assert not (tmp_path / "closed").exists()
