@@ -31,7 +31,7 @@ import numpy as np
 from sqlalchemy import select
 
 from crackwatch.daemon.pipeline import run_cycle
-from crackwatch.daemon.store import AlertThresholds, open_alerts, open_store
+from crackwatch.daemon.store import AlertThresholds, open_alerts, open_store, upgrade
 from crackwatch.daemon.store.db import use_session
 from crackwatch.daemon.store.history import growth_rates, history
 from crackwatch.daemon.store.identity import mean_distance_to_polyline
@@ -136,7 +136,7 @@ def run_series(
     with tempfile.TemporaryDirectory(prefix="bench-robust-") as tmp:
         state = Path(tmp)
         store = open_store(state)
-        store.create_all()
+        upgrade(store)
         scanner = _Replay(feed())
         n = 0
         while True:

@@ -74,3 +74,22 @@ def test_bad_arguments_are_argparse_errors(
         parse_args(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_a_series_runs_through_the_pipeline_and_store() -> None:
+    """Three coarse daily scans through run_cycle and a temporary SQLite store: each true
+    break keeps one label, and the trends come back from the store."""
+    from bench_robust import bench_scene
+    from robust_series import run_series
+
+    from crackwatch.sim.series import Series, simulate_series
+    from crackwatch.sim.variations import Variation
+
+    growth = (0.0, 0.0, 0.5)
+    scans = simulate_series(bench_scene(), Series(3, growth), variation=Variation(step_mrad=7.0))
+    cell = run_series(
+        "series", "t", ((s, [g.centerline_m for g in t.grooves]) for s, t in scans), growth
+    )
+    assert [b.truth_index for b in cell.breaks] == [0, 1, 2]
+    assert all(len(b.widths_mm) == 3 for b in cell.breaks if len(b.labels) == 1)
+    assert cell.breaks[2].rate_mm_per_day is not None
