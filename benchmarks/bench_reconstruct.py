@@ -8,6 +8,7 @@ subprocess so that its peak resident memory (`ru_maxrss`) is its own:
     delaunay-cgal    diode's CGAL Delaunay alone (if installed)
     fixed, auto      alpha_shape at --alpha and with "auto", Qhull backend
     auto-manifold    "auto" with manifold=True (the predicate's optional part c)
+    auto-surface     "auto" with mode="surface" (the alpha complex's triangles)
     fixed-cgal, ...  the same with the CGAL backend (if installed)
     open3d           TriangleMesh.create_from_point_cloud_alpha_shape at --alpha
     pymeshlab        MeshLab's alpha shape filter at --alpha (only with --pymeshlab: minutes)
@@ -47,7 +48,7 @@ LARGE = (115_600, 500_000, 1_000_000, 2_000_000)
 # Configurations skipped above these sizes, to keep a --large run near 15 minutes.
 MAX_POINTS = {"auto-manifold": 1_000_000, "open3d": 1_000_000, "pymeshlab": 115_600}
 PEERS = ("fixed-cgal", "auto-cgal", "open3d", "pymeshlab")
-OURS = ("fixed", "auto", "auto-manifold", "fixed-cgal", "auto-cgal")
+OURS = ("fixed", "auto", "auto-manifold", "auto-surface", "fixed-cgal", "auto-cgal")
 OPTIONAL_MODULES = {"cgal": "diode", "open3d": "open3d", "pymeshlab": "pymeshlab"}
 
 
@@ -118,9 +119,12 @@ def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, face
         backend = "cgal" if config.endswith("cgal") else "qhull"
         value: float | str = alpha if config.startswith("fixed") else "auto"
         manifold = config == "auto-manifold"
+        mode = "surface" if config == "auto-surface" else "solid"
 
         def run() -> Any:
-            return alpha_shape(pts, value, backend=backend, options=AlphaOptions(manifold=manifold))
+            return alpha_shape(
+                pts, value, mode=mode, backend=backend, options=AlphaOptions(manifold=manifold)
+            )
 
     elif config == "open3d":
         import open3d as o3d

@@ -21,7 +21,13 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from crackwatch.daemon.alpha import AlphaShape, alpha_shape, with_small_pages
+from crackwatch.daemon.alpha import (
+    TILED_ABOVE_POINTS,
+    AlphaOptions,
+    AlphaShape,
+    alpha_shape,
+    with_small_pages,
+)
 from crackwatch.daemon.beams import grid_cloud
 from crackwatch.daemon.frame import (
     LocalFrame,
@@ -110,6 +116,8 @@ class Analysis:
                 "watertight": bool(mesh.is_watertight),
                 "nonmanifold_edges": int(self.shape.n_nonmanifold_edges),
                 "backend": self.shape.backend,
+                "kind": self.shape.kind,
+                "orientation": self.shape.orientation,
             },
             "reference": self.measurement.to_json(),
             "frame": self.frame.to_json(),
@@ -136,8 +144,11 @@ def analyze(
     centrelines come back in the file's frame.
 
     `backend` is the Delaunay backend ("auto": CGAL when installed, else Qhull). The
-    reconstruction is tiled (the same faces) when `workers` or `dask_address` is given or
-    the panel is too large to reconstruct whole (`alpha.alpha_shape`).
+    measurement wants every beam, a break's floor returns included, on the mesh, and a
+    scan is a surface seen from the scanner: the reconstruction is the alpha complex's
+    surface facing the scanner (`mode="surface"`; the result's mesh.kind says so). Tiles
+    offer the solid only: when `workers` or `dask_address` is given or the panel has more
+    than TILED_ABOVE_POINTS points, it is the solid, tiled (mesh.kind "solid").
     """
     t0 = time.perf_counter()
     view = view or ScanView()
@@ -153,7 +164,17 @@ def analyze(
     panel = detect_panel(local)
     t1 = time.perf_counter()
     points = local.points[panel.on_panel]
-    shape = alpha_shape(points, alpha, workers=workers, dask_address=dask_address, backend=backend)
+    tiled = workers is not None or dask_address is not None or len(points) > TILED_ABOVE_POINTS
+    viewpoint = tuple(float(x) for x in local.scanner_position)
+    shape = alpha_shape(
+        points,
+        alpha,
+        mode="solid" if tiled else "surface",
+        workers=workers,
+        dask_address=dask_address,
+        backend=backend,
+        options=AlphaOptions(viewpoint_m=viewpoint),  # type: ignore[arg-type]
+    )
     t2 = time.perf_counter()
     measured = measure_breaks(panel, shape.mesh)
     measurement = ScanMeasurement(panel, frame.breaks_in_file_frame(measured.breaks))

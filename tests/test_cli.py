@@ -208,7 +208,9 @@ def test_analyze_with_a_fixed_alpha(tmp_path: Path, capsys):
     assert "alpha must be positive" in capsys.readouterr().err
 
 
-def test_cli_analyze_with_workers_gives_the_untiled_result(tmp_path: Path, capsys) -> None:
+def test_cli_analyze_says_which_mesh_and_workers_give_the_tiled_solid(
+    tmp_path: Path, capsys
+) -> None:
     ptx = tmp_path / "s.ptx"
     assert main(["sim", "scan", "--step-mrad", "4", "--out", str(ptx)]) == 0
     docs = []
@@ -218,8 +220,14 @@ def test_cli_analyze_with_workers_gives_the_untiled_result(tmp_path: Path, capsy
         assert code == 0, capsys.readouterr().err
         docs.append(json.loads(out.read_text()))
     untiled, tiled = docs
-    assert tiled["alpha"] == pytest.approx(untiled["alpha"], rel=1e-13)
-    assert tiled["mesh"]["faces"] == untiled["mesh"]["faces"] > 0
+    # Untiled: the surface facing the scanner, at about a point spacing, every beam on it;
+    # tiles offer the solid only, the closed slab of the paper's alpha.
+    spacing_m = untiled["reference"]["point_spacing_mm"] / 1e3
+    assert untiled["mesh"]["kind"] == "surface"
+    assert untiled["mesh"]["orientation"] == "towards_scanner"
+    assert untiled["alpha"] <= 3.0 * spacing_m
+    assert tiled["mesh"]["kind"] == "solid" and tiled["mesh"]["orientation"] == "outward"
+    assert tiled["alpha"] > 3.0 * spacing_m
     assert len(tiled["breaks"]) == len(untiled["breaks"]) == 2
     for ours, theirs in zip(tiled["breaks"], untiled["breaks"], strict=True):
         assert ours["width_mm"]["median"] == pytest.approx(theirs["width_mm"]["median"])

@@ -23,21 +23,25 @@ from __future__ import annotations
 import os
 from typing import Any, Literal
 
+import numpy as np
 import numpy.typing as npt
 
 from crackwatch.daemon.alpha.checks import (
     DEFAULT_MAX_TILE_POINTS,
     AlphaOptions,
+    Mode,
     checked_alpha,
+    checked_mode,
     checked_tiles,
     checked_workers,
     validated_points,
 )
-from crackwatch.daemon.alpha.complex import AlphaComplex, AlphaShape, alpha_complex, complex_of
+from crackwatch.daemon.alpha.complex import AlphaComplex, alpha_complex, complex_of
 from crackwatch.daemon.alpha.delaunay import DEFAULT_QHULL_OPTIONS, cgal_available, resolve_backend
 from crackwatch.daemon.alpha.pages import small_pages, with_small_pages
 from crackwatch.daemon.alpha.runner import tile_runner
 from crackwatch.daemon.alpha.search import SearchStep
+from crackwatch.daemon.alpha.shape import AlphaShape
 from crackwatch.daemon.alpha.tiled import tiled_auto_shape, tiled_shape
 from crackwatch.daemon.alpha.tiling import TILED_ABOVE_POINTS, TilePlan, make_plan, owner_tiles
 from crackwatch.drivers.errors import InputError
@@ -68,6 +72,7 @@ def alpha_shape(  # noqa: PLR0913 - the front takes each knob a caller turns; th
     points: npt.ArrayLike,
     alpha: float | Literal["auto"] = "auto",
     *,
+    mode: Mode = "solid",
     tiles: Tiles | None = None,
     workers: int | None = None,
     dask_address: Any = None,
@@ -81,6 +86,17 @@ def alpha_shape(  # noqa: PLR0913 - the front takes each knob a caller turns; th
     "auto" picks the smallest candidate with the predicate of docs/alpha-shapes.md, set by
     `options` (`max_outside`, `max_components`, `manifold`, `lam`, `mu`).
 
+    `mode="solid"` (the paper's) returns the boundary of the interior tetrahedra, closed,
+    oriented outward. `mode="surface"` is for what a scanner sees where the solid
+    degenerates (a thin noisy sheet sampled coarser than its noise has only slivers, and
+    the solid's automatic alpha is many point spacings): the solid's boundary faces that
+    face `options.viewpoint_m` (the scanner) and the singular triangles of the alpha
+    complex (radius of the smallest circumsphere <= alpha, that sphere empty, no interior
+    tetrahedron on them: CGAL's GENERAL mode), every face's normal towards the viewpoint.
+    Its "auto" is the smallest triangle value at which at most `max_outside` of the points
+    are on no triangle of the complex and the triangles form at most `max_components`
+    vertex-connected components; the result's `kind` and `orientation` say which mode.
+
     `tiles`: None computes the shape whole unless `workers` or `dask_address` is given or
     the cloud has more than TILED_ABOVE_POINTS points (and the options allow tiles); "auto"
     or (nx, ny) (or a `TilePlan` from `plan_tiles`, for a fixed alpha) tiles it. Tiles run
@@ -93,12 +109,13 @@ def alpha_shape(  # noqa: PLR0913 - the front takes each knob a caller turns; th
     margin searched. `backend` is "auto" (CGAL when diode is installed), "qhull" or "cgal".
 
     Raises:
-        InputError: a bad argument (named); tiles asked with `manifold` or non-default
-            lam, mu; dask asked but not installed or its scheduler unreachable.
+        InputError: a bad argument (named); tiles asked with `manifold`, non-default lam,
+            mu or mode="surface"; dask asked but not installed or its scheduler unreachable.
         GeometryError: fewer than 4 points, non-finite coordinates, planar or collinear
             points, a failed triangulation; for "auto" also when no alpha passes.
     """
     value = checked_alpha(alpha)
+    chosen_mode = checked_mode(mode)
     n_workers = checked_workers(workers)
     opts = AlphaOptions() if options is None else options
     if not isinstance(opts, AlphaOptions):
@@ -112,11 +129,16 @@ def alpha_shape(  # noqa: PLR0913 - the front takes each knob a caller turns; th
         raise InputError(
             "alpha_shape: tiles do not offer manifold=True or lam, mu other than 0.6, 1.3"
         )
+    if asked and chosen_mode == "surface":
+        raise InputError("alpha_shape: mode='surface' is not offered with tiles, workers or dask")
+    tileable = tileable and chosen_mode == "solid"
     pts = validated_points(points, copy=False)
     if not asked and not (tileable and pts.shape[0] > TILED_ABOVE_POINTS):
         # The untiled complex keeps its own copy: the mesh must not change with the input.
         pts = pts.copy() if pts is points else pts
         cx = complex_of(pts, chosen, opts.qhull_options)
+        if chosen_mode == "surface":
+            return _surface(cx, value, opts)
         if value == "auto":
             found, steps = cx.auto(
                 opts.lam, opts.mu, opts.max_components, opts.manifold, opts.max_outside
@@ -129,6 +151,15 @@ def alpha_shape(  # noqa: PLR0913 - the front takes each knob a caller turns; th
         if value == "auto":
             return tiled_auto_shape(pts, layout, runner, chosen, opts)
         return tiled_shape(pts, value, layout, runner, chosen, opts)
+
+
+def _surface(cx: AlphaComplex, alpha: float | Literal["auto"], opts: AlphaOptions) -> AlphaShape:
+    """mode="surface" on the untiled complex."""
+    view = np.asarray(opts.viewpoint_m, dtype=np.float64)
+    if alpha == "auto":
+        found, steps = cx.surface_auto(opts.lam, opts.mu, opts.max_components, opts.max_outside)
+        return cx.surface(found, view, lam=opts.lam, mu=opts.mu, search=steps)
+    return cx.surface(alpha, view, lam=opts.lam, mu=opts.mu)
 
 
 def plan_tiles(

@@ -26,9 +26,9 @@ DEFAULT_MAX_TILE_POINTS = 50_000
 # whatever the size of the scan.
 CHUNK_POINTS = 1_048_576
 
-MODES = ("solid", "surface", "auto")
+MODES = ("solid", "surface")
 
-Mode = Literal["solid", "surface", "auto"]
+Mode = Literal["solid", "surface"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,8 @@ class AlphaOptions:
         margin_m: tiles only: the margin around each tile's core, metres (>= alpha; for
             "auto" it bounds the search). None: alpha, or guessed and grown for "auto".
         max_tile_points: tiles only: core points per tile for tiles="auto".
+        viewpoint_m: mode "surface" only: the point the surface faces (the scanner), in
+            the points' frame, metres.
 
     Raises (on construction):
         InputError: any value out of its range, with its name.
@@ -57,6 +59,7 @@ class AlphaOptions:
     qhull_options: str = DEFAULT_QHULL_OPTIONS
     margin_m: float | None = None
     max_tile_points: int = DEFAULT_MAX_TILE_POINTS
+    viewpoint_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in ("lam", "mu"):
@@ -91,6 +94,14 @@ class AlphaOptions:
                 f"alpha_shape: max_tile_points must be >= 4, got {self.max_tile_points}"
             )
 
+        view = self.viewpoint_m
+        if not (
+            isinstance(view, tuple)
+            and len(view) == 3
+            and all(is_real(x) and np.isfinite(x) for x in view)
+        ):
+            raise InputError(f"alpha_shape: viewpoint_m must be 3 finite metres, got {view!r}")
+
     @property
     def paper_interval(self) -> bool:
         """True for the default lam and mu, which never bind (every finite R lies inside)."""
@@ -119,7 +130,7 @@ def checked_alpha(alpha: Any) -> float | Literal["auto"]:
 
 
 def checked_mode(mode: Any) -> Mode:
-    """mode as given: "solid", "surface" or "auto"."""
+    """mode as given: "solid" or "surface"."""
     if not (isinstance(mode, str) and mode in MODES):
         raise InputError(f"alpha_shape: mode must be one of {', '.join(MODES)}, got {mode!r}")
     return mode  # type: ignore[return-value]

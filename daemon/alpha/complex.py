@@ -11,6 +11,7 @@ scans, breaks or the store, and does not tile (`tiled`).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -49,6 +50,15 @@ from crackwatch.daemon.alpha.search import (
     first_fit,
     gallop_bisect,
     outside_reason,
+)
+from crackwatch.daemon.alpha.shape import AlphaShape
+from crackwatch.daemon.alpha.surface import (
+    TriangleTable,
+    edge_forest,
+    front_faces,
+    point_values,
+    towards,
+    triangle_table,
 )
 from crackwatch.drivers.arrays import BoolArray, FloatArray
 from crackwatch.drivers.errors import GeometryError
@@ -363,19 +373,136 @@ class AlphaComplex:
         search: list[SearchStep] | None = None,
         count_components: bool = False,
     ) -> AlphaShape:
-        """The alpha shape at a given alpha (metres).
+        """The alpha shape (the solid's boundary, outward) at a given alpha (metres).
 
         `count_components` also fills `AlphaShape.n_components`, which costs one pass over
         the face adjacency of the interior tetrahedra unless `auto` counted it already.
         """
         inner = self.interior(alpha)
         faces = self._faces(alpha, inner)
+        return self._shape(alpha, inner, faces, (lam, mu), search, count_components)
+
+    @cached_property
+    def triangles(self) -> TriangleTable:
+        """Every triangle once with its alpha value (`surface`): computed on first use."""
+        centred = self.points - self.points.mean(axis=0)
+        return triangle_table(centred, self.simplices, self.neighbors, self.tet_radius_m)
+
+    @cached_property
+    def surface_point_alpha_m(self) -> FloatArray:
+        """(n,) the smallest alpha at which each point is a vertex of a complex triangle."""
+        return point_values(self.triangles, self.point_alpha_m, self.dropped)
+
+    @cached_property
+    def _graph_point_alpha_m(self) -> FloatArray:
+        """Sorted `surface_point_alpha_m` of the points that are vertices (no duplicates)."""
+        vertex = np.ones(self.points.shape[0], dtype=bool)
+        vertex[self.dropped[:, 0]] = False
+        return np.sort(self.surface_point_alpha_m[vertex])
+
+    def surface_components(self, cand: FloatArray, max_components: int) -> npt.NDArray[np.intp]:
+        """Vertex-connected components of the complex's triangles at the ascending `cand`,
+        up to the first with at most `max_components` (all of them if none has).
+
+        Exact: components(alpha) = #{vertices on a triangle} - #{forest edges <= alpha}, the
+        forest (`surface.edge_forest`) taken up to a bound that doubles from 2 cand[0]
+        until a candidate fits or the bound passes the last candidate.
+        """
+        covered = self._graph_point_alpha_m
+        bound = 2.0 * float(cand[0])
+        while True:
+            forest = edge_forest(self.triangles, bound, self.points.shape[0])
+            within = cand[: int(np.searchsorted(cand, bound, side="right"))]
+            comp = np.searchsorted(covered, within, side="right") - np.searchsorted(
+                forest, within, side="right"
+            )
+            if within.size == cand.size:
+                return comp
+            fits = comp <= max_components
+            if fits.any():
+                return comp[: int(np.argmax(fits)) + 1]
+            bound *= 2.0
+
+    @with_small_pages
+    def surface_auto(
+        self,
+        lam: float = 0.6,
+        mu: float = 1.3,
+        max_components: int = 1,
+        max_outside: float = 0.0,
+    ) -> tuple[float, list[SearchStep]]:
+        """The surface's automatic alpha (docs/alpha-shapes.md) and the steps that found it:
+        the smallest triangle value in [A, B] at which at most `max_outside` of the points
+        are on no triangle of the complex and the triangles form at most `max_components`
+        vertex-connected components.
+
+        Raises:
+            GeometryError: no such alpha in [A, B].
+        """
+        lo_m, hi_m = self.interval(lam, mu)
+        values = self.triangles.value_m
+        cand = np.unique(values[(values >= lo_m) & (values <= hi_m)])
+        allowed = allowed_outside(max_outside, self.points.shape[0])
+
+        def count(c: FloatArray) -> npt.NDArray[np.intp]:
+            return self.surface_components(c, max_components)
+
+        point_alpha = self.surface_point_alpha_m
+        try:
+            found = first_fit(cand, point_alpha, allowed, count, max_components)
+        except (NotCovered, TooManyComponents) as exc:
+            raise GeometryError(f"no alpha in [{lo_m}, {hi_m}] {exc}") from None
+        return accept(found, cand, point_alpha)
+
+    @with_small_pages
+    def surface(
+        self,
+        alpha: float,
+        viewpoint_m: FloatArray,
+        *,
+        lam: float = 0.6,
+        mu: float = 1.3,
+        search: list[SearchStep] | None = None,
+    ) -> AlphaShape:
+        """The surface at a given alpha (`surface`): the solid's boundary faces that face
+        `viewpoint_m` ((3,), metres, the points' frame: the scanner) and the singular
+        triangles, every face's normal towards the viewpoint. `n_points_outside` counts
+        the points on no face of this mesh."""
+        inner = self.interior(alpha)
+        mean = self.points.mean(axis=0)
+        centred = self.points - mean
+        view = np.asarray(viewpoint_m, dtype=np.float64) - mean
+        front = front_faces(centred, self._faces(alpha, inner), view)
+        singular = self.triangles.faces[self.triangles.singular(self.tet_radius_m, alpha)]
+        faces = np.concatenate([front, towards(centred, singular, view).astype(front.dtype)])
+        shape = self._shape(alpha, inner, faces, (lam, mu), search, False)
+        on_mesh = np.zeros(self.points.shape[0], dtype=bool)
+        on_mesh[faces.ravel()] = True
+        on_mesh[self.dropped[:, 0]] = on_mesh[self.dropped[:, 1]]
+        interval = (float(self.surface_point_alpha_m.max()), self.upper_m) if search else None
+        return dataclasses.replace(
+            shape,
+            kind="surface",
+            orientation="towards_scanner",
+            n_points_outside=int(on_mesh.size - np.count_nonzero(on_mesh)),
+            search_interval=interval,
+        )
+
+    def _shape(
+        self,
+        alpha: float,
+        inner: BoolArray,
+        faces: IndexArray,
+        lam_mu: tuple[float, float],
+        search: list[SearchStep] | None,
+        count_components: bool,
+    ) -> AlphaShape:
         mesh = trimesh.Trimesh(vertices=self.points, faces=faces, process=False)
         n_points = self.points.shape[0]
         return AlphaShape(
             mesh=mesh,
             alpha=float(alpha),
-            interval=self.interval(lam, mu),
+            interval=self.interval(*lam_mu),
             search_interval=(self._cover_alpha_m(), self.upper_m) if search else None,
             vertex_index=np.arange(n_points, dtype=np.intp),
             n_interior_tetrahedra=int(np.count_nonzero(inner)),
@@ -389,43 +516,6 @@ class AlphaComplex:
 
     def _cover_alpha_m(self) -> float:
         return float(self.point_alpha_m.max())
-
-
-@dataclass(frozen=True, eq=False)
-class AlphaShape:
-    """The result of `alpha_shape`.
-
-    Attributes:
-        mesh: the boundary faces; `.vertices` are the input points in input order (points
-            on no face stay as unreferenced vertices), faces oriented outward.
-        alpha: the alpha used, metres.
-        interval: the paper's (A, B) = (lam * r_min, mu * r_max), metres. B is set by
-            hull slivers and is kilometres on a scan: see `search_interval`.
-        search_interval: for alpha="auto", (smallest alpha that leaves no point outside,
-            upper_m), metres: the meaningful range of alpha for this cloud; else None.
-        vertex_index: np.arange(n): mesh vertex i is input point i (the DESIGN.md contract).
-        n_interior_tetrahedra, n_tetrahedra: counts at alpha.
-        n_components: face-connected components of the interior tetrahedra; None where not
-            counted (a fixed alpha, unless asked for).
-        n_points_outside: points inside no interior tetrahedron.
-        n_nonmanifold_edges: mesh edges shared by more than two faces (interior tetrahedra
-            that meet only along an edge); the mesh is not repaired.
-        search: for alpha="auto", the predicate evaluations (`AlphaComplex.auto`); else empty.
-        backend: the Delaunay backend used, "qhull" or "cgal".
-    """
-
-    mesh: trimesh.Trimesh
-    alpha: float
-    interval: tuple[float, float]
-    search_interval: tuple[float, float] | None
-    vertex_index: npt.NDArray[np.intp]
-    n_interior_tetrahedra: int
-    n_tetrahedra: int
-    n_components: int | None
-    n_points_outside: int
-    n_nonmanifold_edges: int
-    search: list[SearchStep]
-    backend: str
 
 
 @with_small_pages

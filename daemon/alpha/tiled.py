@@ -24,11 +24,11 @@ import numpy.typing as npt
 import trimesh
 
 from crackwatch.daemon.alpha.checks import AlphaOptions
-from crackwatch.daemon.alpha.complex import AlphaShape
 from crackwatch.daemon.alpha.delaunay import IndexArray
 from crackwatch.daemon.alpha.faces import FACES_BY_SIGN, count_overused, edge_keys, face_edges
 from crackwatch.daemon.alpha.pages import with_small_pages
 from crackwatch.daemon.alpha.runner import TileRunner
+from crackwatch.daemon.alpha.shape import AlphaShape
 from crackwatch.daemon.alpha.tiled_search import tiled_auto_alpha
 from crackwatch.daemon.alpha.tiling import (
     TilePlan,
