@@ -55,9 +55,8 @@ from crackwatch.daemon.alpha.shape import AlphaShape
 from crackwatch.daemon.alpha.surface import (
     TriangleTable,
     edge_forest,
-    front_faces,
     point_values,
-    towards,
+    seen_faces,
     triangle_table,
 )
 from crackwatch.drivers.arrays import BoolArray, FloatArray
@@ -464,17 +463,18 @@ class AlphaComplex:
         mu: float = 1.3,
         search: list[SearchStep] | None = None,
     ) -> AlphaShape:
-        """The surface at a given alpha (`surface`): the solid's boundary faces that face
-        `viewpoint_m` ((3,), metres, the points' frame: the scanner) and the singular
-        triangles, every face's normal towards the viewpoint. `n_points_outside` counts
+        """The surface at a given alpha (`surface.seen_faces`): the solid's boundary faces that
+        face `viewpoint_m` ((3,), metres, the points' frame: the scanner), the singular
+        triangles and the back faces that hold a point the others leave out, every face's
+        normal towards the viewpoint. `n_points_outside` counts
         the points on no face of this mesh."""
         inner = self.interior(alpha)
         mean = self.points.mean(axis=0)
         centred = self.points - mean
         view = np.asarray(viewpoint_m, dtype=np.float64) - mean
-        front = front_faces(centred, self._faces(alpha, inner), view)
+        outward = self._faces(alpha, inner)
         singular = self.triangles.faces[self.triangles.singular(self.tet_radius_m, alpha)]
-        faces = np.concatenate([front, towards(centred, singular, view).astype(front.dtype)])
+        faces = seen_faces(centred, outward, singular.astype(outward.dtype), view)
         shape = self._shape(alpha, inner, faces, (lam, mu), search, False)
         on_mesh = np.zeros(self.points.shape[0], dtype=bool)
         on_mesh[faces.ravel()] = True

@@ -6,8 +6,9 @@ smallest circumsphere (the one centred in its plane) when that sphere holds no o
 inside), else the smallest R of its two tetrahedra (it enters the complex with them). At
 alpha, a triangle with value <= alpha that bounds no interior tetrahedron is singular
 (CGAL's GENERAL mode). The surface at alpha, as a scanner sees it: the boundary faces of
-the solid that face a viewpoint (the scanner) and the singular triangles, every face's
-normal towards the viewpoint. On a thin sheet sampled coarser than its noise, the singular
+the solid that face a viewpoint (the scanner), the singular triangles, and the solid's
+faces turned away that hold a point the others leave out, every face's normal towards the
+viewpoint. On a thin sheet sampled coarser than its noise, the singular
 triangles and the scanner's side of the flat slivers are the sheet's own triangulation
 (in the planar limit: its 2D Delaunay triangles, each once) at an alpha of about one point
 spacing. The predicate of the surface's automatic alpha: docs/alpha-shapes.md.
@@ -162,9 +163,20 @@ def edge_forest(table: TriangleTable, bound_m: float, n_points: int) -> FloatArr
     return np.sort(forest)
 
 
-def front_faces(centred: FloatArray, outward: IndexArray, viewpoint: FloatArray) -> IndexArray:
-    """The faces of `outward` (a solid's boundary, outward) whose normal faces `viewpoint`."""
-    return outward[_facing(centred, outward, viewpoint)]
+def seen_faces(
+    centred: FloatArray, outward: IndexArray, singular: IndexArray, viewpoint: FloatArray
+) -> IndexArray:
+    """The surface from a solid's boundary (`outward`) and the singular triangles: the
+    boundary faces that face `viewpoint`, the singular triangles, and the boundary faces
+    turned away that hold a point none of those holds (a beam just behind its neighbours),
+    every face's normal towards the viewpoint."""
+    facing = _facing(centred, outward, viewpoint)
+    faces = np.concatenate([outward[facing], towards(centred, singular, viewpoint)])
+    held = np.zeros(centred.shape[0], dtype=bool)
+    held[faces.ravel()] = True
+    back = outward[~facing]
+    back = back[~held[back].all(axis=1)]
+    return np.concatenate([faces, towards(centred, back, viewpoint)])
 
 
 def towards(centred: FloatArray, faces: IndexArray, viewpoint: FloatArray) -> IndexArray:
