@@ -9,6 +9,7 @@ to end run and the bare Delaunay are timed N times, in turn, and the fastest of
 each kept (single wall-clock runs of the same Delaunay differ by up to 25% here).
 
     .venv/bin/python benchmarks/bench_measure.py [--steps 7,1] [--seed 0] [--beam hds7000|ideal]
+        [--sub-rays N]
         [--repeats 1]
 """
 
@@ -94,12 +95,23 @@ def scenes() -> dict[str, Scene]:
 
 
 def run(
-    step_mrad: float, seed: int, beam: str, backend: str, folder: Path, repeats: int
+    step_mrad: float,
+    seed: int,
+    beam: str,
+    backend: str,
+    folder: Path,
+    repeats: int,
+    sub_rays: int | None = None,
 ) -> list[dict]:
     rows = []
+    profile = BEAMS[beam]
+    if profile is not None and sub_rays is not None:
+        # More sub-rays sample the Gaussian footprint more finely (the default 16 on a
+        # fixed sunflower put one in 16 at 2.6 sigma, heavier tails than the Gaussian).
+        profile = dataclasses.replace(profile, sub_rays=sub_rays)
     for name, scene in scenes().items():
         scan, truth = simulate_scan(
-            scene, scene.epoch, step_rad=step_mrad * 1e-3, seed=seed, beam=BEAMS[beam]
+            scene, scene.epoch, step_rad=step_mrad * 1e-3, seed=seed, beam=profile
         )
         ptx = folder / "scan.ptx"
         write_ptx(ptx, scan)
@@ -136,6 +148,7 @@ def main() -> None:
     parser.add_argument("--steps", default="7,1", help="angular steps in mrad, comma-separated")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--beam", choices=sorted(BEAMS), default="hds7000")
+    parser.add_argument("--sub-rays", type=int, default=None, help="sub-rays per beam footprint")
     parser.add_argument(
         "--backend", choices=("auto", "qhull", "cgal"), default="qhull",
         help="the engine's Delaunay backend (the bare Delaunay timed is always scipy's)",
@@ -152,7 +165,9 @@ def main() -> None:
     print(header)
     with tempfile.TemporaryDirectory() as tmp:
         for step in (float(x) for x in args.steps.split(",")):
-            rows = run(step, args.seed, args.beam, args.backend, Path(tmp), args.repeats)
+            rows = run(
+                step, args.seed, args.beam, args.backend, Path(tmp), args.repeats, args.sub_rays
+            )
             for r in rows:
                 s = r["score"]
                 widths = " ".join(
