@@ -25,9 +25,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from crackwatch.daemon.measure.evaluate import BUFFER_M, densify
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.ptx import read_ptx_scans
+from crackwatch.sim.score import BUFFER_M, densify
 
 
 def _load(path: Path) -> ModuleType:
