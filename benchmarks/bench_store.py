@@ -9,14 +9,14 @@
    `record_scan` + `record_measurements` (with break matching), against a raw
    sqlite3 executemany that leaves the same rows: the same packed
    centrelines and width figures (built the way the store builds them), the
-   measurements, the scans and the breaks' cached centreline and fit sums
-   (checked equal, table by table). Each regime against its own: a
+   measurements, the scans and the breaks' cached centreline (checked equal,
+   table by table). Each regime against its own: a
    transaction per scan (the daemon commits each call) and one transaction
    (the API in one session); best of interleaved rounds. Bytes per
    measurement of the resulting database file.
 3. check_alerts on the newest scan after 100 scans and after the year, with
-   the rate from the fit sums and with a 7-day window, next to the
-   full-history computation it replaced.
+   the robust rate over the whole series and with a 7-day window, next to
+   the same computation from `break_history` and `crossings`.
 
 Not a test: run it by hand,
 `python benchmarks/bench_store.py [--history N] [--scans N] [--repeat N] [--keep DIR]`.
@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session
 
+from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
     DB_FILENAME,
@@ -53,9 +54,9 @@ from crackwatch.daemon.store import (
     record_scan,
     upgrade,
 )
-from crackwatch.daemon.store.alerts import crossings
+from crackwatch.daemon.store.alerts import TrendSeries, crossings
 from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles
-from crackwatch.daemon.store.record import EPOCH, FIT_SUMS, ScanBreaks, fit_terms
+from crackwatch.daemon.store.scanbreaks import ScanBreaks
 
 T0 = dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
 HOUR = dt.timedelta(hours=1)
@@ -105,9 +106,10 @@ def fill_history(state: Path, n: int) -> None:
         conn.executemany(
             "INSERT INTO measurements (break_id, scan_id, width_median_m, width_mean_m,"
             " width_max_m, width_sigma_m, length_m, depth_m, n_points, centerline,"
-            " width_profile_m) VALUES (?, ?, ?, ?, ?, 1e-4, 0.2, 0.004, 300, ?, '[0.002]')",
+            " width_profile_m, method)"
+            " VALUES (?, ?, ?, ?, ?, 1e-4, 0.2, 0.004, 300, ?, '[0.002]', ?)",
             (
-                (b, i + 1, float(w), float(w), float(w) * 1.2, line)
+                (b, i + 1, float(w), float(w), float(w) * 1.2, line, METHOD_VERSION)
                 for i, w in enumerate(widths.tolist())
                 for b in (1, 2)
             ),
@@ -212,7 +214,7 @@ def scan_rows(
 
     Built as cheaply as the store builds them: the same width figures
     (ScanBreaks, one numpy pass over the scan's breaks), the same packing and
-    the same fit-sum terms. The breaks are known (break b is B<b+1>, all seen
+    the same method label. The breaks are known (break b is B<b+1>, all seen
     since T0), so what the ratio measures is the store's own work: break
     matching, statements, transactions.
     """
@@ -233,35 +235,29 @@ def scan_rows(
             [b.n_points for b in breaks],
             lines,
             pack_profiles(figures.profiles),
+            [METHOD_VERSION] * len(breaks),
             strict=True,
         )
     )
-    days = np.full(len(breaks), (when - EPOCH).total_seconds() / 86400.0 - T0_DAY)
-    terms = fit_terms(days, figures.median_m * 1e3, figures.sigma_m * 1e3)
     stamp = sql_time(when)
     updates = [
-        (stamp, line, width, *term, break_id)
-        for line, width, term, break_id in zip(lines, median, terms, ids, strict=True)
+        (stamp, line, width, break_id)
+        for line, width, break_id in zip(lines, median, ids, strict=True)
     ]
     return measurements, updates
 
 
-T0_DAY = (T0 - EPOCH).total_seconds() / 86400.0
 INSERT_SCAN = (
     "INSERT INTO scans (id, target_id, time, path, sha256, n_points, step_rad, status,"
     " created_at) VALUES (?, 1, ?, ?, ?, 100000, 0.007, 'processed', ?)"
 )
 INSERT_MEASUREMENT = (
     "INSERT INTO measurements (break_id, scan_id, width_median_m, width_mean_m, width_max_m,"
-    " width_sigma_m, length_m, depth_m, n_points, centerline, width_profile_m)"
-    " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
+    " width_sigma_m, length_m, depth_m, n_points, centerline, width_profile_m, method)"
+    " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
 )
 # Scans come in time order here, so the latest is always this one.
-UPDATE_BREAK = (
-    "UPDATE breaks SET last_seen = ?, centerline = ?, width_m = ?, fit_n = fit_n + 1, "
-    + ", ".join(f"fit_{n} = fit_{n} + ?" for n in FIT_SUMS)
-    + " WHERE id = ?"
-)
+UPDATE_BREAK = "UPDATE breaks SET last_seen = ?, centerline = ?, width_m = ? WHERE id = ?"
 
 
 def raw_schema(state: Path) -> sqlite3.Connection:
@@ -272,9 +268,9 @@ def raw_schema(state: Path) -> sqlite3.Connection:
     conn.execute("PRAGMA synchronous = NORMAL")
     conn.execute("INSERT INTO targets (id, name) VALUES (1, 'panel-a')")
     conn.executemany(
-        "INSERT INTO breaks (id, target_id, number, label, first_seen, last_seen, status,"
-        " fit_origin_day) VALUES (?, 1, ?, ?, ?, ?, 'active', ?)",
-        [(b, b, f"B{b}", sql_time(T0), sql_time(T0), T0_DAY) for b in range(1, N_BREAKS + 1)],
+        "INSERT INTO breaks (id, target_id, number, label, first_seen, last_seen, status)"
+        " VALUES (?, 1, ?, ?, ?, ?, 'active')",
+        [(b, b, f"B{b}", sql_time(T0), sql_time(T0)) for b in range(1, N_BREAKS + 1)],
     )
     return conn
 
@@ -359,7 +355,7 @@ def bench_recording(root: Path, n_scans: int, repeat: int) -> None:
             seconds[name] = time.perf_counter() - t0
             sizes[name] = file_bytes(state)
         rounds.append(seconds)
-        # Every way leaves the same measurements, breaks (with their fit sums) and scans.
+        # Every way leaves the same measurements, breaks and scans.
         for number in range(1, len(RECORDERS)):
             assert same_content(root / "recording-0", root / f"recording-{number}"), number
     best = {name: min(r[name] for r in rounds) for name in RECORDERS}
@@ -393,9 +389,9 @@ def bench_alerts(root: Path, scans: list[list[MeasuredBreak]]) -> None:
     for state, n_scans in ((short, 100), (root / "recording-1", len(scans))):
         t_sums, t_window, t_full = time_alerts(state, n_scans, limits, windowed)
         print(
-            f"  after {n_scans:5d} scans: {t_sums * 1e3:6.1f} ms (rate from the fit sums), "
-            f"{t_window * 1e3:6.1f} ms (7-day rate window); the full-history "
-            f"reference {t_full * 1e3:7.1f} ms"
+            f"  after {n_scans:5d} scans: {t_sums * 1e3:6.1f} ms (robust rate, whole series), "
+            f"{t_window * 1e3:6.1f} ms (7-day rate window); from break_history "
+            f"{t_full * 1e3:7.1f} ms"
         )
 
 
@@ -412,7 +408,8 @@ def time_alerts(
     def reference() -> None:
         for label in labels:
             series = break_history(store, "panel-a", label)
-            crossings(label, series.days(), series.width_mm, series.width_sigma_mm, limits)
+            widths = TrendSeries.of_widths(series.days(), series.width_mm, series.width_sigma_mm)
+            crossings(label, widths, limits)
 
     t_full, _ = best_of(reference, runs=3)
     store.close()

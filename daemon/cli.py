@@ -14,6 +14,7 @@ import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from crackwatch.daemon import logs, report
 from crackwatch.daemon.paths import (
@@ -347,6 +348,35 @@ def cmd_alerts(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_reprocess(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.reprocess import reprocess
+
+    since = None
+    if args.since is not None:
+        try:
+            since = _parse_time(args.since)
+        except argparse.ArgumentTypeError as exc:
+            raise InputError(f"--since: {exc}") from None
+    views = None
+    if args.config:
+        from crackwatch.daemon.config import load_config
+
+        views = {t.name: t.view() for t in load_config(args.config).targets}
+    state_dir, store = _store(args)
+    done = reprocess(
+        store, state_dir, target=args.target, since=since, alpha=args.alpha, views=views
+    )
+    if not done:
+        print("nothing to reprocess: the current method has measured every kept scan")
+    for r in done:
+        skipped = f", {r.skipped} failed again" if r.skipped else ""
+        print(
+            f"{r.target}: {r.scans} scans measured by method {r.method}, "
+            f"{r.measurements} measurements{skipped}"
+        )
+    return 0
+
+
 def cmd_db_upgrade(args: argparse.Namespace) -> int:
     from crackwatch.daemon.store.migrate import upgrade
 
@@ -406,6 +436,22 @@ def cmd_sim_serve(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     return 0
+
+
+def _add_reprocess(sub: Any) -> None:
+    """The `reprocess` subcommand on `sub` (the parser's subparsers)."""
+    p = sub.add_parser(
+        "reprocess",
+        help="measure the kept scans again with the current method (rows added, never replaced)",
+    )
+    _add_state_dir(p)
+    p.add_argument("--target", help="only this target")
+    p.add_argument("--since", help="only scans from this UTC time on (ISO 8601)")
+    p.add_argument("--alpha", type=_parse_alpha, default="auto", help="auto or metres")
+    p.add_argument(
+        "--config", help="the daemon's configuration: each target's region and scanner position"
+    )
+    p.set_defaults(func=cmd_reprocess)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -552,6 +598,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ack", type=int, metavar="ID", help="acknowledge (close) alert ID")
     p.add_argument("--format", choices=("table", "json"), default="table")
     p.set_defaults(func=cmd_alerts)
+
+    _add_reprocess(sub)
 
     p = sub.add_parser("db", help="the database")
     dsub = p.add_subparsers(dest="db_command", required=True, metavar="ACTION")

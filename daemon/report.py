@@ -21,6 +21,7 @@ OVERDUE_INTERVALS = 2.0
 
 CSV_FIELDS = (
     "target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm", "depth_mm",
+    "change_mm", "change_sigma_mm", "method",
 )  # fmt: skip
 
 
@@ -69,14 +70,20 @@ def history_table(
     lines: list[str] = []
     header = (
         f"{'time (UTC)':<26} {'scan':>5} {'width mm':>9} {'± mm':>6} "
-        f"{'length mm':>10} {'depth mm':>9}"
+        f"{'change mm':>10} {'± mm':>6} {'length mm':>10} {'depth mm':>9}"
     )
     for (target, label), block in sorted(blocks.items()):
-        lines += [f"{target} {label}", header]
+        methods = ", ".join(sorted({r.method or "?" for r in block}))
+        lines += [f"{target} {label} (method {methods})", header]
         lines += [
             f"{r.time.strftime('%Y-%m-%d %H:%M:%S.%f')[:-3]:<26} {r.scan_id:>5} "
-            f"{r.width_mm:>9.3f} {r.width_sigma_mm:>6.3f} {r.length_mm:>10.1f} "
-            f"{r.depth_mm:>9.2f}"
+            f"{r.width_mm:>9.3f} {r.width_sigma_mm:>6.3f} "
+            + (
+                f"{'-':>10} {'-':>6} "
+                if r.change_mm is None
+                else f"{r.change_mm:>+10.3f} {r.change_sigma_mm or 0:>6.3f} "
+            )
+            + f"{r.length_mm:>10.1f} {r.depth_mm:>9.2f}"
             for r in block
         ]
         lines += [_trend_line(trends.get((target, label))), ""]
@@ -169,6 +176,16 @@ def status_text(
             missed = (now - last).total_seconds() / interval
             if missed >= OVERDUE_INTERVALS:
                 lines.append(f"  WARNING: no scan for {missed:.1f} intervals (since {last})")
+        if t.get("method"):
+            reprocess = (
+                ""
+                if t["method_scans"] == t["measured_scans"]
+                else f"; crackwatch reprocess --target {t['target']} measures the rest"
+            )
+            lines.append(
+                f"  method {t['method']}: {t['method_scans']} of {t['measured_scans']} "
+                f"measured scans{reprocess}"
+            )
         if t.get("last_error"):
             lines.append(f"  last failure: {t['last_error']}")
     lines.append(alerts_text(alerts))

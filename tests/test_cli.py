@@ -13,6 +13,7 @@ import pytest
 from crackwatch.daemon.alpha import runner
 from crackwatch.daemon.cli import main
 from crackwatch.daemon.demo import DEMO_RATES_M_PER_S
+from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.drivers.ptx import read_ptx
 
 
@@ -97,7 +98,7 @@ def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     assert code == 0
     records = json.loads(out)
     keys = {"target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm",
-            "depth_mm"}  # fmt: skip
+            "depth_mm", "change_mm", "change_sigma_mm", "method"}  # fmt: skip
     assert records and all(set(r) == keys for r in records)
     b1 = [r for r in records if r["break"] == "B1" and r["target"] == "demo-panel"]
     assert len(b1) == 3
@@ -110,15 +111,23 @@ def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     change = b1[-1]["width_mm"] - b1[0]["width_mm"]
     sigma = math.hypot(b1[0]["width_sigma_mm"], b1[-1]["width_sigma_mm"])
     assert abs(change - DEMO_RATES_M_PER_S[0] * 1e3 * seconds) < 3 * sigma
+    # So does the change measured on the two scans' cross-sections (the demo's break
+    # grows to several times its width: within the widths' own margin, not the change's).
+    assert b1[0]["change_mm"] == 0.0 and b1[-1]["change_sigma_mm"] > 0
+    truth = DEMO_RATES_M_PER_S[0] * 1e3 * seconds
+    assert abs(b1[-1]["change_mm"] - truth) < 3 * sigma
+    assert {r["method"] for r in records} == {METHOD_VERSION}
     assert len(list((state / "scans" / "demo-panel").glob("*.ptx"))) == 3
     code, out, _ = run(capsys, "history", "--state-dir", str(state), "--format", "csv")
     assert out.splitlines()[0] == (
-        "target,break,time,scan,width_mm,width_sigma_mm,length_mm,depth_mm"
+        "target,break,time,scan,width_mm,width_sigma_mm,length_mm,depth_mm,"
+        "change_mm,change_sigma_mm,method"
     )
     assert len(out.splitlines()) == len(records) + 1
     code, out, _ = run(capsys, "status", "--state-dir", str(state))
     assert code == 0 and "demo-panel: 3 scans (3 processed" in out
     assert "demo-wire: 3 scans (3 processed" in out
+    assert f"method {METHOD_VERSION}: 3 of 3 measured scans" in out
 
 
 def test_errors_are_one_line_and_exit_nonzero(tmp_path: Path, capsys):

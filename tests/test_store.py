@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 import math
 import sqlite3
@@ -11,9 +12,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.special import erf
 from sqlalchemy import event, func, select, text
 
+from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.measure.crosssection import collapse
 from crackwatch.daemon.store import (
     DB_FILENAME,
     HistoryRow,
@@ -30,6 +34,7 @@ from crackwatch.daemon.store import (
 )
 from crackwatch.daemon.store.identity import match_breaks, mean_distance_to_polyline
 from crackwatch.daemon.store.models import Break, Measurement, Reconstruction, ScanRecord
+from crackwatch.daemon.store.packing import pack_sections, unpack_section
 from crackwatch.daemon.store.status import status
 from crackwatch.drivers.errors import InputError, StoreError
 
@@ -309,7 +314,8 @@ def test_history_is_a_single_select(store: Store) -> None:
         store.engine, "before_cursor_execute", lambda *a: statements.append(a[2].lstrip().upper())
     )
     assert len(history(store)) == 9
-    assert sum(s.startswith("SELECT") for s in statements) == 1
+    # One for each target's method (methods.py), one for the rows.
+    assert sum(s.startswith("SELECT") for s in statements) == 2
 
 
 def test_history_json_record_layout(store: Store) -> None:
@@ -324,6 +330,9 @@ def test_history_json_record_layout(store: Store) -> None:
         "width_sigma_mm",
         "length_mm",
         "depth_mm",
+        "change_mm",
+        "change_sigma_mm",
+        "method",
     ]
     assert record == {
         "target": "panel-a",
@@ -334,6 +343,10 @@ def test_history_json_record_layout(store: Store) -> None:
         "width_sigma_mm": 0.1,
         "length_mm": 200.0,
         "depth_mm": 4.0,
+        # These breaks carry no cross-section: no change is measured.
+        "change_mm": None,
+        "change_sigma_mm": None,
+        "method": METHOD_VERSION,
     }
 
 
@@ -502,3 +515,38 @@ def test_reader_queries_while_the_daemon_writes(database: str | Path) -> None:
     writer.close()
     reader.close()
     reader.close()
+
+
+def sectioned(width_m: float, seed: int) -> MeasuredBreak:
+    """A break with the binned section of a blurred rectangle `width_m` wide, 4 mm deep."""
+    rng = np.random.default_rng(seed)
+    sigma = 0.9e-3
+    x = rng.uniform(-8e-3, 8e-3, 4000)
+    edge = sigma * 2**0.5
+    depth = 2e-3 * (erf((x + width_m / 2) / edge) - erf((x - width_m / 2) / edge))
+    depth = depth + rng.normal(0.0, 0.2e-3, len(x))
+    section = collapse(x, depth, sigma, 8e-3, rng.uniform(0.0, 0.2, len(x)))
+    return dataclasses.replace(crack(0.1, width_m), cross_section=section)
+
+
+def test_sections_are_packed_and_changes_measured_against_the_reference(store: Store) -> None:
+    first = sectioned(4e-3, 1)
+    packed = pack_sections([first.cross_section, None])
+    assert packed[1] is None
+    back = unpack_section(packed[0])
+    np.testing.assert_allclose(back.offset_m, first.cross_section.offset_m, atol=1e-7)
+    np.testing.assert_allclose(back.depth_m, first.cross_section.depth_m, atol=1e-7)
+    assert back.count.tolist() == first.cross_section.count.tolist()
+    assert back.sigma_m == pytest.approx(0.9e-3)
+
+    record_measurements(store, add_scan(store, 0), [first])
+    record_measurements(store, add_scan(store, 1), [sectioned(4.4e-3, 2)])
+    record_measurements(store, add_scan(store, 2), [sectioned(4.8e-3, 3)])
+    rows = history(store)
+    assert rows[0].change_mm == 0.0
+    for row, truth in zip(rows[1:], (0.4, 0.8), strict=True):
+        assert abs(row.change_mm - truth) < max(3 * row.change_sigma_mm, 0.1)
+    with store.session() as s:
+        ms = s.scalars(select(Measurement).order_by(Measurement.id)).all()
+        assert [m.reference_id for m in ms] == [None, ms[0].id, ms[0].id]
+        assert ms[0].cross_section is not None and ms[0].cross_section.parts == ()

@@ -32,10 +32,11 @@ from crackwatch.daemon.store import (
 )
 from crackwatch.daemon.store.alerts import (
     Crossing,
-    crossings,
+    TrendSeries,
     crossings_in_scan,
     run_alert_command,
 )
+from crackwatch.daemon.store.alerts import crossings as series_crossings
 from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, Target
 from crackwatch.daemon.store.status import status
 from crackwatch.drivers.errors import InputError
@@ -54,6 +55,12 @@ def crack(y_m: float, width_mm: float, sigma_mm: float = 0.1) -> MeasuredBreak:
         depth_m=0.004,
         n_points=300,
     )
+
+
+def crossings(
+    name: str, days: np.ndarray, width: np.ndarray, sigma: np.ndarray, limits: AlertThresholds
+) -> list[Crossing]:
+    return series_crossings(name, TrendSeries.of_widths(days, width, sigma), limits)
 
 
 def add(store: Store, day: float, widths_mm: list[float], sigma_mm: float = 0.1) -> int:
@@ -112,12 +119,13 @@ def test_width_alert_fires_beyond_the_uncertainty_only(store: Store) -> None:
     assert (raised[0].value, raised[0].uncertainty, raised[0].threshold) == pytest.approx(
         (3.0, 0.1, 2.5)
     )
-    # Still over the threshold next scan: the open alert is updated, not raised again.
+    # Still over the threshold next scan: the open alert is updated, not raised again;
+    # its value is what one scan cannot move (the least of two, the median of three).
     later = add(store, 1, [3.1, 2.6])
     assert check_alerts(store, later, limits) == []
     (still,) = open_alerts(store)
     assert (still.id, still.scan_id, still.last_scan_id) == (raised[0].id, scan, later)
-    assert still.value == pytest.approx(3.1)
+    assert still.value == pytest.approx(3.0)
     assert status(store)[0]["open_alerts"] == 1
     # Acknowledged, it closes; crossing again raises a new one.
     acknowledge_alert(store, still.id)
@@ -135,8 +143,11 @@ def test_change_alert_needs_more_than_the_noise(store: Store) -> None:
     assert check_alerts(store, add(store, 0, [2.0]), limits) == []
     # +0.15 mm is over 0.1 mm, but its uncertainty is 0.14 mm: 0.15 - 0.28 < 0.1.
     assert check_alerts(store, add(store, 1, [2.15]), limits) == []
-    # +0.6 mm: 0.6 - 0.28 = 0.32 > 0.1 fires.
-    (alert,) = check_alerts(store, add(store, 2, [2.6]), limits)
+    # +0.6 mm: 0.6 - 0.28 = 0.32 > 0.1, but one scan alone: the median of the last
+    # three changes (0, 0.15, 0.6) is 0.15.
+    assert check_alerts(store, add(store, 2, [2.6]), limits) == []
+    # The next scan confirms it: the median of (0.15, 0.6, 0.6) fires.
+    (alert,) = check_alerts(store, add(store, 3, [2.6]), limits)
     assert alert.kind == "change"
     assert (alert.value, alert.uncertainty) == pytest.approx((0.6, math.sqrt(0.02)))
     record = alert.to_json()

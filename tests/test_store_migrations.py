@@ -6,7 +6,6 @@ Also: migrations on a shared database run once, under a lock, and nothing but
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as dt
 import json
 import sqlite3
@@ -41,9 +40,10 @@ from crackwatch.daemon.store.models import (
     Scanner,
     ScanRecord,
 )
-from crackwatch.daemon.store.record import EPOCH, FIT_SUMS
-from crackwatch.daemon.store.trends import FitSums
 from crackwatch.drivers.errors import StoreError
+
+EPOCH = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+FIT_SUMS = ("t", "tt", "w", "ww", "tw", "ss", "tss", "tts")
 
 # The DDL that `Base.metadata.create_all` of the first release (git 0ae30ce,
 # before migrations) wrote, frozen here so the test keeps checking that
@@ -221,6 +221,61 @@ def crack(y_m: float) -> MeasuredBreak:
     return MeasuredBreak(c, np.full(len(c), 0.0022), 1e-4, 0.2, 0.004, 300)
 
 
+def measurement_figures(store) -> list[tuple]:
+    with store.session() as s:
+        return s.execute(
+            text(
+                "SELECT break_id, scan_id, width_median_m, width_sigma_m, length_m, depth_m "
+                "FROM measurements ORDER BY id"
+            )
+        ).all()
+
+
+def fit_sums(store) -> dict[str, tuple]:
+    """Each break's fit sums, by label, as revision 0004 keeps them."""
+    columns = ", ".join(f"fit_{n}" for n in ("origin_day", "n", *FIT_SUMS))
+    with store.session() as s:
+        return {r[0]: tuple(r[1:]) for r in s.execute(text(f"SELECT label, {columns} FROM breaks"))}
+
+
+def test_fit_sums_of_0004_go_and_come_back(tmp_path: Path) -> None:
+    # 0004 filled the running fit sums from the history; 0007 drops them (the rate is a
+    # robust fit now) and going back to 0004 computes them again.
+    state = tmp_path / "state"
+    first_release_database(state)
+    store = open_store(state)
+    assert upgrade(store, "0004") == "0004"
+    sums = fit_sums(store)
+    first_day = (dt.datetime(2026, 12, 12, 10, tzinfo=dt.UTC) - EPOCH).total_seconds() / 86400
+    t, w, ss = np.array([0.0, 1.0]), np.array([2.0, 2.1]), np.full(2, 0.01)
+    expected = (first_day, 2, t.sum(), t @ t, w.sum(), w @ w, t @ w, ss.sum(), t @ ss, (t * t) @ ss)
+    assert sums["B1"] == pytest.approx(expected)
+    assert sums["B2"][1] == 1
+    upgrade(store)
+    with store.session() as s:
+        columns = {r[1] for r in s.execute(text("PRAGMA table_info(breaks)"))}
+    assert not {c for c in columns if c.startswith("fit_")}
+    assert downgrade(store, "0004") == "0004"
+    again = fit_sums(store)
+    assert again.keys() == sums.keys()
+    for label, values in sums.items():
+        assert again[label] == pytest.approx(values)
+    store.close()
+
+
+def test_downgrade_refuses_to_drop_a_second_method(tmp_path: Path) -> None:
+    state = tmp_path / "state"
+    first_release_database(state)
+    store = open_store(state)
+    upgrade(store)
+    with store.session(write=True) as s:
+        s.execute(text("UPDATE measurements SET method = '2' WHERE id = 3"))
+    with pytest.raises(StoreError, match="methods 1, 2"):
+        downgrade(store, "0004")
+    assert current_revision(store) == head_revision()
+    store.close()
+
+
 def schema_diff(store) -> list:
     with store.engine.connect() as conn:
         return compare_metadata(MigrationContext.configure(conn), Base.metadata)
@@ -230,14 +285,17 @@ def test_first_release_database_upgrades_with_its_data(tmp_path: Path) -> None:
     state = tmp_path / "state"
     first_release_database(state)
     store = open_store(state)
-    before = [r.to_json() for r in history(store)]
+    before = measurement_figures(store)
     assert current_revision(store) is None
     assert upgrade(store) == head_revision() == current_revision(store)
     assert schema_diff(store) == []
 
-    # Every record is still there, and answers the same.
-    assert [r.to_json() for r in history(store)] == before
-    assert [r["width_mm"] for r in before] == [2.0, 2.1, 3.0]
+    # Every record is still there, and answers the same, as made by the first method.
+    assert measurement_figures(store) == before
+    records = [r.to_json() for r in history(store)]
+    assert [r["width_mm"] for r in records] == [2.0, 2.1, 3.0]
+    assert {r["method"] for r in records} == {"1"}
+    assert {r["change_mm"] for r in records} == {None}
     assert scans_to_process(store) == [(4, "panel-a", "scans/4.ptx")]
     with store.session() as s:
         scans = {r.id: r for r in s.scalars(select(ScanRecord))}
@@ -261,18 +319,11 @@ def test_first_release_database_upgrades_with_its_data(tmp_path: Path) -> None:
             text("SELECT typeof(centerline), length(centerline) FROM measurements")
         ).all()
         assert set(kinds) == {("blob", 11 * 12)}
-        # The fit sums were filled from the history: B1 at days 0 and 1 from its first scan.
-        expected = FitSums.of(np.array([0.0, 1.0]), np.array([2.0, 2.1]), np.array([0.1, 0.1]))
-        b1 = breaks["B1"]
-        got = FitSums(b1.fit_n, *(getattr(b1, f"fit_{name}") for name in FIT_SUMS))
-        assert got.n == 2
-        assert dataclasses.astuple(got) == pytest.approx(dataclasses.astuple(expected))
-        first_day = (dt.datetime(2026, 12, 12, 10, tzinfo=dt.UTC) - EPOCH).total_seconds() / 86400
-        assert b1.fit_origin_day == pytest.approx(first_day, abs=1e-9)
-        assert breaks["B2"].fit_n == 1
+        assert {m.method for m in stored.values()} == {"1"}
+        assert {m.cross_section for m in stored.values()} == {None}
         # Constraints survive the table copies of batch mode.
         fk = s.execute(text("PRAGMA foreign_key_list(measurements)")).fetchall()
-        assert {row[2] for row in fk} == {"breaks", "scans"}
+        assert {row[2] for row in fk} == {"breaks", "scans", "measurements"}
     with pytest.raises(StoreError, match="CHECK constraint"), store.session(write=True) as s:
         s.execute(text("UPDATE scans SET status = 'lost' WHERE id = 1"))
 

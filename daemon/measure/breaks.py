@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from crackwatch.daemon.measure.crosssection import CrossSection
 from crackwatch.drivers.arrays import FloatArray
 
 
@@ -31,6 +32,9 @@ class MeasuredBreak:
             rectangular and a V's depth reads short (README, "Measured accuracy").
         blur_ratio: where the section resolved and its fitted blur stayed inside its
             bound, that blur over the nominal footprint; else None.
+        cross_section: the break collapsed onto one section and binned
+            (`crosssection.py`), which the store compares from scan to scan; None
+            where the measurement made none.
     """
 
     centerline_m: FloatArray
@@ -42,6 +46,7 @@ class MeasuredBreak:
     shape: str = "rect"
     section_resolved: bool = True
     blur_ratio: float | None = None
+    cross_section: CrossSection | None = None
 
     @property
     def width_median_m(self) -> float:

@@ -39,6 +39,7 @@ from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.centerline import SMOOTH_SPACINGS, densify_uv
+from crackwatch.daemon.measure.crosssection import collapse
 from crackwatch.daemon.measure.footprint import Mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.daemon.measure.section import (
@@ -385,4 +386,8 @@ def measure_path(
         shape=fit.shape,
         section_resolved=section_resolved,
         blur_ratio=measured_blur,
+        # Every beam of the band, unscaled: the local width and depth that the fit's
+        # sample is scaled by are re-measured (with fresh noise) in each scan, the
+        # offsets and depths are not (change.py compares two scans' sections).
+        cross_section=collapse(offset_band, depth_m[band], sigma0, reach, along_band),
     )

@@ -1,22 +1,27 @@
 """Alerts: thresholds on a break's width, growth rate and change, beyond the uncertainty.
 
 A threshold fires only when the figure exceeds it by more than its
-measurement uncertainty allows, so scan-to-scan noise never raises an alert.
-With k = `k_sigma` (default 2) and the break's measurements up to the scan:
+measurement uncertainty allows, so scan-to-scan noise never raises an alert;
+and only when it is settled, so that one scan gone wrong never raises one
+either. The figures are those of the break's trend series under its target's
+method (methods.py): the reference width plus each scan's change since it,
+with the change's sigma (history.py). With k = `k_sigma` (default 2):
 
-- width:  w - k * sigma_w > width_mm, for the width w measured in the scan;
-- change: (w - w_first) - k * sqrt(sigma_w^2 + sigma_first^2) > change_mm,
-  against the break's first measurement (its baseline);
-- rate:   the lower end of the 95 % confidence interval of the least-squares
-  growth rate, rate - t(0.975, n - 2) * max(se, sigma_rate) > rate_mm_per_day,
-  with at least three measurements (trends.py; optionally only those of the
-  last `rate_window_days`).
+- change: c - k * sigma_c > change_mm, where c is the median of the changes
+  of the break's last three measurements up to the scan (the reference's own
+  is zero), or with fewer, the least of them: two scans in a row must cross;
+- width: w - k * sigma_w > width_mm, likewise the median of the last three
+  widths (the least of fewer), sigma_w the change's and the reference's;
+- rate: the lower end of the 95 % confidence interval of the robust growth
+  rate (trends.py: Huber-weighted least squares, so an outlier counts as
+  little as a point HUBER_K sigmas off), rate - t(0.975, n - 2) * max(se,
+  sigma_rate) > rate_mm_per_day, with at least three measurements
+  (optionally only those of the last `rate_window_days`).
 
-The check costs the same after a year as after a day: the width and change
-need the scan's and the break's first measurement (index lookups), the rate
-the running fit sums kept on the break row (trends.FitSums), or, with a
-window, only the measurements inside it (times `>= scan time - window`).
-`crossings` on the break's arrays is the reference computation.
+The check reads the series of the breaks measured in the scan, up to the
+scan: one indexed SELECT, growing with the history (a year of hourly scans is
+some ten thousand rows a break). `crossings` on a break's arrays is the
+computation; `check_alerts` feeds it from the store.
 
 An alert is stored and logged when it is raised, and stays open until
 acknowledged; while it is open, later scans that still cross the threshold
@@ -47,20 +52,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Select, bindparam, insert, select, update
+from sqlalchemy import bindparam, func, insert, select, update
 from sqlalchemy.orm import Session, aliased
 
 from crackwatch.daemon.store.db import Store, use_session
-from crackwatch.daemon.store.models import (
-    Alert,
-    Break,
-    Measurement,
-    ScanRecord,
-    Target,
-    utc_now,
-)
-from crackwatch.daemon.store.record import FIT_SUMS
-from crackwatch.daemon.store.trends import FitSums, RateFit, fit_trend
+from crackwatch.daemon.store.methods import active_methods
+from crackwatch.daemon.store.models import Alert, Break, Measurement, ScanRecord, Target, utc_now
+from crackwatch.daemon.store.trends import fit_trend
 from crackwatch.drivers.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -190,66 +188,55 @@ def parse_alert_thresholds(raw: Mapping[str, Any], where: str) -> AlertThreshold
     )
 
 
-def crossings(
-    name: str,
-    days: np.ndarray,
-    width_mm: np.ndarray,
-    sigma_mm: np.ndarray,
-    thresholds: AlertThresholds,
-) -> list[Crossing]:
-    """The thresholds a break crosses at its last measurement (arrays in time order).
+@dataclass(frozen=True, eq=False)
+class TrendSeries:
+    """A break's trend series up to the scan checked (the last), in time order: days,
+    widths and their sigmas (mm), the change since its reference with its sigma, and
+    the sigma the trend weighs each width by (the change's, which leaves out the
+    reference's own error, common to every width)."""
 
-    `days`, `width_mm`, `sigma_mm` are the break's measurements up to and
-    including the one checked, which is the last; `name` goes into messages.
-    This is the reference that `check_alerts` follows without the arrays.
-    """
-    rate = None
-    if thresholds.rate_mm_per_day is not None:
-        keep = np.ones(len(days), dtype=bool)
-        if thresholds.rate_window_days is not None:
-            keep = days >= days[-1] - thresholds.rate_window_days
-        rate = fit_trend(days[keep], width_mm[keep], sigma_mm[keep]).rate_fit()
-    return figure_crossings(
-        name,
-        len(width_mm),
-        (float(width_mm[-1]), float(sigma_mm[-1])),
-        (float(width_mm[0]), float(sigma_mm[0])),
-        rate,
-        thresholds,
-    )
+    days: np.ndarray
+    width_mm: np.ndarray
+    width_sigma_mm: np.ndarray
+    change_mm: np.ndarray
+    change_sigma_mm: np.ndarray
+    trend_sigma_mm: np.ndarray
+
+    @classmethod
+    def of_widths(cls, days: np.ndarray, width_mm: np.ndarray, sigma_mm: np.ndarray) -> TrendSeries:
+        """The series of raw widths (no change measured): changes since the first width."""
+        change_sigma = np.hypot(sigma_mm, sigma_mm[0])
+        return cls(days, width_mm, sigma_mm, width_mm - width_mm[0], change_sigma, sigma_mm)
 
 
-def figure_crossings(
-    name: str,
-    n: int,
-    last: tuple[float, float],
-    first: tuple[float, float],
-    rate: RateFit | None,
-    thresholds: AlertThresholds,
-) -> list[Crossing]:
-    """The thresholds crossed, from a break's figures rather than its series.
+def settled(values: np.ndarray, sigmas: np.ndarray) -> tuple[float, float]:
+    """The median of the last three values (the least of fewer) and its sigma: what one
+    scan alone cannot move past the threshold."""
+    last = values[-3:]
+    order = np.argsort(last, kind="stable")
+    pick = order[1] if len(last) == 3 else order[0]
+    return float(last[pick]), float(sigmas[-3:][pick])
 
-    `n` measurements so far, the (width, sigma) in mm of the last (the one
-    checked) and of the first, and the rate fit (needed when a rate threshold
-    is set) over the measurements the rate threshold looks at.
-    """
+
+def crossings(name: str, series: TrendSeries, thresholds: AlertThresholds) -> list[Crossing]:
+    """The thresholds a break crosses at its last measurement; `name` goes into messages."""
     k = thresholds.k_sigma
-    w, s = last
     found: list[Crossing] = []
-    if thresholds.width_mm is not None and w - k * s > thresholds.width_mm:
-        found.append(
-            Crossing(
-                "width",
-                w,
-                s,
-                thresholds.width_mm,
-                f"{name}: width {w:.3f} ± {s:.3f} mm is above {thresholds.width_mm:.3f} mm "
-                f"by more than {k:g} sigma",
+    if thresholds.width_mm is not None:
+        w, s = settled(series.width_mm, series.width_sigma_mm)
+        if w - k * s > thresholds.width_mm:
+            found.append(
+                Crossing(
+                    "width",
+                    w,
+                    s,
+                    thresholds.width_mm,
+                    f"{name}: width {w:.3f} ± {s:.3f} mm is above {thresholds.width_mm:.3f} "
+                    f"mm by more than {k:g} sigma",
+                )
             )
-        )
-    if thresholds.change_mm is not None and n >= 2:
-        change = w - first[0]
-        sigma = math.hypot(s, first[1])
+    if thresholds.change_mm is not None and len(series.days) >= 2:
+        change, sigma = settled(series.change_mm, series.change_sigma_mm)
         if change - k * sigma > thresholds.change_mm:
             found.append(
                 Crossing(
@@ -257,59 +244,85 @@ def figure_crossings(
                     change,
                     sigma,
                     thresholds.change_mm,
-                    f"{name}: widened {change:+.3f} ± {sigma:.3f} mm since its first "
+                    f"{name}: widened {change:+.3f} ± {sigma:.3f} mm since its reference "
                     f"measurement, more than {thresholds.change_mm:.3f} mm by {k:g} sigma",
                 )
             )
-    if thresholds.rate_mm_per_day is not None and rate is not None:
-        lower = rate.rate_lower_bound_mm_per_day()
-        spread = rate.rate_uncertainty_mm_per_day()
-        value = rate.rate_mm_per_day
-        if (
-            lower is not None
-            and value is not None
-            and spread is not None
-            and (lower > thresholds.rate_mm_per_day)
-        ):
-            found.append(
-                Crossing(
-                    "rate",
-                    value,
-                    spread,
-                    thresholds.rate_mm_per_day,
-                    f"{name}: growing {value:.4g} ± {spread:.2g} mm/day over {rate.n} "
-                    f"measurements, 95 % interval above {thresholds.rate_mm_per_day:.4g} mm/day",
-                )
-            )
+    if thresholds.rate_mm_per_day is not None:
+        found.extend(_rate_crossing(name, series, thresholds))
     return found
 
 
-_first_scan = aliased(ScanRecord)
-_first = aliased(Measurement)
-# Each break measured in the scan: its name, its running fit sums, the scan's
-# measurement and its first one (the scan at its first_seen), by index lookups.
-_BREAKS_IN_SCAN = (
+def _rate_crossing(name: str, series: TrendSeries, thresholds: AlertThresholds) -> list[Crossing]:
+    assert thresholds.rate_mm_per_day is not None
+    keep = np.ones(len(series.days), dtype=bool)
+    if thresholds.rate_window_days is not None:
+        keep = series.days >= series.days[-1] - thresholds.rate_window_days
+    rate = fit_trend(
+        series.days[keep], series.width_mm[keep], series.trend_sigma_mm[keep]
+    ).rate_fit()
+    lower = rate.rate_lower_bound_mm_per_day()
+    spread = rate.rate_uncertainty_mm_per_day()
+    value = rate.rate_mm_per_day
+    if lower is None or value is None or spread is None or lower <= thresholds.rate_mm_per_day:
+        return []
+    return [
+        Crossing(
+            "rate",
+            value,
+            spread,
+            thresholds.rate_mm_per_day,
+            f"{name}: growing {value:.4g} ± {spread:.2g} mm/day over {rate.n} "
+            f"measurements, 95 % interval above {thresholds.rate_mm_per_day:.4g} mm/day",
+        )
+    ]
+
+
+_reference = aliased(Measurement)
+# The series of the breaks measured in a scan under a method, up to that scan's time.
+_SERIES_UP_TO = (
     select(
-        Break.id,
-        Target.name + " " + Break.label,
-        Break.last_seen,
-        Break.fit_n,
-        *(Break.__table__.c[f"fit_{n}"] for n in FIT_SUMS),
+        Measurement.break_id,
+        ScanRecord.time,
         Measurement.width_median_m,
         Measurement.width_sigma_m,
-        _first.width_median_m,
-        _first.width_sigma_m,
+        Measurement.change_m,
+        Measurement.change_sigma_m,
+        func.coalesce(_reference.width_median_m, Measurement.width_median_m),
+        func.coalesce(_reference.width_sigma_m, Measurement.width_sigma_m),
     )
-    .join(Break, Break.id == Measurement.break_id)
-    .join(Target, Target.id == Break.target_id)
-    .outerjoin(
-        _first_scan,
-        (_first_scan.target_id == Break.target_id) & (_first_scan.time == Break.first_seen),
+    .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
+    .outerjoin(_reference, _reference.id == Measurement.reference_id)
+    .where(
+        Measurement.method == bindparam("method"),
+        Measurement.break_id.in_(bindparam("break_ids", expanding=True)),
+        ScanRecord.time <= bindparam("time", type_=ScanRecord.__table__.c.time.type),
     )
-    .outerjoin(_first, (_first.break_id == Break.id) & (_first.scan_id == _first_scan.id))
-    .where(Measurement.scan_id == bindparam("scan_id"))
-    .order_by(Break.id)
+    .order_by(Measurement.break_id, ScanRecord.time, ScanRecord.id)
 )
+
+
+def trend_series(rows: Sequence[Any]) -> dict[int, TrendSeries]:
+    """Per break, its TrendSeries from rows of _SERIES_UP_TO (break, time order)."""
+    by_break: dict[int, list[Any]] = {}
+    for row in rows:
+        by_break.setdefault(row[0], []).append(row[1:])
+    found = {}
+    for break_id, group in by_break.items():
+        t0 = group[0][0]
+        days = np.array([(r[0] - t0).total_seconds() / 86400.0 for r in group])
+        mm = np.array([[np.nan if v is None else v for v in r[1:]] for r in group]) * 1e3
+        width, sigma, change, change_sigma, ref_width, ref_sigma = mm.T
+        measured = np.isfinite(change)
+        if measured.any():
+            # Scans whose change could not be measured are left out of the trend.
+            days, change, change_sigma = days[measured], change[measured], change_sigma[measured]
+            ref_width, ref_sigma = ref_width[measured], ref_sigma[measured]
+            width, sigma = ref_width + change, np.hypot(change_sigma, ref_sigma)
+            found[break_id] = TrendSeries(days, width, sigma, change, change_sigma, change_sigma)
+        else:
+            found[break_id] = TrendSeries.of_widths(days, width, sigma)
+    return found
 
 
 def check_alerts(
@@ -318,10 +331,9 @@ def check_alerts(
     """Check the breaks measured in scan `scan_id`; store and log new alerts, return them.
 
     An open alert of the same break and kind is updated instead (not returned).
-    The cost does not grow with the history: a break's figures come from its
-    row (running fit sums), the scan's measurement and its first one; a rate
-    window reads only the measurements inside it. A scan older than a break's
-    latest measurement (recovery) is checked on that break's history up to it.
+    A break's figures come from its series under its target's method, up to
+    the scan (a scan recorded late, by recovery, is checked on the history up
+    to it); a scan that method did not measure raises nothing.
     """
     if not thresholds.any:
         return []
@@ -384,103 +396,37 @@ def crossings_in_scan(
 def _scan_crossings(
     session: Session, scan_id: int, thresholds: AlertThresholds
 ) -> tuple[int, dict[int, str], dict[int, list[Crossing]]]:
-    """The scan's target id, the name of each break measured in it, and their crossings."""
+    """The scan's target id, the name of each break measured in it (by the target's
+    method), and their crossings."""
     scan = session.execute(
-        select(ScanRecord.time, ScanRecord.target_id).where(ScanRecord.id == scan_id)
+        select(ScanRecord.time, ScanRecord.target_id, Target.name)
+        .join(Target, Target.id == ScanRecord.target_id)
+        .where(ScanRecord.id == scan_id)
     ).first()
     if scan is None:
         raise InputError(f"no scan with id {scan_id} in the store")
-    scan_time, target_id = scan
-    rows = session.execute(_BREAKS_IN_SCAN, {"scan_id": scan_id}).all()
-    names = {r[0]: r[1] for r in rows}
-    fast = [r for r in rows if r[2] <= scan_time and r[3] > 0 and r[-2] is not None]
-    figures = _figures_from_rows(session, fast, scan_time, target_id, thresholds)
-    slow = [r[0] for r in rows if r[0] not in figures]
-    figures |= _figures_from_history(session, slow, names, scan_time, thresholds)
-    return target_id, names, figures
-
-
-def _figures_from_rows(
-    session: Session,
-    rows: Sequence[Any],
-    scan_time: dt.datetime,
-    target_id: int,
-    thresholds: AlertThresholds,
-) -> dict[int, list[Crossing]]:
-    """Crossings of the breaks whose row covers exactly their history up to the scan."""
-    if not rows:
-        return {}
-    rates: dict[int, RateFit] = {}
-    if thresholds.rate_mm_per_day is not None:
-        if thresholds.rate_window_days is None:
-            rates = {r[0]: FitSums(r[3], *r[4 : 4 + len(FIT_SUMS)]).rate() for r in rows}
-        else:
-            since = scan_time - dt.timedelta(days=thresholds.rate_window_days)
-            window = session.execute(
-                _measurements_up_to(scan_time, [r[0] for r in rows]).where(
-                    ScanRecord.target_id == target_id, ScanRecord.time >= since
-                )
-            ).all()
-            rates = {b: fit_trend(*series).rate_fit() for b, series in _series(window).items()}
-    return {
-        r[0]: figure_crossings(
-            r[1],
-            r[3],
-            (r[-4] * 1e3, r[-3] * 1e3),
-            (r[-2] * 1e3, r[-1] * 1e3),
-            rates.get(r[0]),
-            thresholds,
-        )
-        for r in rows
-    }
-
-
-def _figures_from_history(
-    session: Session,
-    break_ids: Sequence[int],
-    names: Mapping[int, str],
-    scan_time: dt.datetime,
-    thresholds: AlertThresholds,
-) -> dict[int, list[Crossing]]:
-    """Crossings of the breaks with measurements after the scan, from their series up to it."""
-    if not break_ids:
-        return {}
-    rows = session.execute(_measurements_up_to(scan_time, break_ids)).all()
-    return {
-        b: crossings(names[b], days, width, sigma, thresholds)
-        for b, (days, width, sigma) in _series(rows).items()
-    }
-
-
-def _measurements_up_to(scan_time: dt.datetime, break_ids: Sequence[int]) -> Select[Any]:
-    return (
-        select(
-            Measurement.break_id,
-            ScanRecord.time,
-            Measurement.width_median_m,
-            Measurement.width_sigma_m,
-        )
-        .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
-        .where(Measurement.break_id.in_(list(break_ids)), ScanRecord.time <= scan_time)
-        .order_by(Measurement.break_id, ScanRecord.time, ScanRecord.id)
+    scan_time, target_id, target = scan
+    coverage = active_methods(session, [target]).get(target)
+    if coverage is None:
+        return target_id, {}, {}
+    names = dict(
+        session.execute(
+            select(Break.id, Target.name + " " + Break.label)
+            .join(Measurement, Measurement.break_id == Break.id)
+            .join(Target, Target.id == Break.target_id)
+            .where(Measurement.scan_id == scan_id, Measurement.method == coverage.method)
+        ).all()
     )
-
-
-def _series(rows: Sequence[Any]) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
-    """Per break, (days since its first row, width mm, sigma mm) of rows in break, time order."""
-    if not rows:
-        return {}
-    break_ids = np.array([r[0] for r in rows])
-    t0 = rows[0][1]
-    days = np.array([(r[1] - t0).total_seconds() / 86400.0 for r in rows])
-    width = np.array([r[2] for r in rows]) * 1e3
-    sigma = np.array([r[3] for r in rows]) * 1e3
-    starts = np.flatnonzero(np.r_[True, break_ids[1:] != break_ids[:-1]])
-    ends = np.r_[starts[1:], len(rows)]
-    return {
-        int(break_ids[a]): (days[a:b], width[a:b], sigma[a:b])
-        for a, b in zip(starts.tolist(), ends.tolist(), strict=True)
+    if not names:
+        return target_id, {}, {}
+    rows = session.execute(
+        _SERIES_UP_TO,
+        {"method": coverage.method, "break_ids": sorted(names), "time": scan_time},
+    ).all()
+    figures = {
+        b: crossings(names[b], series, thresholds) for b, series in trend_series(rows).items()
     }
+    return target_id, names, figures
 
 
 def open_alerts(store: Store | Session, *, target: str | None = None) -> list[AlertRecord]:

@@ -22,7 +22,7 @@ from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.models import CYCLE_STATES, Cycle, ScanRecord, Target, utc_now
-from crackwatch.daemon.store.record import _get_or_create
+from crackwatch.daemon.store.record import get_or_create
 from crackwatch.drivers.errors import InputError
 
 INTERRUPTED = "interrupted by a restart while acquiring"
@@ -31,7 +31,7 @@ INTERRUPTED = "interrupted by a restart while acquiring"
 def start_cycle(store: Store | Session, target: str) -> int:
     """Open a cycle of `target` in state "acquiring"; its id."""
     with use_session(store, write=True) as session:
-        target_id = _get_or_create(session, Target, target)
+        target_id = get_or_create(session, Target, target)
         cycle = Cycle(target_id=target_id, state="acquiring", attempts=0)
         session.add(cycle)
         session.flush()

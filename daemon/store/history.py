@@ -9,6 +9,11 @@
 - `growth_rates` and `BreakSeries.trend()` give the trend figures (trends.py).
 
 Every read is a single joined SELECT; the time window is `since <= t < until`.
+Each target's rows are those of one method version (methods.py: the newest
+that measured all its scans), or of the method asked for. A record carries
+the width measured in its scan and the width change since its break's
+reference measurement (measure/change.py), which the trends read: the
+reference width plus the change, with the change's sigma.
 
 This module does not write to the store, format tables or plot.
 """
@@ -24,10 +29,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import BigInteger, Select, String, cast, func, select, type_coerce
-from sqlalchemy.orm import Session
+from sqlalchemy import BigInteger, Select, String, and_, cast, false, func, or_, select, type_coerce
+from sqlalchemy.orm import Session, aliased
 
 from crackwatch.daemon.store.db import Store, use_session
+from crackwatch.daemon.store.methods import active_methods
 from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, Target, as_utc
 from crackwatch.daemon.store.trends import Trend, fit_trend
 from crackwatch.drivers.arrays import FloatArray
@@ -55,9 +61,17 @@ class HistoryRow(NamedTuple):
     width_sigma_mm: float
     length_mm: float
     depth_mm: float
+    change_mm: float | None = None
+    change_sigma_mm: float | None = None
+    method: str | None = None
 
     def to_json(self) -> dict[str, Any]:
-        """The record of `history --format json` (docs/history.schema.json), to a micrometre."""
+        """The record of `history --format json` (docs/history.schema.json), to a micrometre.
+
+        `change_mm` (with `change_sigma_mm`) is the width change since the break's
+        reference measurement, null where it could not be measured; `method` the
+        measurement method's version.
+        """
         return {
             "target": self.target,
             "break": self.break_label,
@@ -67,14 +81,21 @@ class HistoryRow(NamedTuple):
             "width_sigma_mm": round(self.width_sigma_mm, 3),
             "length_mm": round(self.length_mm, 3),
             "depth_mm": round(self.depth_mm, 3),
+            "change_mm": None if self.change_mm is None else round(self.change_mm, 3),
+            "change_sigma_mm": None
+            if self.change_sigma_mm is None
+            else round(self.change_sigma_mm, 3),
+            "method": self.method,
         }
 
 
 @dataclass(frozen=True, eq=False)
 class BreakSeries:
-    """One break's measurements, oldest first, as (n,) arrays.
+    """One break's measurements by one method, oldest first, as (n,) arrays.
 
     `time` is datetime64[us] in UTC (numpy keeps no zone); lengths in mm.
+    `change_mm` and `change_sigma_mm` are NaN where no change was measured;
+    `reference_width_mm` is the width of the reference each change is from.
     """
 
     target: str
@@ -85,6 +106,10 @@ class BreakSeries:
     width_sigma_mm: FloatArray
     length_mm: FloatArray
     depth_mm: FloatArray
+    change_mm: FloatArray
+    change_sigma_mm: FloatArray
+    reference_width_mm: FloatArray
+    method: str | None = None
 
     def __len__(self) -> int:
         return len(self.time)
@@ -99,11 +124,23 @@ class BreakSeries:
         """The times as aware UTC datetimes."""
         return [t.replace(tzinfo=dt.UTC) for t in self.time.astype("datetime64[us]").tolist()]
 
+    def trend_widths(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(days, width, sigma) the trend reads: the reference width plus each change, with
+        the change's sigma; the raw widths where no change was measured at all."""
+        measured = np.isfinite(self.change_mm)
+        if not measured.any():
+            return self.days(), self.width_mm, self.width_sigma_mm
+        return (
+            self.days()[measured],
+            self.reference_width_mm[measured] + self.change_mm[measured],
+            self.change_sigma_mm[measured],
+        )
+
     def trend(self) -> Trend:
         """Growth rate and changes over this series (trends.py); needs one measurement."""
         if len(self) == 0:
             raise InputError(f"{self.target} {self.break_label}: no measurements in the range")
-        return fit_trend(self.days(), self.width_mm, self.width_sigma_mm)
+        return fit_trend(*self.trend_widths())
 
 
 def history(
@@ -113,12 +150,17 @@ def history(
     break_label: str | None = None,
     since: dt.datetime | None = None,
     until: dt.datetime | None = None,
+    method: str | None = None,
 ) -> list[HistoryRow]:
-    """Measurements oldest first, then by target and break number. Filters combine."""
-    query = _select(target, break_label, since, until, with_names=True, in_mm=True).order_by(
-        ScanRecord.time, Target.name, Break.number
-    )
+    """Measurements oldest first, then by target and break number. Filters combine.
+
+    Each target's rows are those of its method (methods.py), or of `method`.
+    """
     with use_session(store, write=False) as session:
+        query = _select(target, break_label, since, until, with_names=True, in_mm=True).order_by(
+            ScanRecord.time, Target.name, Break.number
+        )
+        query = query.where(_method_condition(session, target, method))
         result = session.connection().execute(query)
         try:
             return _history_rows(result.cursor)
@@ -142,10 +184,13 @@ def _history_rows(cursor: Any) -> list[HistoryRow]:
         # SQLite's UTC text with its zone appended parses to an aware datetime in one call.
         parse = dt.datetime.fromisoformat
         return [
-            new(cls, (n, b, parse(t + "+00:00"), s, w, u, le, d))
-            for n, b, t, s, w, u, le, d in rows
+            new(cls, (n, b, parse(t + "+00:00"), s, w, u, le, d, c, cs, m))
+            for n, b, t, s, w, u, le, d, c, cs, m, _, _ in rows
         ]
-    return [new(cls, (n, b, _aware(t), s, w, u, le, d)) for n, b, t, s, w, u, le, d in rows]
+    return [
+        new(cls, (n, b, _aware(t), s, w, u, le, d, c, cs, m))
+        for n, b, t, s, w, u, le, d, c, cs, m, _, _ in rows
+    ]
 
 
 def break_history(
@@ -155,20 +200,25 @@ def break_history(
     *,
     since: dt.datetime | None = None,
     until: dt.datetime | None = None,
+    method: str | None = None,
 ) -> BreakSeries:
-    """One break's measurements in the window; InputError if the target has no such break."""
+    """One break's measurements in the window; InputError if the target has no such break.
+
+    Those of the target's method (methods.py), or of `method`.
+    """
     with use_session(store, write=False) as session:
+        chosen = method or _target_method(session, target)
         query = _select(
             target, break_label, since, until, with_names=False, epoch_us=_epoch_us(session)
         ).order_by(ScanRecord.time, ScanRecord.id)
-        rows = _fetch(session, query)
+        rows = _fetch(session, query.where(Measurement.method == chosen))
         if not rows and not session.scalar(
             select(Break.id)
             .join(Target, Target.id == Break.target_id)
             .where(Target.name == target, Break.label == break_label)
         ):
             raise InputError(f"target {target!r} has no break {break_label!r}")
-    return _series(target, break_label, rows)
+    return _series(target, break_label, rows, chosen)
 
 
 def break_series(
@@ -177,17 +227,19 @@ def break_series(
     target: str | None = None,
     since: dt.datetime | None = None,
     until: dt.datetime | None = None,
+    method: str | None = None,
 ) -> list[BreakSeries]:
-    """A series per break with measurements in the window, by target name and break number."""
+    """A series per break with measurements in the window, by target name and break number;
+    each target's of its method (methods.py), or of `method`."""
     with use_session(store, write=False) as session:
         query = _select(
             target, None, since, until, with_names=True, epoch_us=_epoch_us(session)
         ).order_by(Target.name, Break.number, ScanRecord.time, ScanRecord.id)
-        rows = _fetch(session, query)
+        rows = _fetch(session, query.where(_method_condition(session, target, method)))
     groups: dict[tuple[str, str], list[Sequence[Any]]] = {}
     for row in rows:
         groups.setdefault((row[0], row[1]), []).append(row[2:])
-    return [_series(name, label, group) for (name, label), group in groups.items()]
+    return [_series(name, label, group, group[0][-3]) for (name, label), group in groups.items()]
 
 
 def growth_rates(rows: Iterable[HistoryRow]) -> dict[tuple[str, str], Trend]:
@@ -198,12 +250,23 @@ def growth_rates(rows: Iterable[HistoryRow]) -> dict[tuple[str, str], Trend]:
     trends = {}
     for key, group in series.items():
         group.sort(key=lambda r: r.time)
+        # The change's rows where there are any: a reference width common to all of
+        # them would move neither the rate nor the changes.
+        changed = [r for r in group if r.change_mm is not None]
         t0 = group[0].time
-        trends[key] = fit_trend(
-            np.array([(r.time - t0).total_seconds() / 86400.0 for r in group]),
-            np.array([r.width_mm for r in group]),
-            np.array([r.width_sigma_mm for r in group]),
-        )
+        days = np.array([(r.time - t0).total_seconds() / 86400.0 for r in changed or group])
+        if changed:
+            trends[key] = fit_trend(
+                days,
+                np.array([r.change_mm for r in changed]),
+                np.array([r.change_sigma_mm for r in changed]),
+            )
+        else:
+            trends[key] = fit_trend(
+                days,
+                np.array([r.width_mm for r in group]),
+                np.array([r.width_sigma_mm for r in group]),
+            )
     return trends
 
 
@@ -246,10 +309,18 @@ def _select(
         Measurement.length_m,
         Measurement.depth_m,
     ]
+    change = [Measurement.change_m, Measurement.change_sigma_m]
+    reference = [
+        func.coalesce(_reference.width_median_m, Measurement.width_median_m),
+        func.coalesce(_reference.width_sigma_m, Measurement.width_sigma_m),
+    ]
     columns: list[Any] = [
         time,
         ScanRecord.id,
         *([c * 1e3 for c in metres] if in_mm else metres),
+        *([c * 1e3 for c in change] if in_mm else change),
+        Measurement.method,
+        *([c * 1e3 for c in reference] if in_mm else reference),
     ]
     if with_names:
         columns = [Target.name, Break.label, *columns]
@@ -258,6 +329,7 @@ def _select(
         .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
         .join(Break, Break.id == Measurement.break_id)
         .join(Target, Target.id == Break.target_id)
+        .outerjoin(_reference, _reference.id == Measurement.reference_id)
     )
     if target is not None:
         # Said of the scans too (their target is the break's): the planner then reads the
@@ -273,16 +345,45 @@ def _select(
     return query
 
 
-def _series(target: str, label: str, rows: Sequence[Sequence[Any]]) -> BreakSeries:
+_reference = aliased(Measurement)
+
+
+def _target_method(session: Session, target: str) -> str | None:
+    coverage = active_methods(session, [target]).get(target)
+    return None if coverage is None else coverage.method
+
+
+def _method_condition(session: Session, target: str | None, method: str | None) -> Any:
+    """Rows of `method`, or of each target's own method."""
+    if method is not None:
+        return Measurement.method == method
+    chosen = active_methods(session, None if target is None else [target])
+    if not chosen:
+        return false()
+    return or_(
+        *(and_(Target.name == c.target, Measurement.method == c.method) for c in chosen.values())
+    )
+
+
+def _series(
+    target: str, label: str, rows: Sequence[Sequence[Any]], method: str | None
+) -> BreakSeries:
     if not rows:
         empty = np.zeros(0)
         return BreakSeries(
-            target, label, np.zeros(0, "datetime64[us]"), np.zeros(0, np.int64), *[empty] * 4
+            target,
+            label,
+            np.zeros(0, "datetime64[us]"),
+            np.zeros(0, np.int64),
+            *[empty] * 7,
+            method=method,
         )
-    times, scans, width, sigma, length, depth = zip(*rows, strict=True)
+    times, scans, width, sigma, length, depth, change, change_sigma, _, ref, _ = zip(
+        *rows, strict=True
+    )
 
-    def mm(values: tuple[float, ...]) -> FloatArray:
-        return np.array(values, dtype=np.float64) * 1e3
+    def mm(values: tuple[float | None, ...]) -> FloatArray:
+        return np.array([np.nan if v is None else v for v in values], dtype=np.float64) * 1e3
 
     return BreakSeries(
         target=target,
@@ -293,6 +394,10 @@ def _series(target: str, label: str, rows: Sequence[Sequence[Any]]) -> BreakSeri
         width_sigma_mm=mm(sigma),
         length_mm=mm(length),
         depth_mm=mm(depth),
+        change_mm=mm(change),
+        change_sigma_mm=mm(change_sigma),
+        reference_width_mm=mm(ref),
+        method=method,
     )
 
 

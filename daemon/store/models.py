@@ -34,7 +34,8 @@ from sqlalchemy import (
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 from sqlalchemy.types import TypeDecorator
 
-from crackwatch.daemon.store.packing import PackedCentreline, PackedProfile
+from crackwatch.daemon.measure.crosssection import CrossSection
+from crackwatch.daemon.store.packing import PackedCentreline, PackedProfile, PackedSection
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
 
@@ -177,11 +178,6 @@ class Break(Base):
     matched against, read without touching the measurements. A merged break
     stops at its last measurement and `merged_into_id` names the break that
     carries on; a break that split off another names it in `split_from_id`.
-
-    The `fit_*` columns are the running sums of trends.FitSums over all of
-    the break's measurements (t in days since `fit_origin_day`, days since
-    1970-01-01 UTC; widths in mm), so the alert check fits the growth rate
-    without reading the history.
     """
 
     __tablename__ = "breaks"
@@ -206,25 +202,23 @@ class Break(Base):
     )
     centerline: Mapped[FloatArray | None] = mapped_column(PackedCentreline())
     width_m: Mapped[float | None] = mapped_column(Float)
-    fit_origin_day: Mapped[float | None] = mapped_column(Float)
-    fit_n: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
-    fit_t: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
-    fit_tt: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
-    fit_w: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
-    fit_ww: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
-    fit_tw: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
-    fit_ss: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
-    fit_tss: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
-    fit_tts: Mapped[float] = mapped_column(Float, default=0.0, server_default="0")
 
 
 class Measurement(Base):
-    """One break measured in one scan; metres, like the geometry that produced it."""
+    """One break measured in one scan by one method version; metres.
+
+    `method` is the measure.METHOD_VERSION that made the row: reprocessing a
+    scan with a newer method adds rows beside the old ones, never over them.
+    `change_m` is the width change since the break's reference measurement
+    (`reference_id`, its first under the same method), measured on the two
+    cross-sections (measure/change.py), with its standard uncertainty; NULL
+    where either section could not be compared.
+    """
 
     __tablename__ = "measurements"
     __table_args__ = (
         # Also the index for "this break's measurements".
-        UniqueConstraint("break_id", "scan_id", name="uq_measurements_break_scan"),
+        UniqueConstraint("break_id", "scan_id", "method", name="uq_measurements_break_scan_method"),
         # History and matching join measurements to scans from the scan side.
         Index("ix_measurements_scan", "scan_id"),
     )
@@ -242,6 +236,13 @@ class Measurement(Base):
     # (k, 3) metres, and the (k,) width at each of those points, packed (packing.py).
     centerline: Mapped[FloatArray] = mapped_column(PackedCentreline())
     width_profile_m: Mapped[FloatArray] = mapped_column(PackedProfile())
+    method: Mapped[str] = mapped_column(String(32))
+    cross_section: Mapped[CrossSection | None] = mapped_column(PackedSection())
+    change_m: Mapped[float | None] = mapped_column(Float)
+    change_sigma_m: Mapped[float | None] = mapped_column(Float)
+    reference_id: Mapped[int | None] = mapped_column(
+        ForeignKey("measurements.id", name="fk_measurements_reference_id")
+    )
 
 
 class Alert(Base):

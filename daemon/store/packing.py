@@ -1,4 +1,4 @@
-"""The compact binary form of centrelines and width profiles in the store.
+"""The compact binary form of centrelines, width profiles and cross-sections in the store.
 
 A centreline (k, 3) metres is kept as k * 3 little-endian int32 whole
 micrometres, row by row (12 bytes a point, against about 30 as JSON text); a
@@ -7,10 +7,15 @@ Both resolutions are those the JSON form had (6 and 7 decimals of a metre),
 far below what a scanner resolves, and int32 spans +-2 km of coordinates and
 214 mm of width. Portable: a BLOB on SQLite, bytea on PostgreSQL.
 
-`pack_centrelines` / `pack_profiles` / `unpack_centrelines` work on many at
-once (one numpy pass for a whole scan); `PackedCentreline` / `PackedProfile`
-are the column types, so the ORM reads float64 arrays back. This module knows
-no tables.
+A cross-section (measure/crosssection.py) of n bins is kept as (n + 1) * 3
+little-endian int32: first the footprint sigma it was binned by (tenths of a
+micrometre) and two zeros, then per bin the offset and depth in tenths of a
+micrometre and the beam count.
+
+`pack_centrelines` / `pack_profiles` / `pack_sections` / `unpack_centrelines`
+work on many at once (one numpy pass for a whole scan); `PackedCentreline` /
+`PackedProfile` / `PackedSection` are the column types, so the ORM reads
+float64 arrays (and sections) back. This module knows no tables.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import numpy as np
 from sqlalchemy import Dialect, LargeBinary
 from sqlalchemy.types import TypeDecorator
 
+from crackwatch.daemon.measure.crosssection import CrossSection
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import StoreError
 
@@ -52,6 +58,39 @@ def pack_centrelines(centrelines: Sequence[FloatArray]) -> list[bytes]:
 def pack_profiles(profiles: Sequence[FloatArray]) -> list[bytes]:
     """Each (k,) metres width profile as its stored bytes."""
     return _pack_many(profiles, PROFILE_UNIT_M, "width profile")
+
+
+def pack_sections(sections: Sequence[CrossSection | None]) -> list[bytes | None]:
+    """Each cross-section as its stored bytes (None stays None)."""
+    given = [s for s in sections if s is not None]
+    for s in given:
+        if np.any(s.count > _LIMIT) or np.any(s.count < 1):
+            raise StoreError(f"a cross-section bin holds {int(s.count.max())} beams")
+    columns = [
+        np.vstack(
+            [
+                [s.sigma_m / PROFILE_UNIT_M, 0.0, 0.0],
+                np.column_stack([s.offset_m / PROFILE_UNIT_M, s.depth_m / PROFILE_UNIT_M, s.count]),
+            ]
+        )
+        for s in given
+    ]
+    packed = iter(_pack_many(columns, 1.0, "cross-section"))
+    return [None if s is None else next(packed) for s in sections]
+
+
+def unpack_section(blob: bytes) -> CrossSection:
+    """The cross-section of stored bytes."""
+    if len(blob) % (3 * _INT32.itemsize) or not blob:
+        raise StoreError(f"a stored cross-section of {len(blob)} bytes is not whole bins")
+    values = np.frombuffer(blob, dtype=_INT32).reshape(-1, 3)
+    bins = values[1:]
+    return CrossSection(
+        bins[:, 0] * PROFILE_UNIT_M,
+        bins[:, 1] * PROFILE_UNIT_M,
+        bins[:, 2].astype(np.intp),
+        float(values[0, 0]) * PROFILE_UNIT_M,
+    )
 
 
 def unpack_centreline(blob: bytes) -> FloatArray:
@@ -106,3 +145,18 @@ class PackedProfile(TypeDecorator[FloatArray]):
 
     def process_result_value(self, value: Any, dialect: Dialect) -> FloatArray | None:
         return None if value is None else unpack_profile(bytes(value))
+
+
+class PackedSection(TypeDecorator[CrossSection]):
+    """A CrossSection in, the same (offsets and depths to 0.1 um) out; stored packed."""
+
+    impl = LargeBinary
+    cache_ok = True
+
+    def process_bind_param(self, value: Any, dialect: Dialect) -> bytes | None:
+        if value is None or isinstance(value, bytes):
+            return value
+        return pack_sections([value])[0]
+
+    def process_result_value(self, value: Any, dialect: Dialect) -> CrossSection | None:
+        return None if value is None else unpack_section(bytes(value))

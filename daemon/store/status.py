@@ -14,6 +14,7 @@ from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
+from crackwatch.daemon.store.methods import active_methods
 from crackwatch.daemon.store.models import Alert, Break, ScanRecord, Target, as_utc
 
 
@@ -21,7 +22,9 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
     """One dict per target.
 
     Keys: scans, processed, failed, kept, last_scan, breaks (active ones),
-    merged_breaks, open_alerts, last_error.
+    merged_breaks, open_alerts, last_error; method (the measurement method
+    history and alerts read, methods.py; None before any measurement),
+    method_scans (the scans it measured) and measured_scans (by any method).
     """
 
     def count(state: str) -> Any:
@@ -77,6 +80,7 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
                 .order_by(ScanRecord.time)
             ).all()
         )
+        methods = active_methods(session)
     return [
         {
             "target": r["name"],
@@ -89,6 +93,9 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
             "merged_breaks": r["merged_breaks"] or 0,
             "open_alerts": r["open_alerts"] or 0,
             "last_error": last_errors.get(r["id"]),
+            "method": None if r["name"] not in methods else methods[r["name"]].method,
+            "method_scans": 0 if r["name"] not in methods else methods[r["name"]].scans,
+            "measured_scans": 0 if r["name"] not in methods else methods[r["name"]].measured_scans,
         }
         for r in rows
     ]

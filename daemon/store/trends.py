@@ -1,17 +1,21 @@
 """Trend figures of one break's width series: growth rate and changes, with uncertainties.
 
-- growth rate: ordinary least squares of width against time, its standard
-  error from the residuals, and the 95 % confidence interval from Student's t
+- growth rate: a robust straight line of width against time: weighted least
+  squares (weights 1 / sigma^2) with Huber's weights on top, so that a scan
+  whose width is off by many sigmas (a measurement gone wrong) counts as if it
+  were only `HUBER_K` sigmas off; the scale of the residuals is their
+  median absolute deviation when that exceeds the sigmas. Its standard error
+  from the weighted residuals, the 95 % confidence interval from Student's t
   with n - 2 degrees of freedom; also the rate's uncertainty propagated from
-  the measurements' own width_sigma (which the residuals miss when a few
-  points happen to line up);
+  the measurements' own sigma (which the residuals miss when a few points
+  happen to line up);
 - change since the first and since the previous measurement, each with the
   uncertainty sqrt(sigma_a^2 + sigma_b^2) of a difference of two independent
   measurements.
 
-`FitSums` holds the running sums a break's row keeps, from which the same
-growth rate follows without reading its measurements again (`FitSums.rate`);
-`fit_trend` on the arrays is the reference it is tested against.
+The widths given are what the store's trend reads: a break's reference width
+plus each scan's change since it (history.py), so the sigmas are those of the
+changes.
 
 Plain numpy/scipy on arrays; no database, no formatting.
 """
@@ -27,6 +31,11 @@ from scipy import stats
 from crackwatch.drivers.arrays import FloatArray
 
 CONFIDENCE = 0.95
+# Huber's constant (in sigmas): 95 % efficiency on Gaussian residuals.
+HUBER_K = 1.345
+MAX_ITERATIONS = 50
+# The residuals' scale from their median absolute deviation, for Gaussian ones.
+MAD_TO_SIGMA = 1.4826
 
 
 @dataclass(frozen=True)
@@ -94,62 +103,6 @@ class Trend:
         return self.rate_fit().rate_lower_bound_mm_per_day()
 
 
-@dataclass(frozen=True)
-class FitSums:
-    """Running sums over a break's measurements for its least-squares growth rate.
-
-    With t in days since a fixed origin (the break's first measurement, so the
-    sums stay small and cancel little), w the width and s its sigma in mm:
-    n, and the sums of t, t^2, w, w^2, t*w, s^2, t*s^2, t^2*s^2. Adding a
-    measurement adds its terms, in any order, so a break's row can keep them
-    up to date at the cost of one measurement.
-    """
-
-    n: int = 0
-    t: float = 0.0
-    tt: float = 0.0
-    w: float = 0.0
-    ww: float = 0.0
-    tw: float = 0.0
-    ss: float = 0.0
-    tss: float = 0.0
-    tts: float = 0.0
-
-    @classmethod
-    def of(cls, days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray) -> FitSums:
-        """The sums of (n,) measurements, t in days since the origin."""
-        t = np.asarray(days, dtype=np.float64)
-        w = np.asarray(width_mm, dtype=np.float64)
-        ss = np.asarray(sigma_mm, dtype=np.float64) ** 2
-        return cls(
-            len(t),
-            *(float(v) for v in (t.sum(), t @ t, w.sum(), w @ w, t @ w, ss.sum(), t @ ss)),
-            float((t * t) @ ss),
-        )
-
-    def rate(self) -> RateFit:
-        """The figures `fit_trend` gives for the same measurements (to rounding)."""
-        n = self.n
-        if n < 2:
-            return RateFit(n, None, None, None, None)
-        t_mean = self.t / n
-        sxx = self.tt - self.t * t_mean
-        # Rounding leaves sxx a few ulps from zero when every t is the same.
-        if sxx <= 1e-12 * max(self.tt, 1.0):
-            return RateFit(n, None, None, None, None)
-        sxy = self.tw - self.w * t_mean
-        rate = sxy / sxx
-        spread_ss = self.tts - 2.0 * t_mean * self.tss + t_mean * t_mean * self.ss
-        rate_sigma = math.sqrt(max(spread_ss, 0.0)) / sxx
-        if n < 3:
-            return RateFit(n, rate, None, None, rate_sigma)
-        syy = self.ww - self.w * self.w / n
-        residual = max(syy - rate * sxy, 0.0)
-        se = math.sqrt(residual / (n - 2) / sxx)
-        half = t_quantile(n - 2) * se
-        return RateFit(n, rate, se, (rate - half, rate + half), rate_sigma)
-
-
 def t_quantile(dof: int, confidence: float = CONFIDENCE) -> float:
     """Two-sided Student's t factor for `dof` degrees of freedom."""
     return float(stats.t.ppf(0.5 + confidence / 2, dof))
@@ -158,7 +111,8 @@ def t_quantile(dof: int, confidence: float = CONFIDENCE) -> float:
 def fit_trend(days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray) -> Trend:
     """The trend of one break from (n,) times in days (any origin), widths and their sigmas.
 
-    The arrays are taken in time order (sorted here if they are not).
+    The arrays are taken in time order (sorted here if they are not); the rate
+    is `robust_rate`'s.
     """
     days = np.asarray(days, dtype=np.float64)
     width = np.asarray(width_mm, dtype=np.float64)
@@ -175,18 +129,7 @@ def fit_trend(days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray) -> T
     previous = float(width[-1] - width[-2]) if n >= 2 else None
     previous_sigma = math.hypot(float(sigma[-1]), float(sigma[-2])) if n >= 2 else None
 
-    centred = days - days.mean()
-    sxx = float(centred @ centred)
-    rate = se = ci = rate_sigma = None
-    # One measurement, or several at one instant, give no slope.
-    if n >= 2 and sxx > 0.0:
-        rate = float(centred @ (width - width.mean())) / sxx
-        rate_sigma = float(np.sqrt(np.sum((centred * sigma) ** 2))) / sxx
-        if n >= 3:
-            residual = width - width.mean() - rate * centred
-            se = math.sqrt(float(residual @ residual) / (n - 2) / sxx)
-            half = t_quantile(n - 2) * se
-            ci = (rate - half, rate + half)
+    rate, se, ci, rate_sigma = robust_rate(days, width, sigma)
     return Trend(
         n=n,
         rate_mm_per_day=rate,
@@ -198,3 +141,57 @@ def fit_trend(days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray) -> T
         change_since_previous_mm=previous,
         change_since_previous_sigma_mm=previous_sigma,
     )
+
+
+def robust_rate(
+    days: FloatArray, width_mm: FloatArray, sigma_mm: FloatArray
+) -> tuple[float | None, float | None, tuple[float, float] | None, float | None]:
+    """(rate, its standard error, 95 % interval, propagated sigma) of the robust line.
+
+    None where undefined: no rate for one time, no error or interval below
+    three measurements. A sigma of zero (a break's reference, whose change is
+    zero by definition) stands for the median of the others.
+    """
+    n = len(days)
+    centred = days - days.mean()
+    if n < 2 or not float(centred @ centred) > 0.0:
+        return None, None, None, None
+    positive = sigma_mm[sigma_mm > 0]
+    floor = float(np.median(positive)) if len(positive) else 1.0
+    sigma = np.where(sigma_mm > 0, sigma_mm, floor)
+    base = 1.0 / sigma**2
+    huber = np.ones(n)
+    for _ in range(MAX_ITERATIONS):
+        weight = base * huber
+        rate, residual = _weighted_line(days, width_mm, weight)
+        if n < 3:
+            break
+        z = np.abs(residual) / sigma
+        scale = max(1.0, MAD_TO_SIGMA * float(np.median(np.abs(z - np.median(z)))))
+        updated = np.minimum(1.0, HUBER_K * scale / np.maximum(z, 1e-12))
+        if np.allclose(updated, huber, atol=1e-6):
+            break
+        huber = updated
+    weight = base * huber
+    rate, residual = _weighted_line(days, width_mm, weight)
+    t_mean = float(weight @ days) / float(weight.sum())
+    sxx = float(weight @ (days - t_mean) ** 2)
+    rate_sigma = float(np.sqrt(np.sum((weight * (days - t_mean) * sigma) ** 2))) / sxx
+    if n < 3:
+        return rate, None, None, rate_sigma
+    chi2 = float(weight @ residual**2) / (n - 2)
+    se = math.sqrt(chi2 / sxx)
+    half = t_quantile(n - 2) * se
+    return rate, se, (rate - half, rate + half), rate_sigma
+
+
+def _weighted_line(
+    days: FloatArray, width_mm: FloatArray, weight: FloatArray
+) -> tuple[float, FloatArray]:
+    """The weighted least-squares slope and the residuals of its line."""
+    total = float(weight.sum())
+    t_mean = float(weight @ days) / total
+    w_mean = float(weight @ width_mm) / total
+    dt_ = days - t_mean
+    rate = float(weight @ (dt_ * (width_mm - w_mean))) / float(weight @ dt_**2)
+    return rate, width_mm - w_mean - rate * dt_
