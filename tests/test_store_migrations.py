@@ -421,7 +421,11 @@ def test_concurrent_upgrades_migrate_once(new_database) -> None:
     assert results == [head_revision()] * 4
     assert [r["width_mm"] for r in (x.to_json() for x in history(stores[0]))] == [2.0, 2.1, 3.0]
     with stores[0].session() as s:
-        assert [b.fit_n for b in s.scalars(select(Break).order_by(Break.id))] == [2, 1]
+        # Each revision ran once: the first method's rows, as many as there were.
+        per_break = s.execute(
+            text("SELECT break_id, count(*), min(method) FROM measurements GROUP BY break_id")
+        ).all()
+        assert sorted((n, m) for _, n, m in per_break) == [(1, "1"), (2, "1")]
     for store in stores:
         store.close()
 
@@ -444,7 +448,7 @@ def test_packing_revision_converts_both_ways(database: str | Path) -> None:
 
     as_json = rows()
     assert parsed(as_json[1][1]) == line(0.001)
-    assert [r.to_json()["width_mm"] for r in history(store)] == [2.0, 2.1, 3.0]
+    assert [round(r[2] * 1e3, 3) for r in measurement_figures(store)] == [2.0, 2.1, 3.0]
     upgrade(store)
     packed = rows()
     assert all(isinstance(r[1], bytes) and len(r[1]) == 11 * 12 for r in packed)
