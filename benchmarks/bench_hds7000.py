@@ -15,7 +15,8 @@ import time
 
 from crackwatch.drivers.hds7000.driver import HDS7000Scanner
 from crackwatch.sim.backend import SimScanner
-from crackwatch.sim.virtual import PtyServer, TcpServer, VirtualInstrument, attach, detach
+from crackwatch.sim.links import PtyServer, TcpServer, attach, detach
+from crackwatch.sim.virtual import VirtualInstrument
 
 AT = dt.datetime(2026, 1, 1, tzinfo=dt.UTC)
 STEP_MRAD = 1.0

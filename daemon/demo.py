@@ -40,8 +40,9 @@ from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.hds7000.driver import HDS7000Scanner
 from crackwatch.drivers.scanner import Scanner
 from crackwatch.sim.backend import SimScanner
+from crackwatch.sim.links import PtyServer, running
 from crackwatch.sim.scene import Scene, default_scene
-from crackwatch.sim.virtual import Faults, PtyServer, VirtualInstrument, running
+from crackwatch.sim.virtual import Faults, VirtualInstrument
 
 DEMO_TARGET = "demo-panel"
 WIRE_TARGET = "demo-wire"

@@ -2,11 +2,11 @@
 
 pyserial looks a URL scheme up as the module `protocol_<scheme>` in each package of
 `serial.protocol_handler_packages`; importing `crackwatch.sim.virtual` adds this
-package there. All the work is in `crackwatch.sim.virtual.Serial`.
+package there. All the work is in `crackwatch.sim.links.Serial`.
 """
 
 from __future__ import annotations
 
-from crackwatch.sim.virtual import Serial
+from crackwatch.sim.links import Serial
 
 __all__ = ["Serial"]

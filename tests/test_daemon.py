@@ -374,7 +374,8 @@ def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
 ):
     """The virtual instrument on a pty loses its scan mid-transfer once (a restart)."""
     from crackwatch.drivers.hds7000.driver import HDS7000Scanner
-    from crackwatch.sim.virtual import Faults, PtyServer, VirtualInstrument, running
+    from crackwatch.sim.links import PtyServer, running
+    from crackwatch.sim.virtual import Faults, VirtualInstrument
 
     monkeypatch.setattr("crackwatch.daemon.scheduler.BACKOFF_S", 0.01)
     instrument = VirtualInstrument(

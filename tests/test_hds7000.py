@@ -35,17 +35,8 @@ from crackwatch.drivers.hds7000.driver import HDS7000Scanner
 from crackwatch.drivers.scan import Scan
 from crackwatch.drivers.scanner import backend_options, make_scanner
 from crackwatch.sim.backend import SimScanner
-from crackwatch.sim.virtual import (
-    Faults,
-    PtyServer,
-    TcpServer,
-    VirtualInstrument,
-    attach,
-    detach,
-    parse_faults,
-    running,
-    serve,
-)
+from crackwatch.sim.links import PtyServer, TcpServer, attach, detach, running, serve
+from crackwatch.sim.virtual import Faults, VirtualInstrument, parse_faults
 
 T0 = dt.datetime(2026, 3, 1, 12, 0, 0, 123456, tzinfo=dt.UTC)
 SEED = 5
