@@ -90,6 +90,11 @@ def scenes() -> dict[str, Scene]:
         ),
         "paper scan 1": builtin_scene("paper-scan1"),
         "paper scan 2": builtin_scene("paper-scan2"),
+        "fork 20° off rounded": builtin_scene("fork-shallow"),
+        "fork 35° V off rect": builtin_scene("fork-mid"),
+        "fork 60° tapering": builtin_scene("fork-steep"),
+        "crossings 60° and 35°": builtin_scene("crossing"),
+        "along the columns": builtin_scene("column"),
         "no break": dataclasses.replace(base, grooves=()),
     }
 

@@ -48,6 +48,8 @@ class Groove:
             along the last segment.
         parent: index of the break this one branches off (its start lies in the parent's
             mouth), or None.
+        crosses: index of a break this one crosses (an X: their mouths overlap where they
+            cross, each runs on through the other), or None.
 
     The ends of the centreline are cut square (an end wall across the break); the break
     may run past the panel's edge, where it opens the panel's side.
@@ -67,6 +69,7 @@ class Groove:
     length_rate_m_per_s: float = 0.0
     length_accel_m_per_s2: float = 0.0
     parent: int | None = None
+    crosses: int | None = None
     section: Section = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -110,6 +113,8 @@ class Groove:
             raise InputError("groove epoch must be timezone-aware (UTC)")
         if self.parent is not None and (isinstance(self.parent, bool) or self.parent < 0):
             raise InputError(f"groove parent must be a break index >= 0, got {self.parent}")
+        if self.crosses is not None and (isinstance(self.crosses, bool) or self.crosses < 0):
+            raise InputError(f"groove crosses must be a break index >= 0, got {self.crosses}")
 
     @property
     def vertices_m(self) -> FloatArray:

@@ -48,6 +48,11 @@ BUILTIN_SCENES = {
     "default": "default.toml",
     "paper-scan1": "paper_scan1.toml",
     "paper-scan2": "paper_scan2.toml",
+    "fork-shallow": "fork_shallow.toml",
+    "fork-mid": "fork_mid.toml",
+    "fork-steep": "fork_steep.toml",
+    "crossing": "crossing.toml",
+    "column": "column.toml",
 }
 
 
@@ -221,6 +226,10 @@ class Scene:
                 )
             if g.parent is not None and not (0 <= g.parent < len(self.grooves) and g.parent != i):
                 raise InputError(f"groove[{i}]: parent {g.parent} is not another break")
+            if g.crosses is not None and not (
+                0 <= g.crosses < len(self.grooves) and g.crosses != i
+            ):
+                raise InputError(f"groove[{i}]: crosses {g.crosses} is not another break")
         self.validate_at(self.epoch)
 
     @property
@@ -274,7 +283,8 @@ class Scene:
                 )
         for i in range(len(profiles)):
             for j in range(i + 1, len(profiles)):
-                if self.grooves[j].parent == i or self.grooves[i].parent == j:
+                gi, gj = self.grooves[i], self.grooves[j]
+                if j in (gi.parent, gi.crosses) or i in (gj.parent, gj.crosses):
                     continue
                 if polylines_overlap(profiles[i], profiles[j]):
                     raise InputError(f"groove[{i}] and groove[{j}] overlap at {t.isoformat()}")
@@ -314,6 +324,7 @@ _GROOVE_FIELDS: dict[str, tuple[str, bool]] = {
     "shape": ("string", False),
     "epoch": ("datetime", False),
     "parent": ("integer", False),
+    "crosses": ("integer", False),
 }
 _SCENE_FIELDS: dict[str, tuple[str, bool]] = {
     "epoch": ("datetime", True),

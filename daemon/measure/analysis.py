@@ -23,10 +23,12 @@ from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.centerline import (
     densify_uv,
     distance_to,
+    joined_across,
+    kept_spans,
     trace_paths,
-    trimmed_at_junctions,
 )
 from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
+from crackwatch.daemon.measure.junction import Junctions, completed
 from crackwatch.daemon.measure.mixed import mixed_pixels
 from crackwatch.daemon.measure.profile import ProfileSettings, measure_path
 from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
@@ -162,28 +164,36 @@ def measure_breaks(
     paths: list[FloatArray] = []
     of_region: list[int] = []
     for i, r in enumerate(regions):
-        traced = trace_paths(uv[r], area[r], spacing)
+        traced = trace_paths(uv[r], area[r], spacing, panel.depth_m[r])
         paths += traced
         of_region += [i] * len(traced)
     if not paths:
         return ScanMeasurement(panel=panel, breaks=())
     owners = _owners(paths, of_region, regions, uv, spacing)
     widths = _widths(paths, owners, area, spacing)
-    trimmed = trimmed_at_junctions(paths, [w / 2 + spacing for w in widths], spacing / 4)
-    of_region = [i for i, p in zip(of_region, trimmed, strict=True) if p is not None]
-    paths = [p for p in trimmed if p is not None]
+    paths = joined_across(paths, [w / 2 + spacing for w in widths], spacing)
+    spans = kept_spans(paths, [w / 2 + spacing for w in widths], spacing / 4)
+    kept = [k for k, span in enumerate(spans) if span is not None]
+    full = [paths[k] for k in kept]
+    kept_spans_ = [span for span in spans if span is not None]
+    of_region = [of_region[k] for k in kept]
+    paths = [p[a : b + 1] for p, (a, b) in zip(full, kept_spans_, strict=True)]
     owners = _owners(paths, of_region, regions, uv, spacing)
     widths = _widths(paths, owners, area, spacing)
-    # A beam is integrated across the break whose path is nearest to it, so
-    # breaks that meet or run close do not count each other's beams.
+    # A beam is integrated across the break whose whole path (to its junction
+    # nodes) is nearest to it, so breaks that meet or run close do not count
+    # each other's beams: a branch's root claims the beams along it in its
+    # parent's mouth, which its parent's stations there then do without.
     # Beams beyond any break's reach (its width, the footprint, a spacing or two)
     # are no one's: bounding the search keeps it cheap on a fine scan.
-    dense = [densify_uv(p, spacing / 4)[0] for p in paths]
+    dense = [densify_uv(p, spacing / 4)[0] for p in full]
     range_m = float(np.median(np.linalg.norm(panel.mouths.xyz - panel.scanner_position, axis=1)))
-    bound = max(widths) + 3 * footprint_sigma_m(range_m) + 2 * spacing
+    sigma0 = footprint_sigma_m(range_m)
+    bound = max(widths) + 3 * sigma0 + 2 * spacing
     labels = np.append(np.repeat(np.arange(len(paths)), [len(d) for d in dense]), -1)
     _, j = cKDTree(np.vstack(dense)).query(uv, distance_upper_bound=bound)
     nearest_path = labels[np.minimum(j, len(labels) - 1)]
+    junctions = Junctions(full, kept_spans_, 3 * sigma0 + spacing, spacing)
 
     def measure(k: int, blur: ScanBlur | None) -> MeasuredBreak | None:
         return measure_path(
@@ -216,6 +226,7 @@ def measure_breaks(
     if ratios:
         blur = ScanBlur(float(np.median(ratios)), float(np.max(ratios)), mixing)
     measured = [b if _keeps(b, mixing) else measure(k, blur) for k, b in enumerate(measured)]
+    measured = completed(measured, junctions, panel.plane)
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))
 
 
