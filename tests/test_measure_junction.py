@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.centerline import distance_to, trace_paths
 from crackwatch.daemon.measure.evaluate import BUFFER_M, densify
-from crackwatch.daemon.measure.junction import END_STATIONS, _bridged
+from crackwatch.daemon.measure.junction import _bridged
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.sim.backend import BEAMS
 from crackwatch.sim.instrument import simulate_scan
@@ -183,19 +183,23 @@ def test_an_x_of_strips_is_two_paths_each_straight_through(angle_deg):
 
 def test_stations_in_another_mouth_take_the_breaks_own_widths():
     line = np.column_stack([np.arange(14.0), np.zeros(14)])
-    widths = np.array([np.nan, 9, 9, 4, 4, 6, 9, 4, 5, 5, 4, 6, 4, np.nan])
+    # A break tapering by 0.5 a station; stations 1, 2 and 6 lie in another mouth
+    # (reading its beams), 0 and 13 are new stations towards its nodes.
+    true = 10.0 - 0.5 * np.arange(14)
+    widths = true.copy()
+    widths[[1, 2, 6]] = [15.0, 14.0, 3.0]
+    widths[[0, 13]] = np.nan
     inside = np.zeros(14, dtype=bool)
     inside[[1, 2, 6]] = True
     got = _bridged(line, widths, inside)
-    # Interior: interpolated between its neighbours; past the ends: the median
-    # of the END_STATIONS own stations nearest to each end.
-    start = np.median(widths[[3, 4, 5, 7, 8, 9, 10, 11][:END_STATIONS]])
-    end = np.median(widths[[3, 4, 5, 7, 8, 9, 10, 11, 12][-END_STATIONS:]])
-    np.testing.assert_allclose(got[[0, 1, 2]], start)
-    assert got[6] == pytest.approx(5.0)
-    np.testing.assert_allclose(
-        got[[3, 4, 5, 7, 8, 9, 10, 11, 12]], widths[[3, 4, 5, 7, 8, 9, 10, 11, 12]]
-    )
-    assert got[13] == pytest.approx(end)
+    # Interior: interpolated between its neighbours; past the ends: its own
+    # stations' line, so the taper runs on towards the nodes, within the middle
+    # half of the widths its own stations measured.
+    lo, hi = np.quantile(true[[3, 4, 5, 7, 8, 9, 10, 11, 12]], [0.25, 0.75])
+    np.testing.assert_allclose(got[3:13], true[3:13])
+    np.testing.assert_allclose(got[[0, 1, 2, 13]], np.clip(true[[0, 1, 2, 13]], lo, hi))
     # A break wholly inside another keeps what it measured.
-    np.testing.assert_allclose(_bridged(line[:3], widths[1:4], np.ones(3, bool)), [9, 9, 4])
+    np.testing.assert_allclose(_bridged(line[:3], widths[1:4], np.ones(3, bool)), widths[1:4])
+    # One own station: its width all along.
+    one = np.array([np.nan, 4.0, np.nan])
+    np.testing.assert_allclose(_bridged(line[:3], one, np.zeros(3, bool)), [4.0, 4.0, 4.0])

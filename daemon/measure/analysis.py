@@ -193,7 +193,7 @@ def measure_breaks(
     labels = np.append(np.repeat(np.arange(len(paths)), [len(d) for d in dense]), -1)
     _, j = cKDTree(np.vstack(dense)).query(uv, distance_upper_bound=bound)
     nearest_path = labels[np.minimum(j, len(labels) - 1)]
-    junctions = Junctions(full, kept_spans_, 3 * sigma0 + spacing, spacing)
+    junctions = Junctions(full, kept_spans_, spacing, spacing)
 
     def measure(k: int, blur: ScanBlur | None) -> MeasuredBreak | None:
         return measure_path(

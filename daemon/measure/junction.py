@@ -21,16 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.stats import theilslopes
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.centerline import densify_uv
-from crackwatch.daemon.measure.profile import WINDOW_SPACINGS
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.drivers.arrays import BoolArray, FloatArray
-
-# A break's width past its last own station: the median of this many of them
-# (stations are a spacing apart, so two of the profile's windows).
-END_STATIONS = round(2 * WINDOW_SPACINGS)
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,9 +123,11 @@ def _beyond(samples: FloatArray, end: FloatArray, inner: FloatArray) -> BoolArra
 def _bridged(line: FloatArray, widths: FloatArray, inside: BoolArray) -> FloatArray:
     """Widths at the `inside` stations (and NaN ones) from the break's own stations:
     between two of them, interpolated along the line; past its first or last, the
-    median of its END_STATIONS own stations nearest that end (one station next to
-    a junction may still hold a beam of the other break). Unchanged where it has
-    no own station."""
+    straight line through all of them along the centreline (Theil-Sen: robust to a
+    station next to a junction that still holds a beam of the other break), so a
+    tapering branch keeps its taper towards the node (within the middle half of
+    the widths its own stations measured) and a steady one its median.
+    Unchanged where it has no own station."""
     own = ~inside & np.isfinite(widths)
     if not own.any():
         finite = np.isfinite(widths)
@@ -138,6 +136,13 @@ def _bridged(line: FloatArray, widths: FloatArray, inside: BoolArray) -> FloatAr
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))])
     index = np.flatnonzero(own)
     out = np.where(own, widths, np.interp(arc, arc[own], widths[own]))
-    out[: index[0]] = np.median(widths[index[:END_STATIONS]])
-    out[index[-1] + 1 :] = np.median(widths[index[-END_STATIONS:]])
+    ends = np.r_[: index[0], index[-1] + 1 : len(out)]
+    if own.sum() >= 2 and np.ptp(arc[own]) > 0:
+        slope, intercept, _, _ = theilslopes(widths[own], arc[own])
+    else:
+        slope, intercept = 0.0, float(np.median(widths[own]))
+    # Carried past its stations, the line stays within the middle half of the
+    # widths they measured (one noisy station does not set the end's width).
+    lo, hi = (float(q) for q in np.quantile(widths[own], [0.25, 0.75]))
+    out[ends] = np.clip(intercept + slope * arc[ends], max(lo, 0.0), max(hi, 0.0))
     return out
