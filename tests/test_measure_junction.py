@@ -15,12 +15,12 @@ import pytest
 from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure.centerline import distance_to, trace_paths
-from crackwatch.daemon.measure.evaluate import BUFFER_M, densify
-from crackwatch.daemon.measure.junction import _bridged
+from crackwatch.daemon.measure.junction import bridged_widths
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.sim.backend import BEAMS
 from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Groove, Scene
+from crackwatch.sim.score import BUFFER_M, densify
 
 SPACING = 0.001
 PARENT_HEADING = math.atan2(0.03, 0.22)
@@ -191,7 +191,7 @@ def test_stations_in_another_mouth_take_the_breaks_own_widths():
     widths[[0, 13]] = np.nan
     inside = np.zeros(14, dtype=bool)
     inside[[1, 2, 6]] = True
-    got = _bridged(line, widths, inside)
+    got = bridged_widths(line, widths, inside)
     # Interior: interpolated between its neighbours; past the ends: its own
     # stations' line, so the taper runs on towards the nodes, within the middle
     # half of the widths its own stations measured.
@@ -199,7 +199,7 @@ def test_stations_in_another_mouth_take_the_breaks_own_widths():
     np.testing.assert_allclose(got[3:13], true[3:13])
     np.testing.assert_allclose(got[[0, 1, 2, 13]], np.clip(true[[0, 1, 2, 13]], lo, hi))
     # A break wholly inside another keeps what it measured.
-    np.testing.assert_allclose(_bridged(line[:3], widths[1:4], np.ones(3, bool)), widths[1:4])
+    np.testing.assert_allclose(bridged_widths(line[:3], widths[1:4], np.ones(3, bool)), widths[1:4])
     # One own station: its width all along.
     one = np.array([np.nan, 4.0, np.nan])
-    np.testing.assert_allclose(_bridged(line[:3], one, np.zeros(3, bool)), [4.0, 4.0, 4.0])
+    np.testing.assert_allclose(bridged_widths(line[:3], one, np.zeros(3, bool)), [4.0, 4.0, 4.0])

@@ -71,7 +71,7 @@ def completed(
             reach = half[j] + half[k] + junctions.band_m
             near = distance_to_line(junctions.full_uv[j], line, junctions.spacing_m / 4)
             inside |= near <= reach
-        widths = _bridged(line, widths, inside)
+        widths = bridged_widths(line, widths, inside)
         centreline = plane.origin + line[:, :1] * e1 + line[:, 1:] * e2
         length = float(np.linalg.norm(np.diff(centreline, axis=0), axis=1).sum())
         out.append(
@@ -90,7 +90,7 @@ def _extended(
 ) -> tuple[FloatArray, FloatArray]:
     """The measured line (k, 2) with the samples of its whole path `full` beyond the
     stretch `span` it was measured along, at the ends that span cut; the new samples'
-    widths are NaN (`_bridged` fills them)."""
+    widths are NaN (`bridged_widths` fills them)."""
     head = full[: span[0]] if span[0] > 0 else full[:0]
     tail = full[span[1] + 1 :] if span[1] < len(full) - 1 else full[:0]
     # Only the samples beyond the measured line's ends (it may reach past its
@@ -120,7 +120,7 @@ def _beyond(samples: FloatArray, end: FloatArray, inner: FloatArray) -> BoolArra
     return (samples - end) @ outward > 0
 
 
-def _bridged(line: FloatArray, widths: FloatArray, inside: BoolArray) -> FloatArray:
+def bridged_widths(line: FloatArray, widths: FloatArray, inside: BoolArray) -> FloatArray:
     """Widths at the `inside` stations (and NaN ones) from the break's own stations:
     between two of them, interpolated along the line; past its first or last, the
     straight line through all of them along the centreline (Theil-Sen: robust to a
