@@ -13,6 +13,7 @@ groove it measured (the simulator's truth), one break per groove.
 
 from __future__ import annotations
 
+import itertools
 import random
 import signal
 import subprocess
@@ -174,8 +175,20 @@ def test_four_daemons_killed_at_random_share_one_database(pg_database, tmp_path:
             assert all(len(g) == 1 for g in groove_of_break.values()), (
                 f"{target}: a break's measurements are of different grooves: {groove_of_break}"
             )
-            owners = [next(iter(g)) for g in groove_of_break.values()]
-            assert len(owners) == len(set(owners)), f"{target}: one groove, two breaks"
+            # One groove may read as two pieces in a scan at this step (a measurement
+            # matter): such breaks share that scan. Two breaks of one groove that never
+            # share a scan are an identity lost across a kill.
+            scans_of_break: dict[int, set[int]] = {}
+            for r in rows:
+                scans_of_break.setdefault(r.break_id, set()).add(r.scan_id)
+            by_groove: dict[int, list[int]] = {}
+            for break_id, g in groove_of_break.items():
+                by_groove.setdefault(next(iter(g)), []).append(break_id)
+            for groove, ids in by_groove.items():
+                for a, b in itertools.combinations(ids, 2):
+                    assert scans_of_break[a] & scans_of_break[b], (
+                        f"{target}: groove {groove} has breaks {a} and {b} that never share a scan"
+                    )
         # Nothing recorded under a target no daemon ran.
         names = conn.execute(text("SELECT name FROM targets ORDER BY name")).scalars()
         assert list(names) == targets

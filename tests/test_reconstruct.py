@@ -34,6 +34,7 @@ from crackwatch.daemon.alpha.delaunay import (
     sorted_rows,
     tetrahedralize,
 )
+from crackwatch.daemon.alpha.faces import faces_across, faces_once
 from crackwatch.drivers.errors import GeometryError, InputError
 
 Face = tuple[int, int, int]
@@ -590,15 +591,16 @@ def test_boundary_without_neighbours_equals_boundary_across_neighbours(alpha: fl
     pts = scan_like(30, 20)
     cx = alpha_complex(pts, backend="cgal")
     inner = cx.interior(alpha)
-    once = cx._faces_once(inner)
+    simplices, positive = cx.simplices, cx.tet_positive
+    once = faces_once(simplices, positive, inner)
     assert not cx.tetrahedra.neighbors_known
-    across = cx._faces_across(inner, None, cx.neighbors)
+    across = faces_across(simplices, positive, inner, None, cx.neighbors)
     assert len(once) == len(across) > 0
     assert oriented(once) == oriented(across)
     adjacency = cx._adjacency(alpha)
-    assert oriented(cx._faces_across(inner, adjacency.tets, adjacency.neighbors)) == oriented(
-        across
-    )
+    assert oriented(
+        faces_across(simplices, positive, inner, adjacency.tets, adjacency.neighbors)
+    ) == oriented(across)
 
 
 @needs_cgal

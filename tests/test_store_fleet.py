@@ -22,7 +22,7 @@ from crackwatch.daemon.scheduler import Daemon
 from crackwatch.daemon.store import open_store, record_measurements, record_scan, upgrade
 from crackwatch.daemon.store.cycles import advance_cycle, start_cycle
 from crackwatch.daemon.store.db import Store
-from crackwatch.daemon.store.models import Break, Cycle
+from crackwatch.daemon.store.models import Break, Cycle, Measurement
 from crackwatch.daemon.store.ownership import claim_targets
 from crackwatch.drivers.errors import StoreError
 
@@ -167,7 +167,7 @@ def test_concurrent_writers_of_one_break_match_it(store: Store, database) -> Non
     assert {label for mine in labels for label in mine} == {"B1"}
     with store.session() as s:
         assert s.scalar(select(func.count()).select_from(Break)) == 1
-        assert s.scalar(select(Break.fit_n)) == 12
+        assert s.scalar(select(func.count()).select_from(Measurement)) == 12
 
 
 def test_a_transaction_that_lost_a_race_is_run_again() -> None:

@@ -51,11 +51,7 @@ def completed(
     breaks: list[MeasuredBreak | None], junctions: Junctions, plane: ReferencePlane
 ) -> list[MeasuredBreak | None]:
     """Each break extended to its nodes, its widths inside other mouths its own."""
-    e1, e2 = plane.basis()
-    lines = [
-        None if b is None else (b.centerline_m - plane.origin) @ np.column_stack([e1, e2])
-        for b in breaks
-    ]
+    lines = [None if b is None else plane.uv(b.centerline_m) for b in breaks]
     half = [0.0 if b is None else b.width_median_m / 2 for b in breaks]
     out: list[MeasuredBreak | None] = []
     for k, b in enumerate(breaks):
@@ -72,7 +68,7 @@ def completed(
             near = distance_to_line(junctions.full_uv[j], line, junctions.spacing_m / 4)
             inside |= near <= reach
         widths = bridged_widths(line, widths, inside)
-        centreline = plane.origin + line[:, :1] * e1 + line[:, 1:] * e2
+        centreline = plane.point_at(line)
         length = float(np.linalg.norm(np.diff(centreline, axis=0), axis=1).sum())
         out.append(
             dataclasses.replace(b, centerline_m=centreline, width_profile_m=widths, length_m=length)
