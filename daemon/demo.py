@@ -56,6 +56,10 @@ DEMO_RATES_M_PER_S = (0.4e-3 / DAY_S, 0.0)
 # machine delays or loses a cycle. B2's change stays within noise, far (about 3.5
 # sigma) from its alert.
 DEMO_ALERTS = AlertThresholds(change_mm=0.5)
+# The card's instrument: its footprint straddles each edge and returns mixed pixels, so
+# a wall's position shows between the beams. The ideal single ray sees each wall only
+# as a step between two beams, and a wall moving within that gap goes unseen.
+DEMO_BEAM = "hds7000"
 # The virtual instrument restarts inside the third point block of its first
 # scan and forgets it: the driver reports the scan incomplete, the daemon retries.
 DEMO_FAULT = Faults(disconnect_after_blocks=2, forget_on_disconnect=True)
@@ -162,7 +166,9 @@ def run_demo(
     )
     instrument = VirtualInstrument(
         # Its own noise seed, so the two targets are two independent instruments.
-        SimScanner(scene=scene, step_mrad=step_mrad, seed=1, clock=clocks[WIRE_TARGET]),
+        SimScanner(
+            scene=scene, step_mrad=step_mrad, seed=1, clock=clocks[WIRE_TARGET], beam=DEMO_BEAM
+        ),
         DEMO_FAULT,
     )
     with running(PtyServer(instrument)) as server:
@@ -170,7 +176,9 @@ def run_demo(
         def scanner_for(target: TargetConfig) -> Scanner:
             if target.name == WIRE_TARGET:
                 return HDS7000Scanner(server.url, timeout_s=2.0, retries=2, backoff_s=0.05)
-            return SimScanner(scene=scene, step_mrad=step_mrad, clock=clocks[DEMO_TARGET])
+            return SimScanner(
+                scene=scene, step_mrad=step_mrad, clock=clocks[DEMO_TARGET], beam=DEMO_BEAM
+            )
 
         daemon = Daemon(config, state_dir, store, scanner_factory=scanner_for, max_cycles=cycles)
         daemon.run()

@@ -172,18 +172,12 @@ def test_plots_are_png_files(tmp_path: Path, capsys):
     assert not (tmp_path / "none.png").exists()
 
 
-@pytest.mark.xfail(
-    reason="in a full run (clean clone, CI=true) the demo raises no alert, alone it does: "
-    "an order dependence not yet found",
-    strict=False,
-)
 def test_demo_raises_an_alert_that_status_shows_and_ack_closes(tmp_path: Path, capsys):
     state = tmp_path / "state"
-    # B1 widens 0.2 mm/s: by the 6th cycle, 2 s apart, it has widened 2 mm, and the
-    # demo's 0.5 mm change alert fires once the change exceeds it by 2 sigma; B2 is
-    # stable and raises none.
-    # In its own process: after an in-process `analyze` of a LAS cloud (tests/test_beams.py)
-    # an in-process demo raises no alert; that leak is not found yet.
+    # B1 widens 0.4 mm a day over six daily scans: 2 mm, and the demo's 0.5 mm change
+    # alert fires once the median of the last three changes exceeds it by 2 sigma; B2
+    # is stable and raises none. The demo scans with the card's beam: with single rays a
+    # wall moves unseen between two beams and B1's change can read short by 1 mm.
     demo = subprocess.run(
         [sys.executable, "-m", "crackwatch.daemon.cli", "demo", "--state-dir", str(state),
          "--cycles", "6", "--interval-s", "2", "--step-mrad", "3"],
