@@ -2,7 +2,7 @@
 
 Scans the paper's Scan 1 scene (rough, grained panel with five breaks) at 1 mrad over a
 window of 341 x 337 = 114,917 beams (the paper's scan had 114,997 points) with the card's
-beam at 16 sub-rays, and checks that the cost is linear in beams x sub-rays: the same
+beam at 16 sub-rays (the default is 64), and checks that the cost is linear in beams x sub-rays: the same
 scene at half the beams (1.414 mrad over the same window) and at 32 sub-rays. For each it
 prints the best of --rounds rounds of wall and CPU time (CPU time is what a busy shared
 machine disturbs least; the work runs on up to `MAX_THREADS` threads, so CPU can exceed
@@ -46,7 +46,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=3)
     args = parser.parse_args()
-    card16 = HDS7000.beam
+    card16 = replace(HDS7000.beam, sub_rays=16)
     card32 = replace(card16, sub_rays=32)
     runs = [
         ("ideal, 1 ray", 1e-3, None, 1),

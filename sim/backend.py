@@ -4,7 +4,7 @@ Importing this module registers the backend as "sim". Each `scan()` simulates th
 at the time the clock gives, so a fake clock makes a growing groove grow; the truth of
 the last scan is kept in `last_truth`. The `beam` option picks the beam model: "ideal"
 (one exact ray per beam, the default) or "hds7000" (the card's Gaussian footprint with
-16 sub-rays, mixed pixels, power-dependent noise and dropouts). No serial link, no timing
+64 sub-rays, mixed pixels, power-dependent noise and dropouts). No serial link, no timing
 of a real scan (the virtual instrument on a pty or TCP port is another module).
 """
 

@@ -47,7 +47,9 @@ class BeamProfile:
         footprint_m: 1/e^2 diameter of the footprint at `footprint_range_m`.
         footprint_range_m: where `footprint_m` holds.
         divergence_rad: full-angle divergence; the diameter grows by this times range.
-        sub_rays: sub-rays per beam (at least 16 for the targets of the simulator).
+        sub_rays: sub-rays per beam. 64 by default: the smallest count whose footprint,
+            projected across a break of any direction, has the Gaussian's standard
+            deviation to within 5 % (16: -10 % to +9 %; 64: +-3 %; docs/simulator.md).
         reference_range_m: range at which a normal, fully reflecting target returns
             power 1 (the intensity scale; the PTX intensity is this power, clipped to 1).
         noise_reference_power: power at which the range sigma is the scene's sigma.
@@ -57,7 +59,7 @@ class BeamProfile:
     footprint_m: float = 3.5e-3
     footprint_range_m: float = 0.1
     divergence_rad: float = 0.3e-3
-    sub_rays: int = 16
+    sub_rays: int = 64
     reference_range_m: float = 1.0
     noise_reference_power: float = 0.8
     dropout_power: float = 0.005
