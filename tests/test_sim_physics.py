@@ -406,7 +406,7 @@ def test_sim_backend_beam_and_preset_options() -> None:
         scan = s.scan()
         assert s.last_truth is not None and s.last_truth.mixed.any()
     assert scan.settings.step_rad == pytest.approx(3.5e-3)
-    assert scan.settings.quality == "footprint-16"
+    assert scan.settings.quality == "footprint-64"
     with pytest.raises(Exception, match="unknown beam"):
         make_scanner("sim", beam="laser")
     with pytest.raises(Exception, match="field of view"):

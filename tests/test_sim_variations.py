@@ -222,7 +222,8 @@ def test_strongest_return_picks_the_brighter_surface(interior: float, surface: s
     edge = np.array([[0.0, DISTANCE_M, WIDTH_M / 2]])
     hits = cast_rays(*sub_rays(edge / np.linalg.norm(edge), HDS7000.beam), scene, EPOCH)
     on_floor = int((hits.surface == Surface.GROOVE_FLOOR).sum())
-    assert 6 <= on_floor <= 10  # the footprint straddles the edge
+    k = HDS7000.beam.sub_rays
+    assert 0.375 * k <= on_floor <= 0.625 * k  # the footprint straddles the edge
     returns = combine(hits, reflectance_of(hits, scene), HDS7000.beam, Mixing("strongest"))
     face_range = np.linalg.norm(edge)
     want = face_range + DEPTH_M * face_range / DISTANCE_M if surface == "floor" else face_range
