@@ -2,11 +2,12 @@
 
 Scans the paper's Scan 1 scene (rough, grained panel with five breaks) at 1 mrad over a
 window of 341 x 337 = 114,917 beams (the paper's scan had 114,997 points) with the card's
-beam at 16 sub-rays (the default is 64), and checks that the cost is linear in beams x sub-rays: the same
-scene at half the beams (1.414 mrad over the same window) and at 32 sub-rays. For each it
-prints the best of --rounds rounds of wall and CPU time (CPU time is what a busy shared
-machine disturbs least; the work runs on up to `MAX_THREADS` threads, so CPU can exceed
-wall) and the cost per million sub-rays. The ideal single-ray model is timed too.
+beam at 16 sub-rays (the simulator's default is 64), and checks that the cost is linear
+in beams x sub-rays: the same scene at half the beams (1.414 mrad over the same window)
+and at 32 sub-rays. For each it prints the best of --rounds rounds of wall and CPU time
+(CPU time is what a busy shared machine disturbs least; the work runs on up to
+`MAX_THREADS` threads, so CPU can exceed wall) and the cost per million sub-rays. The
+ideal single-ray model is timed too.
 
 Run: `.venv/bin/python benchmarks/bench_sim.py [--rounds 3]`. Not a test: it asserts
 nothing.
