@@ -1,4 +1,4 @@
-"""Shared fixtures: the store on SQLite and on a throw-away PostgreSQL server, simulated scans.
+"""Shared fixtures: the store on SQLite and on a throw-away PostgreSQL server, the default scene.
 
 `store` (and `database`, what it is opened from) runs each test that takes it
 twice: on a SQLite file in a fresh state directory and on an empty database
@@ -9,8 +9,6 @@ CI (CI=true), where that is a failure.
 
 from __future__ import annotations
 
-import dataclasses
-import datetime as dt
 import os
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -19,10 +17,7 @@ import pytest
 from pg_server import PgServer, ServerUnavailable
 
 from crackwatch.daemon.store import Store, open_store, upgrade
-from crackwatch.drivers.scan import Scan
-from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Scene, default_scene
-from crackwatch.sim.truth import Truth
 
 BACKENDS = ("sqlite", "postgresql")
 
@@ -87,31 +82,7 @@ def store(database: str | Path) -> Iterator[Store]:
     s.close()
 
 
-@pytest.fixture
-def sqlite_store(tmp_path: Path) -> Iterator[Store]:
-    """An empty store in `tmp_path / "state"` (real SQLite file), for SQLite's own behaviour."""
-    s = open_store(tmp_path / "state")
-    upgrade(s)
-    yield s
-    s.close()
-
-
 @pytest.fixture(scope="session")
 def scene() -> Scene:
+    """The default scene (sim/scenes/default.toml)."""
     return default_scene()
-
-
-@pytest.fixture(scope="session")
-def fine_scan(scene: Scene) -> tuple[Scan, Truth]:
-    """The default scene at 2 mrad (about 31k points)."""
-    return simulate_scan(scene, scene.epoch, step_rad=2e-3, seed=1)
-
-
-@pytest.fixture(scope="session")
-def plain_scene(scene: Scene) -> Scene:
-    """The default panel with no breaks."""
-    return dataclasses.replace(scene, grooves=())
-
-
-def at(scene: Scene, seconds: float) -> dt.datetime:
-    return scene.epoch + dt.timedelta(seconds=seconds)

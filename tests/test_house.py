@@ -7,7 +7,8 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from locations import ROOT
+
 FOLDERS = {"daemon": "crackwatch.daemon", "drivers": "crackwatch.drivers", "sim": "crackwatch.sim"}
 MAX_MODULE_LINES = 600
 

@@ -9,12 +9,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from locations import ROOT
 
 from crackwatch.daemon.cli import main
 
 jsonschema = pytest.importorskip("jsonschema")
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+DOCS = ROOT / "docs"
 
 
 def schema(name: str) -> dict[str, Any]:

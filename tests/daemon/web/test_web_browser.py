@@ -8,34 +8,13 @@ present, the alert acknowledged by clicking its button. Screenshots are saved
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import pytest
 from browser import chromium_driver, screenshot, serving
-from webstore import TARGET, fill_store
-
-from crackwatch.daemon.store import open_store, upgrade
+from webstore import TARGET
 
 pytestmark = pytest.mark.filterwarnings("ignore::ResourceWarning")
-
-
-@pytest.fixture(scope="module")
-def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    state = tmp_path_factory.mktemp("web") / "state"
-    store = open_store(state)
-    upgrade(store)
-    fill_store(store, state)
-    store.close()
-    return state
-
-
-@pytest.fixture
-def state(filled: Path, tmp_path: Path) -> Path:
-    """A copy of the filled store per test: acknowledging writes to it."""
-    copy = tmp_path / "state"
-    shutil.copytree(filled, copy)
-    return copy
 
 
 def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from locations import DATA
 
 from crackwatch.daemon.measure.footprint import beam_mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
@@ -17,8 +18,6 @@ from crackwatch.drivers.atomic import atomic_write_text
 from crackwatch.drivers.errors import GeometryError, ScanFormatError
 from crackwatch.drivers.formats import read_scan
 from crackwatch.drivers.scan import Scan
-
-DATA = Path(__file__).parent / "data"
 
 
 @pytest.mark.parametrize(

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from locations import DATA
 from scipy.spatial.transform import Rotation
 
 from crackwatch.daemon.cli import main
@@ -16,8 +17,6 @@ from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scan import Scan
 from crackwatch.sim.truth import Truth
-
-DATA = Path(__file__).parent / "data"
 
 
 def moved(scan: Scan, rotation: np.ndarray, offset: np.ndarray) -> Scan:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from locations import ROOT
 
 from crackwatch.daemon.cli import main
 from crackwatch.daemon.config import ConfigError, load_config
@@ -82,5 +83,5 @@ def test_config_check_command(tmp_path, capsys):
 
 
 def test_the_shipped_example_configuration_is_valid():
-    example = Path(__file__).resolve().parents[1] / "deploy" / "crackwatch.toml"
+    example = ROOT / "deploy" / "crackwatch.toml"
     assert load_config(example).targets[0].name == "beam-north"

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from locations import DATA
 from scipy.spatial.transform import Rotation
 
 from crackwatch.daemon.beams import grid_cloud, recover_grid
@@ -21,7 +22,6 @@ from crackwatch.drivers.scan import Scan
 from crackwatch.sim.score import score
 from crackwatch.sim.truth import Truth
 
-DATA = Path(__file__).parent / "data"
 TURN = Rotation.from_euler("zyx", [33, 5, -4], degrees=True).as_matrix()
 
 

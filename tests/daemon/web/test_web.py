@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import re
-import shutil
 import socket
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,32 +18,15 @@ pytest.importorskip("fastapi", reason="the web extra is not installed")
 pytest.importorskip("httpx", reason="httpx (webtest extra) is not installed")
 
 from fastapi.testclient import TestClient
-from webstore import DAYS, TARGET, fill_store
+from webstore import DAYS, TARGET
 
 from crackwatch.daemon.cli import main
-from crackwatch.daemon.store import open_store, upgrade
+from crackwatch.daemon.store import open_store
 from crackwatch.daemon.web.app import AppSettings, create_app
 from crackwatch.daemon.web.security import Guard, check_bind, is_loopback, read_token
 from crackwatch.drivers.errors import InputError
 
 TOKEN = "a-long-enough-test-token-0123456789"
-
-
-@pytest.fixture(scope="module")
-def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    state = tmp_path_factory.mktemp("webapi") / "state"
-    store = open_store(state)
-    upgrade(store)
-    fill_store(store, state)
-    store.close()
-    return state
-
-
-@pytest.fixture
-def state(filled: Path, tmp_path: Path) -> Path:
-    copy = tmp_path / "state"
-    shutil.copytree(filled, copy)
-    return copy
 
 
 def _client(state: Path, token: str | None = None, **kw: object) -> Iterator[TestClient]:

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 import sys
-from pathlib import Path
 
 import pytest
+from locations import ROOT
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "benchmarks"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from bench_robust import parse_args
 from robust_cells import BreakResult, Cell, judge, worst_cell, worst_ratio

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from locations import ROOT
 
 from crackwatch.drivers.errors import InputError, ScannerError
 from crackwatch.drivers.scanner import make_scanner
@@ -20,7 +21,7 @@ from crackwatch.sim.truth import write_truth
 
 AT = dt.datetime(2026, 12, 12, 10, 0, tzinfo=dt.UTC)
 EPOCH = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
-DEFAULT_TOML = (Path(__file__).parent.parent / "sim" / "scenes" / "default.toml").read_text()
+DEFAULT_TOML = (ROOT / "sim" / "scenes" / "default.toml").read_text()
 
 
 def quiet(scene: Scene) -> Scene:

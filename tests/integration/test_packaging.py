@@ -7,7 +7,7 @@ import sys
 import zipfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from locations import ROOT
 
 
 def test_wheel_holds_only_the_crackwatch_namespace(tmp_path: Path):

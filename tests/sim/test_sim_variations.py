@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from locations import ROOT
 
 from crackwatch.daemon.cli import main
 from crackwatch.drivers.errors import InputError
@@ -131,7 +132,7 @@ def test_truth_names_the_section_kind_and_its_parameters() -> None:
 
 
 def test_toml_shape_takes_a_section_spec(tmp_path: Path) -> None:
-    text = Path(__file__).parent.parent.joinpath("sim/scenes/default.toml").read_text()
+    text = ROOT.joinpath("sim/scenes/default.toml").read_text()
     path = tmp_path / "s.toml"
     path.write_text(text.replace('shape = "rect"', 'shape = "asymmetric,apex=-0.3"', 1))
     g = load_scene(path).grooves[0]
