@@ -76,6 +76,7 @@ def test_bad_arguments_are_argparse_errors(
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_series_runs_through_the_pipeline_and_store() -> None:
     """Three coarse daily scans through run_cycle and a temporary SQLite store: each true
     break keeps one label, and the trends come back from the store."""

@@ -82,6 +82,7 @@ def test_a_cloud_merged_from_two_stations_is_refused(fine_scan: tuple[Scan, Trut
         grid_cloud(merged, "m.las")
 
 
+@pytest.mark.slow
 def test_a_las_cloud_measures_as_its_organized_scan(
     fine_scan: tuple[Scan, Truth], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -36,6 +36,7 @@ def test_every_subcommand_has_help(capsys):
         assert "usage: crackwatch" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_sim_scan_then_analyze_writes_the_result_json(tmp_path: Path, capsys):
     ptx, truth_path = tmp_path / "s.ptx", tmp_path / "truth.json"
     code, _, _ = run(
@@ -60,6 +61,7 @@ def test_sim_scan_then_analyze_writes_the_result_json(tmp_path: Path, capsys):
     assert len(trimesh.load(mesh).faces) == doc["mesh"]["faces"]
 
 
+@pytest.mark.slow
 def test_analyze_reads_a_ptx_written_by_another_program(tmp_path: Path, capsys):
     """A PTX laid out by hand the way Leica's exporters do (identity pose, 4 columns)."""
     from crackwatch.sim.instrument import simulate_scan
@@ -86,6 +88,7 @@ def test_analyze_reads_a_ptx_written_by_another_program(tmp_path: Path, capsys):
     assert len(doc["breaks"]) == 2
 
 
+@pytest.mark.slow
 def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     state = tmp_path / "state"
     code, out, err = run(
@@ -148,6 +151,7 @@ def test_errors_are_one_line_and_exit_nonzero(tmp_path: Path, capsys):
     assert code == 2 and len(err.strip().splitlines()) == 1 and "x.ptx" in err
 
 
+@pytest.mark.slow
 def test_plots_are_png_files(tmp_path: Path, capsys):
     ptx = tmp_path / "s.ptx"
     assert run(capsys, "sim", "scan", "--step-mrad", "4", "--out", str(ptx))[0] == 0
@@ -172,6 +176,7 @@ def test_plots_are_png_files(tmp_path: Path, capsys):
     assert not (tmp_path / "none.png").exists()
 
 
+@pytest.mark.slow
 def test_demo_raises_an_alert_that_status_shows_and_ack_closes(tmp_path: Path, capsys):
     state = tmp_path / "state"
     # B1 widens 0.4 mm a day over six daily scans: 2 mm, and the demo's 0.5 mm change
@@ -220,6 +225,7 @@ def test_analyze_with_a_fixed_alpha(tmp_path: Path, capsys):
     assert "alpha must be positive" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_analyze_says_which_mesh_and_workers_give_the_tiled_solid(
     tmp_path: Path, capsys
 ) -> None:

@@ -48,6 +48,7 @@ def growing_scanner(scene, clock):
     return SimScanner(scene=s, step_mrad=3.0, clock=clock)
 
 
+@pytest.mark.slow
 def test_a_cycle_keeps_the_raw_scan_and_records_the_width(tmp_path, store, scene):
     clock = Clock(scene.epoch)
     with growing_scanner(scene, clock) as scanner:
@@ -369,6 +370,7 @@ def test_a_notify_socket_nobody_reads_never_blocks_the_daemon(tmp_path, monkeypa
         assert server.recv(64) == b"WATCHDOG=1"
 
 
+@pytest.mark.slow
 def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
     tmp_path, store, scene, monkeypatch, caplog
 ):

@@ -20,6 +20,7 @@ def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
     return code, out, err
 
 
+@pytest.mark.slow
 def test_demo_scans_are_days_apart_and_end_now(tmp_path: Path, capsys) -> None:
     state = tmp_path / "state"
     before = dt.datetime.now(dt.UTC)
@@ -51,6 +52,7 @@ def test_demo_scans_are_days_apart_and_end_now(tmp_path: Path, capsys) -> None:
     assert code == 2 and "already holds demo scans" in err and len(err.strip().splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_demo_rates_read_in_mm_per_day(tmp_path: Path, capsys) -> None:
     state = tmp_path / "state"
     code, out, err = run(

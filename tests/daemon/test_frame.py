@@ -27,6 +27,7 @@ def moved(scan: Scan, rotation: np.ndarray, offset: np.ndarray) -> Scan:
     )
 
 
+@pytest.mark.slow
 def test_a_georeferenced_turned_scan_measures_the_same(fine_scan: tuple[Scan, Truth]) -> None:
     scan, _ = fine_scan
     rotation = Rotation.from_euler("zyx", [33, 5, -4], degrees=True).as_matrix()

@@ -186,6 +186,7 @@ def test_a_bad_region_or_position_names_the_key(tmp_path: Path, extra: str, frag
     assert str(caught.value).startswith(str(config))
 
 
+@pytest.mark.slow
 def test_a_targets_region_reaches_the_daemons_cycle_and_its_recovery(
     tmp_path: Path, scene, store
 ) -> None:

@@ -77,6 +77,7 @@ def rows(state: Path) -> list[tuple]:
     return [tuple(r) for r in found]
 
 
+@pytest.mark.slow
 def test_reprocess_adds_rows_under_the_new_method_and_history_follows(state, capsys) -> None:
     before = rows(state)
     assert {r[3] for r in before} == {METHOD_VERSION}

@@ -67,6 +67,7 @@ def test_the_result_schema_rejects_a_broken_result(analyze_result: dict[str, Any
     assert errors(broken, "result.schema.json")
 
 
+@pytest.mark.slow
 def test_history_json_meets_its_schema(tmp_path: Path, capsys: pytest.CaptureFixture[str]):
     state = str(tmp_path / "state")
     run(capsys, "demo", "--state-dir", state, "--cycles", "2", "--interval-s", "1",

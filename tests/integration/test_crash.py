@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from crackwatch.daemon.pipeline import SCAN_TIME_FORMAT, sha256_of
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
@@ -124,6 +125,7 @@ def _check_nothing_lost(db: sqlite3.Connection, state: Path, kills: int) -> None
     assert len(recorded) == len(set(recorded)) == len(rows), "each scan: one recorded cycle"
 
 
+@pytest.mark.slow
 def test_sigkill_at_random_moments_loses_no_scan(tmp_path: Path):
     config = tmp_path / "c.toml"
     config.write_text(SIM_CONFIG)
@@ -133,6 +135,7 @@ def test_sigkill_at_random_moments_loses_no_scan(tmp_path: Path):
     os.sync()
 
 
+@pytest.mark.slow
 def test_sigkill_on_a_watch_folder_keeps_every_exported_file_once(tmp_path: Path, scene):
     watch = tmp_path / "watch"
     watch.mkdir()

@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from sqlalchemy import text
 
 from crackwatch.daemon.pipeline import sha256_of
@@ -99,6 +100,7 @@ def _groove_of(centreline: np.ndarray, grooves: list[np.ndarray]) -> int:
     return int(np.argmin(distances))
 
 
+@pytest.mark.slow
 def test_four_daemons_killed_at_random_share_one_database(pg_database, tmp_path: Path):
     url = pg_database()
     upgrade(open_store(url))

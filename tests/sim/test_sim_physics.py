@@ -125,6 +125,7 @@ def test_every_mixed_range_lies_between_the_surfaces_it_straddles() -> None:
     assert np.all((r[mixed] > 1.0 / d[mixed, 1] - tol) & (r[mixed] < 3.0 / d[mixed, 1] + tol))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("footprint_m", "width_m"), [(2e-3, 7e-3), (4e-3, 7e-3), (8e-3, 7e-3), (4e-3, 2e-3)]
 )
@@ -237,6 +238,7 @@ def test_weak_returns_drop_out() -> None:
 # --- determinism -------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_same_seed_and_time_give_the_same_bytes(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -110,6 +110,7 @@ def sorted_set(faces: npt.NDArray[np.integer]) -> set[Triple]:
     return {tuple(int(x) for x in sorted(f)) for f in np.asarray(faces)}  # type: ignore[misc]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed, n", [(0, 40), (1, 90), (2, 150)])
 @pytest.mark.parametrize("quantile", [0.1, 0.3, 0.6])
 def test_singular_triangles_and_values_match_the_oracle(seed: int, n: int, quantile: float) -> None:
@@ -173,6 +174,7 @@ def spacing_of(pts: npt.NDArray[np.float64]) -> float:
     return float(np.median(KDTree(pts).query(pts, k=2)[0][:, 1]))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step_mrad", [7.0, 2.0])
 def test_at_coarse_and_fine_steps_the_surface_holds_the_beams(step_mrad: float) -> None:
     from crackwatch.daemon.measure.analysis import detect_panel

@@ -126,6 +126,7 @@ def test_random_clouds_tiled_equal_untiled(
     assert_same_shape(tiled, alpha_shape(pts, alpha, backend="qhull"), pts)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("tiles", [(2, 2), (3, 1), (4, 3)])
 @pytest.mark.parametrize("alpha", [0.0021, 0.004, 0.01])
@@ -236,6 +237,7 @@ def test_exact_lattice_with_cgal_tiles_equals_untiled_cgal() -> None:
     assert_same_shape(tiled, untiled, pts)
 
 
+@pytest.mark.slow
 def test_process_pool_with_two_workers_gives_the_same_faces() -> None:
     pts = scan_like(7, 70)
     alpha = 0.005
@@ -245,6 +247,7 @@ def test_process_pool_with_two_workers_gives_the_same_faces() -> None:
     assert_same_shape(pooled, alpha_shape(pts, alpha), pts)
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_gives_the_same_faces_as_the_pool() -> None:
     distributed = pytest.importorskip(
         "distributed", reason="dask.distributed not installed (pip install 'dask[distributed]')"
@@ -390,6 +393,7 @@ def test_tiled_auto_alpha_equals_untiled_auto_alpha(
     assert_same_auto(tiled, untiled, AUTO_BACKEND)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_tiled_auto_alpha_on_a_scan_with_a_step_equals_untiled(backend: str) -> None:
     pts = scan_like(15, 90)

@@ -91,6 +91,7 @@ def test_growth_threshold_is_below_the_detection_and_keeps_noise_clusters_small(
     assert np.mean(neighbours) == pytest.approx(GROWTH_RATE, rel=0.05)
 
 
+@pytest.mark.slow
 def test_grooves_of_known_width_are_measured_within_tolerance(fine_scan):
     scan, truth = fine_scan
     result = analyze(scan)
@@ -111,6 +112,7 @@ def test_grooves_of_known_width_are_measured_within_tolerance(fine_scan):
         assert len(b.width_profile_m) == len(b.centerline_m)
 
 
+@pytest.mark.slow
 def test_a_wider_groove_measures_wider(scene):
     widths = []
     for w in (0.005, 0.009):
@@ -135,6 +137,7 @@ def test_coarse_card_step_still_finds_the_main_break(scene):
     assert abs(main.width_median_m - truth.grooves[0].width_m) < spacing / 4
 
 
+@pytest.mark.slow
 def test_background_near_the_panel_edge_is_not_a_break(scene):
     """A groove-free panel turned more, so its edges graze the wall behind."""
     panel = dataclasses.replace(scene.panel, yaw_rad=0.4)
@@ -146,6 +149,7 @@ def test_background_near_the_panel_edge_is_not_a_break(scene):
     assert analyze(scan).measurement.breaks == ()
 
 
+@pytest.mark.slow
 def test_a_groove_near_the_edge_is_not_confused_with_the_edge(scene):
     g = Groove(start_m=(-0.15, 0.135), end_m=(0.15, 0.135), width_m=0.006, depth_m=0.004)
     s = dataclasses.replace(scene, grooves=(g,))
@@ -225,6 +229,7 @@ def test_fragments_merge_by_their_strong_points_not_the_noise_they_grew():
     assert sorted(merged.tolist()) == list(range(19))
 
 
+@pytest.mark.slow
 def test_a_break_running_off_the_panel_edge_is_not_confused_with_the_edge(scene):
     """The groove opens the panel's side: it ends at the edge, and the edge (where
     the beams fall past the panel) is no break."""
@@ -242,6 +247,7 @@ def test_a_break_running_off_the_panel_edge_is_not_confused_with_the_edge(scene)
     assert b.length_m < g.length_m - 0.03
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", ["rect", "v", "rounded"])
 @pytest.mark.parametrize("sigma_mm", [0.0, 0.4, 1.1, 2.5])
 def test_section_model_is_the_section_blurred_by_the_footprint(shape, sigma_mm):
@@ -306,6 +312,7 @@ def test_a_section_narrower_than_the_footprint_takes_the_known_blur():
     assert wide.width_m < fit.width_m and wide.depth_m > fit.depth_m
 
 
+@pytest.mark.slow
 def test_a_groove_narrower_than_the_footprint_is_measured_with_the_scans_blur(scene):
     """A 3 mm groove under the HDS 7000's 3.8 mm footprint, beside an 8 mm one that shows
     the blur: the wide one measures the blur (its ratio to the nominal near 1) and the
@@ -342,6 +349,7 @@ def _noisy_beams(
     return v, d, b
 
 
+@pytest.mark.slow
 def test_the_walls_brightness_tells_a_v_from_a_rectangle():
     """A 5 mm V under a 0.94 mm blur, 20 noisy draws. Its tilted walls return less than
     the face, which pulls the straddling beams' depths up: in depth alone it looks like
@@ -391,6 +399,7 @@ def test_brightness_keeps_a_rectangle_a_rectangle():
     assert np.median(errors) < 0.2e-3
 
 
+@pytest.mark.slow
 def test_brightness_shows_a_v_too_narrow_to_resolve():
     """A V 2.5 mm wide and deep under a 0.94 mm blur (too narrow to resolve: under three
     blur sigmas), 20 noisy draws, with the scan's blur known: in depth alone it is taken
@@ -456,6 +465,7 @@ def test_smeared_model_is_the_mixed_footprint_then_the_offsets_smeared(shape):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("beam", ["hds7000", "ideal"])
 def test_a_v_beside_a_rectangle_reads_its_width_and_depth(scene, beam):
     """An 8 mm x 6 mm V beside a 7 mm x 4 mm rectangle, 1.5 mrad. With the HDS 7000's
@@ -545,6 +555,7 @@ def test_brightness_picks_the_shape_where_the_grid_hides_a_narrow_section():
     assert np.median(blind_errors) < -1.5e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [0, 2])
 def test_an_ideal_beams_smear_is_not_read_as_the_footprints_mixing(seed):
     """Paper Scan 2 with the ideal beam, 1 mrad: its V break narrows (6 -> 2.5 mm) and
@@ -567,6 +578,7 @@ def test_an_ideal_beams_smear_is_not_read_as_the_footprints_mixing(seed):
     assert abs(got.width_median_m - true_width) < 0.0004
 
 
+@pytest.mark.slow
 def test_the_share_of_a_section_its_beams_show():
     """Oracle: a 3 mm x 3 mm V under a 0.9 mm footprint, its beams' power-weighted depths
     summed directly over a dense section and integrated across: the walls' weaker

@@ -149,6 +149,7 @@ def test_mixed_pixels_of_the_simulated_beam_are_found(scene):
     assert hit / true_mixed.sum() > 0.6, "most blends are flagged"
 
 
+@pytest.mark.slow
 def test_mixed_pixels_at_the_edges_do_not_bias_the_width(scene):
     """The footprint model blends face and floor at both edges of every break."""
     scan, truth = simulate_scan(scene, scene.epoch, step_rad=2e-3, seed=8, beam=BEAMS["hds7000"])
@@ -163,6 +164,7 @@ def test_mixed_pixels_at_the_edges_do_not_bias_the_width(scene):
         assert abs(b.width_median_m - g.width_m) < max(0.1 * spacing, 3 * b.width_sigma_m)
 
 
+@pytest.mark.slow
 def test_a_branched_break_is_measured_as_two_breaks(scene):
     # Both oblique to the scan's rows and columns, so the beams sample every
     # phase across them.
@@ -180,6 +182,7 @@ def test_a_branched_break_is_measured_as_two_breaks(scene):
         assert abs(b.width_median_m - g.width_m) < max(0.0005, 3 * b.width_sigma_m)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("angle_deg", "seed"), [(25.0, 1), (20.0, 2)])
 def test_a_narrow_fork_is_measured_as_its_own_v(scene, angle_deg, seed):
     """A V branch leaving a 7 mm rectangle at 20-25 degrees, 4 -> 1.6 mm wide and deep,
@@ -221,6 +224,7 @@ def test_a_narrow_fork_is_measured_as_its_own_v(scene, angle_deg, seed):
     assert got.depth_m == pytest.approx(np.median(true.depth_profile_m), abs=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", ["v", "rect"])
 def test_a_lone_break_near_the_resolution_limit_reads_its_shape(scene, shape):
     """One break, 6 -> 2.7 mm wide and 4.5 -> 2 mm deep, at 1 mrad with the HDS 7000:
@@ -249,6 +253,7 @@ def test_a_lone_break_near_the_resolution_limit_reads_its_shape(scene, shape):
     assert got.depth_m == pytest.approx(np.median(truth.grooves[0].depth_profile_m), abs=3e-4)
 
 
+@pytest.mark.slow
 def test_a_v_section_is_measured_as_a_v(scene):
     """Blurred by the footprint, a smaller rounded section mimics a V only with the
     widest blur allowed; the V, fitting without, is chosen and its width is right."""

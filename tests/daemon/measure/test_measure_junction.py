@@ -65,6 +65,7 @@ def _best(truth_line, breaks):
     return max(breaks, key=lambda b: _covered(truth_line, b.centerline_m))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step_mrad", [7.0, 1.0])
 @pytest.mark.parametrize("angle_deg", [20.0, 35.0, 60.0])
 def test_a_branch_and_its_parent_are_two_breaks_apart_at_the_junction(scene, angle_deg, step_mrad):
@@ -110,6 +111,7 @@ def test_a_branch_and_its_parent_are_two_breaks_apart_at_the_junction(scene, ang
         assert got.width_median_m == pytest.approx(true_branch.width_m, abs=spacing)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("step_mrad", [7.0, 1.0])
 def test_an_x_crossing_is_two_breaks_each_running_through(scene, step_mrad):
     """A 5 mm rectangle crossing a 7 mm rounded break at 60 degrees is two breaks, not

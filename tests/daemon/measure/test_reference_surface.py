@@ -48,6 +48,7 @@ def test_height_field_matches_its_oracles():
     assert slope[0, 0] == 0 and not slope[1].any()
 
 
+@pytest.mark.slow
 def test_a_flat_face_keeps_its_plane():
     for seed in range(3):
         plane = detect_panel(panel_scan(seed=seed)).plane
@@ -68,6 +69,7 @@ def test_a_bowed_or_twisted_face_gets_a_surface_and_its_true_noise(sag_m, twist_
     assert abs(np.mean(depth)) < 0.05e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("sag_m", "twist_m"), [(0.0, 0.0), (0.006, 0.0), (0.02, 0.0), (0.0, 0.004)]
 )

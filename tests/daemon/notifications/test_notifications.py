@@ -174,6 +174,7 @@ def test_health_unreachable_streaks_and_few_points(store, scene) -> None:
     assert low is not None and "30% of the usual" in low.body
 
 
+@pytest.mark.slow
 def test_the_daemon_sends_alerts_and_health_events(
     tmp_path: Path, store, receiver: Receiver
 ) -> None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as dt
 
 import numpy as np
+import pytest
 from sqlalchemy import select
 
 from crackwatch.daemon.pipeline import run_cycle
@@ -55,6 +56,7 @@ def panel(growth_mm_per_day: float) -> Scene:
     )
 
 
+@pytest.mark.slow
 def test_daily_series_alerts_only_on_growth_and_reads_its_rate(store, tmp_path) -> None:
     scene = panel(GROWTH_MM_PER_DAY)
     days = 8

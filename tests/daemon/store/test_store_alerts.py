@@ -271,6 +271,7 @@ def _assert_same(got: dict[str, list[Crossing]], expected: dict[str, list[Crossi
             assert gu == pytest.approx(eu, rel=1e-6, abs=1e-10)
 
 
+@pytest.mark.slow
 def test_incremental_check_agrees_with_the_full_history(store: Store) -> None:
     rng = np.random.default_rng(11)
     quarter = dt.timedelta(hours=6)

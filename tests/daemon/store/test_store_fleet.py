@@ -43,6 +43,7 @@ def test_a_target_has_one_owner(store: Store) -> None:
     third.release()
 
 
+@pytest.mark.slow
 def test_a_killed_owner_lets_its_targets_go(database: str | Path, tmp_path: Path) -> None:
     store = open_store(database)
     upgrade(store)

@@ -62,6 +62,7 @@ def test_results_are_kept_replaced_and_read(store: Store) -> None:
         record_scan_result(store, 99, doc, ["B1", "B2"], None)
 
 
+@pytest.mark.slow
 def test_a_cycle_keeps_its_result_and_depth_map(store: Store, tmp_path, scene) -> None:
     with SimScanner(scene=scene, step_mrad=4.0) as scanner:
         scan_id, labels = run_cycle(store, tmp_path, "site/a", scanner)

@@ -17,6 +17,7 @@ from webstore import TARGET
 pytestmark = pytest.mark.filterwarnings("ignore::ResourceWarning")
 
 
+@pytest.mark.slow
 def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:
     from selenium.webdriver.common.by import By
 
@@ -69,6 +70,7 @@ def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:
     assert " 500" not in log.read_text()
 
 
+@pytest.mark.slow
 def test_token_login_then_ack(state: Path, tmp_path: Path) -> None:
     from selenium.webdriver.common.by import By
 
