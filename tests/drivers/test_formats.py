@@ -214,6 +214,38 @@ def test_las_and_laz(tmp_path: Path, suffix: str) -> None:
     expect_error(truncated, None, "LAS cannot be read|declares")
 
 
+def test_las_fields_equal_laspys_own_scaling(tmp_path: Path) -> None:
+    # Records mapped from the file against laspy's scaled coordinates (the oracle):
+    # point format 6 with an extra-bytes field between, a georeferenced offset, two
+    # stations (one scan each, in ascending id order).
+    laspy = pytest.importorskip("laspy")
+    rng = np.random.default_rng(4)
+    n = 500
+    header = laspy.LasHeader(point_format=6, version="1.4")
+    header.add_extra_dim(laspy.ExtraBytesParams(name="amplitude", type=np.float32))
+    header.scales = [1e-5] * 3
+    header.offsets = [500000.0, 5000000.0, 100.0]
+    las = laspy.LasData(header)
+    las.x = 500000.0 + rng.uniform(0, 5, n)
+    las.y = 5000000.0 + rng.uniform(0, 5, n)
+    las.z = 100.0 + rng.uniform(0, 1, n)
+    las.intensity = rng.integers(0, 65535, n)
+    las.point_source_id = np.where(np.arange(n) < 200, 7, 3)
+    las.amplitude = rng.uniform(0, 1, n).astype(np.float32)
+    path = tmp_path / "stations.las"
+    las.write(str(path))
+    oracle = laspy.read(str(path))
+    scans = read_scan(path)
+    assert [s.settings.scanner for s in scans] == ["las:3", "las:7"]
+    for scan, station in zip(scans, (3, 7), strict=True):
+        mine = oracle.point_source_id == station
+        np.testing.assert_array_equal(scan.points, oracle.xyz[mine])
+        np.testing.assert_array_equal(scan.intensity[0], oracle.intensity[mine] / 65535.0)
+    cut = tmp_path / "cut.las"
+    cut.write_bytes(path.read_bytes()[: -header.point_format.size * 2 - 1])
+    expect_error(cut, None, f"header declares {n} points, but {n - 3} could be read")
+
+
 def test_missing_optional_library_is_a_clear_error(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
