@@ -106,25 +106,33 @@ def fill_history(state: Path, n: int) -> None:
         conn.executemany(
             "INSERT INTO measurements (break_id, scan_id, width_median_m, width_mean_m,"
             " width_max_m, width_sigma_m, length_m, depth_m, n_points, centerline,"
-            " width_profile_m, method)"
-            " VALUES (?, ?, ?, ?, ?, 1e-4, 0.2, 0.004, 300, ?, '[0.002]', ?)",
+            " width_profile_m, method, scan_time)"
+            " VALUES (?, ?, ?, ?, ?, 1e-4, 0.2, 0.004, 300, ?, '[0.002]', ?, ?)",
             (
-                (b, i + 1, float(w), float(w), float(w) * 1.2, line, METHOD_VERSION)
-                for i, w in enumerate(widths.tolist())
+                (b, i + 1, float(w), float(w), float(w) * 1.2, line, METHOD_VERSION, stamp)
+                for i, (w, stamp) in enumerate(
+                    zip(widths.tolist(), (sql_time(T0 + i * HOUR) for i in range(n)), strict=True)
+                )
                 for b in (1, 2)
             ),
         )
+        # The method counts record_measurements keeps (methods.py reads them).
+        conn.execute(
+            "INSERT INTO target_methods (target_id, method, scans, first_measurement_id)"
+            " VALUES (1, ?, ?, 1)",
+            (METHOD_VERSION, n),
+        )
+        conn.execute("UPDATE targets SET measured_scans = ? WHERE id = 1", (n,))
     conn.close()
 
 
 RAW_HISTORY = """
-SELECT s.time, s.id, m.width_median_m, m.width_sigma_m, m.length_m, m.depth_m
+SELECT m.scan_time, m.scan_id, m.width_median_m, m.width_sigma_m, m.length_m, m.depth_m
 FROM measurements m
-JOIN scans s ON s.id = m.scan_id
 JOIN breaks b ON b.id = m.break_id
 JOIN targets t ON t.id = b.target_id
 WHERE t.name = ? AND b.label = ?
-ORDER BY s.time, s.id
+ORDER BY m.scan_time, m.scan_id
 """
 
 
@@ -236,6 +244,7 @@ def scan_rows(
             lines,
             pack_profiles(figures.profiles),
             [METHOD_VERSION] * len(breaks),
+            [sql_time(when)] * len(breaks),
             strict=True,
         )
     )
@@ -253,8 +262,8 @@ INSERT_SCAN = (
 )
 INSERT_MEASUREMENT = (
     "INSERT INTO measurements (break_id, scan_id, width_median_m, width_mean_m, width_max_m,"
-    " width_sigma_m, length_m, depth_m, n_points, centerline, width_profile_m, method)"
-    " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
+    " width_sigma_m, length_m, depth_m, n_points, centerline, width_profile_m, method,"
+    " scan_time) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)"
 )
 # Scans come in time order here, so the latest is always this one.
 UPDATE_BREAK = "UPDATE breaks SET last_seen = ?, centerline = ?, width_m = ? WHERE id = ?"

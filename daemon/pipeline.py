@@ -265,9 +265,7 @@ def process_scan(
         seconds=result.seconds,
     )
     try:
-        labels = retry_conflicts(
-            lambda: record_measurements(store, scan_id, result.measurement.breaks)
-        )
+        labels = retry_conflicts(lambda: _record_results(store, scan_id, result, cycle_id))
     except StoreError:
         raise
     except CrackwatchError as exc:
@@ -278,21 +276,26 @@ def process_scan(
         if cycle_id is not None:
             fail_cycle(store, cycle_id, f"measurements not recorded: {exc}", attempts=1)
         return []
-    panel = result.measurement.panel
-    record_scan_result(
-        store,
-        scan_id,
-        result.to_json(),
-        labels,
-        DepthMap.of(result.scan.valid, panel.depth_m, panel.on_panel),
-    )
-    if cycle_id is not None:
-        advance_cycle(store, cycle_id, "recorded")
     if alerts is not None:
         raised = retry_conflicts(lambda: check_alerts(store, scan_id, alerts))
         for alert in raised:
             log.warning("alert %s %s: %s", alert.target, alert.break_label, alert.message)
         notify(raised, alerts)
+    return labels
+
+
+def _record_results(
+    store: Store, scan_id: int, result: Analysis, cycle_id: int | None
+) -> list[str]:
+    """The scan's measurements, what a dashboard shows of it and its cycle's end, in one
+    transaction: a crash or a refusal between them leaves none of them, the scan kept."""
+    panel = result.measurement.panel
+    depth_map = DepthMap.of(result.scan.valid, panel.depth_m, panel.on_panel)
+    with use_session(store, write=True) as session:
+        labels = record_measurements(session, scan_id, result.measurement.breaks)
+        record_scan_result(session, scan_id, result.to_json(), labels, depth_map)
+        if cycle_id is not None:
+            advance_cycle(session, cycle_id, "recorded")
     return labels
 
 
@@ -351,14 +354,16 @@ def run_cycle(
 def process_pending(
     store: Store,
     state_dir: Path,
-    alpha: float | str = "auto",
+    alpha: float | str | Mapping[str, float | str] = "auto",
     alerts: AlertThresholds | None = None,
     views: Mapping[str, ScanView] | None = None,
     targets: Collection[str] | None = None,
 ) -> int:
     """Finish every scan that was kept but not processed (after a crash); count them.
 
-    `views` gives each target's region and scanner position, by target name. With
+    `alpha` is one for all, or each target's (its configuration's) by name, "auto"
+    for a target not in it. `views` gives each target's region and scanner position,
+    by target name. With
     `targets`, only theirs: on a shared database the other targets' scans are other
     daemons' (their files on other hosts).
     """
@@ -372,5 +377,6 @@ def process_pending(
             continue
         log.info("recovering kept scan %d of %s", scan_id, target)
         view = (views or {}).get(target)
-        process_scan(store, scan_id, scans[0], alpha, alerts, view=view)
+        chosen = alpha.get(target, "auto") if isinstance(alpha, Mapping) else alpha
+        process_scan(store, scan_id, scans[0], chosen, alerts, view=view)
     return len(pending)

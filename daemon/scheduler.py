@@ -294,8 +294,9 @@ class Daemon:
         removed = remove_partial_writes(self.state_dir, names)
         adopted = adopt_orphan_scans(self.store, self.state_dir, names)
         views = {t.name: t.view() for t in self.config.targets}
+        alphas = {t.name: t.alpha for t in self.config.targets}
         recovered = process_pending(
-            self.store, self.state_dir, alerts=self.config.alerts, views=views, targets=names
+            self.store, self.state_dir, alphas, self.config.alerts, views=views, targets=names
         )
         # Cycles of a target no daemon runs any more (taken out of the configuration)
         # are settled too; those of another daemon's targets are its own.

@@ -5,9 +5,10 @@ or `pg_config --bindir`, or PATH), runs initdb and pg_ctl as an unprivileged
 user (`postgres` or `nobody` through runuser when the tests run as root, as
 in CI), listens on a socket in the temporary directory only, and `stop()`
 shuts it down and removes everything. `new_database()` gives each test an
-empty database of its own. The server is throw-away, so it runs without
-fsync; its time zone is far from UTC, so a time read in the session's zone
-shows.
+empty database of its own. A benchmark may keep a server's directory between
+runs instead (`start(root=DIR)` makes it or starts it again, `stop(remove=False)`).
+The server is throw-away, so it runs without fsync; its time zone is far
+from UTC, so a time read in the session's zone shows.
 
 This module knows nothing of crackwatch's schema.
 """
@@ -78,24 +79,33 @@ class PgServer:
         return self.root
 
     @classmethod
-    def start(cls, *, fsync: bool = False) -> PgServer:
-        """Start a server; `fsync` for one whose commits cost what a real one's do."""
+    def start(cls, *, fsync: bool = False, root: Path | None = None) -> PgServer:
+        """Start a server; `fsync` for one whose commits cost what a real one's do.
+
+        `root`: the server's directory, kept by `stop(remove=False)`; a cluster
+        already in it is started again as it was (its databases and all).
+        """
         bindir = _bindir()
         user = _unprivileged_user()
         try:
             import psycopg  # noqa: F401
         except ImportError as exc:
             raise ServerUnavailable(f"psycopg is not installed ({exc})") from None
-        root = Path(tempfile.mkdtemp(prefix="crackwatch-pg-"))
+        made = root is None or not (root / "data" / "PG_VERSION").exists()
+        temporary = root is None
+        if root is None:
+            root = Path(tempfile.mkdtemp(prefix="crackwatch-pg-"))
+        root.mkdir(parents=True, exist_ok=True)
         server = cls(root, bindir, user)
         try:
             if user is not None:
                 root.chmod(0o755)
                 shutil.chown(root, user)
-            server._run(
-                "initdb", "-D", str(server.data), "-U", SUPERUSER, "--auth=trust",
-                "-E", "UTF8", "--no-sync", "--no-instructions",
-            )  # fmt: skip
+            if made:
+                server._run(
+                    "initdb", "-D", str(server.data), "-U", SUPERUSER, "--auth=trust",
+                    "-E", "UTF8", "--no-sync", "--no-instructions",
+                )  # fmt: skip
             durability = "" if fsync else "-c fsync=off -c full_page_writes=off "
             options = (
                 f"-k {server.socket_dir} -c listen_addresses= {durability}"
@@ -108,7 +118,8 @@ class PgServer:
                 "-l", str(root / "server.log"), "start",
             )  # fmt: skip
         except ServerUnavailable:
-            shutil.rmtree(root, ignore_errors=True)
+            if temporary:
+                shutil.rmtree(root, ignore_errors=True)
             raise
         return server
 
@@ -146,8 +157,12 @@ class PgServer:
         with self._admin() as conn:
             conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
-    def stop(self) -> None:
+    def stop(self, *, remove: bool = True) -> None:
+        """Stop the server; remove its directory unless `remove` is False (kept for a
+        later `start(root=...)`: then a clean shutdown, so nothing needs recovery)."""
+        mode = "immediate" if remove else "fast"
         try:
-            self._run("pg_ctl", "-D", str(self.data), "-m", "immediate", "-w", "stop")
+            self._run("pg_ctl", "-D", str(self.data), "-m", mode, "-w", "stop")
         finally:
-            shutil.rmtree(self.root, ignore_errors=True)
+            if remove:
+                shutil.rmtree(self.root, ignore_errors=True)

@@ -3,8 +3,9 @@
 - `history` returns one `HistoryRow` per measurement: the records that
   `crackwatch history` prints as a table, CSV or JSON.
 - `break_history` returns one break's measurements as a `BreakSeries` of
-  numpy arrays (one SELECT, no object per row): the API for analysis, plots
-  and long series.
+  numpy arrays (one SELECT, no object per row; on PostgreSQL each column
+  packed by the server, pgbinary.py): the API for analysis, plots and long
+  series.
 - `break_series` returns a BreakSeries per break of a target (or of all).
 - `growth_rates` and `BreakSeries.trend()` give the trend figures (trends.py).
 
@@ -29,12 +30,26 @@ from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from sqlalchemy import BigInteger, Select, String, and_, cast, false, func, or_, select, type_coerce
+from sqlalchemy import (
+    BigInteger,
+    Float,
+    Select,
+    String,
+    and_,
+    cast,
+    false,
+    func,
+    literal_column,
+    or_,
+    select,
+    type_coerce,
+)
 from sqlalchemy.orm import Session, aliased
 
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.methods import active_methods
-from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, Target, as_utc
+from crackwatch.daemon.store.models import Break, Measurement, Target, as_utc
+from crackwatch.daemon.store.pgbinary import packed, unpacked
 from crackwatch.daemon.store.trends import Trend, fit_trend
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
@@ -158,7 +173,7 @@ def history(
     """
     with use_session(store, write=False) as session:
         query = _select(target, break_label, since, until, with_names=True, in_mm=True).order_by(
-            ScanRecord.time, Target.name, Break.number
+            Measurement.scan_time, Target.name, Break.number
         )
         query = query.where(_method_condition(session, target, method))
         result = session.connection().execute(query)
@@ -208,17 +223,21 @@ def break_history(
     """
     with use_session(store, write=False) as session:
         chosen = method or _target_method(session, target)
-        query = _select(
-            target, break_label, since, until, with_names=False, epoch_us=_epoch_us(session)
-        ).order_by(ScanRecord.time, ScanRecord.id)
-        rows = _fetch(session, query.where(Measurement.method == chosen))
-        if not rows and not session.scalar(
+        if _epoch_us(session):
+            series = _packed_series(session, target, break_label, since, until, chosen)
+        else:
+            query = _select(target, break_label, since, until, with_names=False).order_by(
+                Measurement.scan_time, Measurement.scan_id
+            )
+            rows = _fetch(session, query.where(Measurement.method == chosen))
+            series = _series(target, break_label, rows, chosen)
+        if not len(series) and not session.scalar(
             select(Break.id)
             .join(Target, Target.id == Break.target_id)
             .where(Target.name == target, Break.label == break_label)
         ):
             raise InputError(f"target {target!r} has no break {break_label!r}")
-    return _series(target, break_label, rows, chosen)
+    return series
 
 
 def break_series(
@@ -234,7 +253,7 @@ def break_series(
     with use_session(store, write=False) as session:
         query = _select(
             target, None, since, until, with_names=True, epoch_us=_epoch_us(session)
-        ).order_by(Target.name, Break.number, ScanRecord.time, ScanRecord.id)
+        ).order_by(Target.name, Break.number, Measurement.scan_time, Measurement.scan_id)
         rows = _fetch(session, query.where(_method_condition(session, target, method)))
     groups: dict[tuple[str, str], list[Sequence[Any]]] = {}
     for row in rows:
@@ -300,9 +319,9 @@ def _select(
     # 1970 (`epoch_us`): parsed in bulk by numpy, rather than one datetime per row by
     # the column type.
     if epoch_us:
-        time: Any = cast(func.round(func.extract("epoch", ScanRecord.time) * 1e6), BigInteger)
+        time: Any = cast(func.round(func.extract("epoch", Measurement.scan_time) * 1e6), BigInteger)
     else:
-        time = type_coerce(ScanRecord.time, String())
+        time = type_coerce(Measurement.scan_time, String())
     metres = [
         Measurement.width_median_m,
         Measurement.width_sigma_m,
@@ -316,7 +335,7 @@ def _select(
     ]
     columns: list[Any] = [
         time,
-        ScanRecord.id,
+        Measurement.scan_id,
         *([c * 1e3 for c in metres] if in_mm else metres),
         *([c * 1e3 for c in change] if in_mm else change),
         Measurement.method,
@@ -324,25 +343,105 @@ def _select(
     ]
     if with_names:
         columns = [Target.name, Break.label, *columns]
+    return _filtered(select(*columns), target, break_label, since, until)
+
+
+def _filtered(
+    query: Select[Any],
+    target: str | None,
+    break_label: str | None,
+    since: dt.datetime | None,
+    until: dt.datetime | None,
+) -> Select[Any]:
+    # The scan's time and id are the measurement's own (no join with the scans): one
+    # break's rows under one method are then a range of ix_measurements_history.
     query = (
-        select(*columns)
-        .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
+        query.select_from(Measurement)
         .join(Break, Break.id == Measurement.break_id)
         .join(Target, Target.id == Break.target_id)
         .outerjoin(_reference, _reference.id == Measurement.reference_id)
     )
     if target is not None:
-        # Said of the scans too (their target is the break's): the planner then reads the
-        # target's scans by (target_id, time) instead of every scan of a shared database.
-        target_id = select(Target.id).where(Target.name == target).scalar_subquery()
-        query = query.where(Target.name == target, ScanRecord.target_id == target_id)
+        query = query.where(Target.name == target)
     if break_label is not None:
         query = query.where(Break.label == break_label)
     if since is not None:
-        query = query.where(ScanRecord.time >= as_utc(since, "since"))
+        query = query.where(Measurement.scan_time >= as_utc(since, "since"))
     if until is not None:
-        query = query.where(ScanRecord.time < as_utc(until, "until"))
+        query = query.where(Measurement.scan_time < as_utc(until, "until"))
     return query
+
+
+def _packed_series(
+    session: Session,
+    target: str,
+    break_label: str,
+    since: dt.datetime | None,
+    until: dt.datetime | None,
+    method: str | None,
+) -> BreakSeries:
+    """break_history's series on PostgreSQL: each column packed by the server into one
+    bytea (pgbinary.py), read from ix_measurements_history alone, sorted here; the few
+    reference rows read apart. The same values as the generic path (NULL changes NaN)."""
+    nan = cast(literal_column("'NaN'"), Float)
+    break_id = (
+        select(Break.id)
+        .join(Target, Target.id == Break.target_id)
+        .where(Target.name == target, Break.label == break_label)
+        .scalar_subquery()
+    )
+    query = select(
+        packed(Measurement.scan_time, "time"),
+        packed(Measurement.scan_id, "int"),
+        *(
+            packed(c, "float")
+            for c in (
+                Measurement.width_median_m,
+                Measurement.width_sigma_m,
+                Measurement.length_m,
+                Measurement.depth_m,
+                func.coalesce(Measurement.change_m, nan),
+                func.coalesce(Measurement.change_sigma_m, nan),
+            )
+        ),
+        packed(func.coalesce(Measurement.reference_id, 0), "int"),
+    ).where(Measurement.break_id == break_id, Measurement.method == method)
+    if since is not None:
+        query = query.where(Measurement.scan_time >= as_utc(since, "since"))
+    if until is not None:
+        query = query.where(Measurement.scan_time < as_utc(until, "until"))
+    row = session.connection().execute(query).one()
+    time, scan_id, *metres, reference_id = unpacked(row, ["time", "int", *["float"] * 6, "int"])
+    order = np.lexsort((scan_id, time))
+    width, sigma, length, depth, change, change_sigma = (m[order] * 1e3 for m in metres)
+    reference_id = reference_id[order]
+    ref_width, ref_sigma = width.copy(), sigma.copy()
+    referred = np.unique(reference_id[reference_id > 0])
+    if len(referred):
+        found = session.execute(
+            select(Measurement.id, Measurement.width_median_m, Measurement.width_sigma_m)
+            .where(Measurement.id.in_(referred.tolist()))
+            .order_by(Measurement.id)
+        ).all()
+        ids = np.array([r[0] for r in found])
+        at = np.searchsorted(ids, reference_id)
+        has = reference_id > 0
+        ref_width[has] = np.array([r[1] for r in found])[at[has]] * 1e3
+        ref_sigma[has] = np.array([r[2] for r in found])[at[has]] * 1e3
+    return BreakSeries(
+        target=target,
+        break_label=break_label,
+        time=time[order],
+        scan_id=scan_id[order],
+        width_mm=width,
+        width_sigma_mm=sigma,
+        length_mm=length,
+        depth_mm=depth,
+        change_mm=change,
+        change_sigma_mm=change_sigma,
+        reference_width_mm=ref_width,
+        method=method,
+    )
 
 
 _reference = aliased(Measurement)

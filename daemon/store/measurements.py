@@ -33,12 +33,14 @@ from typing import Any, NamedTuple
 
 from sqlalchemy import (
     Connection,
+    Integer,
     LargeBinary,
     String,
     bindparam,
     case,
     func,
     insert,
+    literal,
     select,
     type_coerce,
     update,
@@ -52,7 +54,14 @@ from crackwatch.daemon.store.db import Store, use_connection
 from crackwatch.daemon.store.driver import bind_value, driver_execute, utc_of
 from crackwatch.daemon.store.identity import MIN_MATCH_BUFFER_M, Matching, match_breaks
 from crackwatch.daemon.store.locks import lock_scan_target
-from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, break_label
+from crackwatch.daemon.store.models import (
+    Break,
+    Measurement,
+    ScanRecord,
+    Target,
+    TargetMethod,
+    break_label,
+)
 from crackwatch.daemon.store.packing import pack_centrelines, unpack_centrelines, unpack_section
 from crackwatch.daemon.store.scanbreaks import MeasurementLinks, ScanBreaks
 from crackwatch.drivers.errors import InputError
@@ -183,6 +192,26 @@ INSERT_MEASUREMENT = insert(MEASUREMENTS).values(
     change_m=bindparam("m_change"),
     change_sigma_m=bindparam("m_change_sigma"),
     reference_id=bindparam("m_reference"),
+    scan_time=bindparam("m_time", type_=MEASUREMENTS.c.scan_time.type),
+)
+TARGET_METHODS = TargetMethod.__table__
+_TARGET = bindparam("t_target", type_=Integer())
+# One more scan measured by the method on the target (no row: its first, below).
+COUNT_METHOD_SCAN = (
+    update(TARGET_METHODS)
+    .where(TARGET_METHODS.c.target_id == _TARGET, TARGET_METHODS.c.method == METHOD)
+    .values(scans=TARGET_METHODS.c.scans + 1)
+)
+FIRST_METHOD_SCAN = insert(TARGET_METHODS).from_select(
+    ["target_id", "method", "scans", "first_measurement_id"],
+    select(_TARGET, METHOD, literal(1, Integer()), func.min(Measurement.id)).where(
+        Measurement.scan_id == bindparam("scan_id"), Measurement.method == METHOD
+    ),
+)
+COUNT_MEASURED_SCAN = (
+    update(Target.__table__)
+    .where(Target.__table__.c.id == _TARGET)
+    .values(measured_scans=Target.__table__.c.measured_scans + 1)
 )
 
 
@@ -233,9 +262,21 @@ def record_measurements(
         break_ids, labels = _name_breaks(conn, state, measured, lines, min_buffer_m)
         if breaks:
             links = _links(conn, measured, break_ids, lines, method)
-            driver_execute(conn, INSERT_MEASUREMENT, measured.rows(scan_id, links))
+            stored_time = bind_value(conn, MEASUREMENTS.c.scan_time, state.time)
+            driver_execute(conn, INSERT_MEASUREMENT, measured.rows(scan_id, links, stored_time))
+            _count_scan(conn, state, method)
         driver_execute(conn, MARK_PROCESSED, {"scan_id": scan_id})
         return labels
+
+
+def _count_scan(conn: Connection, state: ScanState, method: str) -> None:
+    """The scan counted as measured by `method` (target_methods), and as measured at all
+    (targets.measured_scans) unless another method measured it before."""
+    binds = {"t_target": state.target_id, "method": method, "scan_id": state.scan_id}
+    if driver_execute(conn, COUNT_METHOD_SCAN, binds).rowcount == 0:
+        driver_execute(conn, FIRST_METHOD_SCAN, binds)
+    if not state.remeasured:
+        driver_execute(conn, COUNT_MEASURED_SCAN, {"t_target": state.target_id})
 
 
 def _scan_state(conn: Connection, scan_id: int, method: str) -> ScanState:

@@ -17,11 +17,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from sqlalchemy import func, select
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
-from crackwatch.daemon.store.models import Break, Measurement, Target
+from crackwatch.daemon.store.models import Target, TargetMethod
 
 
 @dataclass(frozen=True)
@@ -43,29 +43,14 @@ def active_methods(
     store: Store | Session, targets: Sequence[str] | None = None
 ) -> dict[str, MethodCoverage]:
     """Per target name (all targets with measurements, or those named), its method; one
-    SELECT."""
-    totals = (
-        select(
-            Break.target_id,
-            func.count(func.distinct(Measurement.scan_id)).label("scans"),
-        )
-        .join(Break, Break.id == Measurement.break_id)
-        .group_by(Break.target_id)
-        .subquery()
-    )
-    query = (
-        select(
-            Target.name,
-            Measurement.method,
-            func.count(func.distinct(Measurement.scan_id)),
-            func.min(Measurement.id),
-            func.max(totals.c.scans),
-        )
-        .join(Break, Break.id == Measurement.break_id)
-        .join(Target, Target.id == Break.target_id)
-        .join(totals, totals.c.target_id == Break.target_id)
-        .group_by(Target.name, Measurement.method)
-    )
+    SELECT of the counts record_measurements keeps (TargetMethod), never of the rows."""
+    query = select(
+        Target.name,
+        TargetMethod.method,
+        TargetMethod.scans,
+        TargetMethod.first_measurement_id,
+        Target.measured_scans,
+    ).join(Target, Target.id == TargetMethod.target_id)
     if targets is not None:
         query = query.where(Target.name.in_(list(targets)))
     with use_session(store, write=False) as session:

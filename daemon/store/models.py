@@ -46,6 +46,19 @@ ALERT_KINDS = ("width", "rate", "change")
 CYCLE_STATES = ("acquiring", "kept", "reconstructed", "measured", "recorded", "failed")
 
 
+# The measurement columns a history reads besides its key (the history index holds them).
+HISTORY_COLUMNS = (
+    "scan_id",
+    "width_median_m",
+    "width_sigma_m",
+    "length_m",
+    "depth_m",
+    "change_m",
+    "change_sigma_m",
+    "reference_id",
+)
+
+
 def as_utc(value: dt.datetime, what: str) -> dt.datetime:
     """`value` converted to UTC; a naive datetime is refused, since its zone is a guess."""
     if not isinstance(value, dt.datetime):
@@ -104,6 +117,26 @@ class Target(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
+    # The scans any method measured (TargetMethod counts them per method).
+    measured_scans: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+
+
+class TargetMethod(Base):
+    """How far one measurement method reaches on a target: the scans it measured, and its
+    first measurement (which of two methods came later). Kept by record_measurements in
+    the transaction that writes the rows, so methods.py need not count them on each read.
+    """
+
+    __tablename__ = "target_methods"
+    __table_args__ = (
+        UniqueConstraint("target_id", "method", name="uq_target_methods_target_method"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    target_id: Mapped[int] = mapped_column(ForeignKey("targets.id"))
+    method: Mapped[str] = mapped_column(String(32))
+    scans: Mapped[int] = mapped_column(Integer)
+    first_measurement_id: Mapped[int] = mapped_column(Integer)
 
 
 class Scanner(Base):
@@ -207,6 +240,10 @@ class Break(Base):
 class Measurement(Base):
     """One break measured in one scan by one method version; metres.
 
+    `scan_time` is the scan's time (ScanRecord.time, fixed once recorded), kept
+    here so that one break's history under one method is one range of
+    ix_measurements_history in time order (on PostgreSQL an index-only one: the
+    index holds the columns history reads).
     `method` is the measure.METHOD_VERSION that made the row: reprocessing a
     scan with a newer method adds rows beside the old ones, never over them.
     `change_m` is the width change since the break's reference measurement
@@ -221,11 +258,20 @@ class Measurement(Base):
         UniqueConstraint("break_id", "scan_id", "method", name="uq_measurements_break_scan_method"),
         # History and matching join measurements to scans from the scan side.
         Index("ix_measurements_scan", "scan_id"),
+        # One break's history under one method, oldest first.
+        Index(
+            "ix_measurements_history",
+            "break_id",
+            "method",
+            "scan_time",
+            postgresql_include=list(HISTORY_COLUMNS),
+        ),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     break_id: Mapped[int] = mapped_column(ForeignKey("breaks.id"))
     scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"))
+    scan_time: Mapped[dt.datetime] = mapped_column(UTCDateTime())
     width_median_m: Mapped[float] = mapped_column(Float)
     width_mean_m: Mapped[float] = mapped_column(Float)
     width_max_m: Mapped[float] = mapped_column(Float)

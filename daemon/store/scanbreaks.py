@@ -77,8 +77,9 @@ class ScanBreaks:
             scalars[:, 0],
         )
 
-    def rows(self, scan_id: int, written: MeasurementLinks) -> list[dict[str, Any]]:
-        """The measurement rows (binds of measurements.INSERT_MEASUREMENT)."""
+    def rows(self, scan_id: int, written: MeasurementLinks, time: Any) -> list[dict[str, Any]]:
+        """The measurement rows (binds of measurements.INSERT_MEASUREMENT); `time` is the
+        scan's, as the driver takes it."""
         columns = {
             "m_break": written.break_ids,
             "m_median": self.median_m.tolist(),
@@ -95,7 +96,7 @@ class ScanBreaks:
             "m_change_sigma": [None if c is None else c[1] for c in written.changes],
             "m_reference": written.references,
         }
-        fixed = {"m_scan": scan_id, "m_method": written.method}
+        fixed = {"m_scan": scan_id, "m_method": written.method, "m_time": time}
         names = list(columns)
         return [
             fixed | dict(zip(names, values, strict=True))

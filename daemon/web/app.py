@@ -127,7 +127,9 @@ def create_app(settings: AppSettings) -> FastAPI:
         return page(request, "index.html", context)
 
     @app.get(
-        "/targets/{target}/breaks/{label}", response_class=HTMLResponse, include_in_schema=False
+        "/targets/{target:path}/breaks/{label}",
+        response_class=HTMLResponse,
+        include_in_schema=False,
     )
     def break_page(request: Request, target: str, label: str) -> Response:
         if not queries.break_exists(store, target, label):
@@ -209,13 +211,13 @@ def create_app(settings: AppSettings) -> FastAPI:
             for h in queries.target_health(store, settings.intervals_s, settings.state_dir)
         ]
 
-    @app.get("/api/targets/{target}/breaks", tags=["breaks"], summary="A target's breaks")
+    @app.get("/api/targets/{target:path}/breaks", tags=["breaks"], summary="A target's breaks")
     def api_breaks(target: str) -> list[dict[str, Any]]:
         known_target(target)
         return [b.to_json() for b in queries.break_summaries(store, target)]
 
     @app.get(
-        "/api/targets/{target}/breaks/{label}/history",
+        "/api/targets/{target:path}/breaks/{label}/history",
         tags=["breaks"],
         summary="A break's measurements, oldest first (the `history --format json` records)",
     )
@@ -229,7 +231,7 @@ def create_app(settings: AppSettings) -> FastAPI:
         )
         return [r.to_json() for r in rows]
 
-    @app.get("/api/targets/{target}/scans", tags=["scans"], summary="A target's latest scans")
+    @app.get("/api/targets/{target:path}/scans", tags=["scans"], summary="A target's latest scans")
     def api_scans(target: str, limit: int = 50) -> list[dict[str, Any]]:
         known_target(target)
         return [

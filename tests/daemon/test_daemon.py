@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+from apscheduler.events import EVENT_JOB_MAX_INSTANCES, EVENT_JOB_SUBMITTED, JobSubmissionEvent
 
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.pipeline import keep_scan, process_pending, run_cycle, sha256_of
@@ -185,6 +186,74 @@ def test_a_kill_between_writing_and_recording_a_scan_finishes_its_cycle(tmp_path
 
 class Killed(BaseException):
     """Stands for SIGKILL: nothing after it runs, and no handler catches it."""
+
+
+def test_a_kill_between_measurements_and_scan_result_leaves_neither(
+    tmp_path, store, scene, monkeypatch
+):
+    """The measurements, the dashboard's result and the cycle's end are one transaction:
+    killed in between, none of them is kept and the restart records them all."""
+    from sqlalchemy import func, select
+
+    from crackwatch.daemon import pipeline
+    from crackwatch.daemon.store.cycles import start_cycle
+    from crackwatch.daemon.store.models import Break, Measurement, ScanResult
+
+    def killed(session, *_args):
+        session.flush()
+        raise Killed
+
+    cycle = start_cycle(store, "panel")
+    with monkeypatch.context() as patch:
+        patch.setattr(pipeline, "record_scan_result", killed)
+        with SimScanner(scene=scene, step_mrad=4.0) as scanner, pytest.raises(Killed):
+            run_cycle(store, tmp_path, "panel", scanner, cycle_id=cycle)
+
+    def count(model) -> int:
+        with store.session() as session:
+            return int(session.scalar(select(func.count()).select_from(model)))
+
+    assert [count(m) for m in (Measurement, Break, ScanResult)] == [0, 0, 0]
+    ((scan_id, _, _),) = scans_to_process(store)
+    assert _cycles(store)[0][0] == "measured", "not recorded"
+    assert process_pending(store, tmp_path) == 1
+    assert count(ScanResult) == 1 and count(Break) == 2
+    assert {r.break_label for r in history(store)} == {"B1", "B2"}
+    assert {r.scan_id for r in history(store)} == {scan_id}
+
+
+def test_recovery_reconstructs_with_the_targets_configured_alpha(tmp_path, scene):
+    """A scan a crash left kept is finished with its target's alpha, not "auto"."""
+    from sqlalchemy import select
+
+    from crackwatch.daemon.store.models import Reconstruction
+
+    with SimScanner(scene=scene, step_mrad=4.0) as scanner:
+        scan = scanner.scan()
+    alphas = {}
+    for name, alpha in (("auto", "auto"), ("fixed", None)):
+        state = tmp_path / name
+        store = open_store(state)
+        upgrade(store)
+        path, digest = keep_scan(scan, state, "panel")
+        record_scan(
+            store, "panel", scan.time, str(path.relative_to(state)), digest, len(scan.points),
+            scan.settings.step_rad,
+        )  # fmt: skip
+        if alpha is None:
+            # Clearly off the automatic choice, and still one that reconstructs the panel.
+            alpha = 1.5 * alphas["auto"]
+        config = Config(targets=(TargetConfig("panel", "sim", interval_s=3600, alpha=alpha),))
+        daemon = Daemon(config, state, store, max_cycles=1)
+        daemon.start()
+        daemon.stop()
+        daemon.wait()
+        with store.session() as session:
+            alphas[name] = session.scalar(
+                select(Reconstruction.alpha_m).order_by(Reconstruction.id)
+            )
+        store.close()
+    assert alphas["fixed"] == pytest.approx(1.5 * alphas["auto"], rel=1e-12)
 
 
 def test_a_folder_scan_kept_before_a_kill_is_neither_lost_nor_measured_twice(
@@ -387,6 +456,14 @@ def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
     )
     interval_s = 2.0
     config = Config(targets=(TargetConfig("panel", "hds7000", interval_s=interval_s),))
+    # The scheduler's own events: when each run was due, and each due run skipped
+    # because the one before was still running (a loaded machine's slow cycle).
+    due: list[dt.datetime] = []
+    skipped: list[dt.datetime] = []
+
+    def listen(event: JobSubmissionEvent) -> None:
+        (due if event.code == EVENT_JOB_SUBMITTED else skipped).extend(event.scheduled_run_times)
+
     with running(PtyServer(instrument)) as server:
         daemon = Daemon(
             config, tmp_path, store,
@@ -394,17 +471,21 @@ def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
                                                      backoff_s=0.01),
             max_cycles=2,
         )  # fmt: skip
+        daemon._scheduler.add_listener(listen, EVENT_JOB_SUBMITTED | EVENT_JOB_MAX_INSTANCES)
         daemon.run()
     assert instrument.injected["disconnects"] == 1, "the fault really happened"
     retries = [r for r in caplog.records if "scanner error (attempt 1/3)" in r.getMessage()]
     assert len(retries) == 1 and "after 3 of" in retries[0].getMessage()
     assert daemon.failures == {"panel": 0} and daemon.cycles == {"panel": 2}
     rows = history(store, target="panel", break_label="B1")
-    assert len(rows) == 2
-    # Scan times are the instrument's; the second cycle was due one interval after
-    # the first started, and the retry inside the first did not push it back.
-    gap_s = (rows[1].time - rows[0].time).total_seconds()
-    assert interval_s - 0.5 < gap_s < interval_s + 1.0
+    assert len(rows) == 2 and rows[0].time < rows[1].time
+    # The second cycle was due one interval after the first (the retry inside the first
+    # did not push it back), or a whole number of intervals when the first was still
+    # running at the due times between: the schedule stays on its grid.
+    assert len(due) == 2
+    intervals = (due[1] - due[0]).total_seconds() / interval_s
+    assert intervals == pytest.approx(round(intervals), abs=0.05)
+    assert round(intervals) == 1 + len([t for t in skipped if due[0] < t < due[1]])
 
 
 def test_measurements_the_store_refuses_fail_the_scan_not_the_daemon(

@@ -7,13 +7,14 @@ of cycles (and time), restarted each time (as systemd would: a start refused bec
 killed predecessor's claim is not yet dropped is tried again), then run once
 cleanly. Afterwards, for every target: every scan file on its host is
 recorded once and processed, every scan measured, break numbers are 1..n
-with none repeated, and every measurement is attached to the break of the
-groove it measured (the simulator's truth), one break per groove.
+with none repeated (labels B1..Bn), every measurement is attached to a break
+of the groove it measured (the simulator's truth), and each groove keeps one
+break across the kills, measured in every scan the groove was seen in (a
+groove read as two pieces in a scan adds a break measured only beside it).
 """
 
 from __future__ import annotations
 
-import itertools
 import random
 import signal
 import subprocess
@@ -149,15 +150,17 @@ def test_four_daemons_killed_at_random_share_one_database(pg_database, tmp_path:
                 assert sha256_of(state / r.path) == r.sha256
             assert len({r.time for r in scans}) == len(scans), "no scan recorded twice"
 
-            numbers = conn.execute(
+            breaks = conn.execute(
                 text(
-                    "SELECT b.number FROM breaks b JOIN targets t ON t.id = b.target_id "
+                    "SELECT b.number, b.label FROM breaks b JOIN targets t ON t.id = b.target_id "
                     "WHERE t.name = :t ORDER BY b.number"
                 ),
                 where,
-            ).scalars()
-            numbers = list(numbers)
+            ).all()
+            numbers = [b.number for b in breaks]
+            # No number given twice, none skipped, each label its number's.
             assert numbers == list(range(1, len(numbers) + 1)), f"{target}: {numbers}"
+            assert [b.label for b in breaks] == [f"B{n}" for n in numbers], breaks
 
             rows = conn.execute(
                 text(
@@ -177,9 +180,12 @@ def test_four_daemons_killed_at_random_share_one_database(pg_database, tmp_path:
             assert all(len(g) == 1 for g in groove_of_break.values()), (
                 f"{target}: a break's measurements are of different grooves: {groove_of_break}"
             )
-            # One groove may read as two pieces in a scan at this step (a measurement
-            # matter): such breaks share that scan. Two breaks of one groove that never
-            # share a scan are an identity lost across a kill.
+            # Each groove keeps one identity across the kills: its main break (the one
+            # with the most scans) is measured in every scan the groove was seen in. One
+            # groove may read as two pieces in a scan at this step (a measurement matter):
+            # another break of the groove is then measured only in scans the main one is
+            # measured in too. A break that carries a groove on where the main one stopped
+            # is an identity lost across a kill.
             scans_of_break: dict[int, set[int]] = {}
             for r in rows:
                 scans_of_break.setdefault(r.break_id, set()).add(r.scan_id)
@@ -187,9 +193,12 @@ def test_four_daemons_killed_at_random_share_one_database(pg_database, tmp_path:
             for break_id, g in groove_of_break.items():
                 by_groove.setdefault(next(iter(g)), []).append(break_id)
             for groove, ids in by_groove.items():
-                for a, b in itertools.combinations(ids, 2):
-                    assert scans_of_break[a] & scans_of_break[b], (
-                        f"{target}: groove {groove} has breaks {a} and {b} that never share a scan"
+                main = max(ids, key=lambda b: (len(scans_of_break[b]), -b))
+                for other in ids:
+                    assert scans_of_break[other] <= scans_of_break[main], (
+                        f"{target}: groove {groove}: break {other} is measured in scans "
+                        f"{sorted(scans_of_break[other] - scans_of_break[main])} without "
+                        f"its main break {main}"
                     )
         # Nothing recorded under a target no daemon ran.
         names = conn.execute(text("SELECT name FROM targets ORDER BY name")).scalars()

@@ -6,12 +6,14 @@ The browser's view of the same pages is test_web_browser.py.
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import re
 import socket
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytest.importorskip("fastapi", reason="the web extra is not installed")
@@ -292,3 +294,32 @@ def test_schedule_shows_next_scan_and_overdue(state: Path) -> None:
         # The last scan is days old by now: the page says so even with no daemon running.
         assert target["overdue"] is True
         assert "no scan for" in client.get("/").text
+
+
+def test_a_fleet_target_named_site_slash_target_is_served(tmp_path: Path) -> None:
+    """Fleets name targets `site/target`: the slash stays a slash in the page's links."""
+    from crackwatch.daemon.measure.breaks import MeasuredBreak
+    from crackwatch.daemon.store import record_measurements, record_scan
+
+    state = tmp_path / "state"
+    store = open_store(state)
+    upgrade(store)
+    x = np.linspace(0.0, 0.2, 11)
+    line = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    when = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
+    for day in range(3):
+        scan = record_scan(store, "bridge/pier-3", when + dt.timedelta(days=day), f"s{day}",
+                           f"{day:064}", 1, None)  # fmt: skip
+        crack = MeasuredBreak(line, np.full(11, 0.002), 1e-4, 0.2, 0.004, 300)
+        record_measurements(store, scan, [crack])
+    store.close()
+    for client in _client(state):
+        index = client.get("/")
+        assert index.status_code == 200 and 'href="/targets/bridge/pier-3/breaks/B1"' in index.text
+        assert client.get("/targets/bridge/pier-3/breaks/B1").status_code == 200
+        (b1,) = client.get("/api/targets/bridge/pier-3/breaks").json()
+        assert b1["break"] == "B1" and b1["measurements"] == 3
+        rows = client.get("/api/targets/bridge/pier-3/breaks/B1/history").json()
+        assert [r["target"] for r in rows] == ["bridge/pier-3"] * 3
+        assert client.get("/api/targets/bridge/pier-3/scans").status_code == 200
+        assert client.get("/api/targets/bridge/pier-9/breaks").status_code == 404
