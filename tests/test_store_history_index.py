@@ -3,7 +3,8 @@
 - measurements.scan_time is its scan's time, as written and as migration 0008 fills it;
 - the method counts record_measurements keeps (target_methods, targets.measured_scans)
   are what counting the measurements gives, through reprocessing and empty scans;
-- break_history (binary COPY on PostgreSQL) returns what `history` returns row by row;
+- break_history and break_series (packed by the server on PostgreSQL) return what
+  `history` returns row by row;
 - a break's history reads ix_measurements_history on PostgreSQL, not the scans;
 - pgbinary's packed columns read what a row-by-row fetch reads, and are refused
   where they cannot be read (a NULL, a misaligned length).
@@ -23,6 +24,7 @@ from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.crosssection import collapse
 from crackwatch.daemon.store import (
     break_history,
+    break_series,
     history,
     open_store,
     record_measurements,
@@ -204,6 +206,30 @@ def test_break_history_is_the_history_records(store: Store) -> None:
     window = break_history(store, "site/a", "B2", since=T0 + HOUR, until=T0 + 3 * HOUR)
     assert window.datetimes() == [T0 + HOUR, T0 + 2 * HOUR]
     assert len(break_history(store, "site/a", "B2", since=T0 + 10 * HOUR)) == 0
+
+
+def test_break_series_are_each_breaks_history(store: Store) -> None:
+    fill(store)
+    every = break_series(store)
+    assert [(s.target, s.break_label, s.method) for s in every] == [
+        ("site/a", "B1", "1"),
+        ("site/a", "B2", "1"),
+        ("site/b", "B1", "1"),
+        ("site/b", "B2", "1"),
+    ]
+    for series in [*every, *break_series(store, target="site/a", method="9")]:
+        one = break_history(store, series.target, series.break_label, method=series.method)
+        rows = history(
+            store, target=series.target, break_label=series.break_label, method=series.method
+        )
+        assert series.datetimes() == one.datetimes() == [r.time for r in rows]
+        for name in ("scan_id", "width_mm", "width_sigma_mm", "length_mm", "depth_mm"):
+            assert getattr(series, name) == pytest.approx(getattr(one, name))
+        for name in ("change_mm", "change_sigma_mm", "reference_width_mm"):
+            assert getattr(series, name) == pytest.approx(getattr(one, name), nan_ok=True)
+    window = break_series(store, target="site/b", since=T0 + 3 * HOUR)
+    assert [len(s) for s in window] == [3, 3]
+    assert break_series(store, target="nowhere") == []
 
 
 def test_history_reads_the_history_index_only(pg_database) -> None:  # type: ignore[no-untyped-def]

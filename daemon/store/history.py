@@ -3,9 +3,9 @@
 - `history` returns one `HistoryRow` per measurement: the records that
   `crackwatch history` prints as a table, CSV or JSON.
 - `break_history` returns one break's measurements as a `BreakSeries` of
-  numpy arrays (one SELECT, no object per row; on PostgreSQL each column
-  packed by the server, pgbinary.py): the API for analysis, plots and long
-  series.
+  numpy arrays (breakseries.py; one SELECT, no object per row; on
+  PostgreSQL each column packed by the server, packedhistory.py): the API
+  for analysis, plots and long series.
 - `break_series` returns a BreakSeries per break of a target (or of all).
 - `growth_rates` and `BreakSeries.trend()` give the trend figures (trends.py).
 
@@ -25,39 +25,29 @@ import datetime as dt
 import itertools
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
-import numpy.typing as npt
 from sqlalchemy import (
-    BigInteger,
-    Float,
     Select,
     String,
     and_,
-    cast,
     false,
     func,
-    literal_column,
     or_,
     select,
     type_coerce,
 )
 from sqlalchemy.orm import Session, aliased
 
+from crackwatch.daemon.store.breakseries import BreakSeries, TimeArray
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.methods import active_methods
 from crackwatch.daemon.store.models import Break, Measurement, Target, as_utc
-from crackwatch.daemon.store.pgbinary import packed, unpacked
+from crackwatch.daemon.store.packedhistory import packed_break_history, packed_break_series
 from crackwatch.daemon.store.trends import Trend, fit_trend
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
-
-IntArray = npt.NDArray[np.int64]
-TimeArray = npt.NDArray[np.datetime64]
-
-_US_PER_DAY = 86400e6
 
 
 class HistoryRow(NamedTuple):
@@ -102,60 +92,6 @@ class HistoryRow(NamedTuple):
             else round(self.change_sigma_mm, 3),
             "method": self.method,
         }
-
-
-@dataclass(frozen=True, eq=False)
-class BreakSeries:
-    """One break's measurements by one method, oldest first, as (n,) arrays.
-
-    `time` is datetime64[us] in UTC (numpy keeps no zone); lengths in mm.
-    `change_mm` and `change_sigma_mm` are NaN where no change was measured;
-    `reference_width_mm` is the width of the reference each change is from.
-    """
-
-    target: str
-    break_label: str
-    time: TimeArray
-    scan_id: IntArray
-    width_mm: FloatArray
-    width_sigma_mm: FloatArray
-    length_mm: FloatArray
-    depth_mm: FloatArray
-    change_mm: FloatArray
-    change_sigma_mm: FloatArray
-    reference_width_mm: FloatArray
-    method: str | None = None
-
-    def __len__(self) -> int:
-        return len(self.time)
-
-    def days(self) -> FloatArray:
-        """Days since the first measurement."""
-        if len(self.time) == 0:
-            return np.zeros(0)
-        return (self.time - self.time[0]).astype(np.float64) / _US_PER_DAY
-
-    def datetimes(self) -> list[dt.datetime]:
-        """The times as aware UTC datetimes."""
-        return [t.replace(tzinfo=dt.UTC) for t in self.time.astype("datetime64[us]").tolist()]
-
-    def trend_widths(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(days, width, sigma) the trend reads: the reference width plus each change, with
-        the change's sigma; the raw widths where no change was measured at all."""
-        measured = np.isfinite(self.change_mm)
-        if not measured.any():
-            return self.days(), self.width_mm, self.width_sigma_mm
-        return (
-            self.days()[measured],
-            self.reference_width_mm[measured] + self.change_mm[measured],
-            self.change_sigma_mm[measured],
-        )
-
-    def trend(self) -> Trend:
-        """Growth rate and changes over this series (trends.py); needs one measurement."""
-        if len(self) == 0:
-            raise InputError(f"{self.target} {self.break_label}: no measurements in the range")
-        return fit_trend(*self.trend_widths())
 
 
 def history(
@@ -223,8 +159,8 @@ def break_history(
     """
     with use_session(store, write=False) as session:
         chosen = method or _target_method(session, target)
-        if _epoch_us(session):
-            series = _packed_series(session, target, break_label, since, until, chosen)
+        if _postgresql(session):
+            series = packed_break_history(session, target, break_label, since, until, chosen)
         else:
             query = _select(target, break_label, since, until, with_names=False).order_by(
                 Measurement.scan_time, Measurement.scan_id
@@ -251,10 +187,13 @@ def break_series(
     """A series per break with measurements in the window, by target name and break number;
     each target's of its method (methods.py), or of `method`."""
     with use_session(store, write=False) as session:
-        query = _select(
-            target, None, since, until, with_names=True, epoch_us=_epoch_us(session)
-        ).order_by(Target.name, Break.number, Measurement.scan_time, Measurement.scan_id)
-        rows = _fetch(session, query.where(_method_condition(session, target, method)))
+        condition = _method_condition(session, target, method)
+        if _postgresql(session):
+            return packed_break_series(session, target, since, until, condition)
+        query = _select(target, None, since, until, with_names=True).order_by(
+            Target.name, Break.number, Measurement.scan_time, Measurement.scan_id
+        )
+        rows = _fetch(session, query.where(condition))
     groups: dict[tuple[str, str], list[Sequence[Any]]] = {}
     for row in rows:
         groups.setdefault((row[0], row[1]), []).append(row[2:])
@@ -289,9 +228,8 @@ def growth_rates(rows: Iterable[HistoryRow]) -> dict[tuple[str, str], Trend]:
     return trends
 
 
-def _epoch_us(session: Session) -> bool:
-    """Whether to read times as whole microseconds since 1970 (PostgreSQL: an integer
-    the driver reads at once, instead of a timestamp to parse and convert per row)."""
+def _postgresql(session: Session) -> bool:
+    """Whether the series are read packed by the server (packedhistory.py)."""
     return session.get_bind().dialect.name == "postgresql"
 
 
@@ -313,15 +251,10 @@ def _select(
     *,
     with_names: bool,
     in_mm: bool = False,
-    epoch_us: bool = False,
 ) -> Select[Any]:
-    # The time as the driver gives it (ISO text on SQLite), or in microseconds since
-    # 1970 (`epoch_us`): parsed in bulk by numpy, rather than one datetime per row by
-    # the column type.
-    if epoch_us:
-        time: Any = cast(func.round(func.extract("epoch", Measurement.scan_time) * 1e6), BigInteger)
-    else:
-        time = type_coerce(Measurement.scan_time, String())
+    # The time as the driver gives it (ISO text on SQLite), parsed in bulk by numpy
+    # rather than one datetime per row by the column type.
+    time = type_coerce(Measurement.scan_time, String())
     metres = [
         Measurement.width_median_m,
         Measurement.width_sigma_m,
@@ -370,78 +303,6 @@ def _filtered(
     if until is not None:
         query = query.where(Measurement.scan_time < as_utc(until, "until"))
     return query
-
-
-def _packed_series(
-    session: Session,
-    target: str,
-    break_label: str,
-    since: dt.datetime | None,
-    until: dt.datetime | None,
-    method: str | None,
-) -> BreakSeries:
-    """break_history's series on PostgreSQL: each column packed by the server into one
-    bytea (pgbinary.py), read from ix_measurements_history alone, sorted here; the few
-    reference rows read apart. The same values as the generic path (NULL changes NaN)."""
-    nan = cast(literal_column("'NaN'"), Float)
-    break_id = (
-        select(Break.id)
-        .join(Target, Target.id == Break.target_id)
-        .where(Target.name == target, Break.label == break_label)
-        .scalar_subquery()
-    )
-    query = select(
-        packed(Measurement.scan_time, "time"),
-        packed(Measurement.scan_id, "int"),
-        *(
-            packed(c, "float")
-            for c in (
-                Measurement.width_median_m,
-                Measurement.width_sigma_m,
-                Measurement.length_m,
-                Measurement.depth_m,
-                func.coalesce(Measurement.change_m, nan),
-                func.coalesce(Measurement.change_sigma_m, nan),
-            )
-        ),
-        packed(func.coalesce(Measurement.reference_id, 0), "int"),
-    ).where(Measurement.break_id == break_id, Measurement.method == method)
-    if since is not None:
-        query = query.where(Measurement.scan_time >= as_utc(since, "since"))
-    if until is not None:
-        query = query.where(Measurement.scan_time < as_utc(until, "until"))
-    row = session.connection().execute(query).one()
-    time, scan_id, *metres, reference_id = unpacked(row, ["time", "int", *["float"] * 6, "int"])
-    order = np.lexsort((scan_id, time))
-    width, sigma, length, depth, change, change_sigma = (m[order] * 1e3 for m in metres)
-    reference_id = reference_id[order]
-    ref_width, ref_sigma = width.copy(), sigma.copy()
-    referred = np.unique(reference_id[reference_id > 0])
-    if len(referred):
-        found = session.execute(
-            select(Measurement.id, Measurement.width_median_m, Measurement.width_sigma_m)
-            .where(Measurement.id.in_(referred.tolist()))
-            .order_by(Measurement.id)
-        ).all()
-        ids = np.array([r[0] for r in found])
-        at = np.searchsorted(ids, reference_id)
-        has = reference_id > 0
-        ref_width[has] = np.array([r[1] for r in found])[at[has]] * 1e3
-        ref_sigma[has] = np.array([r[2] for r in found])[at[has]] * 1e3
-    return BreakSeries(
-        target=target,
-        break_label=break_label,
-        time=time[order],
-        scan_id=scan_id[order],
-        width_mm=width,
-        width_sigma_mm=sigma,
-        length_mm=length,
-        depth_mm=depth,
-        change_mm=change,
-        change_sigma_mm=change_sigma,
-        reference_width_mm=ref_width,
-        method=method,
-    )
 
 
 _reference = aliased(Measurement)
@@ -501,10 +362,7 @@ def _series(
 
 
 def _datetime64(values: Sequence[Any]) -> TimeArray:
-    """UTC datetime64[us] from the driver's values: ISO text (SQLite), microseconds since
-    1970 (`_select(epoch_us=True)`), or datetimes."""
-    if isinstance(values[0], int):
-        return np.array(values, dtype=np.int64).astype("datetime64[us]")
+    """UTC datetime64[us] from the driver's values: ISO text (SQLite) or datetimes."""
     if isinstance(values[0], str):
         return np.array(values, dtype="datetime64[us]")
     return np.array(

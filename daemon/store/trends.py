@@ -154,7 +154,7 @@ def robust_rate(
     """
     n = len(days)
     centred = days - days.mean()
-    if n < 2 or not float(centred @ centred) > 0.0:
+    if n < 2 or not _dot(centred, centred) > 0.0:
         return None, None, None, None
     positive = sigma_mm[sigma_mm > 0]
     floor = float(np.median(positive)) if len(positive) else 1.0
@@ -174,15 +174,22 @@ def robust_rate(
         huber = updated
     weight = base * huber
     rate, residual = _weighted_line(days, width_mm, weight)
-    t_mean = float(weight @ days) / float(weight.sum())
-    sxx = float(weight @ (days - t_mean) ** 2)
+    t_mean = _dot(weight, days) / float(weight.sum())
+    sxx = _dot(weight, (days - t_mean) ** 2)
     rate_sigma = float(np.sqrt(np.sum((weight * (days - t_mean) * sigma) ** 2))) / sxx
     if n < 3:
         return rate, None, None, rate_sigma
-    chi2 = float(weight @ residual**2) / (n - 2)
+    chi2 = _dot(weight, residual**2) / (n - 2)
     se = math.sqrt(chi2 / sxx)
     half = t_quantile(n - 2) * se
     return rate, se, (rate - half, rate + half), rate_sigma
+
+
+def _dot(a: FloatArray, b: FloatArray) -> float:
+    """The dot product of two (n,) arrays by numpy's own loop, not BLAS: a threaded BLAS
+    spends far longer waking its threads than summing a series on a busy machine, and
+    the fit calls it a few times per iteration."""
+    return float(np.einsum("i,i->", a, b))
 
 
 def _weighted_line(
@@ -190,8 +197,8 @@ def _weighted_line(
 ) -> tuple[float, FloatArray]:
     """The weighted least-squares slope and the residuals of its line."""
     total = float(weight.sum())
-    t_mean = float(weight @ days) / total
-    w_mean = float(weight @ width_mm) / total
+    t_mean = _dot(weight, days) / total
+    w_mean = _dot(weight, width_mm) / total
     dt_ = days - t_mean
-    rate = float(weight @ (dt_ * (width_mm - w_mean))) / float(weight @ dt_**2)
+    rate = _dot(weight, dt_ * (width_mm - w_mean)) / _dot(weight, dt_**2)
     return rate, width_mm - w_mean - rate * dt_
