@@ -188,6 +188,7 @@ class Killed(BaseException):
     """Stands for SIGKILL: nothing after it runs, and no handler catches it."""
 
 
+@pytest.mark.slow
 def test_a_kill_between_measurements_and_scan_result_leaves_neither(
     tmp_path, store, scene, monkeypatch
 ):
@@ -222,6 +223,7 @@ def test_a_kill_between_measurements_and_scan_result_leaves_neither(
     assert {r.scan_id for r in history(store)} == {scan_id}
 
 
+@pytest.mark.slow
 def test_recovery_reconstructs_with_the_targets_configured_alpha(tmp_path, scene):
     """A scan a crash left kept is finished with its target's alpha, not "auto"."""
     from sqlalchemy import select

@@ -23,7 +23,7 @@ from fastapi.testclient import TestClient
 from webstore import DAYS, TARGET
 
 from crackwatch.daemon.cli import main
-from crackwatch.daemon.store import open_store
+from crackwatch.daemon.store import open_store, upgrade
 from crackwatch.daemon.web.app import AppSettings, create_app
 from crackwatch.daemon.web.security import Guard, check_bind, is_loopback, read_token
 from crackwatch.drivers.errors import InputError
