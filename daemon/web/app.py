@@ -135,7 +135,9 @@ def create_app(settings: AppSettings) -> FastAPI:
         if not queries.break_exists(store, target, label):
             raise HTTPException(404, f"target {target!r} has no break {label!r}")
         series = break_history(store, target, label)
-        summary = next(b for b in queries.break_summaries(store, target) if b.label == label)
+        summary = queries.break_summary(store, target, series)
+        if summary is None:
+            raise HTTPException(404, f"target {target!r} has no measurement of break {label!r}")
         context = {
             "target": target,
             "summary": summary,

@@ -21,7 +21,7 @@ from crackwatch.daemon.idle import IdleTally, idle_tallies
 from crackwatch.daemon.report import OVERDUE_INTERVALS
 from crackwatch.daemon.store.cycles import cycle_counts
 from crackwatch.daemon.store.db import Store, use_session
-from crackwatch.daemon.store.history import break_series
+from crackwatch.daemon.store.history import BreakSeries, break_series
 from crackwatch.daemon.store.models import Alert, Break, Measurement, ScanRecord, Target
 from crackwatch.daemon.store.status import status
 from crackwatch.daemon.store.trends import RateFit, t_quantile
@@ -217,36 +217,59 @@ def break_summaries(store: Store, target: str) -> list[BreakSummary]:
     The figures are the store's own (`history.break_series` and its `trend()`), so
     the page shows what `crackwatch history` prints.
     """
+    series = {s.break_label: s for s in break_series(store, target=target)}
+    out = []
+    for label, state, first_seen, last_seen in _break_rows(store, target):
+        s = series.get(label)
+        if s is not None and len(s):
+            out.append(_summary(target, label, state, first_seen, last_seen, s))
+    return out
+
+
+def break_summary(store: Store, target: str, series: BreakSeries) -> BreakSummary | None:
+    """One break's summary from its series, read already (`history.break_history`): the
+    same figures as its entry in `break_summaries`, without reading the target's other
+    breaks; None for a break with no measurement."""
+    for label, state, first_seen, last_seen in _break_rows(store, target, series.break_label):
+        if len(series):
+            return _summary(target, label, state, first_seen, last_seen, series)
+    return None
+
+
+def _break_rows(store: Store, target: str, label: str | None = None) -> list[Any]:
     query = (
         select(Break.label, Break.status, Break.first_seen, Break.last_seen)
         .join(Target, Target.id == Break.target_id)
         .where(Target.name == target)
         .order_by(Break.number)
     )
+    if label is not None:
+        query = query.where(Break.label == label)
     with use_session(store, write=False) as session:
-        rows = session.execute(query).all()
-    series = {s.break_label: s for s in break_series(store, target=target)}
-    out = []
-    for label, state, first_seen, last_seen in rows:
-        s = series.get(label)
-        if s is None or len(s) == 0:
-            continue
-        out.append(
-            BreakSummary(
-                target=target,
-                label=label,
-                status=state,
-                first_seen=first_seen,
-                last_seen=last_seen,
-                width_mm=float(s.width_mm[-1]),
-                width_sigma_mm=float(s.width_sigma_mm[-1]),
-                length_mm=float(s.length_mm[-1]),
-                depth_mm=float(s.depth_mm[-1]),
-                last_scan_id=int(s.scan_id[-1]),
-                rate=s.trend().rate_fit(),
-            )
-        )
-    return out
+        return list(session.execute(query).all())
+
+
+def _summary(
+    target: str,
+    label: str,
+    state: str,
+    first_seen: dt.datetime,
+    last_seen: dt.datetime,
+    s: BreakSeries,
+) -> BreakSummary:
+    return BreakSummary(
+        target=target,
+        label=label,
+        status=state,
+        first_seen=first_seen,
+        last_seen=last_seen,
+        width_mm=float(s.width_mm[-1]),
+        width_sigma_mm=float(s.width_sigma_mm[-1]),
+        length_mm=float(s.length_mm[-1]),
+        depth_mm=float(s.depth_mm[-1]),
+        last_scan_id=int(s.scan_id[-1]),
+        rate=s.trend().rate_fit(),
+    )
 
 
 def break_exists(store: Store, target: str, label: str) -> bool:

@@ -323,3 +323,19 @@ def test_a_fleet_target_named_site_slash_target_is_served(tmp_path: Path) -> Non
         assert [r["target"] for r in rows] == ["bridge/pier-3"] * 3
         assert client.get("/api/targets/bridge/pier-3/scans").status_code == 200
         assert client.get("/api/targets/bridge/pier-9/breaks").status_code == 404
+
+
+def test_a_break_page_summary_is_its_entry_in_the_targets_list(state: Path) -> None:
+    """The break page summarises its break from the series it read, without the rest."""
+    from crackwatch.daemon.store import break_history
+    from crackwatch.daemon.web import queries
+
+    store = open_store(state)
+    try:
+        listed = queries.break_summaries(store, TARGET)
+        assert len(listed) == 2
+        for entry in listed:
+            series = break_history(store, TARGET, entry.label)
+            assert queries.break_summary(store, TARGET, series) == entry
+    finally:
+        store.close()
