@@ -39,6 +39,9 @@ their mean, widened by Student's t for so few pieces to a 95 % interval's
 half over 1.96, counts what varies along the break (a wavering centreline,
 the grid's phase) and so escapes the bins' scatter; times sqrt(2), since the
 reference scan carried as much of it. The larger of the two is the sigma.
+Where fewer than two pieces hold enough beams to be compared (a coarse step, a
+short break), that scatter is unknown and the whole fit's sigma alone would
+understate the error many times over: the change is then not measured (None).
 
 Plain numpy on two binned sections; no store, no scan.
 """
@@ -59,6 +62,9 @@ from crackwatch.drivers.arrays import FloatArray
 # defined on vertical walls; real stretches between two scans are far smaller.
 STRETCH_PRIOR = 0.5
 MAX_ITERATIONS = 20
+# Pieces of the current section that must compare with the reference for the scatter
+# along the break to be known (two give a spread; Student's t widens it for so few).
+MIN_PARTS = 2
 # A side needs this many bins on its wall (where the reference's slope shows above
 # its noise) to be fitted; below it the change is unknown.
 MIN_WALL_BINS = 4
@@ -107,7 +113,7 @@ def width_change(
 ) -> WidthChange | None:
     """The width change from `reference` to `current`, its sigma the larger of the fit's
     and its parts' (when `current` has parts); None where either section has too few
-    bins on a side to be compared."""
+    bins on a side to be compared, or fewer than MIN_PARTS of the current's parts do."""
     whole = section_change(reference, current, reference_width_m)
     if whole is None or not current.parts:
         return whole
@@ -115,8 +121,10 @@ def width_change(
     # would lean towards it and understate the scatter.
     found = [section_change(reference, part, reference_width_m) for part in current.parts]
     changes = np.array([c.change_m for c in found if c is not None])
-    if len(changes) < 3:
-        return whole
+    if len(changes) < MIN_PARTS:
+        # Pieces too sparse to compare (a coarse step, a short break): what varies along
+        # the break is unknown, and the whole fit's own sigma leaves it out.
+        return None
     spread = float(np.std(changes, ddof=1)) / math.sqrt(len(changes))
     along = math.sqrt(2.0) * spread * float(stats.t.ppf(0.975, len(changes) - 1)) / 1.96
     return dataclasses.replace(whole, sigma_m=max(whole.sigma_m, along))

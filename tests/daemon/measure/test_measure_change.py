@@ -16,7 +16,7 @@ import pytest
 from scipy.optimize import minimize
 from scipy.special import erf
 
-from crackwatch.daemon.measure.change import STRETCH_PRIOR, WallFit, width_change
+from crackwatch.daemon.measure.change import STRETCH_PRIOR, WallFit, section_change, width_change
 from crackwatch.daemon.measure.crosssection import BINS_PER_SIGMA, PARTS, collapse
 
 SIGMA_M = 0.9e-3
@@ -134,6 +134,22 @@ def test_too_few_bins_is_no_change() -> None:
     reference = scan_section(rng, "rect", 4e-3)
     empty = collapse(np.array([0.0, 1e-4]), np.array([1e-3, 1e-3]), SIGMA_M, 1e-2)
     assert width_change(reference, empty, 4e-3) is None
+
+
+def test_parts_too_sparse_to_compare_is_no_change() -> None:
+    # A coarse step: the whole section compares (its bins gathered from the whole
+    # break), but no piece of it holds enough beams on its walls. The scatter along the
+    # break is then unknown, and the whole fit's sigma alone would claim a precision
+    # the beams do not have.
+    rng = np.random.default_rng(8)
+    reference = scan_section(rng, "rect", 5e-3)
+    dense = scan_section(rng, "rect", 5e-3, n=3000)
+    assert width_change(reference, dense, 5e-3) is not None
+    sparse = scan_section(rng, "rect", 5e-3, n=36)
+    assert len(sparse.parts) == PARTS
+    assert section_change(reference, sparse, 5e-3) is not None
+    assert sum(section_change(reference, p, 5e-3) is not None for p in sparse.parts) < 2
+    assert width_change(reference, sparse, 5e-3) is None
 
 
 def test_collapse_bins_like_a_loop() -> None:

@@ -20,7 +20,7 @@ from crackwatch.daemon.store.alerts import TrendSeries, crossings
 from crackwatch.daemon.store.models import Break
 from crackwatch.daemon.store.trends import fit_trend
 from crackwatch.sim.backend import SimScanner
-from crackwatch.sim.scene import Groove, Panel, Scene
+from crackwatch.sim.scene import Groove, Panel, Scene, builtin_scene
 
 EPOCH = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
 DAY_S = 86400.0
@@ -29,8 +29,8 @@ GROWTH_MM_PER_DAY = 0.1
 
 
 class DailyClock:
-    def __init__(self) -> None:
-        self.now = EPOCH - dt.timedelta(days=1)
+    def __init__(self, start: dt.datetime = EPOCH) -> None:
+        self.now = start - dt.timedelta(days=1)
 
     def __call__(self) -> dt.datetime:
         self.now += dt.timedelta(days=1)
@@ -102,3 +102,19 @@ def test_one_scan_gone_wrong_raises_no_alert() -> None:
     plain = float(centred @ (width[:6] - width[:6].mean()) / (centred @ centred))
     assert plain > 0.1
     assert abs(fit_trend(days[:6], width[:6], sigma[:6]).rate_mm_per_day) < 0.05
+
+
+@pytest.mark.slow
+def test_a_still_fork_at_the_cards_step_raises_no_alert(store, tmp_path) -> None:
+    # At 7 mrad a branch holds a few dozen beams: its pieces are too sparse to compare
+    # with its reference, and a change measured from the whole section alone claimed a
+    # tenth of a millimetre where it was off by millimetres (a false "widened" and
+    # "growing" on a break that does not move).
+    scene = builtin_scene("fork-shallow")
+    with SimScanner(
+        scene=scene, step_mrad=7.0, clock=DailyClock(scene.epoch), seed=0, beam="hds7000"
+    ) as scanner:
+        for _ in range(6):
+            run_cycle(store, tmp_path, "panel", scanner, alerts=LIMITS)
+    assert all(g.width_rate_m_per_s == 0.0 for g in scene.grooves)
+    assert [(a.break_label, a.kind) for a in open_alerts(store)] == []
