@@ -60,9 +60,10 @@ class BreakSeries:
 
     def trend_widths(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(days, width, sigma) the trend reads: the reference width plus each change, with
-        the change's sigma; the raw widths where no change was measured at all."""
+        the change's sigma; the raw widths where no change was measured after the
+        reference (which is its own, of nought): a trend of one point is none."""
         measured = np.isfinite(self.change_mm)
-        if not measured.any():
+        if np.count_nonzero(measured) < 2:
             return self.days(), self.width_mm, self.width_sigma_mm
         return (
             self.days()[measured],

@@ -17,6 +17,7 @@ from sqlalchemy import select
 from crackwatch.daemon.pipeline import run_cycle
 from crackwatch.daemon.store import AlertThresholds, break_series, open_alerts
 from crackwatch.daemon.store.alerts import TrendSeries, crossings
+from crackwatch.daemon.store.breakseries import BreakSeries
 from crackwatch.daemon.store.models import Break
 from crackwatch.daemon.store.trends import fit_trend
 from crackwatch.sim.backend import SimScanner
@@ -118,3 +119,31 @@ def test_a_still_fork_at_the_cards_step_raises_no_alert(store, tmp_path) -> None
             run_cycle(store, tmp_path, "panel", scanner, alerts=LIMITS)
     assert all(g.width_rate_m_per_s == 0.0 for g in scene.grooves)
     assert [(a.break_label, a.kind) for a in open_alerts(store)] == []
+
+
+def test_a_series_with_no_change_after_its_reference_trends_on_its_widths() -> None:
+    # Changes never measured after the reference (pieces too sparse to compare): the
+    # trend reads the raw widths rather than the reference's one point.
+    n = 5
+    widths = 5.0 + 0.1 * np.arange(n)
+    series = BreakSeries(
+        target="panel",
+        break_label="B1",
+        time=np.array(
+            [EPOCH.replace(tzinfo=None) + dt.timedelta(days=k) for k in range(n)],
+            dtype="datetime64[us]",
+        ),
+        scan_id=np.arange(n),
+        width_mm=widths,
+        width_sigma_mm=np.full(n, 0.05),
+        length_mm=np.full(n, 100.0),
+        depth_mm=np.full(n, 4.0),
+        change_mm=np.r_[0.0, np.full(n - 1, np.nan)],
+        change_sigma_mm=np.r_[0.0, np.full(n - 1, np.nan)],
+        reference_width_mm=np.full(n, 5.0),
+    )
+    days, width, sigma = series.trend_widths()
+    np.testing.assert_array_equal(days, np.arange(n))
+    np.testing.assert_array_equal(sigma, np.full(n, 0.05))
+    np.testing.assert_array_equal(width, widths)
+    assert series.trend().rate_mm_per_day == pytest.approx(0.1, abs=1e-9)
