@@ -20,11 +20,17 @@ configuration from one line. The file looks like:
     [target.scanner]                        # options passed to the backend
     step_mrad = 7.0
 
-    [alerts]                                # optional; see daemon/store/alerts.py
-    width_mm = 10.0                         # fire when width - k sigma exceeds it
-    rate_mm_per_day = 0.05
-    change_mm = 1.0
+    [target.alerts.alarm]                   # optional: this target's own thresholds,
+    change_mm = 0.8                         # key by key over those of [alerts]
+
+    [alerts]                                # optional; see daemon/store/thresholds.py
     command = ["/usr/local/bin/page-someone"]   # gets the alert as JSON on stdin
+    [alerts.warning]                        # fire when the figure beyond k sigma exceeds it
+    change_mm = 0.5
+    rate_mm_per_day = 0.02
+    [alerts.alarm]                          # the upper tier (a warning escalates to it)
+    change_mm = 1.0
+    width_mm = 10.0
 
     [notify]                                # optional; see daemon/notifications/channels.py
     urls_file = "/etc/crackwatch/notify-urls"   # apprise URLs, one a line (secrets)
@@ -47,8 +53,8 @@ import numpy as np
 from crackwatch.daemon.frame import ScanView
 from crackwatch.daemon.notifications.channels import NotifyConfig, parse_notify
 from crackwatch.daemon.region import Region, parse_region
-from crackwatch.daemon.store.alerts import AlertThresholds, parse_alert_thresholds
 from crackwatch.daemon.store.db import mask_password
+from crackwatch.daemon.store.thresholds import AlertThresholds, parse_alert_thresholds
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scanner import backend_options, make_scanner, required_backend_options
 
@@ -80,6 +86,8 @@ class TargetConfig:
     # where the scanner stands for clouds whose files store no position.
     region: Region | None = None
     scanner_position: tuple[float, float, float] | None = None
+    # Its alert thresholds: [alerts] with its own [target.alerts] over them (None: none set).
+    alerts: AlertThresholds | None = None
 
     def view(self) -> ScanView:
         """How the pipeline looks at this target's scans."""
@@ -96,6 +104,13 @@ class Config:
     database_url: str | None = None
     notify: NotifyConfig | None = None
 
+    def alerts_of(self, target: TargetConfig) -> AlertThresholds:
+        """The thresholds `target` is checked against."""
+        return self.alerts if target.alerts is None else target.alerts
+
+    def target_alerts(self) -> dict[str, AlertThresholds]:
+        return {t.name: self.alerts_of(t) for t in self.targets}
+
 
 _TOP_KEYS = {"state_dir", "database_url", "log_level", "target", "alerts", "notify"}
 _TARGET_KEYS = {
@@ -107,6 +122,7 @@ _TARGET_KEYS = {
     "scanner",
     "region",
     "scanner_position",
+    "alerts",
 }
 
 
@@ -142,7 +158,7 @@ def _check_name(path: Path, key: str, name: str) -> None:
         )
 
 
-def _target(path: Path, i: int, raw: Any) -> TargetConfig:
+def _target(path: Path, i: int, raw: Any, alerts: AlertThresholds) -> TargetConfig:
     where = f"target[{i}]"
     if not isinstance(raw, dict):
         raise ConfigError(path, where, "must be a table ([[target]])")
@@ -198,6 +214,9 @@ def _target(path: Path, i: int, raw: Any) -> TargetConfig:
         alpha=alpha if alpha == "auto" else float(alpha),
         scanner=dict(scanner),
         max_cycle_s=float(max_cycle_s),
+        alerts=None
+        if "alerts" not in raw
+        else parse_alert_thresholds(raw["alerts"], str(path), key=f"{where}.alerts", base=alerts),
     )
 
 
@@ -244,7 +263,11 @@ def load_config(path: str | Path) -> Config:
     targets = raw.get("target")
     if not isinstance(targets, list) or not targets:
         raise ConfigError(path, "target", "at least one [[target]] table is needed")
-    parsed = tuple(_target(path, i, t) for i, t in enumerate(targets))
+    alerts = raw.get("alerts", {})
+    if not isinstance(alerts, dict):
+        raise ConfigError(path, "alerts", "must be a table ([alerts])")
+    thresholds = parse_alert_thresholds(alerts, str(path))
+    parsed = tuple(_target(path, i, t, thresholds) for i, t in enumerate(targets))
     names = [t.name for t in parsed]
     duplicate = next((n for n in names if names.count(n) > 1), None)
     if duplicate is not None:
@@ -265,14 +288,11 @@ def load_config(path: str | Path) -> Config:
                 f"{mask_password(database_url)!r} is not a URL "
                 "(e.g. postgresql+psycopg://user@host/crackwatch)",
             )
-    alerts = raw.get("alerts", {})
-    if not isinstance(alerts, dict):
-        raise ConfigError(path, "alerts", "must be a table ([alerts])")
     return Config(
         targets=parsed,
         state_dir=None if state_dir is None else Path(state_dir).expanduser(),
         log_level=level,
-        alerts=parse_alert_thresholds(alerts, str(path)),
+        alerts=thresholds,
         database_url=database_url,
         notify=_notify(path, raw),
     )

@@ -279,7 +279,9 @@ def process_scan(
     if alerts is not None:
         raised = retry_conflicts(lambda: check_alerts(store, scan_id, alerts))
         for alert in raised:
-            log.warning("alert %s %s: %s", alert.target, alert.break_label, alert.message)
+            log.warning(
+                "alert %s %s (%s): %s", alert.target, alert.break_label, alert.level, alert.message
+            )
         notify(raised, alerts)
     return labels
 
@@ -358,12 +360,14 @@ def process_pending(
     alerts: AlertThresholds | None = None,
     views: Mapping[str, ScanView] | None = None,
     targets: Collection[str] | None = None,
+    target_alerts: Mapping[str, AlertThresholds] | None = None,
 ) -> int:
     """Finish every scan that was kept but not processed (after a crash); count them.
 
     `alpha` is one for all, or each target's (its configuration's) by name, "auto"
     for a target not in it. `views` gives each target's region and scanner position,
-    by target name. With
+    by target name, and `target_alerts` its thresholds (`alerts` for a target it
+    does not name). With
     `targets`, only theirs: on a shared database the other targets' scans are other
     daemons' (their files on other hosts).
     """
@@ -378,5 +382,6 @@ def process_pending(
         log.info("recovering kept scan %d of %s", scan_id, target)
         view = (views or {}).get(target)
         chosen = alpha.get(target, "auto") if isinstance(alpha, Mapping) else alpha
-        process_scan(store, scan_id, scans[0], chosen, alerts, view=view)
+        limits = (target_alerts or {}).get(target, alerts)
+        process_scan(store, scan_id, scans[0], chosen, limits, view=view)
     return len(pending)

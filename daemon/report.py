@@ -114,8 +114,11 @@ def alerts_text(alerts: Sequence[AlertRecord]) -> str:
     if not alerts:
         return "no open alerts"
     return "\n".join(
-        f"alert {a.id}: {a.target} {a.break_label} {a.kind}: {a.message} "
-        f"(raised {a.raised_at:%Y-%m-%d %H:%M:%S} UTC)"
+        f"{a.level.upper()} alert {a.id}: "
+        + " ".join(p for p in (a.target, a.break_label) if p)
+        + f" {a.kind}: {a.message} (raised {a.raised_at:%Y-%m-%d %H:%M:%S} UTC"
+        + ("" if a.escalated_at is None else f", alarm since {a.escalated_at:%Y-%m-%d %H:%M:%S}")
+        + ")"
         for a in alerts
     )
 

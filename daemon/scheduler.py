@@ -135,7 +135,7 @@ class Daemon:
                         target.name,
                         scanner,
                         target.alpha,
-                        self.config.alerts,
+                        self.config.alerts_of(target),
                         cycle_id,
                         view=target.view(),
                     )
@@ -215,13 +215,32 @@ class Daemon:
             log.error("notify: cannot queue this cycle's notifications: %s", exc)
 
     def _post_alerts(self) -> None:
-        """Every open alert not posted yet (each once: the outbox keeps the keys)."""
+        """Every open alert of this daemon's targets not posted yet, and every escalation.
+
+        An alert's first message is `alert:ID`, its escalation to an alarm
+        `alert:ID:alarm`: each once (the outbox keeps the keys), so a level is never
+        told twice; a first message that already tells the alarm covers both.
+        """
         assert self.notifier is not None
+        mine = {t.name for t in self.config.targets}
         for alert in reversed(open_alerts(self.store)):
+            if alert.target not in mine:
+                continue  # another daemon's target, on a shared database: its to tell
+            first, escalation = f"alert:{alert.id}", f"alert:{alert.id}:alarm"
+            escalated = alert.escalated_at is not None
+            where = " ".join(p for p in (alert.target, alert.break_label) if p)
+            if escalated and self.notifier.was_posted(first):
+                self.notifier.post(
+                    escalation,
+                    f"crackwatch alarm (was a warning): {where} {alert.kind}",
+                    alert.message,
+                )
+                continue
             self.notifier.post(
-                f"alert:{alert.id}",
-                f"crackwatch alert: {alert.target} {alert.break_label} {alert.kind}",
+                first,
+                f"crackwatch {alert.level}: {where} {alert.kind}",
                 alert.message,
+                covers=(escalation,) if alert.level == "alarm" else (),
             )
 
     def _schedule(self, config: Config) -> None:
@@ -296,7 +315,13 @@ class Daemon:
         views = {t.name: t.view() for t in self.config.targets}
         alphas = {t.name: t.alpha for t in self.config.targets}
         recovered = process_pending(
-            self.store, self.state_dir, alphas, self.config.alerts, views=views, targets=names
+            self.store,
+            self.state_dir,
+            alphas,
+            self.config.alerts,
+            views=views,
+            targets=names,
+            target_alerts=self.config.target_alerts(),
         )
         # Cycles of a target no daemon runs any more (taken out of the configuration)
         # are settled too; those of another daemon's targets are its own.

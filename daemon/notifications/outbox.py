@@ -123,17 +123,25 @@ class Notifier:
         self._path.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(self._path, json.dumps(doc, indent=1) + "\n")
 
-    def post(self, key: str, title: str, body: str) -> bool:
-        """Queue a message for every channel, once per key; False when the key was posted."""
+    def post(self, key: str, title: str, body: str, *, covers: Sequence[str] = ()) -> bool:
+        """Queue a message for every channel, once per key; False when the key was posted.
+
+        `covers` are keys this message stands for too (an alert's first message that
+        already tells its escalation): they are not posted again later.
+        """
         with self._lock:
             if key in self._posted:
                 return False
-            self._posted.append(key)
+            self._posted += [key, *(c for c in covers if c not in self._posted)]
             now = self._clock()
             self._pending += [Pending(key, c, title, body, next_try=now) for c in self._urls]
             self._save()
         self._wake.set()
         return True
+
+    def was_posted(self, key: str) -> bool:
+        with self._lock:
+            return key in self._posted
 
     def pending(self) -> int:
         with self._lock:

@@ -41,13 +41,11 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
-import math
 import os
-import shlex
 import signal
 import subprocess
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -57,135 +55,100 @@ from sqlalchemy.orm import Session, aliased
 
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.methods import active_methods
-from crackwatch.daemon.store.models import Alert, Break, Measurement, ScanRecord, Target, utc_now
+from crackwatch.daemon.store.models import (
+    Alert,
+    Break,
+    Measurement,
+    Scanner,
+    ScanRecord,
+    Target,
+    utc_now,
+)
+from crackwatch.daemon.store.thresholds import AlertThresholds, level_rank
+from crackwatch.daemon.store.thresholds import Limits as Limits
+from crackwatch.daemon.store.thresholds import parse_alert_thresholds as parse_alert_thresholds
 from crackwatch.daemon.store.trends import fit_trend
 from crackwatch.drivers.errors import InputError
 
 log = logging.getLogger(__name__)
 
-DEFAULT_K_SIGMA = 2.0
-DEFAULT_COMMAND_TIMEOUT_S = 30.0
-_KEYS = (
-    "width_mm",
-    "rate_mm_per_day",
-    "change_mm",
-    "k_sigma",
-    "rate_window_days",
-    "command",
-    "command_timeout_s",
-)
-
-
-@dataclass(frozen=True)
-class AlertThresholds:
-    """The `[alerts]` configuration; a threshold left None is not checked."""
-
-    width_mm: float | None = None
-    rate_mm_per_day: float | None = None
-    change_mm: float | None = None
-    k_sigma: float = DEFAULT_K_SIGMA
-    rate_window_days: float | None = None
-    command: tuple[str, ...] = ()
-    command_timeout_s: float = DEFAULT_COMMAND_TIMEOUT_S
-
-    @property
-    def any(self) -> bool:
-        return any(v is not None for v in (self.width_mm, self.rate_mm_per_day, self.change_mm))
+# What each kind's value, threshold and uncertainty are in.
+UNITS = {
+    "width": "mm",
+    "change": "mm",
+    "rate": "mm/day",
+    "no_scan": "intervals",
+    "unreachable": "cycles",
+    "few_points": "share of the usual points",
+    "fit_failed": "scans",
+}
 
 
 @dataclass(frozen=True)
 class AlertRecord:
-    """An alert as stored; `value`, `uncertainty`, `threshold` in mm or mm/day."""
+    """An alert as stored; `value`, `uncertainty`, `threshold` in UNITS[kind].
+
+    `break_label` is None for a target's or a scanner's alert (health kinds),
+    `scan_id` None where no scan caused it (no scan for N intervals). `level`
+    is "warning" or "alarm" (health alerts are alarms); `escalated_at` when a
+    warning became an alarm; `cleared_at` when a health alert's condition ended.
+    """
 
     id: int
     target: str
-    break_label: str
+    break_label: str | None
     kind: str
     value: float
     uncertainty: float
     threshold: float
     message: str
-    scan_id: int
-    last_scan_id: int
+    scan_id: int | None
+    last_scan_id: int | None
     raised_at: dt.datetime
     updated_at: dt.datetime
     acknowledged_at: dt.datetime | None
+    level: str = "alarm"
+    escalated_at: dt.datetime | None = None
+    cleared_at: dt.datetime | None = None
+    scanner: str | None = None
 
     def to_json(self) -> dict[str, Any]:
+        def iso(value: dt.datetime | None) -> str | None:
+            return None if value is None else value.isoformat()
+
         return {
             "id": self.id,
             "target": self.target,
             "break": self.break_label,
+            "scanner": self.scanner,
             "kind": self.kind,
+            "level": self.level,
             "value": self.value,
             "uncertainty": self.uncertainty,
             "threshold": self.threshold,
-            "unit": "mm/day" if self.kind == "rate" else "mm",
+            "unit": UNITS.get(self.kind, ""),
             "message": self.message,
             "scan": self.scan_id,
             "last_scan": self.last_scan_id,
             "raised_at": self.raised_at.isoformat(),
             "updated_at": self.updated_at.isoformat(),
-            "acknowledged_at": None
-            if self.acknowledged_at is None
-            else self.acknowledged_at.isoformat(),
+            "escalated_at": iso(self.escalated_at),
+            "cleared_at": iso(self.cleared_at),
+            "acknowledged_at": iso(self.acknowledged_at),
         }
 
 
 @dataclass(frozen=True)
 class Crossing:
-    """A threshold crossed beyond the uncertainty, before it is stored."""
+    """A threshold crossed beyond the uncertainty, before it is stored; `level` is the
+    highest tier crossed and `threshold` that tier's."""
 
     kind: str
     value: float
     uncertainty: float
     threshold: float
     message: str
-
-
-def parse_alert_thresholds(raw: Mapping[str, Any], where: str) -> AlertThresholds:
-    """The `[alerts]` table of the configuration; InputError "<where>: alerts.<key>: problem"."""
-
-    def fail(key: str, problem: str) -> InputError:
-        return InputError(f"{where}: alerts.{key}: {problem}")
-
-    if not isinstance(raw, Mapping):
-        raise InputError(f"{where}: alerts: must be a table ([alerts])")
-    unknown = sorted(set(raw) - set(_KEYS))
-    if unknown:
-        raise fail(unknown[0], f"unknown key (known: {', '.join(_KEYS)})")
-
-    def number(key: str, *, positive: bool) -> float | None:
-        value = raw.get(key)
-        if value is None:
-            return None
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise fail(key, f"must be a number, got {type(value).__name__} {value!r}")
-        if not math.isfinite(value) or value < 0 or (positive and value == 0):
-            raise fail(key, f"must be {'positive' if positive else 'zero or more'}, got {value}")
-        return float(value)
-
-    command: Any = raw.get("command", ())
-    if isinstance(command, str):
-        try:
-            command = shlex.split(command)
-        except ValueError as exc:
-            raise fail("command", f"cannot be split into arguments ({exc})") from None
-    if not isinstance(command, list | tuple) or not all(isinstance(c, str) for c in command):
-        raise fail("command", "must be a string or an array of strings")
-    if "command" in raw and not command:
-        raise fail("command", "must not be empty")
-    k_sigma = number("k_sigma", positive=False)
-    timeout = number("command_timeout_s", positive=True)
-    return AlertThresholds(
-        width_mm=number("width_mm", positive=True),
-        rate_mm_per_day=number("rate_mm_per_day", positive=False),
-        change_mm=number("change_mm", positive=False),
-        k_sigma=DEFAULT_K_SIGMA if k_sigma is None else k_sigma,
-        rate_window_days=number("rate_window_days", positive=True),
-        command=tuple(command),
-        command_timeout_s=DEFAULT_COMMAND_TIMEOUT_S if timeout is None else timeout,
-    )
+    level: str = "alarm"
 
 
 @dataclass(frozen=True, eq=False)
@@ -218,43 +181,51 @@ def settled(values: np.ndarray, sigmas: np.ndarray) -> tuple[float, float]:
     return float(last[pick]), float(sigmas[-3:][pick])
 
 
+def _tier(thresholds: AlertThresholds, kind: str, exceeds: Any) -> tuple[str, float] | None:
+    """The highest tier whose `kind` threshold `exceeds(threshold)`: (level, threshold)."""
+    for level, limits in thresholds.tiers():
+        limit = getattr(limits, f"{kind}_mm" if kind != "rate" else "rate_mm_per_day")
+        if limit is not None and exceeds(limit):
+            return level, limit
+    return None
+
+
+def _checks(thresholds: AlertThresholds, kind: str) -> bool:
+    field = f"{kind}_mm" if kind != "rate" else "rate_mm_per_day"
+    return any(getattr(limits, field) is not None for _, limits in thresholds.tiers())
+
+
 def crossings(name: str, series: TrendSeries, thresholds: AlertThresholds) -> list[Crossing]:
-    """The thresholds a break crosses at its last measurement; `name` goes into messages."""
+    """The thresholds a break crosses at its last measurement, each kind at its highest
+    tier (alarm before warning); `name` goes into messages."""
     k = thresholds.k_sigma
     found: list[Crossing] = []
-    if thresholds.width_mm is not None:
+    if _checks(thresholds, "width"):
         w, s = settled(series.width_mm, series.width_sigma_mm)
-        if w - k * s > thresholds.width_mm:
-            found.append(
-                Crossing(
-                    "width",
-                    w,
-                    s,
-                    thresholds.width_mm,
-                    f"{name}: width {w:.3f} ± {s:.3f} mm is above {thresholds.width_mm:.3f} "
-                    f"mm by more than {k:g} sigma",
-                )
+        tier = _tier(thresholds, "width", lambda limit: w - k * s > limit)
+        if tier is not None:
+            level, limit = tier
+            message = (
+                f"{name}: width {w:.3f} ± {s:.3f} mm is above {limit:.3f} mm by more than "
+                f"{k:g} sigma"
             )
-    if thresholds.change_mm is not None and len(series.days) >= 2:
+            found.append(Crossing("width", w, s, limit, message, level))
+    if _checks(thresholds, "change") and len(series.days) >= 2:
         change, sigma = settled(series.change_mm, series.change_sigma_mm)
-        if change - k * sigma > thresholds.change_mm:
-            found.append(
-                Crossing(
-                    "change",
-                    change,
-                    sigma,
-                    thresholds.change_mm,
-                    f"{name}: widened {change:+.3f} ± {sigma:.3f} mm since its reference "
-                    f"measurement, more than {thresholds.change_mm:.3f} mm by {k:g} sigma",
-                )
+        tier = _tier(thresholds, "change", lambda limit: change - k * sigma > limit)
+        if tier is not None:
+            level, limit = tier
+            message = (
+                f"{name}: widened {change:+.3f} ± {sigma:.3f} mm since its reference "
+                f"measurement, more than {limit:.3f} mm by {k:g} sigma"
             )
-    if thresholds.rate_mm_per_day is not None:
+            found.append(Crossing("change", change, sigma, limit, message, level))
+    if _checks(thresholds, "rate"):
         found.extend(_rate_crossing(name, series, thresholds))
     return found
 
 
 def _rate_crossing(name: str, series: TrendSeries, thresholds: AlertThresholds) -> list[Crossing]:
-    assert thresholds.rate_mm_per_day is not None
     keep = np.ones(len(series.days), dtype=bool)
     if thresholds.rate_window_days is not None:
         keep = series.days >= series.days[-1] - thresholds.rate_window_days
@@ -264,18 +235,17 @@ def _rate_crossing(name: str, series: TrendSeries, thresholds: AlertThresholds) 
     lower = rate.rate_lower_bound_mm_per_day()
     spread = rate.rate_uncertainty_mm_per_day()
     value = rate.rate_mm_per_day
-    if lower is None or value is None or spread is None or lower <= thresholds.rate_mm_per_day:
+    if lower is None or value is None or spread is None:
         return []
-    return [
-        Crossing(
-            "rate",
-            value,
-            spread,
-            thresholds.rate_mm_per_day,
-            f"{name}: growing {value:.4g} ± {spread:.2g} mm/day over {rate.n} "
-            f"measurements, 95 % interval above {thresholds.rate_mm_per_day:.4g} mm/day",
-        )
-    ]
+    tier = _tier(thresholds, "rate", lambda limit: lower > limit)
+    if tier is None:
+        return []
+    level, limit = tier
+    message = (
+        f"{name}: growing {value:.4g} ± {spread:.2g} mm/day over {rate.n} "
+        f"measurements, 95 % interval above {limit:.4g} mm/day"
+    )
+    return [Crossing("rate", value, spread, limit, message, level)]
 
 
 _reference = aliased(Measurement)
@@ -328,12 +298,16 @@ def trend_series(rows: Sequence[Any]) -> dict[int, TrendSeries]:
 def check_alerts(
     store: Store | Session, scan_id: int, thresholds: AlertThresholds
 ) -> list[AlertRecord]:
-    """Check the breaks measured in scan `scan_id`; store and log new alerts, return them.
+    """Check the breaks measured in scan `scan_id`; store and log new and escalated alerts,
+    return them (each is a notification to send).
 
-    An open alert of the same break and kind is updated instead (not returned).
-    A break's figures come from its series under its target's method, up to
-    the scan (a scan recorded late, by recovery, is checked on the history up
-    to it); a scan that method did not measure raises nothing.
+    An open alert of the same break and kind is updated instead; when the scan
+    crosses a higher tier than the alert's (a warning's figure now past the
+    alarm's), the alert becomes an alarm and is returned again, with
+    `escalated_at`. An alarm never goes back to a warning while open. A break's
+    figures come from its series under its target's method, up to the scan (a
+    scan recorded late, by recovery, is checked on the history up to it); a scan
+    that method did not measure raises nothing.
     """
     if not thresholds.any:
         return []
@@ -342,46 +316,70 @@ def check_alerts(
         if not names:
             return []
         open_ids = {
-            (b, k): a
-            for a, b, k in session.execute(
-                select(Alert.id, Alert.break_id, Alert.kind).where(
+            (b, k): (a, level)
+            for a, b, k, level in session.execute(
+                select(Alert.id, Alert.break_id, Alert.kind, Alert.level).where(
                     Alert.break_id.in_(list(names)), Alert.acknowledged_at.is_(None)
                 )
             )
         }
-
         now = utc_now()
-        raised: list[int] = []
+        told: list[int] = []
         for break_id in sorted(figures):
             for c in figures[break_id]:
-                figures_of = {
-                    "value": c.value,
-                    "uncertainty": c.uncertainty,
-                    "threshold": c.threshold,
-                    "message": c.message,
-                    "last_scan_id": scan_id,
-                    "updated_at": now,
-                }
-                existing = open_ids.get((break_id, c.kind))
-                if existing is not None:
-                    session.execute(update(Alert).where(Alert.id == existing).values(**figures_of))
-                    continue
-                alert_id = session.scalar(
-                    insert(Alert)
-                    .values(
-                        target_id=target_id,
-                        break_id=break_id,
-                        scan_id=scan_id,
-                        kind=c.kind,
-                        raised_at=now,
-                        **figures_of,
-                    )
-                    .returning(Alert.id)
+                told += _record_crossing(
+                    session, open_ids.get((break_id, c.kind)), c, target_id, break_id, scan_id, now
                 )
-                assert alert_id is not None
-                raised.append(int(alert_id))
-                log.warning("alert %d raised: %s", alert_id, c.message)
-        return _alerts(session, Alert.id.in_(raised)) if raised else []
+        return _alerts(session, Alert.id.in_(told)) if told else []
+
+
+def _record_crossing(
+    session: Session,
+    existing: tuple[int, str] | None,
+    c: Crossing,
+    target_id: int,
+    break_id: int,
+    scan_id: int,
+    now: dt.datetime,
+) -> list[int]:
+    """Store one crossing: a new alert, an escalation or an update; the ids to tell."""
+    figures: dict[str, Any] = {
+        "value": c.value,
+        "uncertainty": c.uncertainty,
+        "last_scan_id": scan_id,
+        "updated_at": now,
+    }
+    if existing is None:
+        alert_id = session.scalar(
+            insert(Alert)
+            .values(
+                target_id=target_id,
+                break_id=break_id,
+                scan_id=scan_id,
+                kind=c.kind,
+                level=c.level,
+                threshold=c.threshold,
+                message=c.message,
+                raised_at=now,
+                **figures,
+            )
+            .returning(Alert.id)
+        )
+        assert alert_id is not None
+        log.warning("alert %d raised (%s): %s", alert_id, c.level, c.message)
+        return [int(alert_id)]
+    alert_id, level = existing
+    rank, held = level_rank(c.level), level_rank(level)
+    if rank >= held:
+        # The message and threshold follow the tier the alert holds.
+        figures |= {"threshold": c.threshold, "message": c.message}
+    if rank > held:
+        figures |= {"level": c.level, "escalated_at": now}
+    session.execute(update(Alert).where(Alert.id == alert_id).values(**figures))
+    if rank > held:
+        log.warning("alert %d escalated (%s -> %s): %s", alert_id, level, c.level, c.message)
+        return [alert_id]
+    return []
 
 
 def crossings_in_scan(
@@ -430,8 +428,8 @@ def _scan_crossings(
 
 
 def open_alerts(store: Store | Session, *, target: str | None = None) -> list[AlertRecord]:
-    """Alerts not acknowledged yet, newest first (for `crackwatch status`)."""
-    condition = Alert.acknowledged_at.is_(None)
+    """Alerts neither acknowledged nor cleared, newest first (for `crackwatch status`)."""
+    condition = Alert.acknowledged_at.is_(None) & Alert.cleared_at.is_(None)
     if target is not None:
         condition = condition & (Target.name == target)
     with use_session(store, write=False) as session:
@@ -529,8 +527,13 @@ def _alerts(session: Session, condition: Any) -> list[AlertRecord]:
             Alert.raised_at,
             Alert.updated_at,
             Alert.acknowledged_at,
+            Alert.level,
+            Alert.escalated_at,
+            Alert.cleared_at,
+            Scanner.name,
         )
-        .join(Break, Break.id == Alert.break_id)
+        .outerjoin(Break, Break.id == Alert.break_id)
+        .outerjoin(Scanner, Scanner.id == Alert.scanner_id)
         .join(Target, Target.id == Alert.target_id)
         .where(condition)
         .order_by(Alert.raised_at.desc(), Alert.id.desc())

@@ -41,7 +41,11 @@ from crackwatch.drivers.errors import InputError
 
 SCAN_STATUSES = ("kept", "processed", "failed")
 BREAK_STATUSES = ("active", "merged")
-ALERT_KINDS = ("width", "rate", "change")
+# A break's kinds, then a target's or its scanner's (health: health.py).
+BREAK_ALERT_KINDS = ("width", "rate", "change")
+HEALTH_ALERT_KINDS = ("no_scan", "unreachable", "few_points", "fit_failed")
+ALERT_KINDS = (*BREAK_ALERT_KINDS, *HEALTH_ALERT_KINDS)
+ALERT_LEVELS = ("warning", "alarm")
 # A monitoring cycle's states, in order; "failed" may follow any of them.
 CYCLE_STATES = ("acquiring", "kept", "reconstructed", "measured", "recorded", "failed")
 
@@ -119,6 +123,11 @@ class Target(Base):
     name: Mapped[str] = mapped_column(String(200), unique=True)
     # The scans any method measured (TargetMethod counts them per method).
     measured_scans: Mapped[int] = mapped_column(Integer, default=0, server_default="0")
+    # The schedule the daemon runs it on (from its configuration, written when it
+    # schedules the target), so that "no scan for N intervals" is read from the
+    # store alone, the daemon running or not. NULL until a daemon has run it.
+    interval_s: Mapped[float | None] = mapped_column(Float)
+    no_scan_intervals: Mapped[float | None] = mapped_column(Float)
 
 
 class TargetMethod(Base):
@@ -292,35 +301,51 @@ class Measurement(Base):
 
 
 class Alert(Base):
-    """A threshold a break crossed beyond its measurement uncertainty.
+    """A threshold a break crossed beyond its measurement uncertainty, or a target's or
+    its scanner's health gone wrong.
 
-    One open alert per break and kind: while it is open (not acknowledged),
-    later scans that still cross the threshold update `value`, `uncertainty`
-    and `last_scan_id` instead of raising it again. Values are in mm (width,
-    change) or mm/day (rate), like the thresholds in the configuration.
+    A break's alert (width, rate, change): one open alert per break and kind;
+    while it is open (not acknowledged), later scans that still cross the
+    threshold update `value`, `uncertainty` and `last_scan_id` instead of
+    raising it again, and a warning whose figure passes the alarm's becomes an
+    alarm (`escalated_at`). Values in mm (width, change) or mm/day (rate), like
+    the thresholds in the configuration.
+
+    A health alert (HEALTH_ALERT_KINDS) has no break (`break_id` NULL) and, for
+    the scanner's kinds, the scanner last seen on the target; it is open while
+    its condition lasts and `cleared_at` is set when it ends.
     """
 
     __tablename__ = "alerts"
     __table_args__ = (
         CheckConstraint(_in("kind", ALERT_KINDS), name="ck_alerts_kind"),
+        CheckConstraint(_in("level", ALERT_LEVELS), name="ck_alerts_level"),
         # "Is there an open alert of this kind on this break" on every check.
         Index("ix_alerts_break_kind", "break_id", "kind"),
+        # The same for a target's health kinds.
+        Index("ix_alerts_target_kind", "target_id", "kind"),
         # `crackwatch status` lists open alerts, newest first.
         Index("ix_alerts_open", "acknowledged_at", "raised_at"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     target_id: Mapped[int] = mapped_column(ForeignKey("targets.id"))
-    break_id: Mapped[int] = mapped_column(ForeignKey("breaks.id"))
-    scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"))
-    last_scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"))
+    break_id: Mapped[int | None] = mapped_column(ForeignKey("breaks.id"))
+    scanner_id: Mapped[int | None] = mapped_column(
+        ForeignKey("scanners.id", name="fk_alerts_scanner_id")
+    )
+    scan_id: Mapped[int | None] = mapped_column(ForeignKey("scans.id"))
+    last_scan_id: Mapped[int | None] = mapped_column(ForeignKey("scans.id"))
     kind: Mapped[str] = mapped_column(String(16))
+    level: Mapped[str] = mapped_column(String(16), default="alarm")
     value: Mapped[float] = mapped_column(Float)
     uncertainty: Mapped[float] = mapped_column(Float)
     threshold: Mapped[float] = mapped_column(Float)
     message: Mapped[str] = mapped_column(Text)
     raised_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
     updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+    escalated_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
+    cleared_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
     acknowledged_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
 
 

@@ -19,6 +19,7 @@ from sqlalchemy import func, select
 
 from crackwatch.daemon.idle import IdleTally, idle_tallies
 from crackwatch.daemon.report import OVERDUE_INTERVALS
+from crackwatch.daemon.store.alerts import UNITS
 from crackwatch.daemon.store.cycles import cycle_counts
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.history import BreakSeries, break_series
@@ -132,10 +133,13 @@ class AlertView:
     message: str
     raised_at: dt.datetime
     acknowledged_at: dt.datetime | None
+    level: str = "alarm"
+    escalated_at: dt.datetime | None = None
+    cleared_at: dt.datetime | None = None
 
     @property
     def unit(self) -> str:
-        return "mm/day" if self.kind == "rate" else "mm"
+        return UNITS.get(self.kind, "")
 
 
 @dataclass(frozen=True)
@@ -296,6 +300,9 @@ def _alert_query() -> Any:
             Alert.message,
             Alert.raised_at,
             Alert.acknowledged_at,
+            Alert.level,
+            Alert.escalated_at,
+            Alert.cleared_at,
         )
         .join(Target, Target.id == Alert.target_id)
         .outerjoin(Break, Break.id == Alert.break_id)
@@ -318,7 +325,7 @@ def alerts(
     if break_label is not None:
         query = query.where(Break.label == break_label)
     if open_only:
-        query = query.where(Alert.acknowledged_at.is_(None))
+        query = query.where(Alert.acknowledged_at.is_(None), Alert.cleared_at.is_(None))
     if limit is not None:
         query = query.limit(limit)
     with use_session(store, write=False) as session:

@@ -218,9 +218,9 @@ def test_the_daemon_sends_alerts_and_health_events(
     while time.monotonic() < deadline and len(receiver.bodies) < 2:
         time.sleep(0.1)
     titles = [b["title"] for b in receiver.bodies]
-    assert "crackwatch alert: panel B1 change" in titles, titles
+    assert "crackwatch alarm: panel B1 change" in titles, titles
     assert "crackwatch: panel scanner unreachable" in titles, titles
-    assert titles.count("crackwatch alert: panel B1 change") == 1, "once per alert"
+    assert titles.count("crackwatch alarm: panel B1 change") == 1, "once per alert"
 
 
 def test_notify_configuration_errors_name_the_file_and_key(tmp_path: Path, monkeypatch) -> None:
