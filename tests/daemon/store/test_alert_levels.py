@@ -189,3 +189,49 @@ def test_another_daemons_targets_are_not_told(tmp_path: Path, store: Store) -> N
     daemon._post_alerts()
     daemon.notifier.flush()
     assert sent == [] and len(open_alerts(store)) == 1
+
+
+def test_revision_0008_keeps_old_alerts_as_alarms_and_back(new_database) -> None:
+    from sqlalchemy import text
+
+    from crackwatch.daemon.store import downgrade, open_store, upgrade
+
+    store = open_store(new_database())
+    upgrade(store, "0007")
+    for day in range(3):
+        scan_of(store, day, 7.0)
+    now = dt.datetime.now(dt.UTC)
+    with store.session() as s:  # an alert as revision 0007 wrote it
+        s.execute(
+            text(
+                "INSERT INTO alerts (target_id, break_id, scan_id, last_scan_id, kind, value, "
+                "uncertainty, threshold, message, raised_at, updated_at) VALUES "
+                "(1, 1, 1, 3, 'width', 7, 0.1, 6.5, 'wide', :now, :now)"
+            ),
+            {"now": now},
+        )
+        s.commit()
+    upgrade(store)
+    (old,) = open_alerts(store)
+    assert old.level == "alarm" and old.break_label == "B1"
+    with store.session() as s:
+        s.execute(
+            text(
+                "INSERT INTO alerts (target_id, kind, level, value, uncertainty, threshold, "
+                "message, raised_at, updated_at) VALUES (1, 'no_scan', 'alarm', 3, 0, 2, 'm', "
+                ":now, :now)"
+            ),
+            {"now": now},
+        )
+        s.commit()
+    assert {a.kind for a in open_alerts(store)} == {"width", "no_scan"}
+    with pytest.raises(Exception, match="ck_alerts_level|CHECK|check"):
+        with store.session() as s:
+            s.execute(text("UPDATE alerts SET level = 'panic'"))
+            s.commit()
+    downgrade(store, "0007")
+    with store.session() as s:
+        assert s.execute(text("SELECT kind FROM alerts")).scalars().all() == ["width"]
+    upgrade(store)
+    assert [a.level for a in open_alerts(store)] == ["alarm"]
+    store.close()

@@ -41,7 +41,7 @@ def upgrade() -> None:
     with op.batch_alter_table("targets") as batch:
         batch.add_column(sa.Column("interval_s", sa.Float))
         batch.add_column(sa.Column("no_scan_intervals", sa.Float))
-    with op.batch_alter_table("alerts", recreate="always") as batch:
+    with op.batch_alter_table("alerts") as batch:
         batch.add_column(sa.Column("level", sa.String(16), nullable=False, server_default="alarm"))
         batch.add_column(sa.Column("escalated_at", sa.DateTime(timezone=True)))
         batch.add_column(sa.Column("cleared_at", sa.DateTime(timezone=True)))
@@ -65,7 +65,7 @@ def upgrade() -> None:
 def downgrade() -> None:
     op.drop_index("ix_alerts_target_kind", "alerts")
     op.execute("DELETE FROM alerts WHERE break_id IS NULL")
-    with op.batch_alter_table("alerts", recreate="always") as batch:
+    with op.batch_alter_table("alerts") as batch:
         batch.drop_constraint("ck_alerts_level", type_="check")
         batch.drop_constraint("ck_alerts_kind", type_="check")
         batch.create_check_constraint("ck_alerts_kind", _OLD_KINDS)
