@@ -22,7 +22,7 @@ from crackwatch.daemon.store import (
     record_scan,
 )
 from crackwatch.daemon.store.thresholds import Limits, parse_alert_thresholds
-from crackwatch.drivers.errors import InputError
+from crackwatch.drivers.errors import InputError, StoreError
 
 T0 = dt.datetime(2027, 5, 1, 6, 0, tzinfo=dt.UTC)
 TIERS = AlertThresholds(width_mm=6.5, warning=Limits(width_mm=5.5))
@@ -225,10 +225,9 @@ def test_revision_0008_keeps_old_alerts_as_alarms_and_back(new_database) -> None
         )
         s.commit()
     assert {a.kind for a in open_alerts(store)} == {"width", "no_scan"}
-    with pytest.raises(Exception, match="ck_alerts_level|CHECK|check"):
-        with store.session() as s:
-            s.execute(text("UPDATE alerts SET level = 'panic'"))
-            s.commit()
+    with pytest.raises(StoreError, match=r"ck_alerts_level|CHECK"), store.session() as s:
+        s.execute(text("UPDATE alerts SET level = 'panic'"))
+        s.commit()
     downgrade(store, "0007")
     with store.session() as s:
         assert s.execute(text("SELECT kind FROM alerts")).scalars().all() == ["width"]
