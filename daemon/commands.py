@@ -197,6 +197,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
         intervals = {t.name: t.interval_s for t in load_config(args.config).targets}
     from crackwatch.daemon.idle import idle_tallies
+    from crackwatch.daemon.store.health import overdue
 
     print(
         report.status_text(
@@ -207,6 +208,7 @@ def cmd_status(args: argparse.Namespace) -> int:
             cycle_counts(store),
             idle_tallies(state_dir),
             database=store.location if store.shared else None,
+            late=overdue(store, intervals_s=intervals),
         )
     )
     return 0

@@ -32,6 +32,12 @@ configuration from one line. The file looks like:
     change_mm = 1.0
     width_mm = 10.0
 
+    [health]                                # optional; see daemon/store/health.py
+    no_scan_intervals = 2                   # alert when no scan came for this many intervals
+    unreachable_cycles = 3                  # ... when this many cycles in a row got no scan
+    min_points_share = 0.5                  # ... when a scan has less than this share of
+                                            # the usual point count
+
     [notify]                                # optional; see daemon/notifications/channels.py
     urls_file = "/etc/crackwatch/notify-urls"   # apprise URLs, one a line (secrets)
 
@@ -54,6 +60,7 @@ from crackwatch.daemon.frame import ScanView
 from crackwatch.daemon.notifications.channels import NotifyConfig, parse_notify
 from crackwatch.daemon.region import Region, parse_region
 from crackwatch.daemon.store.db import mask_password
+from crackwatch.daemon.store.health import HealthSettings, parse_health
 from crackwatch.daemon.store.thresholds import AlertThresholds, parse_alert_thresholds
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scanner import backend_options, make_scanner, required_backend_options
@@ -103,6 +110,7 @@ class Config:
     alerts: AlertThresholds = field(default_factory=AlertThresholds)
     database_url: str | None = None
     notify: NotifyConfig | None = None
+    health: HealthSettings = field(default_factory=HealthSettings)
 
     def alerts_of(self, target: TargetConfig) -> AlertThresholds:
         """The thresholds `target` is checked against."""
@@ -112,7 +120,7 @@ class Config:
         return {t.name: self.alerts_of(t) for t in self.targets}
 
 
-_TOP_KEYS = {"state_dir", "database_url", "log_level", "target", "alerts", "notify"}
+_TOP_KEYS = {"state_dir", "database_url", "log_level", "target", "alerts", "notify", "health"}
 _TARGET_KEYS = {
     "name",
     "backend",
@@ -288,13 +296,22 @@ def load_config(path: str | Path) -> Config:
                 f"{mask_password(database_url)!r} is not a URL "
                 "(e.g. postgresql+psycopg://user@host/crackwatch)",
             )
+    notify = _notify(path, raw)
+    # [notify] held the health settings before [health] did: its values still count.
+    base = HealthSettings()
+    if notify is not None:
+        base = HealthSettings(
+            unreachable_cycles=notify.unreachable_cycles,
+            min_points_share=notify.min_points_share,
+        )
     return Config(
         targets=parsed,
         state_dir=None if state_dir is None else Path(state_dir).expanduser(),
         log_level=level,
         alerts=thresholds,
         database_url=database_url,
-        notify=_notify(path, raw),
+        notify=notify,
+        health=parse_health(raw.get("health", {}), str(path), base=base),
     )
 
 

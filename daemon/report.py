@@ -14,10 +14,8 @@ from typing import Any
 
 from crackwatch.daemon.idle import IdleTally
 from crackwatch.daemon.store.alerts import AlertRecord
+from crackwatch.daemon.store.health import Overdue
 from crackwatch.daemon.store.history import HistoryRow, Trend
-
-# A target whose last scan is this many intervals old or more is overdue.
-OVERDUE_INTERVALS = 2.0
 
 CSV_FIELDS = (
     "target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm", "depth_mm",
@@ -136,16 +134,18 @@ def status_text(
     idle: Mapping[str, IdleTally] | None = None,
     *,
     database: str | None = None,
+    late: Mapping[str, Overdue] | None = None,
 ) -> str:
     """The status page: the state directory, one block per target, the open alerts.
 
     `database` names a database server the state directory's scans are recorded in
     (its URL with the password masked, as `Store.location` gives it).
 
-    With the targets' intervals (from the configuration) it shows each next run:
-    the last scan plus the interval, or "due now" when that has passed, and
-    warns when no scan has come for OVERDUE_INTERVALS intervals or more (read
-    from the store, so it shows even when the daemon is not running). Idle
+    With the targets' intervals (from the configuration, else the schedule the
+    daemon last wrote to the store) it shows each next run: the last scan plus
+    the interval, or "due now" when that has passed; `late` (health.overdue)
+    are the targets with no scan for their N intervals, read from the store, so
+    the warning shows even when the daemon is not running. Idle
     cycles (the scanner had nothing new) are listed apart from the cycles run.
     """
     where = "" if database is None else f", database {database}"
@@ -169,16 +169,19 @@ def status_text(
                 f"  idle cycles: {tally.cycles} (nothing new from the scanner), latest "
                 f"{tally.last:%Y-%m-%d %H:%M:%S} UTC"
             )
-        interval = (intervals_s or {}).get(t["target"])
+        interval = (intervals_s or {}).get(t["target"], t.get("interval_s"))
         if interval is not None and t["last_scan"]:
             last = dt.datetime.fromisoformat(t["last_scan"])
             due = last + dt.timedelta(seconds=interval)
             now = dt.datetime.now(dt.UTC)
             when = "due now" if due <= now else due.isoformat()
             lines.append(f"  next run: {when}")
-            missed = (now - last).total_seconds() / interval
-            if missed >= OVERDUE_INTERVALS:
-                lines.append(f"  WARNING: no scan for {missed:.1f} intervals (since {last})")
+        overdue = (late or {}).get(t["target"])
+        if overdue is not None:
+            lines.append(
+                f"  WARNING: no scan for {overdue.intervals:.1f} intervals (since "
+                f"{overdue.last_scan})"
+            )
         if t.get("method"):
             reprocess = (
                 ""

@@ -13,9 +13,14 @@ after an upgrade), so there is nothing to go stale between versions.
   logged as failed; the schedule goes on. A scanner with nothing new (NoNewScan:
   an empty watch folder) makes the cycle idle: not retried, not failed, tallied
   in the state directory (idle.py). Nothing a cycle raises stops the daemon.
-- With `[notify]`, new alerts and health events (scanner unreachable for N
-  cycles, a scan with few points) are queued for every channel once each and
-  delivered in the background, retried until taken (notifications/).
+- After every cycle (recorded, failed or idle) the target's health alerts are
+  raised or cleared (store/health.py: no scan for N intervals, scanner
+  unreachable N cycles, few points, a scan that could not be measured); the
+  schedule of each target is written to the store, so that `status` and the
+  dashboard tell an overdue target while the daemon is dead.
+- With `[notify]`, new and escalated alerts and cleared health alerts are
+  queued for every channel once each and delivered in the background, retried
+  until taken (notifications/).
 - SIGTERM and SIGINT stop it after the running cycle; SIGHUP reloads the
   configuration (a bad new one is logged and the old one kept).
 - A StoreError (state directory unwritable, disk full, database unusable)
@@ -53,7 +58,6 @@ from apscheduler.triggers.interval import IntervalTrigger
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.idle import note_idle
 from crackwatch.daemon.notifications.channels import read_urls
-from crackwatch.daemon.notifications.health import HealthWatch
 from crackwatch.daemon.notifications.outbox import Notifier
 from crackwatch.daemon.notify import notify, watchdog_interval_s
 from crackwatch.daemon.pipeline import process_pending, run_cycle
@@ -67,6 +71,7 @@ from crackwatch.daemon.store.cycles import (
     start_cycle,
     targets_with_open_cycles,
 )
+from crackwatch.daemon.store.health import recently_cleared, set_schedule, update_health
 from crackwatch.daemon.store.ownership import Claim, claim_targets
 from crackwatch.daemon.store.status import last_scan_times
 from crackwatch.drivers.errors import CrackwatchError, NoNewScan, ScannerError, StoreError
@@ -75,6 +80,8 @@ from crackwatch.drivers.scanner import Scanner, make_scanner
 log = logging.getLogger(__name__)
 
 SCANNER_ATTEMPTS = 3
+# A health alert cleared this recently, and not told yet (a restart in between), is told.
+CLEARED_TOLD_FOR = dt.timedelta(days=1)
 BACKOFF_S = 0.5
 
 ScannerFactory = Callable[[TargetConfig], Scanner]
@@ -112,13 +119,9 @@ class Daemon:
         self._lock = threading.Lock()
         self._scheduler = BackgroundScheduler(timezone=dt.UTC)
         self.notifier: Notifier | None = None
-        self.health: HealthWatch | None = None
         if config.notify is not None:
             self.notifier = Notifier(
                 state_dir, read_urls(config.notify), retry_s=config.notify.retry_s
-            )
-            self.health = HealthWatch(
-                config.notify.unreachable_cycles, config.notify.min_points_share
             )
 
     def _acquire_and_process(self, target: TargetConfig) -> None:
@@ -178,15 +181,12 @@ class Daemon:
         except CrackwatchError as exc:
             self.failures[target.name] += 1
             log.error("target %s: cycle failed: %s", target.name, exc)
-            self._tell_health(target.name, str(exc))
-        except Exception as exc:
+        except Exception:
             self.failures[target.name] += 1
             log.exception("target %s: unexpected error in cycle", target.name)
-            self._tell_health(target.name, type(exc).__name__)
-        else:
-            self._tell_health(target.name, None)
         finally:
             self._running.pop(target.name, None)
+        self._check_health(target.name)
         with self._lock:
             self.cycles[target.name] += 1
             if self.max_cycles is not None and all(
@@ -196,23 +196,14 @@ class Daemon:
             elif self.max_cycles is not None and self.cycles[target.name] >= self.max_cycles:
                 self._scheduler.remove_job(target.name)
 
-    def _tell_health(self, target: str, error: str | None) -> None:
-        """Queue the notifications of this cycle: new alerts, health events (if configured)."""
-        if self.notifier is None or self.health is None:
-            return
+    def _check_health(self, target: str) -> None:
+        """Raise or clear the target's health alerts; queue what is new to tell."""
         try:
-            events = [
-                self.health.cycle_failed(target, error)
-                if error is not None
-                else self.health.cycle_ok(target),
-                None if error is not None else self.health.few_points(self.store, target),
-            ]
-            for e in events:
-                if e is not None:
-                    self.notifier.post(e.key, e.title, e.body)
-            self._post_alerts()
+            update_health(self.store, target, self.config.health)
+            if self.notifier is not None:
+                self._post_alerts()
         except CrackwatchError as exc:
-            log.error("notify: cannot queue this cycle's notifications: %s", exc)
+            log.error("target %s: health not checked or not told: %s", target, exc)
 
     def _post_alerts(self) -> None:
         """Every open alert of this daemon's targets not posted yet, and every escalation.
@@ -223,6 +214,15 @@ class Daemon:
         """
         assert self.notifier is not None
         mine = {t.name for t in self.config.targets}
+        since = dt.datetime.now(dt.UTC) - CLEARED_TOLD_FOR
+        for alert in recently_cleared(self.store, since, sorted(mine)):
+            where = f"{alert.target} {alert.scanner or ''}".rstrip()
+            self.notifier.post(
+                f"cleared:{alert.id}",
+                f"crackwatch cleared: {alert.target} {alert.kind}",
+                f"{where}: back to normal since {alert.cleared_at:%Y-%m-%d %H:%M:%S} UTC "
+                f"(alert {alert.id}: {alert.message})",
+            )
         for alert in reversed(open_alerts(self.store)):
             if alert.target not in mine:
                 continue  # another daemon's target, on a shared database: its to tell
@@ -256,6 +256,9 @@ class Daemon:
         for target in config.targets:
             self.cycles.setdefault(target.name, 0)
             self.failures.setdefault(target.name, 0)
+            set_schedule(
+                self.store, target.name, target.interval_s, config.health.no_scan_intervals
+            )
             # The schedule's truth is the configuration and the store's last scan:
             # a cycle that is overdue runs once, at once; one that is not waits.
             due = now

@@ -2,7 +2,7 @@
 
 channels.py reads the notification URLs (secrets: from a file or the environment,
 masked everywhere) and the `[notify]` configuration; outbox.py keeps every message
-until each channel has taken it, retrying with backoff; health.py finds the
-health events (scanner unreachable for N cycles, a scan with far fewer points than
-usual). The daemon hands them alerts and cycle outcomes (scheduler.py).
+until each channel has taken it, retrying with backoff. The daemon posts the
+store's new, escalated and cleared alerts (scheduler.py; the health alerts are
+store/health.py's).
 """

@@ -13,8 +13,9 @@ The `[notify]` table:
     [notify]
     urls_file = "/etc/crackwatch/notify-urls"   # or urls_env = "MY_VAR"
     retry_s = 60            # first retry after a failed delivery; doubles, up to an hour
-    unreachable_cycles = 3  # health: tell after this many failed cycles in a row
-    min_points_share = 0.5  # health: tell when a scan has less than this share of the usual
+
+(`unreachable_cycles` and `min_points_share` are accepted here too, as before the
+`[health]` table held them; `[health]`'s own win.)
 
 This module reads and checks; it sends nothing (outbox.py).
 """

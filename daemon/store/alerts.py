@@ -330,7 +330,7 @@ def check_alerts(
                 told += _record_crossing(
                     session, open_ids.get((break_id, c.kind)), c, target_id, break_id, scan_id, now
                 )
-        return _alerts(session, Alert.id.in_(told)) if told else []
+        return alerts_where(session, Alert.id.in_(told)) if told else []
 
 
 def _record_crossing(
@@ -433,7 +433,7 @@ def open_alerts(store: Store | Session, *, target: str | None = None) -> list[Al
     if target is not None:
         condition = condition & (Target.name == target)
     with use_session(store, write=False) as session:
-        return _alerts(session, condition)
+        return alerts_where(session, condition)
 
 
 def acknowledge_alert(store: Store | Session, alert_id: int) -> None:
@@ -511,7 +511,8 @@ def run_alert_command(
     return thread
 
 
-def _alerts(session: Session, condition: Any) -> list[AlertRecord]:
+def alerts_where(session: Session, condition: Any) -> list[AlertRecord]:
+    """The alerts matching `condition` (over alerts, targets, breaks), newest first."""
     rows = session.execute(
         select(
             Alert.id,

@@ -21,7 +21,8 @@ from crackwatch.daemon.store.models import Alert, Break, ScanRecord, Target, as_
 def status(store: Store | Session) -> list[dict[str, Any]]:
     """One dict per target.
 
-    Keys: scans, processed, failed, kept, last_scan, breaks (active ones),
+    Keys: interval_s and no_scan_intervals (the schedule a daemon last ran it
+    on; None before), scans, processed, failed, kept, last_scan, breaks (active ones),
     merged_breaks, open_alerts, last_error; method (the measurement method
     history and alerts read, methods.py; None before any measurement),
     method_scans (the scans it measured) and measured_scans (by any method).
@@ -61,6 +62,8 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
         select(
             Target.id,
             Target.name,
+            Target.interval_s,
+            Target.no_scan_intervals,
             scans,
             breaks.c.breaks,
             breaks.c.merged_breaks,
@@ -84,6 +87,8 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
     return [
         {
             "target": r["name"],
+            "interval_s": r["interval_s"],
+            "no_scan_intervals": r["no_scan_intervals"],
             "scans": r["scans"] or 0,
             "processed": r["processed"] or 0,
             "failed": r["failed"] or 0,

@@ -18,10 +18,10 @@ from typing import Any
 from sqlalchemy import func, select
 
 from crackwatch.daemon.idle import IdleTally, idle_tallies
-from crackwatch.daemon.report import OVERDUE_INTERVALS
 from crackwatch.daemon.store.alerts import UNITS
 from crackwatch.daemon.store.cycles import cycle_counts
 from crackwatch.daemon.store.db import Store, use_session
+from crackwatch.daemon.store.health import HealthSettings
 from crackwatch.daemon.store.history import BreakSeries, break_series
 from crackwatch.daemon.store.models import Alert, Break, Measurement, ScanRecord, Target
 from crackwatch.daemon.store.status import status
@@ -45,6 +45,7 @@ class TargetHealth:
     cycles: Mapping[str, int]
     last_error: str | None
     idle: IdleTally | None = None
+    no_scan_intervals: float = HealthSettings.no_scan_intervals
 
     def overdue_intervals(self, now: dt.datetime) -> float | None:
         """How many intervals have passed since the last scan (None without an interval)."""
@@ -54,7 +55,7 @@ class TargetHealth:
 
     def is_overdue(self, now: dt.datetime) -> bool:
         n = self.overdue_intervals(now)
-        return n is not None and n >= OVERDUE_INTERVALS
+        return n is not None and n >= self.no_scan_intervals
 
     def to_json(self, now: dt.datetime) -> dict[str, Any]:
         return {
@@ -192,7 +193,8 @@ def target_health(
     out = []
     for t in status(store):
         last = _aware(t["last_scan"])
-        interval = intervals_s.get(t["target"])
+        # The configuration's schedule, else the one the daemon last wrote to the store.
+        interval = intervals_s.get(t["target"], t["interval_s"])
         next_scan = None
         if interval is not None and last is not None:
             next_scan = last + dt.timedelta(seconds=interval)
@@ -210,6 +212,7 @@ def target_health(
                 cycles=cycles.get(t["target"], {}),
                 last_error=t["last_error"],
                 idle=idle.get(t["target"]),
+                no_scan_intervals=t["no_scan_intervals"] or HealthSettings.no_scan_intervals,
             )
         )
     return out

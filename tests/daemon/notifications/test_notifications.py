@@ -1,5 +1,6 @@
 """Notifications: apprise to a webhook receiver on loopback, a failed delivery retried, secrets
-masked, once per key across restarts; health events; the [notify] configuration."""
+masked, once per key across restarts; the daemon's alerts and health alerts; the [notify]
+configuration."""
 
 from __future__ import annotations
 
@@ -20,7 +21,6 @@ from crackwatch.daemon.notifications.channels import (
     parse_notify,
     read_urls,
 )
-from crackwatch.daemon.notifications.health import HealthWatch
 from crackwatch.daemon.notifications.outbox import OUTBOX_FILE, DeliveryError, Notifier
 from crackwatch.drivers.errors import InputError
 
@@ -150,30 +150,6 @@ def test_urls_come_from_a_file_or_the_environment(tmp_path: Path, monkeypatch) -
         read_urls(NotifyConfig(urls_file=tmp_path / "missing"))
 
 
-def test_health_unreachable_streaks_and_few_points(store, scene) -> None:
-    health = HealthWatch(unreachable_cycles=3, min_points_share=0.5)
-    assert health.cycle_failed("wall", "timeout") is None
-    assert health.cycle_failed("wall", "timeout") is None
-    event = health.cycle_failed("wall", "no answer")
-    assert event is not None and "3 cycles in a row failed" in event.body
-    assert health.cycle_failed("wall", "timeout") is None, "one message per streak"
-    back = health.cycle_ok("wall")
-    assert back is not None and "succeeded again" in back.body
-    assert health.cycle_ok("wall") is None
-
-    import datetime as dt
-
-    from crackwatch.daemon.store import record_scan
-
-    t0 = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
-    for i, n in enumerate([1000, 1010, 990, 1005]):
-        record_scan(store, "wall", t0 + dt.timedelta(days=i), f"s{i}.ptx", "0" * 64, n, 0.007)
-    assert health.few_points(store, "wall") is None
-    record_scan(store, "wall", t0 + dt.timedelta(days=9), "s9.ptx", "0" * 64, 300, 0.007)
-    low = health.few_points(store, "wall")
-    assert low is not None and "30% of the usual" in low.body
-
-
 @pytest.mark.slow
 def test_the_daemon_sends_alerts_and_health_events(
     tmp_path: Path, store, receiver: Receiver
@@ -185,6 +161,7 @@ def test_the_daemon_sends_alerts_and_health_events(
     from crackwatch.daemon.config import Config, TargetConfig
     from crackwatch.daemon.scheduler import Daemon
     from crackwatch.daemon.store import AlertThresholds
+    from crackwatch.daemon.store.health import HealthSettings
     from crackwatch.drivers.errors import ScannerError
     from crackwatch.sim.backend import SimScanner
     from crackwatch.sim.scene import default_scene
@@ -209,17 +186,21 @@ def test_the_daemon_sends_alerts_and_health_events(
         targets=(TargetConfig("panel", "sim", interval_s=0.2),),
         alerts=AlertThresholds(change_mm=0.5),
         notify=notify,
+        health=HealthSettings(unreachable_cycles=2),
     )
     state = tmp_path / "state"
     Daemon(config, state, store, scanner_factory=factory, max_cycles=6).run()
     broken["panel"] = True
     Daemon(config, state, store, scanner_factory=factory, max_cycles=2).run()
+    broken["panel"] = False
+    Daemon(config, state, store, scanner_factory=factory, max_cycles=1).run()
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and len(receiver.bodies) < 2:
+    while time.monotonic() < deadline and len(receiver.bodies) < 3:
         time.sleep(0.1)
     titles = [b["title"] for b in receiver.bodies]
+    assert "crackwatch cleared: panel unreachable" in titles, titles
     assert "crackwatch alarm: panel B1 change" in titles, titles
-    assert "crackwatch: panel scanner unreachable" in titles, titles
+    assert "crackwatch alarm: panel unreachable" in titles, titles
     assert titles.count("crackwatch alarm: panel B1 change") == 1, "once per alert"
 
 

@@ -339,3 +339,30 @@ def test_a_break_page_summary_is_its_entry_in_the_targets_list(state: Path) -> N
             assert queries.break_summary(store, TARGET, series) == entry
     finally:
         store.close()
+
+
+def test_health_alerts_and_the_stored_schedule_in_the_api(state: Path) -> None:
+    from crackwatch.daemon.store.cycles import fail_cycle, start_cycle
+    from crackwatch.daemon.store.health import HealthSettings, set_schedule, update_health
+
+    store = open_store(state)
+    set_schedule(store, TARGET, 86400.0, 2.0)  # as the daemon wrote it before it died
+    for _ in range(3):
+        fail_cycle(store, start_cycle(store, TARGET), "no answer from the scanner", attempts=3)
+    update_health(store, TARGET, HealthSettings())
+    store.close()
+    for client in _client(state):
+        target = client.get("/api/targets").json()[0]
+        assert target["interval_s"] == 86400.0 and target["overdue"] is True
+        alerts = {a["kind"]: a for a in client.get("/api/alerts").json()}
+        assert {"no_scan", "unreachable", "change"} <= alerts.keys()
+        for kind in ("no_scan", "unreachable"):
+            assert alerts[kind]["break"] is None and alerts[kind]["level"] == "alarm"
+        assert alerts["unreachable"]["scanner"] == "sim-hds7000", "the last scan's scanner"
+        assert alerts["no_scan"]["unit"] == "intervals"
+        page = client.get("/").text
+        assert 'data-kind="no_scan"' in page and 'data-kind="unreachable"' in page
+        ack = client.post(
+            f"/api/alerts/{alerts['unreachable']['id']}/ack", headers={"X-Requested-With": "t"}
+        )
+        assert ack.status_code == 200

@@ -12,7 +12,10 @@ from pathlib import Path
 
 import pytest
 from browser import chromium_driver, screenshot, serving
+from sqlalchemy import text
 from webstore import TARGET
+
+from crackwatch.daemon.store import open_store
 
 pytestmark = pytest.mark.filterwarnings("ignore::ResourceWarning")
 
@@ -94,3 +97,62 @@ def test_token_login_then_ack(state: Path, tmp_path: Path) -> None:
         assert token not in driver.page_source
         screenshot(driver, tmp_path, "dashboard-after-login")
     assert token not in log.read_text()
+
+
+@pytest.mark.slow
+def test_tiers_and_health_alerts_as_a_person_sees_them(state: Path, tmp_path: Path) -> None:
+    """A warning beside an alarm, and a target's and a scanner's health alerts with the
+    overdue warning read from the store alone (no --config, no daemon running)."""
+    from selenium.webdriver.common.by import By
+
+    from crackwatch.daemon.store import AlertThresholds, check_alerts
+    from crackwatch.daemon.store.cycles import fail_cycle, start_cycle
+    from crackwatch.daemon.store.health import HealthSettings, set_schedule, update_health
+    from crackwatch.daemon.store.status import last_scan_times
+    from crackwatch.daemon.store.thresholds import Limits
+
+    store = open_store(state)
+    with store.session() as session:
+        last_scan = session.execute(text("SELECT max(id) FROM scans")).scalar_one()
+    # Widths are millimetres: far past a 0.1 mm warning, short of a 1 m alarm.
+    tiers = AlertThresholds(width_mm=1000.0, warning=Limits(width_mm=0.1))
+    warnings = check_alerts(store, last_scan, tiers)
+    assert {a.level for a in warnings} == {"warning"}
+    set_schedule(store, TARGET, 86400.0, 2.0)
+    for _ in range(3):
+        fail_cycle(store, start_cycle(store, TARGET), "no answer from the scanner", attempts=3)
+    raised, _ = update_health(store, TARGET, HealthSettings())
+    assert {a.kind for a in raised} == {"no_scan", "unreachable"}
+    assert TARGET in last_scan_times(store)
+    store.close()
+
+    with serving(state) as (url, log), chromium_driver() as driver:
+        driver.get(url)
+        alerts = driver.find_elements(By.CSS_SELECTOR, "div.alert")
+        by_kind = {a.get_attribute("data-kind") + ":" + a.get_attribute("data-level"): a
+                   for a in alerts}  # fmt: skip
+        assert {"width:warning", "change:alarm", "no_scan:alarm", "unreachable:alarm"} <= set(
+            by_kind
+        ), sorted(by_kind)
+        assert by_kind["width:warning"].find_element(By.CSS_SELECTOR, ".level").text == "WARNING"
+        assert by_kind["change:alarm"].find_element(By.CSS_SELECTOR, ".level").text == "ALARM"
+        health = by_kind["no_scan:alarm"].text
+        assert "no scan for" in health and f"{TARGET} B" not in health, "no break named"
+        assert "cycles in a row failed" in by_kind["unreachable:alarm"].text
+        colours = {
+            k: driver.execute_script(
+                "return getComputedStyle(arguments[0]).borderLeftColor", by_kind[k]
+            )
+            for k in ("width:warning", "change:alarm")
+        }
+        assert colours["width:warning"] != colours["change:alarm"], "the tiers look different"
+        body = driver.find_element(By.TAG_NAME, "body").text
+        assert "no scan for" in body and "intervals" in body
+        screenshot(driver, tmp_path, "dashboard-health")
+
+        by_kind["unreachable:alarm"].find_element(By.TAG_NAME, "button").click()
+        kinds = [
+            a.get_attribute("data-kind") for a in driver.find_elements(By.CSS_SELECTOR, "div.alert")
+        ]
+        assert "unreachable" not in kinds and "no_scan" in kinds
+    assert " 500" not in log.read_text()
