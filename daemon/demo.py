@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import math
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -34,6 +35,7 @@ from crackwatch.daemon.paths import ENV_STATE_DIR, default_state_dir, resolve_st
 from crackwatch.daemon.report import alerts_text, history_table
 from crackwatch.daemon.scheduler import Daemon
 from crackwatch.daemon.store import AlertThresholds, Store, open_alerts, open_store, upgrade
+from crackwatch.daemon.store.health import HealthSettings
 from crackwatch.daemon.store.history import growth_rates, history
 from crackwatch.daemon.store.status import last_scan_times
 from crackwatch.drivers.errors import InputError
@@ -156,6 +158,10 @@ def run_demo(
         ),
         state_dir=state_dir,
         alerts=DEMO_ALERTS,
+        # The scans are dated on the simulator's clock, days into the past, while the
+        # cycles run seconds apart: "no scan for N intervals" reads the wall clock, so
+        # it would fire at every cycle. The demo does not check it.
+        health=HealthSettings(no_scan_intervals=math.inf),
     )
     print(
         f"crackwatch demo: {cycles} cycles every {interval_s:g} s on the simulator "
