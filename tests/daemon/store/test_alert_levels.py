@@ -191,17 +191,17 @@ def test_another_daemons_targets_are_not_told(tmp_path: Path, store: Store) -> N
     assert sent == [] and len(open_alerts(store)) == 1
 
 
-def test_revision_0008_keeps_old_alerts_as_alarms_and_back(new_database) -> None:
+def test_revision_0009_keeps_old_alerts_as_alarms_and_back(new_database) -> None:
     from sqlalchemy import text
 
     from crackwatch.daemon.store import downgrade, open_store, upgrade
 
     store = open_store(new_database())
-    upgrade(store, "0007")
+    upgrade(store, "0008")
     for day in range(3):
         scan_of(store, day, 7.0)
     now = dt.datetime.now(dt.UTC)
-    with store.session() as s:  # an alert as revision 0007 wrote it
+    with store.session() as s:  # an alert as revision 0008 wrote it
         s.execute(
             text(
                 "INSERT INTO alerts (target_id, break_id, scan_id, last_scan_id, kind, value, "
@@ -228,7 +228,7 @@ def test_revision_0008_keeps_old_alerts_as_alarms_and_back(new_database) -> None
     with pytest.raises(StoreError, match=r"ck_alerts_level|CHECK"), store.session() as s:
         s.execute(text("UPDATE alerts SET level = 'panic'"))
         s.commit()
-    downgrade(store, "0007")
+    downgrade(store, "0008")
     with store.session() as s:
         assert s.execute(text("SELECT kind FROM alerts")).scalars().all() == ["width"]
     upgrade(store)
