@@ -173,6 +173,9 @@ class ScanRecord(Base):
         CheckConstraint(_in("status", SCAN_STATUSES), name="ck_scans_status"),
         # Recovery on start asks for the kept scans, oldest first.
         Index("ix_scans_status_time", "status", "time"),
+        # `status` counts each target's scans by state and finds the last from this index
+        # alone: a target's rows are spread over the whole table, read row by row otherwise.
+        Index("ix_scans_target_status_time", "target_id", "status", "time"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
