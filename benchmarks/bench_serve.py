@@ -97,6 +97,7 @@ def generate(state: Path, n_targets: int, n_breaks: int, n_scans: int) -> float:
                     (start + k) * per_scan + t * n_breaks + b + 1,
                     t * n_breaks + b + 1,
                     (start + k) * n_targets + t + 1,
+                    times[start + k],
                     w, w, w * 1.2, line, profile, METHOD_VERSION, c,
                     t * n_breaks + b + 1,  # the break's first measurement: its reference
                 )
@@ -108,13 +109,20 @@ def generate(state: Path, n_targets: int, n_breaks: int, n_scans: int) -> float:
                 )
             )  # fmt: skip
             conn.executemany(
-                "INSERT INTO measurements (id, break_id, scan_id, width_median_m, width_mean_m,"
-                " width_max_m, width_sigma_m, length_m, depth_m, n_points, centerline,"
-                " width_profile_m, method, change_m, change_sigma_m, reference_id)"
-                " VALUES (?, ?, ?, ?, ?, ?, 1e-4, 0.2, 0.004, 300, ?, ?, ?, ?, 7e-5, ?)",
+                "INSERT INTO measurements (id, break_id, scan_id, scan_time, width_median_m,"
+                " width_mean_m, width_max_m, width_sigma_m, length_m, depth_m, n_points,"
+                " centerline, width_profile_m, method, change_m, change_sigma_m, reference_id)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, 1e-4, 0.2, 0.004, 300, ?, ?, ?, ?, 7e-5, ?)",
                 rows,
             )
     with conn:
+        # The method counts record_measurements keeps on write (methods.py reads them).
+        conn.executemany(
+            "INSERT INTO target_methods (target_id, method, scans, first_measurement_id)"
+            " VALUES (?, ?, ?, ?)",
+            ((t + 1, METHOD_VERSION, n_scans, t * n_breaks + 1) for t in range(n_targets)),
+        )
+        conn.execute("UPDATE targets SET measured_scans = ?", (n_scans,))
         conn.executemany(
             "INSERT INTO alerts (target_id, break_id, scan_id, last_scan_id, kind, level, value,"
             " uncertainty, threshold, message, raised_at, updated_at) VALUES"
