@@ -7,7 +7,11 @@ rows from the new and history never mixes the two.
 
 Versions: "1", the widths of the section fit (rows stored before method
 versions were, and before cross-sections); "2", the same widths, each with its
-binned cross-section, from which the store measures width changes.
+binned cross-section, from which the store measures width changes; "3", the
+shape-free width: a continuous family of sections fitted to the collapsed beams
+wherever a break is at least two spacings and three footprint sigmas across, the
+depth integral over a depth-only section fit (no intensities) where it is
+narrower, each with the sections the beams cannot tell apart in its sigma.
 """
 
-METHOD_VERSION = "2"
+METHOD_VERSION = "3"

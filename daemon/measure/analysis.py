@@ -30,7 +30,7 @@ from crackwatch.daemon.measure.centerline import (
 from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
 from crackwatch.daemon.measure.junction import Junctions, completed
 from crackwatch.daemon.measure.mixed import mixed_pixels
-from crackwatch.daemon.measure.profile import ProfileSettings, measure_path
+from crackwatch.daemon.measure.profile import BreakBeams, ProfileSettings, measure_path
 from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
 from crackwatch.daemon.measure.section import NOMINAL_BLUR, ScanBlur, footprint_sigma_m
 from crackwatch.daemon.measure.segment import (
@@ -196,20 +196,17 @@ def measure_breaks(
     junctions = Junctions(full, kept_spans_, spacing, spacing)
 
     def measure(k: int, blur: ScanBlur | None) -> MeasuredBreak | None:
-        return measure_path(
-            paths[k],
-            owners[k],
-            panel.depth_m,
-            panel.mouths,
-            panel.plane,
-            panel.detection_m,
-            panel.scanner_position,
-            panel.on_panel & (nearest_path == k),
-            panel.mixed,
-            settings,
-            blur,
-            panel.intensity,
+        beams = BreakBeams(
+            depth_m=panel.depth_m,
+            mouths=panel.mouths,
+            plane=panel.plane,
+            detection_m=panel.detection_m,
+            scanner_position=panel.scanner_position,
+            allowed=panel.on_panel & (nearest_path == k),
+            mixed=panel.mixed,
+            intensity=panel.intensity,
         )
+        return measure_path(paths[k], owners[k], beams, settings, blur)
 
     measured = [measure(k, None) for k in range(len(paths))]
     # The beam's blur is a property of the instrument and the scan, not of one
@@ -270,9 +267,12 @@ def _resolved_rect(b: MeasuredBreak | None) -> bool:
 
 def _keeps(b: MeasuredBreak | None, mixing: float | None) -> bool:
     """Whether the first measurement of a break stands once the scan's blur is known:
-    resolved, and rectangular, or with at least half its blur's variance the
-    footprint's mixing (more is a smear, such as an ideal beam's break collapsed
-    onto one section; less leaves the fit as it was, the split being uncertain)."""
+    measured by the family (which fits its own blur), or resolved, and rectangular,
+    or with at least half its blur's variance the footprint's mixing (more is a
+    smear, such as an ideal beam's break collapsed onto one section; less leaves the
+    fit as it was, the split being uncertain)."""
+    if b is not None and b.section is not None and b.section.method == "family":
+        return True
     if b is None or b.blur_ratio is None:
         return False
     return b.shape == "rect" or mixing is None or b.blur_ratio**2 <= 2.0 * mixing**2

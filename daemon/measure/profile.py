@@ -37,18 +37,27 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial import cKDTree
 
-from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.measure.breaks import BreakSection, MeasuredBreak
 from crackwatch.daemon.measure.centerline import SMOOTH_SPACINGS, densify_uv
 from crackwatch.daemon.measure.crosssection import collapse
+from crackwatch.daemon.measure.family import FamilyStart
 from crackwatch.daemon.measure.footprint import Mouths
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.daemon.measure.section import (
     Brightness,
     ScanBlur,
+    SectionFit,
+    alike_fits,
     fit_section,
     floor_share,
     footprint_sigma_m,
     resolved,
+)
+from crackwatch.daemon.measure.width import (
+    fallback_section,
+    family_applies,
+    family_width,
+    scaled_profile,
 )
 from crackwatch.drivers.arrays import FloatArray, IntArray
 
@@ -89,23 +98,25 @@ def _window_sums(
 
 
 def _local_scales(
-    sorted_u: FloatArray,
-    depth_m: FloatArray,
+    members: tuple[FloatArray, FloatArray],
     lo: FloatArray,
     hi: FloatArray,
-    integral: FloatArray,
-    seen: npt.NDArray[np.bool_],
+    areas: tuple[FloatArray, npt.NDArray[np.bool_]],
     deep_quantile: float,
 ) -> tuple[FloatArray, FloatArray]:
     """Per station, the break's local depth and width over their medians (ones where
     unknown): how `measure_path` collapses a break onto one section.
 
-    The depth is the `deep_quantile` of the depths of the window's deep beams (at
-    `sorted_u`); the width is the window's area (`integral` of depth across, which no
-    blur changes) over that depth. Not the count of deep beams: that is a share of a
+    `members` are the break's beams' places along it (sorted) and depths; `areas`
+    each station's depth `integral` across and whether it has a member (`seen`).
+    The depth is the `deep_quantile` of the depths of the window's deep beams; the
+    width is the window's area (`integral` of depth across, which no blur changes)
+    over that depth. Not the count of deep beams: that is a share of a
     V's width that shrinks as it gets shallower, and on a section narrower than the
     footprint it is the blur's spread.
     """
+    sorted_u, depth_m = members
+    integral, seen = areas
     depth_scale = np.ones(len(lo))
     deep = _window_quantile(sorted_u, depth_m, lo, hi, deep_quantile)
     known = np.isfinite(deep)
@@ -203,72 +214,95 @@ def _stations_on(
     return point, np.column_stack([-tangent[:, 1], tangent[:, 0]])
 
 
-def measure_path(
-    path_uv: FloatArray,
-    region: IntArray,
-    depth_m: FloatArray,
-    mouths: Mouths,
-    plane: ReferencePlane,
-    detection_m: float,
-    scanner_position: FloatArray,
-    allowed: npt.NDArray[np.bool_],
-    mixed: npt.NDArray[np.bool_],
-    settings: ProfileSettings | None = None,
-    blur: ScanBlur | None = None,
-    intensity: FloatArray | None = None,
-) -> MeasuredBreak | None:
-    """Measure the break along the rough centreline `path_uv` (k, 2) on the plane, made
-    of the points `region` (indices into the scan's points).
+@dataclass(frozen=True, eq=False)
+class BreakBeams:
+    """The scan's beams a break is measured from (per-point arrays in `scan.points`
+    order).
 
-    `allowed` marks the beams that may be integrated across it (on the panel and
-    nearer to this break than to any other); `mixed` the mixed pixels, which
-    count in the integral but never for the depth. `blur` is the beam's blur as
-    measured on the scan's resolved breaks (`section.fit_section`; default: the
-    nominal footprint). `intensity` (n,), each beam's returned intensity, tells
-    the sections apart that the depths alone do not (`section.fit_section`).
-    Returns None when too few of its points lie deep enough to measure.
+    Attributes:
+        depth_m: (n,) depth below the reference plane.
+        mouths: where each beam crosses the plane, and the area it stands for.
+        plane: the reference plane.
+        detection_m: depth below which a point is surface noise.
+        scanner_position: (3,) the beams' origin.
+        allowed: (n,) the beams that may be integrated across this break (on the panel
+            and nearer to it than to any other).
+        mixed: (n,) the mixed pixels: in the integral, never for the depth.
+        intensity: (n,) each beam's returned intensity, or None: it only helps the
+            three-shape fallback tell its sections apart.
     """
-    settings = settings or ProfileSettings()
-    d = depth_m[region]
-    members = region[d > detection_m]
-    if len(members) < MIN_MEMBER_POINTS:
-        return None
-    deep_level = float(np.quantile(d, settings.deep_quantile))
-    floor = region[d >= max(detection_m, 0.5 * deep_level)]
-    if (~mixed[floor]).sum() >= MIN_MEMBER_POINTS:
-        floor = floor[~mixed[floor]]
-    d_floor = float(np.median(depth_m[floor]))
-    spacing = mouths.spacing_m
-    dense, arc, tangents = densify_uv(path_uv, spacing / 4)
-    finder = cKDTree(dense)
 
-    def project(uv_points: FloatArray) -> tuple[FloatArray, FloatArray, IntArray]:
-        _, j = finder.query(uv_points)
-        rel = uv_points - dense[j]
-        t = tangents[j]
-        return arc[j] + np.einsum("ij,ij->i", rel, t), rel[:, 1] * t[:, 0] - rel[:, 0] * t[:, 1], j
+    depth_m: FloatArray
+    mouths: Mouths
+    plane: ReferencePlane
+    detection_m: float
+    scanner_position: FloatArray
+    allowed: npt.NDArray[np.bool_]
+    mixed: npt.NDArray[np.bool_]
+    intensity: FloatArray | None = None
 
-    area = mouths.area_m2[members]
-    u, v, _ = project(mouths.uv[members])
-    order = np.argsort(u)
-    u, v, area = u[order], v[order], area[order]
-    member_depth = depth_m[members][order]
 
+@dataclass(frozen=True, eq=False)
+class _Path:
+    """A rough centreline densified, and how beams are placed along and across it."""
+
+    dense: FloatArray
+    arc: FloatArray
+    tangents: FloatArray
+    finder: cKDTree
+
+    @classmethod
+    def of(cls, path_uv: FloatArray, spacing_m: float) -> _Path:
+        dense, arc, tangents = densify_uv(path_uv, spacing_m / 4)
+        return cls(dense, arc, tangents, cKDTree(dense))
+
+    def project(self, uv_points: FloatArray) -> tuple[FloatArray, FloatArray, IntArray]:
+        """Arc length along, offset across, and the nearest dense sample of each point."""
+        _, j = self.finder.query(uv_points)
+        rel = uv_points - self.dense[j]
+        t = self.tangents[j]
+        along = self.arc[j] + np.einsum("ij,ij->i", rel, t)
+        return along, rel[:, 1] * t[:, 0] - rel[:, 0] * t[:, 1], j
+
+
+@dataclass(frozen=True, eq=False)
+class _Stations:
+    """Stations along a break, one spacing apart, and their windows."""
+
+    at: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    start: float
+    end: float
+    window: float
+    offset: FloatArray
+    line_uv: FloatArray
+    length: float
+    count_width: float
+    seen: npt.NDArray[np.bool_]
+
+
+def _stations(
+    path: _Path, members: tuple[FloatArray, FloatArray, FloatArray], spacing: float, window: float
+) -> _Stations:
+    """The stations over the `members` (their places along, sorted, and across, and
+    their areas), windows `window` spacings long, the centreline displaced to the
+    middle of the break."""
+    u, v, area = members
+    window_sp = window
     # The break runs half a spacing past its outermost beams; stations cover
     # it end to end, each window clipped to the break, so the ends get widths
     # from shorter (noisier) stretches rather than no centreline at all.
     start, end = u[0] - spacing / 2, u[-1] + spacing / 2
     extent = float(end - start)
-    window = min(settings.window_spacings * spacing, extent)
-    n_stations = max(2, int(np.ceil(extent / spacing)) + 1)
-    stations = np.linspace(start, end, n_stations)
+    window = min(window_sp * spacing, extent)
+    stations = np.linspace(start, end, max(2, int(np.ceil(extent / spacing)) + 1))
     lo = np.maximum(start, stations - window / 2)
     hi = np.minimum(end, stations + window / 2)
     lo, hi = np.minimum(lo, end - window / 2), np.maximum(hi, start + window / 2)
     sums = _window_sums(u, area[:, None], lo, hi)[:, 0]
     seen = sums > 0
-    count_profile = sums / (hi - lo)
-    count_width = float(np.median(count_profile[seen]))
+    count_width = float(np.median((sums / (hi - lo))[seen]))
     # The centre is averaged over as much of the break as the skeleton's path
     # (several spacings, and twice its width): over less, the ragged edges of
     # a wide break make it zigzag, and the centreline grows longer than the break.
@@ -279,115 +313,281 @@ def measure_path(
     # A window over a gap between fragments has no member: the centreline
     # crosses it straight, between the offsets on either side.
     offset = np.interp(stations, stations[seen_c], centring[seen_c, 1] / centring[seen_c, 0])
-    station_uv, station_normal = _stations_on(dense, arc, tangents, stations)
+    station_uv, station_normal = _stations_on(path.dense, path.arc, path.tangents, stations)
     line_uv = station_uv + offset[:, None] * station_normal
     length = float(np.linalg.norm(np.diff(line_uv, axis=0), axis=1).sum())
+    return _Stations(
+        stations, lo, hi, float(start), float(end), window, offset, line_uv, length,
+        count_width, seen,
+    )  # fmt: skip
 
-    # The beams across the break: every allowed one within the section's
-    # reach (half its width, three footprint sigmas, a spacing) of the centreline.
-    range_m = float(np.median(np.linalg.norm(mouths.xyz[members] - scanner_position, axis=1)))
-    sigma0 = footprint_sigma_m(range_m)
-    reach = count_width / 2 + 3 * sigma0 + spacing
+
+@dataclass(frozen=True, eq=False)
+class _Band:
+    """The beams across the break (indices, place along, offset from the centreline),
+    and the face's beams in a ring beyond it."""
+
+    index: IntArray
+    along: FloatArray
+    offset: FloatArray
+    foot: IntArray
+    face: IntArray
+    reach: float
+    sigma0: float
+
+
+def _band(path: _Path, st: _Stations, beams: BreakBeams, sigma0: float) -> _Band:
+    """Every allowed beam within the section's reach (half its width, three footprint
+    sigmas, a spacing) of the centreline; the face's ring beyond it."""
+    spacing = beams.mouths.spacing_m
+    reach = st.count_width / 2 + 3 * sigma0 + spacing
     # The face's brightness is read in a ring clear of any section the fit may
     # take (a V's mouth is up to twice the count width, whose fill is 1).
-    ring = (count_width + 3 * sigma0 + spacing, count_width + 3 * sigma0 + 5 * spacing)
+    ring = (st.count_width + 3 * sigma0 + spacing, st.count_width + 3 * sigma0 + 5 * spacing)
     margin = max(2 * reach, ring[1]) + spacing
-    lo_uv = dense.min(axis=0) - margin
-    hi_uv = dense.max(axis=0) + margin
-    near = np.flatnonzero(allowed & np.all((mouths.uv >= lo_uv) & (mouths.uv <= hi_uv), axis=1))
-    along_near, across_near, foot = project(mouths.uv[near])
-    offset_near = across_near - np.interp(along_near, stations, offset)
-    inside = (along_near >= start) & (along_near <= end) & (np.abs(offset_near) <= reach)
-    band = near[inside]
-    along_band, offset_band, foot = along_near[inside], offset_near[inside], foot[inside]
-    thin = slice(None, None, max(1, len(band) // MAX_FIT_BEAMS))
-    fit_sample = band[thin]
-    width0 = max(count_width, spacing / 4)
-    section_resolved = resolved(width0, sigma0, spacing, blur)
-    by_u = np.argsort(along_band)
-    integral = _window_sums(
-        along_band[by_u], (mouths.area_m2[band] * depth_m[band])[by_u, None], lo, hi
-    )[:, 0]
+    uv = beams.mouths.uv
+    lo_uv = path.dense.min(axis=0) - margin
+    hi_uv = path.dense.max(axis=0) + margin
+    near = np.flatnonzero(beams.allowed & np.all((uv >= lo_uv) & (uv <= hi_uv), axis=1))
+    along, across, foot = path.project(uv[near])
+    offset = across - np.interp(along, st.at, st.offset)
+    within = (along >= st.start) & (along <= st.end)
+    inside = within & (np.abs(offset) <= reach)
+    distance = np.abs(offset)
+    face = near[within & (distance > ring[0]) & (distance <= ring[1]) & ~beams.mixed[near]]
+    return _Band(near[inside], along[inside], offset[inside], foot[inside], face, reach, sigma0)
+
+
+def measure_path(
+    path_uv: FloatArray,
+    region: IntArray,
+    beams: BreakBeams,
+    settings: ProfileSettings | None = None,
+    blur: ScanBlur | None = None,
+) -> MeasuredBreak | None:
+    """Measure the break along the rough centreline `path_uv` (k, 2) on the plane, made
+    of the points `region` (indices into the scan's points), from `beams`.
+
+    `blur` is the beam's blur as measured on the scan's resolved breaks (default:
+    the nominal footprint); only the three-shape fallback uses it. Returns None when
+    too few of its points lie deep enough to measure.
+    """
+    settings = settings or ProfileSettings()
+    d = beams.depth_m[region]
+    members = region[d > beams.detection_m]
+    if len(members) < MIN_MEMBER_POINTS:
+        return None
+    deep_level = float(np.quantile(d, settings.deep_quantile))
+    floor = region[d >= max(beams.detection_m, 0.5 * deep_level)]
+    if (~beams.mixed[floor]).sum() >= MIN_MEMBER_POINTS:
+        floor = floor[~beams.mixed[floor]]
+    d_floor = float(np.median(beams.depth_m[floor]))
+    spacing = beams.mouths.spacing_m
+    path = _Path.of(path_uv, spacing)
+    u, v, _ = path.project(beams.mouths.uv[members])
+    order = np.argsort(u)
+    placed = (u[order], v[order], beams.mouths.area_m2[members][order])
+    st = _stations(path, placed, spacing, settings.window_spacings)
+    member_depth = beams.depth_m[members][order]
+    to_scanner = beams.mouths.xyz[members] - beams.scanner_position
+    range_m = float(np.median(np.linalg.norm(to_scanner, axis=1)))
+    sigma0 = footprint_sigma_m(range_m)
+    band = _band(path, st, beams, sigma0)
+    by_u = np.argsort(band.along)
+    volume = beams.mouths.area_m2[band.index] * beams.depth_m[band.index]
+    integral = _window_sums(band.along[by_u], volume[by_u, None], st.lo, st.hi)[:, 0]
     # One section for the whole break: each beam's offset and depth scaled by its
     # station's width and depth, so a break that narrows, widens or deepens still
     # collapses to one shape.
     depth_scale, width_scale = _local_scales(
-        u, member_depth, lo, hi, integral, seen, settings.deep_quantile
+        (u[order], member_depth), st.lo, st.hi, (integral, st.seen), settings.deep_quantile
     )
-    scale = 1.0 / np.interp(along_band[thin], stations, width_scale)
-    fit_depth_scale = np.interp(along_band[thin], stations, depth_scale)
-    tan_across = _tan_incidence_across(mouths.xyz[band], scanner_position, plane, tangents[foot])
-    brightness = None
-    if intensity is not None:
-        distance = np.abs(offset_near)
-        face = near[
-            (along_near >= start)
-            & (along_near <= end)
-            & (distance > ring[0])
-            & (distance <= ring[1])
-            & ~mixed[near]
-        ]
-        brightness = relative_brightness(intensity[fit_sample], intensity[face])
-    fit = fit_section(
-        offset_band[thin] * scale,
-        depth_m[fit_sample] / fit_depth_scale,
-        width0,
-        d_floor,
-        sigma0,
-        spacing,
-        blur,
-        brightness,
-        tan_across,
+    tan_across = _tan_incidence_across(
+        beams.mouths.xyz[band.index], beams.scanner_position, beams.plane, path.tangents[band.foot]
     )
-    measured_blur = fit.sigma_m / sigma0 if section_resolved and not fit.at_bound else None
+    scales = (width_scale, depth_scale)
+    # The footprint is elongated across the break by the incidence there.
+    sigma_across = sigma0 * float(np.hypot(1.0, tan_across))
+    width0 = max(st.count_width, spacing / 4)
+    if family_applies(width0, sigma_across, spacing):
+        read = _family_read(beams, band, st, scales, (width0, d_floor, sigma_across, sigma0))
+    else:
+        known = _Integral(
+            integral, width_scale, depth_scale, tan_across, d_floor, settings.deep_quantile
+        )
+        read = _three_shape_read(beams, band, st, known, blur)
+    if read is None:
+        return None
+    return _measured(beams, band, st, read, len(region))
 
+
+@dataclass(frozen=True, eq=False)
+class _Read:
+    """What a width method read: the profile, depth, label, section, the fit's own
+    standard uncertainty of the width, the blur measured, the edges' blur."""
+
+    profile: FloatArray
+    depth_m: float
+    label: str
+    section: BreakSection
+    fit_sigma_m: float
+    blur_ratio: float | None
+    edge_blur_m: float
+    section_resolved: bool
+
+
+def _family_read(
+    beams: BreakBeams,
+    band: _Band,
+    st: _Stations,
+    scales: tuple[FloatArray, FloatArray],
+    sizes: tuple[float, float, float, float],
+) -> _Read:
+    """The family's width (`width.family_width`) of the break's collapsed beams."""
+    width_scale, depth_scale = scales
+    width0, d_floor, sigma_across, sigma0 = sizes
+    v = band.offset / np.interp(band.along, st.at, width_scale)
+    dd = beams.depth_m[band.index] / np.interp(band.along, st.at, depth_scale)
+    collapsed = collapse(v, dd, sigma0, band.reach)
+    start = FamilyStart(width0, d_floor, 0.0, sigma_across, beams.plane.noise_sigma_m)
+    got = family_width(collapsed, start, sigma0)
+    return _Read(
+        profile=scaled_profile(got.width_m, width_scale),
+        depth_m=got.depth_m,
+        label=got.label,
+        section=got.section,
+        fit_sigma_m=got.fit.width_sigma_m,
+        blur_ratio=got.blur_ratio,
+        edge_blur_m=got.fit.sigma_m,
+        section_resolved=True,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _Integral:
+    """What the fallback turns into a width: the depth integral per station, the local
+    width and depth factors, the incidence across, the floor beams' depth."""
+
+    integral: FloatArray
+    width_scale: FloatArray
+    depth_scale: FloatArray
+    tan_across: float
+    d_floor: float
+    deep_quantile: float
+
+
+def _three_shape_read(
+    beams: BreakBeams, band: _Band, st: _Stations, known: _Integral, blur: ScanBlur | None
+) -> _Read | None:
+    """The fallback's width: the integral of depth across over the depth and fill of a
+    section fitted to the depths alone (`section.fit_section`, which takes a section too
+    narrow to show its shape as rectangular); its uncertainty includes the spread of
+    the widths of every section that explains the depths alike (`section.alike_fits`).
+    The intensities are not used: their transfer is the instrument's and unknown."""
+    spacing = beams.mouths.spacing_m
+    sigma0 = footprint_sigma_m(_range_m(beams, band))
+    thin = slice(None, None, max(1, len(band.index) // MAX_FIT_BEAMS))
+    sample = band.index[thin]
+    v = band.offset[thin] / np.interp(band.along[thin], st.at, known.width_scale)
+    d = beams.depth_m[sample] / np.interp(band.along[thin], st.at, known.depth_scale)
+    width0 = max(st.count_width, spacing / 4)
+    fit = fit_section(v, d, width0, known.d_floor, sigma0, spacing, blur, None, known.tan_across)
+    read = _integral_width(beams, band, st, known, fit)
+    if read is None:
+        return None
+    profile, depth, fit = read
+    widths = [float(np.median(profile))]
+    for other in alike_fits(v, d, (width0, known.d_floor, sigma0), spacing, blur):
+        alt = _integral_width(beams, band, st, known, other)
+        if alt is not None:
+            widths.append(float(np.median(alt[0])))
+    section_resolved = resolved(width0, sigma0, spacing, blur)
+    return _Read(
+        profile=profile,
+        depth_m=depth,
+        label=fit.shape,
+        section=fallback_section(fit.shape, fit.fill, depth, fit.sigma_m),
+        # The chosen width may lie at either end of the alike widths: their whole
+        # range is within two of these sigmas of it.
+        fit_sigma_m=0.5 * float(np.ptp(widths)),
+        blur_ratio=fit.sigma_m / sigma0 if section_resolved and not fit.at_bound else None,
+        edge_blur_m=fit.sigma_m,
+        section_resolved=section_resolved,
+    )
+
+
+def _range_m(beams: BreakBeams, band: _Band) -> float:
+    """The median range of the band's beams' mouths."""
+    to_scanner = beams.mouths.xyz[band.index] - beams.scanner_position
+    return float(np.median(np.linalg.norm(to_scanner, axis=1)))
+
+
+def _integral_width(
+    beams: BreakBeams, band: _Band, st: _Stations, known: _Integral, fit: SectionFit
+) -> tuple[FloatArray, float, SectionFit] | None:
+    """The width profile, depth and section of the integral method under `fit`; None
+    where the median width is not positive (noise, not a break)."""
     # A rectangular floor is read from the beams that see it alone: two
     # footprint sigmas inside both edges, clear of the far wall's shadow. On a
     # break too narrow for that (or not rectangular) the fitted D is the depth.
     depth = fit.depth_m
+    tan_across = known.tan_across
     if fit.shape == "rect":
         clear = fit.width_m / 2 - 2 * fit.sigma_m - fit.depth_m * tan_across
-        inner = band[(np.abs(offset_band - fit.centre_m) < clear) & ~mixed[band]]
+        inner = band.index[(np.abs(band.offset - fit.centre_m) < clear) & ~beams.mixed[band.index]]
         if len(inner) >= MIN_MEMBER_POINTS:
-            depth = float(np.median(depth_m[inner]))
-    share = floor_share(fit.shape, settings.deep_quantile)
-    if not 0.5 * d_floor <= depth * share <= 2.0 * d_floor:
+            depth = float(np.median(beams.depth_m[inner]))
+    share = floor_share(fit.shape, known.deep_quantile)
+    if not 0.5 * known.d_floor <= depth * share <= 2.0 * known.d_floor:
         # The section did not fit (a junction of two breaks, a bend, too few
         # beams): its D is not the break's; the floor beams' is. A V's floor
         # beams read less of its D than a rectangle's (`floor_share`).
         fit = dataclasses.replace(fit, shape="rect")
-        depth = d_floor
+        depth = known.d_floor
     wall_loss = 0.0 if fit.shape == "v" else depth * tan_across / 2
     # Surface noise integrates to either sign; a width is never negative, and a
     # region whose median width is not positive was noise, not a break.
-    local_depth = depth * depth_scale
+    local_depth = depth * known.depth_scale
     profile = np.maximum(
-        (integral / (hi - lo) / fit.seen + wall_loss * local_depth) / (local_depth * fit.fill),
+        (known.integral / (st.hi - st.lo) / fit.seen + wall_loss * local_depth)
+        / (local_depth * fit.fill),
         0.0,
     )
     if not np.median(profile) > 0:
         return None
+    return profile, depth, fit
 
-    centerline = plane.point_at(line_uv)
 
-    # Two sources of uncertainty: the spread of the profile over independent
-    # windows, and how finely the beams sample the break's two edges.
-    n_independent = max(1.0, length / window)
+def _measured(
+    beams: BreakBeams, band: _Band, st: _Stations, read: _Read, n_points: int
+) -> MeasuredBreak | None:
+    """The break's measurement from what its width method read."""
+    profile = read.profile
+    if not np.median(profile) > 0:
+        return None
+    spacing = beams.mouths.spacing_m
+    # The uncertainty: the fit's own (every section the beams cannot tell from the
+    # best, for the family), the spread of the profile over independent windows,
+    # and how finely the beams sample the break's two edges.
+    n_independent = max(1.0, st.length / st.window)
     spread = float(np.std(profile)) / np.sqrt(n_independent)
     half = float(np.median(profile)) / 2
-    phase = _edge_resolution_m(offset_band, (-half, half), spacing, fit.sigma_m)
+    phase = _edge_resolution_m(band.offset, (-half, half), spacing, read.edge_blur_m)
     return MeasuredBreak(
-        centerline_m=centerline,
+        centerline_m=beams.plane.point_at(st.line_uv),
         width_profile_m=profile,
-        width_sigma_m=float(np.hypot(spread, phase)),
-        length_m=length,
-        depth_m=depth,
-        n_points=len(region),
-        shape=fit.shape,
-        section_resolved=section_resolved,
-        blur_ratio=measured_blur,
+        width_sigma_m=float(np.sqrt(read.fit_sigma_m**2 + spread**2 + phase**2)),
+        length_m=st.length,
+        depth_m=read.depth_m,
+        n_points=n_points,
+        shape=read.label,
+        section_resolved=read.section_resolved,
+        blur_ratio=read.blur_ratio,
         # Every beam of the band, unscaled: the local width and depth that the fit's
         # sample is scaled by are re-measured (with fresh noise) in each scan, the
         # offsets and depths are not (change.py compares two scans' sections).
-        cross_section=collapse(offset_band, depth_m[band], sigma0, reach, along_band),
+        cross_section=collapse(
+            band.offset, beams.depth_m[band.index], band.sigma0, band.reach, band.along
+        ),
+        section=read.section,
     )
