@@ -4,7 +4,7 @@ A scene of four breaks (V, semi-elliptical-like "rounded", rectangular; some
 growing, one still) is scanned once a day by the simulated HDS 7000 (its
 footprint and mixed pixels, fresh noise every scan) and each scan goes through
 the monitoring cycle (keep, reconstruct, measure, record, alerts with the
-issue's thresholds: change 0.5 mm, rate 0.03 mm/day). Per break it prints the
+monitoring targets' thresholds: change 0.5 mm, rate 0.03 mm/day). Per break it prints the
 labels it got, the raw widths, the trend widths (reference width plus the
 measured change), their scatter about the robust trend, the rate against the
 truth and the alerts raised, and how many changes lie within 2 sigma of the

@@ -14,7 +14,7 @@ within the buffer (5 mm mean distance) of its truth, and judged:
 - one identity through the series: 1 label -> 0, k labels -> k (a missed break too);
   a break no one label follows through every scan has no trend: scatter and rate "miss".
 
-No measurement constant is set here; the thresholds are the issue's.
+No measurement constant is set here; the thresholds are the monitoring targets' above.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""bench_robust's judging (errors over the issue's targets) and its command line."""
+"""bench_robust's judging (errors over their targets) and its command line."""
 
 from __future__ import annotations
 

@@ -2,8 +2,8 @@
 read their rate; one scan gone wrong raises no alert.
 
 Daily scans of a simulated panel (the HDS 7000's footprint and mixed pixels, fresh
-noise every scan) at a step coarse enough to keep the test short; the issue's
-thresholds: change 0.5 mm, rate 0.03 mm/day.
+noise every scan) at a step coarse enough to keep the test short; the monitoring
+targets' thresholds: change 0.5 mm, rate 0.03 mm/day.
 """
 
 from __future__ import annotations
