@@ -14,7 +14,7 @@ import argparse
 import numpy as np
 
 from crackwatch.daemon.pipeline import analyze
-from crackwatch.sim.bowed import bowed_panel_scan
+from crackwatch.sim.bowed import BowedPanel, bowed_panel_scan
 
 FACES = (("flat", 0.0, 0.0), ("bow 6 mm", 0.006, 0.0), ("bow 20 mm", 0.02, 0.0),
          ("twist 4 mm", 0.0, 0.004))  # fmt: skip
@@ -31,8 +31,8 @@ def main() -> None:
     for name, sag_m, twist_m in FACES:
         widths, depths, surfaces = [], [], set()
         for k, x_m in enumerate(POSITIONS_M):
-            scan = bowed_panel_scan(sag_m, twist_m, groove_x_m=x_m,
-                                    step_rad=args.step_mrad * 1e-3, seed=k)  # fmt: skip
+            panel = BowedPanel(sag_m, twist_m, groove_x_m=x_m)
+            scan = bowed_panel_scan(panel, step_rad=args.step_mrad * 1e-3, seed=k)
             measurement = analyze(scan).measurement
             surfaces.add(measurement.panel.plane.describe()["surface"])
             if not measurement.breaks:

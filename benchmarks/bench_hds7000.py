@@ -13,7 +13,7 @@ import datetime as dt
 import sys
 import time
 
-from crackwatch.drivers.hds7000.driver import HDS7000Scanner
+from crackwatch.drivers.hds7000.driver import HDS7000Scanner, HDS7000Settings
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.links import PtyServer, TcpServer, attach, detach
 from crackwatch.sim.virtual import VirtualInstrument
@@ -24,7 +24,7 @@ STEP_MRAD = 1.0
 
 def transfer_s(url: str, runs: int) -> tuple[float, int]:
     """Best transfer time of one held scan over `url`, and its number of beams."""
-    with HDS7000Scanner(url, timeout_s=10.0, backoff_s=0.05) as scanner:
+    with HDS7000Scanner(HDS7000Settings(url, timeout_s=10.0, backoff_s=0.05)) as scanner:
         scan_id = scanner._start_scan()
         header = scanner._await_header(scan_id)
         best = float("inf")

@@ -99,17 +99,23 @@ def scenes() -> dict[str, Scene]:
     }
 
 
-def run(
-    step_mrad: float,
-    seed: int,
-    beam: str,
-    backend: str,
-    folder: Path,
-    repeats: int,
-    sub_rays: int | None = None,
-) -> list[dict]:
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """How each scene is scanned and measured: the simulator's seed and beam (a BEAMS
+    key, its sub-rays None: the beam's own), the engine's Delaunay backend, and the
+    timed runs per scene (the fastest kept)."""
+
+    seed: int
+    beam: str
+    backend: str
+    repeats: int
+    sub_rays: int | None = None
+
+
+def run(step_mrad: float, setup: Setup, folder: Path) -> list[dict]:
     rows = []
-    profile = BEAMS[beam]
+    seed, backend, sub_rays = setup.seed, setup.backend, setup.sub_rays
+    profile = BEAMS[setup.beam]
     if profile is not None and sub_rays is not None:
         # More sub-rays sample the Gaussian footprint more finely (the default 16 on a
         # fixed sunflower put one in 16 at 2.6 sigma, heavier tails than the Gaussian).
@@ -121,7 +127,7 @@ def run(
         ptx = folder / "scan.ptx"
         write_ptx(ptx, scan)
         total = bare = math.inf
-        for _ in range(repeats):
+        for _ in range(setup.repeats):
             t0 = time.perf_counter()
             (read,) = read_ptx_scans(ptx)
             result = analyze(read, backend=backend)
@@ -170,9 +176,8 @@ def main() -> None:
     print(header)
     with tempfile.TemporaryDirectory() as tmp:
         for step in (float(x) for x in args.steps.split(",")):
-            rows = run(
-                step, args.seed, args.beam, args.backend, Path(tmp), args.repeats, args.sub_rays
-            )
+            setup = Setup(args.seed, args.beam, args.backend, args.repeats, args.sub_rays)
+            rows = run(step, setup, Path(tmp))
             for r in rows:
                 s = r["score"]
                 widths = " ".join(

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from crackwatch.daemon.pipeline import run_cycle
+from crackwatch.daemon.pipeline import Processing, run_cycle
 from crackwatch.daemon.store import AlertThresholds, break_series, open_alerts, open_store, upgrade
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.scene import Groove, Panel, Scene
@@ -78,7 +78,7 @@ def run_series(state: Path, days: int, step_mrad: float, seed: int) -> None:
         scene=the_scene, step_mrad=step_mrad, clock=DailyClock(), seed=seed, beam="hds7000"
     ) as scanner:
         for _ in range(days):
-            run_cycle(store, state, "panel", scanner, alerts=THRESHOLDS)
+            run_cycle(store, state, "panel", scanner, Processing(alerts=THRESHOLDS))
     store.close()
 
 

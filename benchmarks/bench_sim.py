@@ -21,7 +21,7 @@ import os
 import time
 from dataclasses import replace
 
-from crackwatch.sim.instrument import HDS7000, simulate_scan
+from crackwatch.sim.instrument import HDS7000, ScanOptions, simulate_scan
 from crackwatch.sim.optics import BeamProfile
 from crackwatch.sim.scene import builtin_scene
 
@@ -34,7 +34,11 @@ def best_time(step_rad: float, beam: BeamProfile | None, rounds: int) -> tuple[i
     for _ in range(rounds):
         wall, cpu = time.perf_counter(), time.process_time()
         scan, _ = simulate_scan(
-            scene, scene.epoch, step_rad=step_rad, window_rad=WINDOW_RAD, beam=beam
+            scene,
+            scene.epoch,
+            step_rad=step_rad,
+            options=ScanOptions(window_rad=WINDOW_RAD),
+            beam=beam,
         )
         wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         beams = scan.valid.size

@@ -45,6 +45,7 @@ from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
     DB_FILENAME,
     AlertThresholds,
+    KeptScan,
     Store,
     break_history,
     check_alerts,
@@ -209,7 +210,8 @@ def record_api(state: Path, scans: list[list[MeasuredBreak]], *, one_transaction
             target = stack.enter_context(store.session(write=True))
         for i, breaks in enumerate(scans):
             scan_id = record_scan(
-                target, "panel-a", T0 + i * HOUR, f"scans/{i}.ptx", f"{i:064x}", 100_000, 7e-3
+                target,
+                KeptScan("panel-a", T0 + i * HOUR, f"scans/{i}.ptx", f"{i:064x}", 100_000, 7e-3),
             )
             record_measurements(target, scan_id, breaks)
     store.close()

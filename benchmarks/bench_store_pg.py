@@ -49,6 +49,7 @@ from pg_server import PgServer
 
 from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.daemon.store import (
+    KeptScan,
     Store,
     break_history,
     current_revision,
@@ -345,16 +346,16 @@ def bench_recording(new_url: Callable[[], str], n_scans: int) -> None:
     with raw.cursor() as cur:
         sql = insert_measurement_sql(_has_scan_time(cur))
     # Both start from a scan that made the breaks (B1..B20, ids 1..20).
-    first = record_scan(store, "p", T0, "s0", "0" * 64, 1, None)
+    first = record_scan(store, KeptScan("p", T0, "s0", "0" * 64, 1, None))
     record_measurements(store, first, scans[0])
     raw_store = open_store(raw_url)
     record_measurements(
-        raw_store, record_scan(raw_store, "p", T0, "s0", "0" * 64, 1, None), scans[0]
+        raw_store, record_scan(raw_store, KeptScan("p", T0, "s0", "0" * 64, 1, None)), scans[0]
     )
     raw_store.close()
     for i, breaks in enumerate(scans[1:], 1):
         when = T0 + dt.timedelta(hours=i)
-        scan_id = record_scan(store, "p", when, f"s{i}", "0" * 64, 1, None)
+        scan_id = record_scan(store, KeptScan("p", when, f"s{i}", "0" * 64, 1, None))
         t0 = time.perf_counter()
         labels = record_measurements(store, scan_id, breaks)
         api_times.append(time.perf_counter() - t0)

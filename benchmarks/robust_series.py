@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import select
 
-from crackwatch.daemon.pipeline import run_cycle
+from crackwatch.daemon.pipeline import Processing, run_cycle
 from crackwatch.daemon.store import AlertThresholds, open_alerts, open_store, upgrade
 from crackwatch.daemon.store.db import use_session
 from crackwatch.daemon.store.history import growth_rates, history
@@ -141,7 +141,7 @@ def run_series(
         n = 0
         while True:
             try:
-                run_cycle(store, state, TARGET, scanner, alerts=ALERTS)
+                run_cycle(store, state, TARGET, scanner, Processing(alerts=ALERTS))
             except StopIteration:
                 break
             n += 1

@@ -201,14 +201,16 @@ def cmd_status(args: argparse.Namespace) -> int:
 
     print(
         report.status_text(
-            status(store),
-            state_dir,
-            open_alerts(store),
-            intervals,
-            cycle_counts(store),
-            idle_tallies(state_dir),
-            database=store.location if store.shared else None,
-            late=overdue(store, intervals_s=intervals),
+            report.StatusReport(
+                status(store),
+                state_dir,
+                open_alerts(store),
+                intervals,
+                cycle_counts(store),
+                idle_tallies(state_dir),
+                database=store.location if store.shared else None,
+                late=overdue(store, intervals_s=intervals),
+            )
         )
     )
     return 0
@@ -380,16 +382,13 @@ def cmd_sim_scan(args: argparse.Namespace) -> int:
 
 
 def cmd_sim_serve(args: argparse.Namespace) -> int:
-    from crackwatch.sim.links import serve
+    from crackwatch.sim.backend import SimScanner
+    from crackwatch.sim.links import Listen, serve
     from crackwatch.sim.virtual import parse_faults
 
     serve(
-        args.host,
-        args.port,
-        pty=args.pty,
+        SimScanner(scene=args.scene, step_mrad=args.step_mrad, seed=args.seed),
+        Listen(args.host, args.port, pty=args.pty),
         faults=parse_faults(",".join(args.fault)),
-        scene=args.scene,
-        step_mrad=args.step_mrad,
-        seed=args.seed,
     )
     return 0

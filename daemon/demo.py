@@ -39,7 +39,7 @@ from crackwatch.daemon.store.health import HealthSettings
 from crackwatch.daemon.store.history import growth_rates, history
 from crackwatch.daemon.store.status import last_scan_times
 from crackwatch.drivers.errors import InputError
-from crackwatch.drivers.hds7000.driver import HDS7000Scanner
+from crackwatch.drivers.hds7000.driver import HDS7000Scanner, HDS7000Settings
 from crackwatch.drivers.scanner import Scanner
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.links import PtyServer, running
@@ -181,7 +181,9 @@ def run_demo(
 
         def scanner_for(target: TargetConfig) -> Scanner:
             if target.name == WIRE_TARGET:
-                return HDS7000Scanner(server.url, timeout_s=2.0, retries=2, backoff_s=0.05)
+                return HDS7000Scanner(
+                    HDS7000Settings(server.url, timeout_s=2.0, retries=2, backoff_s=0.05)
+                )
             return SimScanner(
                 scene=scene, step_mrad=step_mrad, clock=clocks[DEMO_TARGET], beam=DEMO_BEAM
             )

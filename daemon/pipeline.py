@@ -38,7 +38,7 @@ from crackwatch.daemon.frame import (
 )
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
 from crackwatch.daemon.region import Region, crop
-from crackwatch.daemon.store import Store
+from crackwatch.daemon.store import KeptScan, ScanReconstruction, Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle
 from crackwatch.daemon.store.db import retry_conflicts, use_session
@@ -230,23 +230,36 @@ def keep_scan(scan: Scan, state_dir: Path, target: str) -> tuple[Path, str]:
     return path, digest
 
 
+@dataclass(frozen=True)
+class Processing:
+    """How a target's kept scans are processed.
+
+    Attributes:
+        alpha: the alpha-shape radius in metres, or "auto".
+        alerts: the alert thresholds checked after each scan (None: no alerts).
+        view: the target's region and scanner position (None: the whole scan, the
+            scanner at the origin).
+    """
+
+    alpha: float | str = "auto"
+    alerts: AlertThresholds | None = None
+    view: ScanView | None = None
+
+
 def process_scan(
     store: Store,
     scan_id: int,
     scan: Scan,
-    alpha: float | str = "auto",
-    alerts: AlertThresholds | None = None,
+    processing: Processing = Processing(),
     cycle_id: int | None = None,
-    *,
-    view: ScanView | None = None,
 ) -> list[str]:
     """Reconstruct, measure and record a kept scan, then check the alert thresholds.
 
-    `view` is the target's (its region, its scanner's position). A processing failure
-    is recorded on the scan (and its cycle), not raised.
+    A processing failure is recorded on the scan (and its cycle), not raised.
     """
+    alerts = processing.alerts
     try:
-        result = analyze(scan, alpha, view=view)
+        result = analyze(scan, processing.alpha, view=processing.view)
     except CrackwatchError as exc:
         log.warning("scan %d failed: %s", scan_id, exc)
         mark_scan(store, scan_id, "failed", error=str(exc))
@@ -258,11 +271,13 @@ def process_scan(
     record_reconstruction(
         store,
         scan_id,
-        result.shape.alpha,
-        n_points=len(scan.points),
-        n_vertices=int(np.unique(result.shape.mesh.faces).size),
-        n_faces=len(result.shape.mesh.faces),
-        seconds=result.seconds,
+        ScanReconstruction(
+            result.shape.alpha,
+            n_points=len(scan.points),
+            n_vertices=int(np.unique(result.shape.mesh.faces).size),
+            n_faces=len(result.shape.mesh.faces),
+            seconds=result.seconds,
+        ),
     )
     try:
         labels = retry_conflicts(lambda: _record_results(store, scan_id, result, cycle_id))
@@ -306,11 +321,8 @@ def run_cycle(
     state_dir: Path,
     target: str,
     scanner: Scanner,
-    alpha: float | str = "auto",
-    alerts: AlertThresholds | None = None,
+    processing: Processing = Processing(),
     cycle_id: int | None = None,
-    *,
-    view: ScanView | None = None,
 ) -> tuple[int, list[str]]:
     """One monitoring cycle for `target`; returns the scan id and the break labels.
 
@@ -326,14 +338,16 @@ def run_cycle(
     with use_session(store, write=True) as session:
         scan_id = record_scan(
             session,
-            target,
-            scan.time,
-            str(path.relative_to(state_dir)),
-            digest,
-            len(scan.points),
-            scan.settings.step_rad,
-            scanner=scan.settings.scanner,
-            settings=scan.settings.to_json(),
+            KeptScan(
+                target,
+                scan.time,
+                str(path.relative_to(state_dir)),
+                digest,
+                len(scan.points),
+                scan.settings.step_rad,
+                scanner=scan.settings.scanner,
+                settings=scan.settings.to_json(),
+            ),
         )
         if cycle_id is not None:
             advance_cycle(session, cycle_id, "kept", scan_id=scan_id)
@@ -348,7 +362,7 @@ def run_cycle(
             else:
                 fail_cycle(store, cycle_id, f"processing failed: {error}", attempts=1)
         return scan_id, scan_labels(store, scan_id)
-    labels = process_scan(store, scan_id, scan, alpha, alerts, cycle_id, view=view)
+    labels = process_scan(store, scan_id, scan, processing, cycle_id)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
     return scan_id, labels
 
@@ -356,20 +370,14 @@ def run_cycle(
 def process_pending(
     store: Store,
     state_dir: Path,
-    alpha: float | str | Mapping[str, float | str] = "auto",
-    alerts: AlertThresholds | None = None,
-    views: Mapping[str, ScanView] | None = None,
+    processing: Processing | Mapping[str, Processing] = Processing(),
     targets: Collection[str] | None = None,
-    target_alerts: Mapping[str, AlertThresholds] | None = None,
 ) -> int:
     """Finish every scan that was kept but not processed (after a crash); count them.
 
-    `alpha` is one for all, or each target's (its configuration's) by name, "auto"
-    for a target not in it. `views` gives each target's region and scanner position,
-    by target name, and `target_alerts` its thresholds (`alerts` for a target it
-    does not name). With
-    `targets`, only theirs: on a shared database the other targets' scans are other
-    daemons' (their files on other hosts).
+    `processing` is one for all, or each target's by name (the defaults for a target
+    not in it). With `targets`, only theirs: on a shared database the other targets'
+    scans are other daemons' (their files on other hosts).
     """
     pending = [p for p in scans_to_process(store) if targets is None or p[1] in targets]
     for scan_id, target, rel_path in pending:
@@ -380,8 +388,8 @@ def process_pending(
             mark_scan(store, scan_id, "failed", error=str(exc))
             continue
         log.info("recovering kept scan %d of %s", scan_id, target)
-        view = (views or {}).get(target)
-        chosen = alpha.get(target, "auto") if isinstance(alpha, Mapping) else alpha
-        limits = (target_alerts or {}).get(target, alerts)
-        process_scan(store, scan_id, scans[0], chosen, limits, view=view)
+        own = (
+            processing.get(target, Processing()) if isinstance(processing, Mapping) else processing
+        )
+        process_scan(store, scan_id, scans[0], own)
     return len(pending)

@@ -22,7 +22,7 @@ from pathlib import Path
 from sqlalchemy import select
 
 from crackwatch.daemon.pipeline import SCAN_TIME_FORMAT, SCANS_DIR, sha256_of
-from crackwatch.daemon.store import Store
+from crackwatch.daemon.store import KeptScan, Store
 from crackwatch.daemon.store.cycles import adopt_into_cycle
 from crackwatch.daemon.store.models import ScanRecord
 from crackwatch.daemon.store.record import mark_scan, record_scan
@@ -72,7 +72,7 @@ def adopt_orphan_scans(
         except ValueError:
             log.warning("ignoring %s: not a scan file name this daemon writes", path)
             continue
-        scan_id = record_scan(store, target, time, rel, sha256_of(path), 0, None)
+        scan_id = record_scan(store, KeptScan(target, time, rel, sha256_of(path), 0, None))
         kept_at = dt.datetime.fromtimestamp(path.stat().st_mtime, dt.UTC)
         adopt_into_cycle(store, target, scan_id, kept_at)
         try:

@@ -9,6 +9,7 @@ import csv
 import datetime as dt
 import io
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -125,74 +126,93 @@ def _disk_use_mb(folder: Path) -> float:
     return sum(f.stat().st_size for f in folder.rglob("*") if f.is_file()) / 1e6
 
 
-def status_text(
-    status: Sequence[Mapping[str, Any]],
-    state_dir: Path,
-    alerts: Sequence[AlertRecord] = (),
-    intervals_s: Mapping[str, float] | None = None,
-    cycles: Mapping[str, Mapping[str, int]] | None = None,
-    idle: Mapping[str, IdleTally] | None = None,
-    *,
-    database: str | None = None,
-    late: Mapping[str, Overdue] | None = None,
-) -> str:
+@dataclass(frozen=True)
+class StatusReport:
+    """What the status page shows.
+
+    Attributes:
+        status: one mapping per target (`crackwatch.daemon.store.status.status`).
+        state_dir: the state directory.
+        alerts: the open alerts.
+        intervals_s: the targets' intervals by name (from the configuration; else the
+            schedule the daemon last wrote to the store, the status rows' interval_s).
+        cycles: per target, its cycles counted by state.
+        idle: per target, its idle cycles (the scanner had nothing new).
+        database: a database server the scans are recorded in (its URL with the
+            password masked, as `Store.location` gives it), None for the state
+            directory's own.
+        late: the targets with no scan for their N intervals (health.overdue), read
+            from the store, so the warning shows even when the daemon is not running.
+    """
+
+    status: Sequence[Mapping[str, Any]]
+    state_dir: Path
+    alerts: Sequence[AlertRecord] = ()
+    intervals_s: Mapping[str, float] = field(default_factory=dict)
+    cycles: Mapping[str, Mapping[str, int]] = field(default_factory=dict)
+    idle: Mapping[str, IdleTally] = field(default_factory=dict)
+    database: str | None = None
+    late: Mapping[str, Overdue] = field(default_factory=dict)
+
+
+def status_text(report: StatusReport) -> str:
     """The status page: the state directory, one block per target, the open alerts.
 
-    `database` names a database server the state directory's scans are recorded in
-    (its URL with the password masked, as `Store.location` gives it).
-
-    With the targets' intervals (from the configuration, else the schedule the
-    daemon last wrote to the store) it shows each next run: the last scan plus
-    the interval, or "due now" when that has passed; `late` (health.overdue)
-    are the targets with no scan for their N intervals, read from the store, so
-    the warning shows even when the daemon is not running. Idle
+    With the targets' intervals it shows each next run: the last scan plus the
+    interval, or "due now" when that has passed, and the late targets' warning. Idle
     cycles (the scanner had nothing new) are listed apart from the cycles run.
     """
-    where = "" if database is None else f", database {database}"
-    if not status:
+    state_dir = report.state_dir
+    where = "" if report.database is None else f", database {report.database}"
+    if not report.status:
         return f"state directory {state_dir}{where}: no targets yet"
     lines = [f"state directory {state_dir}: {_disk_use_mb(state_dir):.1f} MB{where}"]
-    for t in status:
-        lines.append(
-            f"{t['target']}: {t['scans']} scans ({t['processed']} processed, "
-            f"{t['failed']} failed, {t['kept']} waiting), last scan {t['last_scan'] or '-'}, "
-            f"{t['breaks']} breaks"
-        )
-        states = (cycles or {}).get(t["target"])
-        if states:
-            lines.append(
-                "  cycles: " + ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
-            )
-        tally = (idle or {}).get(t["target"])
-        if tally is not None:
-            lines.append(
-                f"  idle cycles: {tally.cycles} (nothing new from the scanner), latest "
-                f"{tally.last:%Y-%m-%d %H:%M:%S} UTC"
-            )
-        interval = (intervals_s or {}).get(t["target"], t.get("interval_s"))
-        if interval is not None and t["last_scan"]:
-            last = dt.datetime.fromisoformat(t["last_scan"])
-            due = last + dt.timedelta(seconds=interval)
-            now = dt.datetime.now(dt.UTC)
-            when = "due now" if due <= now else due.isoformat()
-            lines.append(f"  next run: {when}")
-        overdue = (late or {}).get(t["target"])
-        if overdue is not None:
-            lines.append(
-                f"  WARNING: no scan for {overdue.intervals:.1f} intervals (since "
-                f"{overdue.last_scan})"
-            )
-        if t.get("method"):
-            reprocess = (
-                ""
-                if t["method_scans"] == t["measured_scans"]
-                else f"; crackwatch reprocess --target {t['target']} measures the rest"
-            )
-            lines.append(
-                f"  method {t['method']}: {t['method_scans']} of {t['measured_scans']} "
-                f"measured scans{reprocess}"
-            )
-        if t.get("last_error"):
-            lines.append(f"  last failure: {t['last_error']}")
-    lines.append(alerts_text(alerts))
+    for t in report.status:
+        lines += _target_lines(t, report)
+    lines.append(alerts_text(report.alerts))
     return "\n".join(lines)
+
+
+def _target_lines(t: Mapping[str, Any], report: StatusReport) -> list[str]:
+    """The status page's block of one target."""
+    lines = [
+        f"{t['target']}: {t['scans']} scans ({t['processed']} processed, "
+        f"{t['failed']} failed, {t['kept']} waiting), last scan {t['last_scan'] or '-'}, "
+        f"{t['breaks']} breaks"
+    ]
+    states = report.cycles.get(t["target"])
+    if states:
+        lines.append(
+            "  cycles: " + ", ".join(f"{n} {state}" for state, n in sorted(states.items()))
+        )
+    tally = report.idle.get(t["target"])
+    if tally is not None:
+        lines.append(
+            f"  idle cycles: {tally.cycles} (nothing new from the scanner), latest "
+            f"{tally.last:%Y-%m-%d %H:%M:%S} UTC"
+        )
+    interval = report.intervals_s.get(t["target"], t.get("interval_s"))
+    if interval is not None and t["last_scan"]:
+        last = dt.datetime.fromisoformat(t["last_scan"])
+        due = last + dt.timedelta(seconds=interval)
+        now = dt.datetime.now(dt.UTC)
+        when = "due now" if due <= now else due.isoformat()
+        lines.append(f"  next run: {when}")
+    overdue = report.late.get(t["target"])
+    if overdue is not None:
+        lines.append(
+            f"  WARNING: no scan for {overdue.intervals:.1f} intervals (since {overdue.last_scan})"
+        )
+    if t.get("method"):
+        reprocess = (
+            ""
+            if t["method_scans"] == t["measured_scans"]
+            else f"; crackwatch reprocess --target {t['target']} measures the rest"
+        )
+        lines.append(
+            f"  method {t['method']}: {t['method_scans']} of {t['measured_scans']} "
+            f"measured scans{reprocess}"
+        )
+    if t.get("last_error"):
+        lines.append(f"  last failure: {t['last_error']}")
+    return lines

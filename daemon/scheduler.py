@@ -60,7 +60,7 @@ from crackwatch.daemon.idle import note_idle
 from crackwatch.daemon.notifications.channels import read_urls
 from crackwatch.daemon.notifications.outbox import Notifier
 from crackwatch.daemon.notify import notify, watchdog_interval_s
-from crackwatch.daemon.pipeline import process_pending, run_cycle
+from crackwatch.daemon.pipeline import Processing, process_pending, run_cycle
 from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
 from crackwatch.daemon.store import Store, open_alerts
 from crackwatch.daemon.store.cycles import (
@@ -137,10 +137,8 @@ class Daemon:
                         self.state_dir,
                         target.name,
                         scanner,
-                        target.alpha,
-                        self.config.alerts_of(target),
+                        Processing(target.alpha, self.config.alerts_of(target), target.view()),
                         cycle_id,
-                        view=target.view(),
                     )
                 return
             except NoNewScan as exc:
@@ -315,17 +313,11 @@ class Daemon:
         self.claim = claim_targets(self.store, names)
         removed = remove_partial_writes(self.state_dir, names)
         adopted = adopt_orphan_scans(self.store, self.state_dir, names)
-        views = {t.name: t.view() for t in self.config.targets}
-        alphas = {t.name: t.alpha for t in self.config.targets}
-        recovered = process_pending(
-            self.store,
-            self.state_dir,
-            alphas,
-            self.config.alerts,
-            views=views,
-            targets=names,
-            target_alerts=self.config.target_alerts(),
-        )
+        processing = {
+            t.name: Processing(t.alpha, self.config.alerts_of(t), t.view())
+            for t in self.config.targets
+        }
+        recovered = process_pending(self.store, self.state_dir, processing, targets=names)
         # Cycles of a target no daemon runs any more (taken out of the configuration)
         # are settled too; those of another daemon's targets are its own.
         orphans = self.claim.unowned(targets_with_open_cycles(self.store))

@@ -36,7 +36,7 @@ from crackwatch.drivers.atomic import atomic_write_text
 from crackwatch.drivers.errors import InputError, NoNewScan, ScanFormatError
 from crackwatch.drivers.formats import READERS, read_scan
 from crackwatch.drivers.scan import Scan
-from crackwatch.drivers.scanner import Scanner, register_backend
+from crackwatch.drivers.scanner import Scanner, register_backend, settings_factory
 
 log = logging.getLogger(__name__)
 NEXT_SUFFIX = ".crackwatch-next"
@@ -44,41 +44,52 @@ ERROR_SUFFIX = ".error.txt"
 _PARTIAL_SUFFIXES = (".part", ".tmp", ".crdownload", NEXT_SUFFIX)
 
 
-class FolderScanner(Scanner):
-    """Scan files from a watch folder.
+@dataclasses.dataclass(frozen=True)
+class FolderSettings:
+    """The folder backend's options (the configuration's keys), checked when made.
 
-    Options: `folder` (the watch folder), `processed` and `rejected` (where files go;
-    default subfolders of `folder`), `stable_s` (how long a file must stay unmodified),
-    `marker` (a suffix such as ".done": then only files with a marker are taken),
-    `timeout_s` (how long `scan()` waits for a file; 0 looks once), `poll_s`.
+    Attributes:
+        folder: the watch folder.
+        processed, rejected: where taken files go (None: subfolders of `folder`).
+        stable_s: how long a file must stay unmodified before it is taken.
+        marker: a suffix such as ".done": then only files with a marker are taken.
+        timeout_s: how long `scan()` waits for a file; 0 looks once.
+        poll_s: how often it looks meanwhile.
     """
 
-    def __init__(
-        self,
-        folder: str | os.PathLike[str],
-        processed: str | os.PathLike[str] | None = None,
-        rejected: str | os.PathLike[str] | None = None,
-        stable_s: float = 10.0,
-        marker: str | None = None,
-        timeout_s: float = 0.0,
-        poll_s: float = 1.0,
-    ) -> None:
-        self.folder = Path(folder)
-        self.processed = Path(processed) if processed is not None else self.folder / "processed"
-        self.rejected = Path(rejected) if rejected is not None else self.folder / "rejected"
-        for name, value in (("stable_s", stable_s), ("timeout_s", timeout_s)):
+    folder: str | os.PathLike[str]
+    processed: str | os.PathLike[str] | None = None
+    rejected: str | os.PathLike[str] | None = None
+    stable_s: float = 10.0
+    marker: str | None = None
+    timeout_s: float = 0.0
+    poll_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name, value in (("stable_s", self.stable_s), ("timeout_s", self.timeout_s)):
             if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
                 raise InputError(f"folder scanner: {name} must be a number >= 0, got {value!r}")
+        poll_s, marker = self.poll_s, self.marker
         if isinstance(poll_s, bool) or not isinstance(poll_s, int | float) or not poll_s > 0:
             raise InputError(f"folder scanner: poll_s must be positive, got {poll_s!r}")
         if marker is not None and (not isinstance(marker, str) or not marker.startswith(".")):
             raise InputError(
                 f"folder scanner: marker must be a suffix like '.done', got {marker!r}"
             )
-        self.stable_s = float(stable_s)
-        self.marker = marker
-        self.timeout_s = float(timeout_s)
-        self.poll_s = float(poll_s)
+
+
+class FolderScanner(Scanner):
+    """Scan files from a watch folder (`FolderSettings` says which and how)."""
+
+    def __init__(self, settings: FolderSettings) -> None:
+        self.folder = Path(settings.folder)
+        processed, rejected = settings.processed, settings.rejected
+        self.processed = Path(processed) if processed is not None else self.folder / "processed"
+        self.rejected = Path(rejected) if rejected is not None else self.folder / "rejected"
+        self.stable_s = float(settings.stable_s)
+        self.marker = settings.marker
+        self.timeout_s = float(settings.timeout_s)
+        self.poll_s = float(settings.poll_s)
         self._given: _Given | None = None
 
     def connect(self) -> None:
@@ -211,4 +222,4 @@ def _next_index(progress: Path) -> int:
     return int(text) if text.isdigit() else 0
 
 
-register_backend("folder", FolderScanner)
+register_backend("folder", settings_factory(FolderSettings, FolderScanner))

@@ -85,6 +85,19 @@ def register_backend(name: str, factory: ScannerFactory) -> None:
     _REGISTRY[name] = factory
 
 
+def settings_factory(
+    settings: Callable[..., Any], scanner: Callable[[Any], Scanner]
+) -> ScannerFactory:
+    """A backend factory whose keyword options (the configuration's keys) are the fields
+    of the frozen dataclass `settings`: `scanner(settings(**options))`."""
+
+    def factory(**options: Any) -> Scanner:
+        return scanner(settings(**options))
+
+    factory.__signature__ = inspect.signature(settings)  # type: ignore[attr-defined]
+    return factory
+
+
 def backend_names() -> list[str]:
     """Every backend name that can be asked for."""
     return sorted(set(_REGISTRY) | set(_PROVIDERS))

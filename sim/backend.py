@@ -19,7 +19,7 @@ from typing import Any
 from crackwatch.drivers.errors import InputError, ScannerError
 from crackwatch.drivers.scan import Scan
 from crackwatch.drivers.scanner import Scanner, register_backend
-from crackwatch.sim.instrument import HDS7000, simulate_scan
+from crackwatch.sim.instrument import HDS7000, ScanOptions, simulate_scan
 from crackwatch.sim.optics import BeamProfile
 from crackwatch.sim.scene import Scene, default_scene, load_scene
 from crackwatch.sim.truth import Truth
@@ -99,9 +99,9 @@ class SimScanner(Scanner):
             self.scene,
             at,
             step_rad=self.step_rad,
-            window_rad=self.window_rad,
             seed=self.seed,
             beam=self.beam,
+            options=ScanOptions(window_rad=self.window_rad),
         )
         return scan
 

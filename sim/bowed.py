@@ -9,28 +9,36 @@ groove only.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from crackwatch.drivers.scan import Scan
 
 
-def bowed_panel_scan(
-    sag_m: float = 0.0,
-    twist_m: float = 0.0,
-    *,
-    groove_x_m: float = 0.05,
-    groove_width_m: float = 0.005,
-    groove_depth_m: float = 0.004,
-    groove_tilt_rad: float = 0.35,
-    step_rad: float = 2e-3,
-    noise_m: float = 0.3e-3,
-    seed: int = 0,
-) -> Scan:
-    """An ideal-beam scan of a 0.5 x 0.2 m panel 1 m along +y whose face recedes by
+@dataclass(frozen=True)
+class BowedPanel:
+    """A 0.5 x 0.2 m panel 1 m along +y whose face recedes by
     h = sag (1 - (2x/W)^2) + twist (2x/W)(2z/H), with one straight rectangular groove
     through (groove_x_m, 0) leaning `groove_tilt_rad` from the vertical (so that the grid
-    crosses it at every phase), its walls square to the face's base plane. Rays are cast
-    exactly: face, floor, or the far wall where the floor lies beyond it."""
+    crosses it at every phase), its walls square to the face's base plane."""
+
+    sag_m: float = 0.0
+    twist_m: float = 0.0
+    groove_x_m: float = 0.05
+    groove_width_m: float = 0.005
+    groove_depth_m: float = 0.004
+    groove_tilt_rad: float = 0.35
+
+
+def bowed_panel_scan(
+    panel: BowedPanel, *, step_rad: float = 2e-3, noise_m: float = 0.3e-3, seed: int = 0
+) -> Scan:
+    """An ideal-beam scan of `panel`. Rays are cast exactly: face, floor, or the far wall
+    where the floor lies beyond it."""
+    sag_m, twist_m, groove_x_m = panel.sag_m, panel.twist_m, panel.groove_x_m
+    groove_width_m, groove_depth_m = panel.groove_width_m, panel.groove_depth_m
+    groove_tilt_rad = panel.groove_tilt_rad
     width, height, distance = 0.5, 0.2, 1.0
     el, az = np.meshgrid(np.arange(-0.12, 0.12, step_rad), np.arange(-0.3, 0.3, step_rad),
                          indexing="ij")  # fmt: skip

@@ -107,11 +107,15 @@ class ScanOptions:
         pose_rad: rotation vector (3,) of the scanner about its origin, radians, in the
             scene's frame: world -> scanner is this rotation's inverse applied to
             directions cast, so a point's scanner coordinates turn by its inverse.
+        window_rad: (az_min, az_max, el_min, el_max) of the beams; columns start at
+            az_min and rows at el_max, stepping by exactly the scan's step while inside
+            the window. None: the panel's window (`default_window`).
     """
 
     mixing: Mixing = field(default_factory=Mixing)
     intensity: IntensityTransfer = field(default_factory=IntensityTransfer)
     pose_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    window_rad: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
         try:
@@ -152,23 +156,21 @@ def simulate_scan(
     at: dt.datetime,
     *,
     step_rad: float = 7e-3,
-    window_rad: tuple[float, float, float, float] | None = None,
     seed: int = 0,
     beam: BeamProfile | None = None,
     options: ScanOptions | None = None,
 ) -> tuple[Scan, Truth]:
     """One simulated scan of `scene` at time `at` (timezone-aware).
 
-    `window_rad` is (az_min, az_max, el_min, el_max); columns start at az_min and rows at
-    el_max, stepping by exactly `step_rad` while inside the window. `beam` None is the
-    ideal single-ray instrument, a `BeamProfile` the footprint model; `options` the
-    instrument's variations (None: the defaults).
+    `beam` None is the ideal single-ray instrument, a `BeamProfile` the footprint model;
+    `options` the instrument's variations and the scan's window (None: the defaults).
     """
     options = options or ScanOptions()
     if at.tzinfo is None:
         raise InputError("scan time must be timezone-aware (UTC)")
     if not (math.isfinite(step_rad) and step_rad > 0.0):
         raise InputError(f"step_rad must be positive, got {step_rad}")
+    window_rad = options.window_rad
     if window_rad is None:
         window_rad = default_window(scene, step_rad)
     azimuth_rad, elevation_rad = beam_grid(window_rad, step_rad)

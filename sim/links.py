@@ -21,6 +21,7 @@ import time
 import tty
 import urllib.parse
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import serial
 
@@ -286,28 +287,32 @@ if "crackwatch.sim" not in serial.protocol_handler_packages:
 # --------------------------------------------------------------------------- CLI
 
 
+@dataclass(frozen=True)
+class Listen:
+    """Where the virtual instrument listens: a pty with `pty=True` (host and port
+    unused), else TCP `host:port` (port 0: any free port)."""
+
+    host: str = "127.0.0.1"
+    port: int = 0
+    pty: bool = False
+
+
 def serve(
-    host: str = "127.0.0.1",
-    port: int = 0,
+    scanner: SimScanner,
+    listen: Listen = Listen(),
     *,
-    pty: bool = False,
     faults: Faults | None = None,
-    scene: str | None = None,
-    step_mrad: float = 7.0,
-    seed: int = 0,
     block_beams: int = DEFAULT_BLOCK_BEAMS,
     announce: Callable[[str], object] = print,
     stop: threading.Event | None = None,
 ) -> None:
-    """Run the virtual instrument until interrupted (or `stop` is set).
+    """Run the virtual instrument on `scanner` until interrupted (or `stop` is set).
 
-    On a pty with `pty=True` (host and port unused), else on TCP `host:port` (0: any
-    free port). `announce` gets one line saying what to put in `port = ...`.
+    `announce` gets one line saying what to put in `port = ...`.
     """
-    scanner = SimScanner(scene=scene, step_mrad=step_mrad, seed=seed)
     instrument = VirtualInstrument(scanner, faults, block_beams)
     server: PtyServer | TcpServer = (
-        PtyServer(instrument) if pty else TcpServer(instrument, host, port)
+        PtyServer(instrument) if listen.pty else TcpServer(instrument, listen.host, listen.port)
     )
     stop = stop or threading.Event()
     server.start()

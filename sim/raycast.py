@@ -22,6 +22,7 @@ from __future__ import annotations
 import datetime as dt
 import enum
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,14 +128,15 @@ def cast_rays(origins: FloatArray, directions: FloatArray, scene: Scene, at: dt.
     t_in, t_out, axis_in = t_in[on_box], t_out[on_box], axis_in[on_box]
     if np.any(o[:, _DEPTH_AXIS] >= z_top):
         raise InputError("a ray starts inside the panel or behind its face")
+    box = _BoxRays(o=o, d=d, t_in=t_in, t_out=t_out, axis_in=axis_in)
 
     # Where each ray meets the panel if it had no breaks: the side it enters through, or
     # the (rough) face; rays meeting the face inside a break's mouth are cast on into it.
-    t_hit, code, normal = _face_or_side(o, d, t_in, t_out, axis_in, scene)
+    t_hit, code, normal = _face_or_side(box, scene)
     hit_groove = np.full(on_box.size, -1, dtype=np.int16)
     table = segment_table(scene, at)
     if table is not None:
-        into = _into_breaks(o, d, t_in, t_out, t_hit, code, z_top, table, scene, at)
+        into = _into_breaks(box, t_hit, code, table, scene, at)
         if into is not None:
             rays, res = into
             t_hit[rays] = res.t
@@ -162,16 +164,25 @@ def cast_rays(origins: FloatArray, directions: FloatArray, scene: Scene, at: dt.
 # --- the face and the sides -----------------------------------------------------------------
 
 
+@dataclass(frozen=True, eq=False)
+class _BoxRays:
+    """Rays that meet the panel's box, in the panel's frame: origins and unit directions
+    (n, 3), the parameters where they enter and leave the box and the axis of the
+    entry slab."""
+
+    o: FloatArray
+    d: FloatArray
+    t_in: FloatArray
+    t_out: FloatArray
+    axis_in: IntArray
+
+
 def _face_or_side(
-    o: FloatArray,
-    d: FloatArray,
-    t_in: FloatArray,
-    t_out: FloatArray,
-    axis_in: IntArray,
-    scene: Scene,
+    box: _BoxRays, scene: Scene
 ) -> tuple[FloatArray, npt.NDArray[np.int8], FloatArray]:
     """Hit parameter, code and unit normal of rays in the box against the breakless panel:
     its side where they enter through one into wood, else its rough face."""
+    o, d, t_in, t_out, axis_in = box.o, box.d, box.t_in, box.t_out, box.axis_in
     n = o.shape[0]
     rough = scene.roughness
     code = np.full(n, Surface.FACE, dtype=np.int8)
@@ -229,19 +240,26 @@ class _InBreak:
     normal: FloatArray
 
 
+@dataclass(frozen=True, eq=False)
+class _NearBreaks:
+    """Per ray, the rows of `table` that list the break segments near it (-1 padded)."""
+
+    slots: IntArray
+    table: Segments
+    scene: Scene
+
+
 def _into_breaks(
-    o: FloatArray,
-    d: FloatArray,
-    t_in: FloatArray,
-    t_out: FloatArray,
+    box: _BoxRays,
     t_hit: FloatArray,
     code: npt.NDArray[np.int8],
-    z_top: float,
     table: Segments,
     scene: Scene,
     at: dt.datetime,
 ) -> tuple[IntArray, _InBreak] | None:
     """The rays whose breakless hit lies in a break's void, cast on into the break."""
+    o, d, t_in, t_out = box.o, box.d, box.t_in, box.t_out
+    z_top = -scene.roughness.bound_m if scene.roughness is not None else 0.0
     half = scene.face_half_m
     # Past the deepest break floor by a margin, so that rounding cannot keep a ray that
     # reached the floor "in the void".
@@ -270,9 +288,8 @@ def _into_breaks(
     if rays.size == 0:
         return None
     t_end = np.minimum(t_out[rays], t_bot[rays])
-    return rays, _cast_in_breaks(
-        o[rays], d[rays], t_hit[rays], t_end, ray_slots[void], table, scene
-    )
+    near = _NearBreaks(slots=ray_slots[void], table=table, scene=scene)
+    return rays, _cast_in_breaks(o[rays], d[rays], t_hit[rays], t_end, near)
 
 
 def _height(ab: FloatArray, slots: IntArray, table: Segments, scene: Scene) -> FloatArray:
@@ -283,28 +300,66 @@ def _height(ab: FloatArray, slots: IntArray, table: Segments, scene: Scene) -> F
     return depth
 
 
+@dataclass(frozen=True, eq=False)
+class _Bracket:
+    """Rays (indices) whose hit lies in [lo, hi]: in a void at lo, in the wood at hi."""
+
+    rays: IntArray
+    lo: FloatArray
+    hi: FloatArray
+
+
 def _cast_in_breaks(
-    o: FloatArray,
-    d: FloatArray,
-    t_start: FloatArray,
-    t_end: FloatArray,
-    slots: IntArray,
-    table: Segments,
-    scene: Scene,
+    o: FloatArray, d: FloatArray, t_start: FloatArray, t_end: FloatArray, near: _NearBreaks
 ) -> _InBreak:
     """March rays that are in a break's void at `t_start` until they are in wood (by
     `t_end` they are deeper than any break, unless they left the box), then bisect."""
     n = o.shape[0]
+    slots, table, scene = near.slots, near.table, near.scene
 
     def g(t: FloatArray, idx: IntArray) -> FloatArray:
         p = o[idx] + t[:, None] * d[idx]
         return p[:, 2] - _height(p[:, :2], slots[idx], table, scene)
 
+    lateral = (t_end - t_start) * np.hypot(d[:, 0], d[:, 1])
+    bracket = _bracket_wood(g, t_start, t_end, lateral, table)
+    t_hit, jump, wall_seg = _hit_in_bracket(g, o, d, bracket, near)
+    rays = bracket.rays
+    walls = np.flatnonzero(jump)
+    p = o[rays] + t_hit[:, None] * d[rays]
+    sl = slots[rays]
+    depth_h, col_h, full_h = break_depth(p[:, :2], sl, table)
+    seg = sl[np.arange(rays.size), col_h]
+    seg[walls] = wall_seg
+    floor = ~jump & (depth_h > 0.0) & (depth_h >= full_h * (1.0 - 1e-9))
+    # A ray can leave a shallow void over its rim and land on the (rough) face beyond.
+    on_face = ~jump & (depth_h <= 0.0)
+    code = np.where(floor, Surface.GROOVE_FLOOR, Surface.GROOVE_WALL)
+    surface = np.zeros(n, dtype=np.int8)
+    surface[rays] = np.where(on_face, Surface.FACE, code)
+    groove = np.full(n, -1, dtype=np.int16)
+    groove[rays] = np.where(on_face, -1, table.groove[seg])
+    normal = np.zeros((n, 3))
+    normal[rays] = _surface_normals(p, sl, seg, jump, table, scene)
+    t_all = np.full(n, np.nan)
+    t_all[rays] = t_hit
+    return _InBreak(t=t_all, surface=surface, groove=groove, normal=normal)
+
+
+def _bracket_wood(
+    g: Callable[[FloatArray, IntArray], FloatArray],
+    t_start: FloatArray,
+    t_end: FloatArray,
+    lateral: FloatArray,
+    table: Segments,
+) -> _Bracket:
+    """Brackets of the first wood along each ray: steps of at most a quarter of the
+    narrowest break over the `lateral` way it runs, then bisection to _BRACKET_TOL_M."""
+    n = t_start.shape[0]
     lo = t_start.copy()
     hi = np.full(n, np.nan)
     narrowest = float(np.minimum(table.width0, table.width1).min())
     step_m = min(_MAX_MARCH_STEP_M, narrowest / 4.0)
-    lateral = (t_end - t_start) * np.hypot(d[:, 0], d[:, 1])
     # Steps and bisections per ray, so that a ray's result never depends on the others.
     n_steps = np.clip(np.ceil(lateral / step_m), 4, 4096)
     active = np.arange(n)
@@ -327,13 +382,26 @@ def _cast_in_breaks(
         bhi[active[inside]] = mid[inside]
         blo[active[~inside]] = mid[~inside]
         active = active[bhi[active] - blo[active] > _BRACKET_TOL_M]
-    g_lo, g_hi = g(blo, bracket), g(bhi, bracket)
+    return _Bracket(rays=bracket, lo=blo, hi=bhi)
+
+
+def _hit_in_bracket(
+    g: Callable[[FloatArray, IntArray], FloatArray],
+    o: FloatArray,
+    d: FloatArray,
+    bracket: _Bracket,
+    near: _NearBreaks,
+) -> tuple[FloatArray, npt.NDArray[np.bool_], IntArray]:
+    """The hit inside each bracket, whether it is on a vertical wall, and the wall's
+    segment (for the wall hits, in their order)."""
+    rays, blo, bhi = bracket.rays, bracket.lo.copy(), bracket.hi.copy()
+    g_lo, g_hi = g(blo, rays), g(bhi, rays)
     jump = (g_hi - g_lo) > _JUMP_SLOPE * (bhi - blo)
     # Smooth surfaces: secant steps that keep the bracket converge to rounding.
     smooth = np.flatnonzero(~jump)
     for _ in range(_SECANT_STEPS):
         t_s = _secant(blo[smooth], bhi[smooth], g_lo[smooth], g_hi[smooth])
-        g_s = g(t_s, bracket[smooth])
+        g_s = g(t_s, rays[smooth])
         wood = g_s >= 0.0
         bhi[smooth[wood]], g_hi[smooth[wood]] = t_s[wood], g_s[wood]
         blo[smooth[~wood]], g_lo[smooth[~wood]] = t_s[~wood], g_s[~wood]
@@ -341,31 +409,14 @@ def _cast_in_breaks(
     t_hit[smooth] = _secant(blo[smooth], bhi[smooth], g_lo[smooth], g_hi[smooth])
     # Vertical walls: the exact crossing of the wall of the break the ray was in.
     walls = np.flatnonzero(jump)
-    pb = o[bracket[walls]] + blo[walls, None] * d[bracket[walls]]
-    _, col_b, _ = break_depth(pb[:, :2], slots[bracket[walls]], table)
-    wall_seg = slots[bracket[walls], col_b]
-    t_wall = _wall_crossing(o[bracket[walls]], d[bracket[walls]], bhi[walls], wall_seg, table)
+    wall_rays = rays[walls]
+    pb = o[wall_rays] + blo[walls, None] * d[wall_rays]
+    _, col_b, _ = break_depth(pb[:, :2], near.slots[wall_rays], near.table)
+    wall_seg = near.slots[wall_rays, col_b]
+    t_wall = _wall_crossing(o[wall_rays], d[wall_rays], bhi[walls], wall_seg, near.table)
     good = (t_wall >= blo[walls] - _BRACKET_TOL_M) & (t_wall <= bhi[walls] + _BRACKET_TOL_M)
     t_hit[walls[good]] = t_wall[good]
-
-    p = o[bracket] + t_hit[:, None] * d[bracket]
-    sl = slots[bracket]
-    depth_h, col_h, full_h = break_depth(p[:, :2], sl, table)
-    seg = sl[np.arange(bracket.size), col_h]
-    seg[walls] = wall_seg
-    floor = ~jump & (depth_h > 0.0) & (depth_h >= full_h * (1.0 - 1e-9))
-    # A ray can leave a shallow void over its rim and land on the (rough) face beyond.
-    on_face = ~jump & (depth_h <= 0.0)
-    code = np.where(floor, Surface.GROOVE_FLOOR, Surface.GROOVE_WALL)
-    surface = np.zeros(n, dtype=np.int8)
-    surface[bracket] = np.where(on_face, Surface.FACE, code)
-    groove = np.full(n, -1, dtype=np.int16)
-    groove[bracket] = np.where(on_face, -1, table.groove[seg])
-    normal = np.zeros((n, 3))
-    normal[bracket] = _surface_normals(p, sl, seg, jump, table, scene)
-    t_all = np.full(n, np.nan)
-    t_all[bracket] = t_hit
-    return _InBreak(t=t_all, surface=surface, groove=groove, normal=normal)
+    return t_hit, jump, wall_seg
 
 
 def _secant(lo: FloatArray, hi: FloatArray, g_lo: FloatArray, g_hi: FloatArray) -> FloatArray:

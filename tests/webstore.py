@@ -11,7 +11,7 @@ import dataclasses
 import datetime as dt
 from pathlib import Path
 
-from crackwatch.daemon.pipeline import run_cycle
+from crackwatch.daemon.pipeline import Processing, run_cycle
 from crackwatch.daemon.store import AlertThresholds, Store
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.scene import default_scene
@@ -35,4 +35,6 @@ def fill_store(store: Store, state_dir: Path, *, days: int = DAYS, step_mrad: fl
     scanner = SimScanner(scene=scene, step_mrad=step_mrad, clock=lambda: next(times))
     with scanner:
         for _ in range(days):
-            run_cycle(store, state_dir, TARGET, scanner, alerts=AlertThresholds(change_mm=0.5))
+            run_cycle(
+                store, state_dir, TARGET, scanner, Processing(alerts=AlertThresholds(change_mm=0.5))
+            )

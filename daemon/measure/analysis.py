@@ -134,31 +134,7 @@ def measure_breaks(
     `mesh.vertices` must be the panel's points (`scan.points[panel.on_panel]`) in
     order, as `alpha_shape` returns them.
     """
-    index = np.flatnonzero(panel.on_panel)
-    if len(mesh.vertices) != len(index):
-        raise GeometryError(
-            f"mesh has {len(mesh.vertices)} vertices but the panel {len(index)} points"
-        )
-    seed = panel.on_panel & (panel.depth_m > panel.detection_m)
-    mean_degree = 2.0 * len(panel.grid_edges) / len(panel.depth_m)
-    growth = growth_threshold_m(panel.plane.noise_sigma_m, mean_degree)
-    candidate = panel.on_panel & (panel.depth_m > growth)
-    # The surface's edges join what the alpha shape keeps on its boundary; where
-    # it closes over a break's floor (the paper's "lowest point" problem) those
-    # floor points are inside the solid, so the grid's neighbours join them too.
-    # A longer edge bridges a gap (a large alpha spans between breaks), so it
-    # joins nothing.
-    mesh_edges = index[np.asarray(mesh.edges_unique, dtype=np.intp)]
-    longest = MAX_EDGE_SPACINGS * panel.mouths.spacing_m
-    mouth = panel.mouths.xyz
-    short = np.linalg.norm(mouth[mesh_edges[:, 0]] - mouth[mesh_edges[:, 1]], axis=1) <= longest
-    edges = np.vstack([mesh_edges[short], panel.grid_edges])
-    fragments = connected_regions(candidate, edges, min_points=1, seed=seed)
-    regions = [
-        r
-        for r in merge_fragments(fragments, panel.mouths.uv, panel.mouths.spacing_m, seed)
-        if len(r) >= MIN_REGION_POINTS
-    ]
+    regions = _break_regions(panel, mesh)
     spacing = panel.mouths.spacing_m
     uv, area = panel.mouths.uv, panel.mouths.area_m2
     paths: list[FloatArray] = []
@@ -225,6 +201,35 @@ def measure_breaks(
     measured = [b if _keeps(b, mixing) else measure(k, blur) for k, b in enumerate(measured)]
     measured = completed(measured, junctions, panel.plane)
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))
+
+
+def _break_regions(panel: PanelDetection, mesh: trimesh.Trimesh) -> list[npt.NDArray[np.intp]]:
+    """The panel's beams that lie in breaks, one array of beam indices per break region."""
+    index = np.flatnonzero(panel.on_panel)
+    if len(mesh.vertices) != len(index):
+        raise GeometryError(
+            f"mesh has {len(mesh.vertices)} vertices but the panel {len(index)} points"
+        )
+    seed = panel.on_panel & (panel.depth_m > panel.detection_m)
+    mean_degree = 2.0 * len(panel.grid_edges) / len(panel.depth_m)
+    growth = growth_threshold_m(panel.plane.noise_sigma_m, mean_degree)
+    candidate = panel.on_panel & (panel.depth_m > growth)
+    # The surface's edges join what the alpha shape keeps on its boundary; where
+    # it closes over a break's floor (the paper's "lowest point" problem) those
+    # floor points are inside the solid, so the grid's neighbours join them too.
+    # A longer edge bridges a gap (a large alpha spans between breaks), so it
+    # joins nothing.
+    mesh_edges = index[np.asarray(mesh.edges_unique, dtype=np.intp)]
+    longest = MAX_EDGE_SPACINGS * panel.mouths.spacing_m
+    mouth = panel.mouths.xyz
+    short = np.linalg.norm(mouth[mesh_edges[:, 0]] - mouth[mesh_edges[:, 1]], axis=1) <= longest
+    edges = np.vstack([mesh_edges[short], panel.grid_edges])
+    fragments = connected_regions(candidate, edges, min_points=1, seed=seed)
+    return [
+        r
+        for r in merge_fragments(fragments, panel.mouths.uv, panel.mouths.spacing_m, seed)
+        if len(r) >= MIN_REGION_POINTS
+    ]
 
 
 def _owners(

@@ -32,6 +32,8 @@ from crackwatch.daemon.store.migrate import (
     upgrade,
 )
 from crackwatch.daemon.store.record import (
+    KeptScan,
+    ScanReconstruction,
     mark_scan,
     record_measurements,
     record_reconstruction,
@@ -46,6 +48,8 @@ __all__ = [
     "AlertThresholds",
     "BreakSeries",
     "HistoryRow",
+    "KeptScan",
+    "ScanReconstruction",
     "Store",
     "Trend",
     "acknowledge_alert",

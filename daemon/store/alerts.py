@@ -328,7 +328,11 @@ def check_alerts(
         for break_id in sorted(figures):
             for c in figures[break_id]:
                 told += _record_crossing(
-                    session, open_ids.get((break_id, c.kind)), c, target_id, break_id, scan_id, now
+                    session,
+                    open_ids.get((break_id, c.kind)),
+                    c,
+                    (target_id, break_id, scan_id),
+                    now,
                 )
         return alerts_where(session, Alert.id.in_(told)) if told else []
 
@@ -337,12 +341,12 @@ def _record_crossing(
     session: Session,
     existing: tuple[int, str] | None,
     c: Crossing,
-    target_id: int,
-    break_id: int,
-    scan_id: int,
+    ids: tuple[int, int, int],
     now: dt.datetime,
 ) -> list[int]:
-    """Store one crossing: a new alert, an escalation or an update; the ids to tell."""
+    """Store one crossing (of the target, break and scan `ids`): a new alert, an
+    escalation or an update; the ids to tell."""
+    target_id, break_id, scan_id = ids
     figures: dict[str, Any] = {
         "value": c.value,
         "uncertainty": c.uncertainty,

@@ -113,7 +113,8 @@ def match_breaks(
     other = np.concatenate([pj + n_new, pi])
     pair_buffer = np.tile(buffer[pi, pj], 2)
     count = mask.sum(1)
-    bounded = _bounded_links(pts, mask, count, lo, hi, lines, other, pair_buffer, min_overlap)
+    padded = _Padded(pts=pts, mask=mask, count=count, lo=lo, hi=hi)
+    bounded = _bounded_links(padded, lines, other, pair_buffer, min_overlap)
     if bounded is not None:
         li, lj = pi[bounded].tolist(), pj[bounded].tolist()
         if len(set(li)) == len(li) and len(set(lj)) == len(lj):
@@ -140,6 +141,12 @@ def match_breaks(
     order = np.lexsort((mean_new, -shared))
     links = list(zip(pi[order].tolist(), pj[order].tolist(), strict=True))
 
+    return _matching(links, n_new)
+
+
+def _matching(links: list[tuple[int, int]], n_new: int) -> Matching:
+    """The matching from the links (new, known), strongest first: each new break
+    continues the first known one not yet continued, else splits from its first."""
     continues: list[int | None] = [None] * n_new
     continued_by: dict[int, int] = {}
     for i, j in links:
@@ -159,12 +166,20 @@ def match_breaks(
     return Matching(continues=tuple(continues), split_from=tuple(split_from), merged=tuple(merged))
 
 
+@dataclass(frozen=True, eq=False)
+class _Padded:
+    """Polylines padded to one length: points (n, K, 3), the real points' mask (n, K),
+    their counts (n,) and their bounding boxes' corners (n, 3)."""
+
+    pts: FloatArray
+    mask: npt.NDArray[np.bool_]
+    count: npt.NDArray[np.intp]
+    lo: FloatArray
+    hi: FloatArray
+
+
 def _bounded_links(
-    pts: FloatArray,
-    mask: npt.NDArray[np.bool_],
-    count: npt.NDArray[np.intp],
-    lo: FloatArray,
-    hi: FloatArray,
+    padded: _Padded,
     lines: npt.NDArray[np.intp],
     other: npt.NDArray[np.intp],
     buffer_m: FloatArray,
@@ -180,6 +195,7 @@ def _bounded_links(
     which holds the whole polyline. None when some pair's bounds disagree on
     the link: only the exact distances decide it then.
     """
+    pts, mask, count, lo, hi = padded.pts, padded.mask, padded.count, padded.lo, padded.hi
     n, k = pts.shape[:2]
     last_line, last_other = count[lines] - 1, (count[other] - 1)[:, None]
     fraction = np.arange(k) / np.maximum(last_line, 1)[:, None]

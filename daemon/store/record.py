@@ -20,6 +20,7 @@ from __future__ import annotations
 import datetime as dt
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import Connection, bindparam, exists, insert, literal, select, update
@@ -114,28 +115,43 @@ _SCAN_ROW = select(ScanRecord.target_id, ScanRecord.time).where(
 )
 
 
-def record_scan(
-    store: Store | Session,
-    target: str,
-    time: dt.datetime,
-    path: str,
-    sha256: str,
-    n_points: int,
-    step_rad: float | None,
-    *,
-    scanner: str | None = None,
-    settings: Mapping[str, Any] | None = None,
-) -> int:
+@dataclass(frozen=True)
+class KeptScan:
+    """A raw scan kept in the state directory, as the store records it.
+
+    Attributes:
+        target: the target's name.
+        time: when the scan was taken (timezone-aware).
+        path: the scan file, relative to the state directory.
+        sha256: the file's content digest.
+        n_points: the scan's points.
+        step_rad: its angular step (None: unknown).
+        scanner: the scanner's identification line (None: unknown).
+        settings: ScanSettings.to_json() of the scan, kept as JSON.
+    """
+
+    target: str
+    time: dt.datetime
+    path: str
+    sha256: str
+    n_points: int
+    step_rad: float | None
+    scanner: str | None = None
+    settings: Mapping[str, Any] | None = None
+
+
+def record_scan(store: Store | Session, kept: KeptScan) -> int:
     """Record a kept raw scan (status "kept") and return its id.
 
-    The target, and the scanner (by its identification line) if given, are
-    created on first use. `settings` is kept as JSON (ScanSettings.to_json()).
-    Recording the same (target, time) again returns the existing id; a
-    different file content for that pair is refused.
+    The target, and the scanner if given, are created on first use. Recording the
+    same (target, time) again returns the existing id; a different file content for
+    that pair is refused.
     """
+    target, path, sha256, scanner = kept.target, kept.path, kept.sha256, kept.scanner
+    n_points, step_rad, settings = kept.n_points, kept.step_rad, kept.settings
     if not target:
         raise InputError("target name must not be empty")
-    time = as_utc(time, f"scan time of target {target!r}")
+    time = as_utc(kept.time, f"scan time of target {target!r}")
     values = {
         "time": time,
         "path": path,
@@ -194,32 +210,45 @@ def mark_scan(
             update(ScanRecord).where(ScanRecord.id == scan_id).values(status=status, error=error)
         )
         if alpha is not None:
-            record_reconstruction(session, scan_id, alpha)
+            record_reconstruction(session, scan_id, ScanReconstruction(alpha))
+
+
+@dataclass(frozen=True)
+class ScanReconstruction:
+    """A scan's reconstruction as the store records it: its alpha (metres) and what is
+    known of the rest (None: not recorded, or kept as recorded before).
+
+    Attributes:
+        alpha_m: the alpha-shape radius.
+        n_points, n_vertices, n_faces: the cloud's points, the mesh's vertices and faces.
+        seconds: the stages' wall times by name.
+        mesh_path: the mesh file, relative to the state directory.
+    """
+
+    alpha_m: float
+    n_points: int | None = None
+    n_vertices: int | None = None
+    n_faces: int | None = None
+    seconds: Mapping[str, float] | None = None
+    mesh_path: str | None = None
 
 
 def record_reconstruction(
-    store: Store | Session,
-    scan_id: int,
-    alpha_m: float,
-    *,
-    n_points: int | None = None,
-    n_vertices: int | None = None,
-    n_faces: int | None = None,
-    seconds: Mapping[str, float] | None = None,
-    mesh_path: str | None = None,
+    store: Store | Session, scan_id: int, reconstruction: ScanReconstruction
 ) -> None:
-    """Record (or replace) the reconstruction of a scan; `mesh_path` relative to the state dir."""
+    """Record (or replace) the reconstruction of a scan."""
+    alpha_m, seconds = reconstruction.alpha_m, reconstruction.seconds
     if not (math.isfinite(alpha_m) and alpha_m > 0):
         raise InputError(
             f"scan {scan_id}: alpha must be a positive radius in metres, got {alpha_m}"
         )
     values = {
         "alpha_m": float(alpha_m),
-        "n_points": n_points,
-        "n_vertices": n_vertices,
-        "n_faces": n_faces,
+        "n_points": reconstruction.n_points,
+        "n_vertices": reconstruction.n_vertices,
+        "n_faces": reconstruction.n_faces,
         "seconds": None if seconds is None else {k: float(v) for k, v in seconds.items()},
-        "mesh_path": mesh_path,
+        "mesh_path": reconstruction.mesh_path,
     }
     with use_session(store, write=True) as session:
         _scan_row(session, scan_id)

@@ -75,17 +75,36 @@ def create_app(settings: AppSettings) -> FastAPI:
     )
     if settings.allowed_hosts is not None:
         app.add_middleware(TrustedHostMiddleware, allowed_hosts=list(settings.allowed_hosts))
-    guard = Guard(settings.token)
-    templates = Jinja2Templates(directory=str(TEMPLATES))
-    templates.env.globals["fmt_time"] = fmt_time
-    store = settings.store
-    depth_maps = DepthMaps()
 
-    def session_of(request: Request) -> Session | None:
-        return guard.session(request.cookies.get(COOKIE))
+    @app.exception_handler(CrackwatchError)
+    def crackwatch_error(request: Request, exc: CrackwatchError) -> Response:
+        return JSONResponse({"detail": str(exc)}, status_code=400)
 
-    def page(request: Request, name: str, context: dict[str, Any], status: int = 200) -> Response:
-        session = session_of(request)
+    ctx = _Routes(settings)
+    for add in (_add_pages, _add_forms, _add_api, _add_api_ack):
+        add(app, ctx)
+    return app
+
+
+class _Routes:
+    """What the routes share: the settings, the write guard, the templates, the pictures."""
+
+    def __init__(self, settings: AppSettings) -> None:
+        self.settings = settings
+        self.store = settings.store
+        self.guard = Guard(settings.token)
+        self.templates = Jinja2Templates(directory=str(TEMPLATES))
+        self.templates.env.globals["fmt_time"] = fmt_time
+        self.depth_maps = DepthMaps()
+
+    def session_of(self, request: Request) -> Session | None:
+        return self.guard.session(request.cookies.get(COOKIE))
+
+    def page(
+        self, request: Request, name: str, context: dict[str, Any], status: int = 200
+    ) -> Response:
+        guard = self.guard
+        session = self.session_of(request)
         cookie = None
         if session is None:
             session, cookie = guard.new_session()
@@ -97,34 +116,32 @@ def create_app(settings: AppSettings) -> FastAPI:
             "now": _now(),
             "path": request.url.path,
         }
-        response = templates.TemplateResponse(request, name, context, status_code=status)
+        response = self.templates.TemplateResponse(request, name, context, status_code=status)
         if cookie is not None:
             _set_cookie(response, cookie)
         return response
 
-    def known_target(target: str) -> None:
-        if target not in queries.target_names(store):
+    def known_target(self, target: str) -> None:
+        if target not in queries.target_names(self.store):
             raise HTTPException(404, f"no target {target!r}")
 
-    @app.exception_handler(CrackwatchError)
-    def crackwatch_error(request: Request, exc: CrackwatchError) -> Response:
-        return JSONResponse({"detail": str(exc)}, status_code=400)
 
-    # ---- pages -------------------------------------------------------------------------
+def _add_pages(app: FastAPI, ctx: _Routes) -> None:
+    """The HTML pages: the targets, a break, a scan."""
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def index(request: Request) -> Response:
-        health = queries.target_health(store, settings.intervals_s, settings.state_dir)
+        health = queries.target_health(ctx.store, ctx.settings.intervals_s, ctx.settings.state_dir)
         targets = [
             {
                 "health": h,
-                "breaks": queries.break_summaries(store, h.name),
-                "scans": queries.recent_scans(store, h.name, limit=8),
+                "breaks": queries.break_summaries(ctx.store, h.name),
+                "scans": queries.recent_scans(ctx.store, h.name, limit=8),
             }
             for h in health
         ]
-        context = {"targets": targets, "alerts": queries.alerts(store, open_only=True)}
-        return page(request, "index.html", context)
+        context = {"targets": targets, "alerts": queries.alerts(ctx.store, open_only=True)}
+        return ctx.page(request, "index.html", context)
 
     @app.get(
         "/targets/{target:path}/breaks/{label}",
@@ -132,10 +149,10 @@ def create_app(settings: AppSettings) -> FastAPI:
         include_in_schema=False,
     )
     def break_page(request: Request, target: str, label: str) -> Response:
-        if not queries.break_exists(store, target, label):
+        if not queries.break_exists(ctx.store, target, label):
             raise HTTPException(404, f"target {target!r} has no break {label!r}")
-        series = break_history(store, target, label)
-        summary = queries.break_summary(store, target, series)
+        series = break_history(ctx.store, target, label)
+        summary = queries.break_summary(ctx.store, target, series)
         if summary is None:
             raise HTTPException(404, f"target {target!r} has no measurement of break {label!r}")
         context = {
@@ -145,29 +162,34 @@ def create_app(settings: AppSettings) -> FastAPI:
             "recent": list(zip(series.datetimes()[-20:], series.width_mm[-20:],
                                series.width_sigma_mm[-20:], series.length_mm[-20:],
                                series.depth_mm[-20:], series.scan_id[-20:], strict=True))[::-1],
-            "alerts": queries.alerts(store, target=target, break_label=label),
+            "alerts": queries.alerts(ctx.store, target=target, break_label=label),
         }  # fmt: skip
-        return page(request, "break.html", context)
+        return ctx.page(request, "break.html", context)
 
     @app.get("/scans/{scan_id}", response_class=HTMLResponse, include_in_schema=False)
     def scan_page(request: Request, scan_id: int) -> Response:
-        scan = queries.scan_by_id(store, scan_id)
+        scan = queries.scan_by_id(ctx.store, scan_id)
         if scan is None:
             raise HTTPException(404, f"no scan {scan_id}")
-        breaks = queries.scan_breaks(store, scan_id)
+        breaks = queries.scan_breaks(ctx.store, scan_id)
         try:
-            picture = depth_maps.get(settings.state_dir, scan, breaks)
+            picture = ctx.depth_maps.get(ctx.settings.state_dir, scan, breaks)
         except CrackwatchError as exc:
             picture = None
             problem = str(exc)
         else:
             problem = None
         context = {"scan": scan, "breaks": breaks, "picture": picture, "problem": problem}
-        return page(request, "scan.html", context)
+        return ctx.page(request, "scan.html", context)
+
+
+def _add_forms(app: FastAPI, ctx: _Routes) -> None:
+    """The HTML forms: logging in and out, acknowledging an alert."""
+    guard = ctx.guard
 
     @app.get("/login", response_class=HTMLResponse, include_in_schema=False)
     def login_form(request: Request, next: str = "/") -> Response:
-        return page(request, "login.html", {"next": _safe_next(next), "failed": False})
+        return ctx.page(request, "login.html", {"next": _safe_next(next), "failed": False})
 
     @app.post("/login", include_in_schema=False)
     def login(
@@ -176,8 +198,8 @@ def create_app(settings: AppSettings) -> FastAPI:
         csrf: str = Form(""),
         next: str = Form("/"),
     ) -> Response:
-        if not guard.csrf_ok(session_of(request), csrf) or not guard.token_matches(token):
-            return page(request, "login.html", {"next": _safe_next(next), "failed": True}, 403)
+        if not guard.csrf_ok(ctx.session_of(request), csrf) or not guard.token_matches(token):
+            return ctx.page(request, "login.html", {"next": _safe_next(next), "failed": True}, 403)
         _, cookie = guard.new_session(authed=True)
         response = RedirectResponse(_safe_next(next), status_code=303)
         _set_cookie(response, cookie)
@@ -185,7 +207,7 @@ def create_app(settings: AppSettings) -> FastAPI:
 
     @app.post("/logout", include_in_schema=False)
     def logout(request: Request, csrf: str = Form("")) -> Response:
-        if not guard.csrf_ok(session_of(request), csrf):
+        if not guard.csrf_ok(ctx.session_of(request), csrf):
             raise HTTPException(403, "the form is stale: reload the page")
         _, cookie = guard.new_session()
         response = RedirectResponse("/", status_code=303)
@@ -196,27 +218,31 @@ def create_app(settings: AppSettings) -> FastAPI:
     def ack_form(
         request: Request, alert_id: int, csrf: str = Form(""), next: str = Form("/")
     ) -> Response:
-        if not guard.may_write(session_of(request), csrf):
+        if not guard.may_write(ctx.session_of(request), csrf):
             if guard.needs_token:
                 return RedirectResponse(f"/login?next={quote(_safe_next(next))}", status_code=303)
             raise HTTPException(403, "the form is stale: reload the page")
-        _acknowledge(store, alert_id)
+        _acknowledge(ctx.store, alert_id)
         return RedirectResponse(_safe_next(next), status_code=303)
 
-    # ---- API ---------------------------------------------------------------------------
+
+def _add_api(app: FastAPI, ctx: _Routes) -> None:
+    """The JSON API's reads: targets, breaks, a break's history, scans, open alerts."""
 
     @app.get("/api/targets", tags=["targets"], summary="Targets and their health")
     def api_targets() -> list[dict[str, Any]]:
         now = _now()
         return [
             h.to_json(now)
-            for h in queries.target_health(store, settings.intervals_s, settings.state_dir)
+            for h in queries.target_health(
+                ctx.store, ctx.settings.intervals_s, ctx.settings.state_dir
+            )
         ]
 
     @app.get("/api/targets/{target:path}/breaks", tags=["breaks"], summary="A target's breaks")
     def api_breaks(target: str) -> list[dict[str, Any]]:
-        known_target(target)
-        return [b.to_json() for b in queries.break_summaries(store, target)]
+        ctx.known_target(target)
+        return [b.to_json() for b in queries.break_summaries(ctx.store, target)]
 
     @app.get(
         "/api/targets/{target:path}/breaks/{label}/history",
@@ -226,16 +252,16 @@ def create_app(settings: AppSettings) -> FastAPI:
     def api_history(
         target: str, label: str, since: dt.datetime | None = None, until: dt.datetime | None = None
     ) -> list[dict[str, Any]]:
-        if not queries.break_exists(store, target, label):
+        if not queries.break_exists(ctx.store, target, label):
             raise HTTPException(404, f"target {target!r} has no break {label!r}")
         rows = history(
-            store, target=target, break_label=label, since=_utc(since), until=_utc(until)
+            ctx.store, target=target, break_label=label, since=_utc(since), until=_utc(until)
         )
         return [r.to_json() for r in rows]
 
     @app.get("/api/targets/{target:path}/scans", tags=["scans"], summary="A target's latest scans")
     def api_scans(target: str, limit: int = 50) -> list[dict[str, Any]]:
-        known_target(target)
+        ctx.known_target(target)
         return [
             {
                 "id": s.id,
@@ -245,12 +271,17 @@ def create_app(settings: AppSettings) -> FastAPI:
                 "points": s.n_points,
                 "error": s.error,
             }
-            for s in queries.recent_scans(store, target, limit=max(1, min(limit, 1000)))
+            for s in queries.recent_scans(ctx.store, target, limit=max(1, min(limit, 1000)))
         ]
 
     @app.get("/api/alerts", tags=["alerts"], summary="Open alerts, newest first")
     def api_alerts(target: str | None = None) -> list[dict[str, Any]]:
-        return [a.to_json() for a in open_alerts(store, target=target)]
+        return [a.to_json() for a in open_alerts(ctx.store, target=target)]
+
+
+def _add_api_ack(app: FastAPI, ctx: _Routes) -> None:
+    """The JSON API's one write: acknowledging an alert."""
+    guard = ctx.guard
 
     @app.post(
         "/api/alerts/{alert_id}/ack",
@@ -266,7 +297,7 @@ def create_app(settings: AppSettings) -> FastAPI:
         if auth.lower().startswith("bearer "):
             bearer = auth[7:].strip()
         allowed = guard.may_write(
-            session_of(request),
+            ctx.session_of(request),
             request.headers.get("x-csrf-token"),
             bearer=bearer,
             requested_with="x-requested-with" in request.headers,
@@ -278,12 +309,10 @@ def create_app(settings: AppSettings) -> FastAPI:
                 if guard.needs_token
                 else "send an X-Requested-With header (cross-site requests are refused)",
             )
-        _acknowledge(store, alert_id)
-        view = queries.alert_by_id(store, alert_id)
+        _acknowledge(ctx.store, alert_id)
+        view = queries.alert_by_id(ctx.store, alert_id)
         assert view is not None
         return {"id": alert_id, "acknowledged_at": view.acknowledged_at.isoformat()}
-
-    return app
 
 
 def _acknowledge(store: Store, alert_id: int) -> None:

@@ -18,6 +18,7 @@ import math
 import time
 import zlib
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
@@ -37,7 +38,7 @@ from crackwatch.drivers.hds7000.instrument import Instrument, LinkPolicy, LinkSt
 from crackwatch.drivers.hds7000.protocol import BEAM_DTYPE, ScanHeader
 from crackwatch.drivers.hds7000.transport import Transport
 from crackwatch.drivers.scan import Scan
-from crackwatch.drivers.scanner import Scanner, register_backend
+from crackwatch.drivers.scanner import Scanner, register_backend, settings_factory
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -47,38 +48,50 @@ _TRANSIENT = (ScannerTimeout, ProtocolError, LinkError)
 _SETTINGS = {"step_mrad", "window_rad"}
 
 
-class HDS7000Scanner(Scanner):
-    """The HDS 7000 (or its virtual instrument) over a pyserial URL.
+@dataclass(frozen=True)
+class HDS7000Settings:
+    """The hds7000 backend's options (the configuration's keys), checked when made.
 
-    Options: `port` (a device such as /dev/ttyUSB0 or a URL: socket://host:port,
-    rfc2217://, hds7000sim://), `timeout_s` (wait for each reply or block), `retries`
-    (resends of a command, and reconnects of the link), `backoff_s` (first pause, doubled
-    each retry), `step_mrad` (angular step sent on connect, None keeps the instrument's),
-    `scan_timeout_s` (longest wait for a busy instrument or a scan in progress),
-    `baudrate` (serial devices only).
+    Attributes:
+        port: a device such as /dev/ttyUSB0 or a URL: socket://host:port, rfc2217://,
+            hds7000sim://.
+        timeout_s: the wait for each reply or block.
+        retries: resends of a command, and reconnects of the link.
+        backoff_s: the first pause, doubled each retry.
+        step_mrad: the angular step sent on connect (None keeps the instrument's).
+        scan_timeout_s: the longest wait for a busy instrument or a scan in progress.
+        baudrate: serial devices only.
     """
 
-    def __init__(
-        self,
-        port: str,
-        timeout_s: float = 5.0,
-        retries: int = 3,
-        backoff_s: float = 0.2,
-        step_mrad: float | None = None,
-        scan_timeout_s: float = 900.0,
-        baudrate: int = 115200,
-    ) -> None:
-        for name, value in (("timeout_s", timeout_s), ("scan_timeout_s", scan_timeout_s)):
+    port: str
+    timeout_s: float = 5.0
+    retries: int = 3
+    backoff_s: float = 0.2
+    step_mrad: float | None = None
+    scan_timeout_s: float = 900.0
+    baudrate: int = 115200
+
+    def __post_init__(self) -> None:
+        for name, value in (("timeout_s", self.timeout_s), ("scan_timeout_s", self.scan_timeout_s)):
             _check_positive(name, value)
-        _check_positive("backoff_s", backoff_s, zero_ok=True)
+        _check_positive("backoff_s", self.backoff_s, zero_ok=True)
+        retries = self.retries
         if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
             raise InputError(f"hds7000: retries must be a whole number >= 0, got {retries!r}")
-        if step_mrad is not None:
-            _check_positive("step_mrad", step_mrad)
-        self.policy = LinkPolicy(timeout_s=timeout_s, retries=retries, backoff_s=backoff_s)
-        self.scan_timeout_s = scan_timeout_s
-        self.step_mrad = step_mrad
-        self.transport = Transport(port, baudrate=baudrate)
+        if self.step_mrad is not None:
+            _check_positive("step_mrad", self.step_mrad)
+
+
+class HDS7000Scanner(Scanner):
+    """The HDS 7000 (or its virtual instrument) over a pyserial URL (`HDS7000Settings`)."""
+
+    def __init__(self, settings: HDS7000Settings) -> None:
+        self.policy = LinkPolicy(
+            timeout_s=settings.timeout_s, retries=settings.retries, backoff_s=settings.backoff_s
+        )
+        self.scan_timeout_s = settings.scan_timeout_s
+        self.step_mrad = settings.step_mrad
+        self.transport = Transport(settings.port, baudrate=settings.baudrate)
         self.instrument = Instrument(self.transport, self.policy)
         self.reconnects = 0
         self._identity: str | None = None
@@ -284,4 +297,4 @@ def _check_positive(name: str, value: Any, zero_ok: bool = False) -> None:
         raise InputError(f"hds7000: {name} must be a positive number, got {value!r}")
 
 
-register_backend("hds7000", HDS7000Scanner)
+register_backend("hds7000", settings_factory(HDS7000Settings, HDS7000Scanner))

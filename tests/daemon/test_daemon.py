@@ -13,7 +13,7 @@ from apscheduler.events import EVENT_JOB_MAX_INSTANCES, EVENT_JOB_SUBMITTED, Job
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.pipeline import keep_scan, process_pending, run_cycle, sha256_of
 from crackwatch.daemon.scheduler import Daemon
-from crackwatch.daemon.store import open_store, upgrade
+from crackwatch.daemon.store import KeptScan, open_store, upgrade
 from crackwatch.daemon.store.cycles import INTERRUPTED
 from crackwatch.daemon.store.history import history
 from crackwatch.daemon.store.record import record_scan, scans_to_process
@@ -70,7 +70,7 @@ def test_kept_but_unprocessed_scans_are_finished_on_start(tmp_path, store, scene
     path, digest = keep_scan(scan, tmp_path, "panel")
     assert digest == sha256_of(path)
     scan_id = record_scan(
-        store, "panel", scan.time, str(path.relative_to(tmp_path)), digest, 1, None
+        store, KeptScan("panel", scan.time, str(path.relative_to(tmp_path)), digest, 1, None)
     )
     assert scans_to_process(store) == [(scan_id, "panel", str(path.relative_to(tmp_path)))]
     assert process_pending(store, tmp_path) == 1
@@ -238,10 +238,9 @@ def test_recovery_reconstructs_with_the_targets_configured_alpha(tmp_path, scene
         store = open_store(state)
         upgrade(store)
         path, digest = keep_scan(scan, state, "panel")
-        record_scan(
-            store, "panel", scan.time, str(path.relative_to(state)), digest, len(scan.points),
-            scan.settings.step_rad,
-        )  # fmt: skip
+        rel = str(path.relative_to(state))
+        kept = KeptScan("panel", scan.time, rel, digest, len(scan.points), scan.settings.step_rad)
+        record_scan(store, kept)
         if alpha is None:
             # Clearly off the automatic choice, and still one that reconstructs the panel.
             alpha = 1.5 * alphas["auto"]
@@ -262,7 +261,7 @@ def test_a_folder_scan_kept_before_a_kill_is_neither_lost_nor_measured_twice(
     tmp_path, store, scene, monkeypatch
 ):
     """Killed after the scan was kept, before the folder file moved: it is given again."""
-    from crackwatch.drivers.folder import FolderScanner
+    from crackwatch.drivers.folder import FolderScanner, FolderSettings
 
     watch = tmp_path / "watch"
     watch.mkdir()
@@ -276,10 +275,12 @@ def test_a_folder_scan_kept_before_a_kill_is_neither_lost_nor_measured_twice(
     with monkeypatch.context() as patch:
         patch.setattr(FolderScanner, "acknowledge", killed)
         with pytest.raises(Killed):
-            run_cycle(store, state, "panel", FolderScanner(watch, stable_s=0))
+            run_cycle(store, state, "panel", FolderScanner(FolderSettings(watch, stable_s=0)))
     assert (watch / "export.ptx").exists(), "not given up before it was kept"
     assert process_pending(store, state) == 1  # the restart finishes the kept scan
-    scan_id, labels = run_cycle(store, state, "panel", FolderScanner(watch, stable_s=0))
+    scan_id, labels = run_cycle(
+        store, state, "panel", FolderScanner(FolderSettings(watch, stable_s=0))
+    )
     assert labels == ["B1", "B2"]
     assert (watch / "processed" / "export.ptx").exists() and not (watch / "export.ptx").exists()
     rows = history(store)
@@ -446,7 +447,7 @@ def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
     tmp_path, store, scene, monkeypatch, caplog
 ):
     """The virtual instrument on a pty loses its scan mid-transfer once (a restart)."""
-    from crackwatch.drivers.hds7000.driver import HDS7000Scanner
+    from crackwatch.drivers.hds7000.driver import HDS7000Scanner, HDS7000Settings
     from crackwatch.sim.links import PtyServer, running
     from crackwatch.sim.virtual import Faults, VirtualInstrument
 
@@ -467,10 +468,10 @@ def test_link_dropped_mid_scan_is_retried_and_the_next_cycle_runs_on_time(
         (due if event.code == EVENT_JOB_SUBMITTED else skipped).extend(event.scheduled_run_times)
 
     with running(PtyServer(instrument)) as server:
+        link = HDS7000Settings(server.url, timeout_s=2.0, retries=1, backoff_s=0.01)
         daemon = Daemon(
             config, tmp_path, store,
-            scanner_factory=lambda t: HDS7000Scanner(server.url, timeout_s=2.0, retries=1,
-                                                     backoff_s=0.01),
+            scanner_factory=lambda t: HDS7000Scanner(link),
             max_cycles=2,
         )  # fmt: skip
         daemon._scheduler.add_listener(listen, EVENT_JOB_SUBMITTED | EVENT_JOB_MAX_INSTANCES)

@@ -15,7 +15,7 @@ from crackwatch.daemon.scheduler import Daemon
 from crackwatch.daemon.store import Store, open_store, upgrade
 from crackwatch.daemon.store.cycles import cycle_counts
 from crackwatch.drivers.errors import NoNewScan, ScannerTimeout
-from crackwatch.drivers.folder import FolderScanner
+from crackwatch.drivers.folder import FolderScanner, FolderSettings
 from crackwatch.drivers.ptx import write_ptx
 from crackwatch.sim.backend import SimScanner
 
@@ -60,7 +60,7 @@ def test_an_empty_folder_is_idle_not_failed(tmp_path: Path, sqlite: Store, scene
 
 
 def test_no_new_scan_is_a_timeout_for_older_callers(tmp_path: Path) -> None:
-    scanner = FolderScanner(tmp_path, stable_s=0)
+    scanner = FolderScanner(FolderSettings(tmp_path, stable_s=0))
     try:
         scanner.scan()
     except NoNewScan as exc:

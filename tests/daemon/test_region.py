@@ -12,6 +12,7 @@ from crackwatch.daemon.cli import main
 from crackwatch.daemon.frame import ScanView
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.daemon.region import Region, crop, parse_region, read_region_file
+from crackwatch.daemon.store import KeptScan
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scan import Scan
 from crackwatch.sim.truth import Truth
@@ -190,7 +191,7 @@ def test_a_bad_region_or_position_names_the_key(tmp_path: Path, extra: str, frag
 def test_a_targets_region_reaches_the_daemons_cycle_and_its_recovery(
     tmp_path: Path, scene, store
 ) -> None:
-    from crackwatch.daemon.pipeline import keep_scan, process_pending, run_cycle
+    from crackwatch.daemon.pipeline import Processing, keep_scan, process_pending, run_cycle
     from crackwatch.daemon.store.history import history
     from crackwatch.daemon.store.record import record_scan
     from crackwatch.sim.backend import SimScanner
@@ -200,11 +201,13 @@ def test_a_targets_region_reaches_the_daemons_cycle_and_its_recovery(
     xmax = (first.centerline_m[:, 0].max() + second.centerline_m[:, 0].min()) / 2
     view = ScanView(region=parse_region(f"-1,0.5,-1,{xmax},1.2,1"), source="target panel")
     with SimScanner(scene=scene, step_mrad=3.0) as scanner:
-        run_cycle(store, tmp_path, "panel", scanner, view=view)
+        run_cycle(store, tmp_path, "panel", scanner, Processing(view=view))
         kept = scanner.scan()
     assert {r.break_label for r in history(store, target="panel")} == {"B1"}
     # a scan kept before a crash is finished on the next start with its target's region
     path, digest = keep_scan(kept, tmp_path, "other")
-    record_scan(store, "other", kept.time, str(path.relative_to(tmp_path)), digest, 1, None)
-    assert process_pending(store, tmp_path, views={"other": view}) == 1
+    record_scan(
+        store, KeptScan("other", kept.time, str(path.relative_to(tmp_path)), digest, 1, None)
+    )
+    assert process_pending(store, tmp_path, {"other": Processing(view=view)}) == 1
     assert {r.break_label for r in history(store, target="other")} == {"B1"}

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from crackwatch.drivers.errors import InputError, ScanFormatError, ScannerTimeout
-from crackwatch.drivers.folder import ERROR_SUFFIX, NEXT_SUFFIX, FolderScanner
+from crackwatch.drivers.folder import ERROR_SUFFIX, NEXT_SUFFIX, FolderScanner, FolderSettings
 from crackwatch.drivers.ptx import write_ptx
 from crackwatch.drivers.scan import Scan
 from crackwatch.drivers.scanner import backend_options, make_scanner
@@ -46,7 +46,7 @@ def take(scanner: FolderScanner) -> Scan:
 def test_takes_stable_files_oldest_first_and_moves_them(tmp_path: Path) -> None:
     put_ptx(tmp_path, "b.ptx", 2.0, seconds=OLD_S)
     put_ptx(tmp_path, "a.ptx", 1.0, seconds=OLD_S + 10)
-    with FolderScanner(tmp_path, stable_s=5) as scanner:
+    with FolderScanner(FolderSettings(tmp_path, stable_s=5)) as scanner:
         first, second = take(scanner), take(scanner)
         with pytest.raises(ScannerTimeout, match="no complete scan file"):
             scanner.scan()
@@ -58,7 +58,7 @@ def test_takes_stable_files_oldest_first_and_moves_them(tmp_path: Path) -> None:
 def test_a_file_still_being_written_is_left_alone(tmp_path: Path) -> None:
     fresh = put_ptx(tmp_path, "fresh.ptx", 1.0, seconds=0.0)
     (tmp_path / "upload.ptx.part").write_text("half")
-    scanner = FolderScanner(tmp_path, stable_s=60)
+    scanner = FolderScanner(FolderSettings(tmp_path, stable_s=60))
     with pytest.raises(ScannerTimeout):
         scanner.scan()
     assert fresh.exists() and (tmp_path / "upload.ptx.part").exists()
@@ -70,7 +70,7 @@ def test_marker_mode_takes_only_marked_files_and_removes_the_marker(tmp_path: Pa
     put_ptx(tmp_path, "unmarked.ptx", 1.0)
     put_ptx(tmp_path, "marked.ptx", 2.0, seconds=0.0)  # fresh, but the marker says done
     (tmp_path / "marked.ptx.done").touch()
-    scanner = FolderScanner(tmp_path, marker=".done", stable_s=60)
+    scanner = FolderScanner(FolderSettings(tmp_path, marker=".done", stable_s=60))
     assert take(scanner).xyz[0, 0, 0] == 2.0
     with pytest.raises(ScannerTimeout):
         scanner.scan()
@@ -83,7 +83,7 @@ def test_malformed_file_is_rejected_with_its_reason_and_the_next_is_read(tmp_pat
     bad.write_text("1 2 3\n1 2 oops\n")
     age(bad, OLD_S + 10)
     put_ptx(tmp_path, "good.ptx", 3.0)
-    scanner = FolderScanner(tmp_path, stable_s=1)
+    scanner = FolderScanner(FolderSettings(tmp_path, stable_s=1))
     with pytest.raises(ScanFormatError, match=r"bad\.xyz:2: not a number") as caught:
         scanner.scan()
     assert caught.value.line == 2
@@ -105,11 +105,11 @@ def test_multi_scan_file_gives_each_scan_once_across_backend_objects(tmp_path: P
     assert (tmp_path / "processed" / "three.ptx").exists()
     assert not (tmp_path / f"three.ptx{NEXT_SUFFIX}").exists()
     with pytest.raises(ScannerTimeout):
-        FolderScanner(tmp_path, stable_s=1).scan()
+        FolderScanner(FolderSettings(tmp_path, stable_s=1)).scan()
 
 
 def test_same_name_twice_is_kept_twice(tmp_path: Path) -> None:
-    scanner = FolderScanner(tmp_path, stable_s=1)
+    scanner = FolderScanner(FolderSettings(tmp_path, stable_s=1))
     put_ptx(tmp_path, "scan.ptx", 1.0)
     take(scanner)
     put_ptx(tmp_path, "scan.ptx", 2.0)
@@ -122,22 +122,22 @@ def test_other_files_are_ignored_and_options_are_checked(tmp_path: Path) -> None
     (tmp_path / "notes.doc").write_text("not a scan")
     age(tmp_path / "notes.doc")
     with pytest.raises(ScannerTimeout):
-        FolderScanner(tmp_path, stable_s=1).scan()
+        FolderScanner(FolderSettings(tmp_path, stable_s=1)).scan()
     assert (tmp_path / "notes.doc").exists()
     assert {"folder", "processed", "rejected", "stable_s", "marker"} <= backend_options("folder")
     with pytest.raises(InputError, match="does not exist"):
-        FolderScanner(tmp_path / "missing").connect()
+        FolderScanner(FolderSettings(tmp_path / "missing")).connect()
     with pytest.raises(InputError, match="marker"):
-        FolderScanner(tmp_path, marker="done")
+        FolderScanner(FolderSettings(tmp_path, marker="done"))
     with pytest.raises(InputError, match="stable_s"):
-        FolderScanner(tmp_path, stable_s=-1)
+        FolderScanner(FolderSettings(tmp_path, stable_s=-1))
 
 
 def test_custom_processed_and_rejected_folders(tmp_path: Path) -> None:
     watch = tmp_path / "in"
     watch.mkdir()
     put_ptx(watch, "one.ptx", 1.0)
-    scanner = FolderScanner(watch, tmp_path / "done", tmp_path / "bad", stable_s=1)
+    scanner = FolderScanner(FolderSettings(watch, tmp_path / "done", tmp_path / "bad", stable_s=1))
     take(scanner)
     assert (tmp_path / "done" / "one.ptx").exists() and (tmp_path / "bad").is_dir()
     assert scanner.status() == {"ready": True, "waiting": 0}
@@ -146,8 +146,8 @@ def test_custom_processed_and_rejected_folders(tmp_path: Path) -> None:
 def test_a_scan_not_acknowledged_is_given_again_and_its_file_stays(tmp_path: Path) -> None:
     """A crash after scan() but before the daemon kept the scan: nothing is lost."""
     put_ptx(tmp_path, "two.ptx", 1.0, 2.0)
-    first = FolderScanner(tmp_path, stable_s=1).scan()
-    again = FolderScanner(tmp_path, stable_s=1)  # the restarted daemon's backend
+    first = FolderScanner(FolderSettings(tmp_path, stable_s=1)).scan()
+    again = FolderScanner(FolderSettings(tmp_path, stable_s=1))  # the restarted daemon's backend
     repeat = again.scan()
     assert repeat.xyz[0, 0, 0] == first.xyz[0, 0, 0] == 1.0 and repeat.time == first.time
     assert (tmp_path / "two.ptx").exists() and not (tmp_path / "processed" / "two.ptx").exists()

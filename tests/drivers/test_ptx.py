@@ -80,17 +80,18 @@ def random_pose(rng: np.random.Generator) -> npt.NDArray[np.float64]:
 
 
 def sphere_grid_scan(
-    rows: int,
-    columns: int,
+    shape: tuple[int, int],
     step_rad: float,
     *,
-    range_m: float = 4.0,
     viewpoint: npt.ArrayLike = (0.0, 0.0, 0.0),
     pose: npt.NDArray[np.float64] | None = None,
     missing: float = 0.1,
     seed: int = 0,
 ) -> Scan:
-    """Beams on a regular azimuth/elevation grid from `viewpoint`, some missing."""
+    """Beams on a regular azimuth/elevation grid of (rows, columns) from `viewpoint`,
+    3.5-4.5 m away, some missing."""
+    rows, columns = shape
+    range_m = 4.0
     rng = np.random.default_rng(seed)
     elevation = (np.arange(rows) - rows / 2) * step_rad
     azimuth = (np.arange(columns) - columns / 2) * step_rad
@@ -212,7 +213,7 @@ def read_scan(path: Path) -> Scan:
 def test_round_trip_single_scan(tmp_path: Path) -> None:
     rng = np.random.default_rng(5)
     scan = sphere_grid_scan(
-        17, 23, 3e-3, viewpoint=(0.2, -0.1, 1.5), pose=random_pose(rng), missing=0.2
+        (17, 23), 3e-3, viewpoint=(0.2, -0.1, 1.5), pose=random_pose(rng), missing=0.2
     )
     path = tmp_path / "one.ptx"
     write_ptx(path, scan)
@@ -224,9 +225,9 @@ def test_round_trip_single_scan(tmp_path: Path) -> None:
 def test_round_trip_multi_scan(tmp_path: Path) -> None:
     rng = np.random.default_rng(6)
     scans = [
-        sphere_grid_scan(5, 7, 5e-3, pose=random_pose(rng), seed=1),
-        sphere_grid_scan(9, 4, 2e-3, viewpoint=(1.0, 2.0, 0.5), seed=2),
-        sphere_grid_scan(1, 6, 4e-3, pose=random_pose(rng), seed=3),
+        sphere_grid_scan((5, 7), 5e-3, pose=random_pose(rng), seed=1),
+        sphere_grid_scan((9, 4), 2e-3, viewpoint=(1.0, 2.0, 0.5), seed=2),
+        sphere_grid_scan((1, 6), 4e-3, pose=random_pose(rng), seed=3),
     ]
     path = tmp_path / "many.ptx"
     write_ptx(path, scans)
@@ -239,7 +240,7 @@ def test_round_trip_multi_scan(tmp_path: Path) -> None:
 
 def test_step_is_estimated_from_the_scanner_position(tmp_path: Path) -> None:
     pose = random_pose(np.random.default_rng(7))
-    scan = sphere_grid_scan(30, 40, 2e-3, viewpoint=(0.3, -0.2, 0.1), pose=pose)
+    scan = sphere_grid_scan((30, 40), 2e-3, viewpoint=(0.3, -0.2, 0.1), pose=pose)
     path = tmp_path / "step.ptx"
     write_ptx(path, scan)
     assert read_scan(path).settings.step_rad == pytest.approx(2e-3, abs=2e-6)
@@ -250,7 +251,7 @@ def test_step_is_estimated_from_the_scanner_position(tmp_path: Path) -> None:
 
 
 def test_step_of_a_single_row_uses_row_neighbours() -> None:
-    scan = sphere_grid_scan(1, 50, 1e-3, missing=0.0)
+    scan = sphere_grid_scan((1, 50), 1e-3, missing=0.0)
     assert estimate_step_rad(scan.xyz, scan.valid, np.zeros(3)) == pytest.approx(1e-3, rel=1e-6)
 
 
@@ -289,7 +290,7 @@ def test_round_trip_property(rows: int, columns: int, seed: int, missing: float)
 
 
 def test_same_scan_gives_the_same_bytes(tmp_path: Path) -> None:
-    scan = sphere_grid_scan(11, 13, 3e-3, pose=random_pose(np.random.default_rng(8)))
+    scan = sphere_grid_scan((11, 13), 3e-3, pose=random_pose(np.random.default_rng(8)))
     write_ptx(tmp_path / "a.ptx", scan)
     write_ptx(tmp_path / "b.ptx", scan)
     assert (tmp_path / "a.ptx").read_bytes() == (tmp_path / "b.ptx").read_bytes()
@@ -326,10 +327,10 @@ def test_written_layout_is_exact(tmp_path: Path) -> None:
 def test_bad_scan_writes_nothing(
     tmp_path: Path, make_bad: Callable[[Scan], Scan], problem: str
 ) -> None:
-    scan = make_bad(sphere_grid_scan(3, 3, 1e-2, missing=0.0))
+    scan = make_bad(sphere_grid_scan((3, 3), 1e-2, missing=0.0))
     path = tmp_path / "bad.ptx"
     with pytest.raises(InputError, match=problem):
-        write_ptx(path, [sphere_grid_scan(2, 2, 1e-2), scan])
+        write_ptx(path, [sphere_grid_scan((2, 2), 1e-2), scan])
     assert not path.exists()
     assert list(tmp_path.iterdir()) == []
 
@@ -357,7 +358,7 @@ def test_failure_mid_write_keeps_the_old_file_and_no_temp(
     monkeypatch.setattr(ptx, "_CHUNK_POINTS", 4)
     monkeypatch.setattr(ptx, "_format_points", failing_format)
     with pytest.raises(OSError, match="No space"):
-        write_ptx(path, sphere_grid_scan(3, 3, 1e-2))
+        write_ptx(path, sphere_grid_scan((3, 3), 1e-2))
     assert calls == [4, 4]  # it failed after a first block had been written
     assert path.read_bytes() == b"old content"
     assert no_temp_files(tmp_path)
@@ -370,7 +371,7 @@ def test_failed_fsync_leaves_no_file(tmp_path: Path, monkeypatch: pytest.MonkeyP
     monkeypatch.setattr(os, "fsync", failing_fsync)
     path = tmp_path / "never.ptx"
     with pytest.raises(OSError, match="Input/output"):
-        write_ptx(path, sphere_grid_scan(3, 3, 1e-2))
+        write_ptx(path, sphere_grid_scan((3, 3), 1e-2))
     assert list(tmp_path.iterdir()) == []
 
 

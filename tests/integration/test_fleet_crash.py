@@ -21,7 +21,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -101,6 +103,40 @@ def _groove_of(centreline: np.ndarray, grooves: list[np.ndarray]) -> int:
     return int(np.argmin(distances))
 
 
+def _assert_breaks_keep_their_grooves(
+    target: str, rows: Sequence[Any], grooves: list[np.ndarray]
+) -> None:
+    """Each break's measurements (rows of scan_id, break_id, centerline) are of one groove,
+    and each groove keeps one identity across the kills."""
+    lines = unpack_centrelines([r.centerline for r in rows])
+    groove_of_break: dict[int, set[int]] = {}
+    for r, line in zip(rows, lines, strict=True):
+        groove_of_break.setdefault(r.break_id, set()).add(_groove_of(line, grooves))
+    assert all(len(g) == 1 for g in groove_of_break.values()), (
+        f"{target}: a break's measurements are of different grooves: {groove_of_break}"
+    )
+    # Each groove keeps one identity across the kills: its main break (the one
+    # with the most scans) is measured in every scan the groove was seen in. One
+    # groove may read as two pieces in a scan at this step (a measurement matter):
+    # another break of the groove is then measured only in scans the main one is
+    # measured in too. A break that carries a groove on where the main one stopped
+    # is an identity lost across a kill.
+    scans_of_break: dict[int, set[int]] = {}
+    for r in rows:
+        scans_of_break.setdefault(r.break_id, set()).add(r.scan_id)
+    by_groove: dict[int, list[int]] = {}
+    for break_id, g in groove_of_break.items():
+        by_groove.setdefault(next(iter(g)), []).append(break_id)
+    for groove, ids in by_groove.items():
+        main = max(ids, key=lambda b: (len(scans_of_break[b]), -b))
+        for other in ids:
+            assert scans_of_break[other] <= scans_of_break[main], (
+                f"{target}: groove {groove}: break {other} is measured in scans "
+                f"{sorted(scans_of_break[other] - scans_of_break[main])} without "
+                f"its main break {main}"
+            )
+
+
 @pytest.mark.slow
 def test_four_daemons_killed_at_random_share_one_database(pg_database, tmp_path: Path):
     url = pg_database()
@@ -173,33 +209,7 @@ def test_four_daemons_killed_at_random_share_one_database(pg_database, tmp_path:
             assert {r.scan_id for r in rows} == {r.id for r in scans}, "every scan measured"
             pairs = [(r.scan_id, r.break_id) for r in rows]
             assert len(pairs) == len(set(pairs)), "no break measured twice in a scan"
-            lines = unpack_centrelines([r.centerline for r in rows])
-            groove_of_break: dict[int, set[int]] = {}
-            for r, line in zip(rows, lines, strict=True):
-                groove_of_break.setdefault(r.break_id, set()).add(_groove_of(line, grooves))
-            assert all(len(g) == 1 for g in groove_of_break.values()), (
-                f"{target}: a break's measurements are of different grooves: {groove_of_break}"
-            )
-            # Each groove keeps one identity across the kills: its main break (the one
-            # with the most scans) is measured in every scan the groove was seen in. One
-            # groove may read as two pieces in a scan at this step (a measurement matter):
-            # another break of the groove is then measured only in scans the main one is
-            # measured in too. A break that carries a groove on where the main one stopped
-            # is an identity lost across a kill.
-            scans_of_break: dict[int, set[int]] = {}
-            for r in rows:
-                scans_of_break.setdefault(r.break_id, set()).add(r.scan_id)
-            by_groove: dict[int, list[int]] = {}
-            for break_id, g in groove_of_break.items():
-                by_groove.setdefault(next(iter(g)), []).append(break_id)
-            for groove, ids in by_groove.items():
-                main = max(ids, key=lambda b: (len(scans_of_break[b]), -b))
-                for other in ids:
-                    assert scans_of_break[other] <= scans_of_break[main], (
-                        f"{target}: groove {groove}: break {other} is measured in scans "
-                        f"{sorted(scans_of_break[other] - scans_of_break[main])} without "
-                        f"its main break {main}"
-                    )
+            _assert_breaks_keep_their_grooves(target, rows, grooves)
         # Nothing recorded under a target no daemon ran.
         names = conn.execute(text("SELECT name FROM targets ORDER BY name")).scalars()
         assert list(names) == targets

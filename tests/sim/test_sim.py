@@ -14,7 +14,7 @@ from locations import ROOT
 
 from crackwatch.drivers.errors import InputError, ScannerError
 from crackwatch.drivers.scanner import make_scanner
-from crackwatch.sim.instrument import beam_grid, simulate_scan
+from crackwatch.sim.instrument import ScanOptions, beam_grid, simulate_scan
 from crackwatch.sim.raycast import Surface, cast, cast_detailed
 from crackwatch.sim.scene import Groove, Panel, Scene, default_scene, load_scene
 from crackwatch.sim.truth import write_truth
@@ -252,7 +252,7 @@ def test_beams_in_a_groove_match_its_mouth_area_over_the_beam_spacing() -> None:
 
 def test_grid_orientation_and_invalid_beams() -> None:
     scene = default_scene()
-    scan, _ = simulate_scan(scene, AT, window_rad=(-0.3, 0.3, -0.2, 0.9))
+    scan, _ = simulate_scan(scene, AT, options=ScanOptions(window_rad=(-0.3, 0.3, -0.2, 0.9)))
     rows, cols = scan.shape
     assert scan.settings.step_rad == 7e-3
     assert scan.settings.scanner == "sim-hds7000"
@@ -267,7 +267,7 @@ def test_grid_orientation_and_invalid_beams() -> None:
     # The wall is an infinite plane, so every forward beam returns; without it, misses do not.
     assert scan.valid.all()
     empty = replace(scene, background_distance_m=None)
-    scan, _ = simulate_scan(empty, AT, window_rad=(-0.3, 0.3, -0.2, 0.9))
+    scan, _ = simulate_scan(empty, AT, options=ScanOptions(window_rad=(-0.3, 0.3, -0.2, 0.9)))
     assert 0 < scan.valid.sum() < scan.valid.size
     assert np.isnan(scan.xyz[~scan.valid]).all()
     assert np.all(scan.intensity[~scan.valid] == 0.0)
@@ -276,7 +276,7 @@ def test_grid_orientation_and_invalid_beams() -> None:
 
 def test_intensity_is_lower_on_the_background() -> None:
     scene = default_scene()
-    scan, _ = simulate_scan(scene, AT, window_rad=(-0.3, 0.3, -0.2, 0.2))
+    scan, _ = simulate_scan(scene, AT, options=ScanOptions(window_rad=(-0.3, 0.3, -0.2, 0.2)))
     surface = cast_detailed(_scan_directions(scan), scene, AT).surface.reshape(scan.shape)
     wood = scan.intensity[surface == Surface.FACE]
     wall = scan.intensity[surface == Surface.BACKGROUND]
@@ -331,7 +331,9 @@ def test_wider_groove_catches_proportionally_more_beams_and_truth_follows() -> N
     counts, truths = [], []
     for days in (0, 1):
         at = EPOCH + dt.timedelta(days=days)
-        scan, truth = simulate_scan(scene, at, step_rad=1e-3, window_rad=window)
+        scan, truth = simulate_scan(
+            scene, at, step_rad=1e-3, options=ScanOptions(window_rad=window)
+        )
         depth = panel_coords(scene.panel, scan.points)[:, 2]
         counts.append(np.count_nonzero(depth > 1e-9))
         truths.append(truth)

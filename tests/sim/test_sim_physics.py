@@ -14,7 +14,7 @@ import pytest
 import crackwatch.sim.instrument as instrument
 from crackwatch.drivers.ptx import write_ptx
 from crackwatch.drivers.scanner import make_scanner
-from crackwatch.sim.instrument import HDS7000, beam_grid, simulate_scan
+from crackwatch.sim.instrument import HDS7000, ScanOptions, beam_grid, simulate_scan
 from crackwatch.sim.optics import BeamProfile, sub_rays, transverse_basis
 from crackwatch.sim.raycast import Surface, cast_detailed, cast_rays
 from crackwatch.sim.scene import Groove, Panel, Scene, builtin_scene, load_scene
@@ -70,7 +70,11 @@ def test_point_spacing_is_step_times_range_with_the_footprint_model() -> None:
     step = 2e-3
     scene = flat_scene(1.5)
     scan, truth = simulate_scan(
-        scene, EPOCH, step_rad=step, window_rad=(-0.1, 0.1, -0.1, 0.1), beam=CARD
+        scene,
+        EPOCH,
+        step_rad=step,
+        options=ScanOptions(window_rad=(-0.1, 0.1, -0.1, 0.1)),
+        beam=CARD,
     )
     assert truth.mixed is not None and not truth.mixed.any()
     rng = np.linalg.norm(scan.xyz, axis=-1)
@@ -99,7 +103,9 @@ def groove_panel(width_m: float, angle_rad: float = 0.0, depth_m: float = 0.005)
 def test_every_mixed_range_lies_between_the_surfaces_it_straddles() -> None:
     scene = groove_panel(0.004)
     window = (-0.05, 0.05, -0.012, 0.012)
-    scan, truth = simulate_scan(scene, EPOCH, step_rad=0.5e-3, window_rad=window, beam=CARD)
+    scan, truth = simulate_scan(
+        scene, EPOCH, step_rad=0.5e-3, options=ScanOptions(window_rad=window), beam=CARD
+    )
     d = directions_of(window, 0.5e-3)
     # Ranges along each beam's axis to the face plane (y = 1) and the floor plane.
     face_r = 1.0 / d[:, 1]
@@ -117,7 +123,9 @@ def test_every_mixed_range_lies_between_the_surfaces_it_straddles() -> None:
     # The panel's edge against the wall behind: between the face and the wall.
     edge = flat_scene(1.0)
     edge_window = (0.25, 0.35, -0.01, 0.01)  # the right edge is at atan(0.3) = 0.29 rad
-    scan, truth = simulate_scan(edge, EPOCH, step_rad=0.5e-3, window_rad=edge_window, beam=CARD)
+    scan, truth = simulate_scan(
+        edge, EPOCH, step_rad=0.5e-3, options=ScanOptions(window_rad=edge_window), beam=CARD
+    )
     d = directions_of(edge_window, 0.5e-3)
     mixed = truth.mixed.ravel()
     r = np.linalg.norm(scan.xyz.reshape(-1, 3), axis=1)
@@ -139,7 +147,9 @@ def test_share_of_mixed_pixels_follows_footprint_over_width(
     scene = groove_panel(width_m, angle)
     step = 0.5e-3
     window = (-0.08, 0.08, -0.03, 0.03)
-    _, truth = simulate_scan(scene, EPOCH, step_rad=step, window_rad=window, beam=beam)
+    _, truth = simulate_scan(
+        scene, EPOCH, step_rad=step, options=ScanOptions(window_rad=window), beam=beam
+    )
     across = np.array([-math.sin(angle), math.cos(angle)])
     projection = beam.pattern() @ across * footprint_m / 4.0
     extent = projection.max() - projection.min()
@@ -157,12 +167,14 @@ def test_range_noise_follows_the_power_model_along_the_beam() -> None:
     # Reflectance 0.5 +- 50 %: powers stay below 1, where the intensity is not clipped.
     scene = replace(flat_scene(1.0, grain_contrast=0.5, wood_reflectance=0.5), range_noise_m=sigma)
     window = (-0.2, 0.2, -0.2, 0.2)
-    noisy, _ = simulate_scan(scene, EPOCH, step_rad=2e-3, window_rad=window, seed=5, beam=CARD)
+    noisy, _ = simulate_scan(
+        scene, EPOCH, step_rad=2e-3, options=ScanOptions(window_rad=window), seed=5, beam=CARD
+    )
     exact, _ = simulate_scan(
         replace(scene, range_noise_m=0.0),
         EPOCH,
         step_rad=2e-3,
-        window_rad=window,
+        options=ScanOptions(window_rad=window),
         seed=5,
         beam=CARD,
     )
@@ -194,12 +206,14 @@ def test_range_noise_grows_with_range() -> None:
         scene = replace(flat_scene(distance), range_noise_m=0.3e-3)
         half = 0.25 / distance
         window = (-half, half, -half, half)
-        noisy, _ = simulate_scan(scene, EPOCH, step_rad=half / 100, window_rad=window, beam=CARD)
+        noisy, _ = simulate_scan(
+            scene, EPOCH, step_rad=half / 100, options=ScanOptions(window_rad=window), beam=CARD
+        )
         exact, _ = simulate_scan(
             replace(scene, range_noise_m=0.0),
             EPOCH,
             step_rad=half / 100,
-            window_rad=window,
+            options=ScanOptions(window_rad=window),
             beam=CARD,
         )
         residual = np.linalg.norm(noisy.xyz, axis=-1) - np.linalg.norm(exact.xyz, axis=-1)
@@ -222,7 +236,9 @@ def test_weak_returns_drop_out() -> None:
         background_reflectance=0.05,
     )
     window = (-0.1, 0.1, 0.12, 0.2)
-    scan, _ = simulate_scan(scene, EPOCH, step_rad=1e-3, window_rad=window, beam=CARD)
+    scan, _ = simulate_scan(
+        scene, EPOCH, step_rad=1e-3, options=ScanOptions(window_rad=window), beam=CARD
+    )
     d = directions_of(window, 1e-3)
     # Lambertian wall: power = reflectance x cos / range^2 = 0.05 d_y^3 / wall^2.
     power = 0.05 * d[:, 1] ** 3 / wall_m**2
@@ -230,7 +246,11 @@ def test_weak_returns_drop_out() -> None:
     assert 1 - scan.valid.mean() == pytest.approx(expected, abs=0.02)
     assert expected == pytest.approx(math.exp(-1.0), abs=0.1)
     on_wood, _ = simulate_scan(
-        scene, EPOCH, step_rad=1e-3, window_rad=(-0.08, 0.08, -0.08, 0.08), beam=CARD
+        scene,
+        EPOCH,
+        step_rad=1e-3,
+        options=ScanOptions(window_rad=(-0.08, 0.08, -0.08, 0.08)),
+        beam=CARD,
     )
     assert on_wood.valid.all()
 
@@ -274,7 +294,7 @@ def test_points_in_a_break_lie_on_its_cross_section(shape: str) -> None:
     )
     scene = replace(flat_scene(1.0), grooves=(g,))
     scan, truth = simulate_scan(
-        scene, EPOCH, step_rad=0.5e-3, window_rad=(-0.16, 0.16, -0.02, 0.04)
+        scene, EPOCH, step_rad=0.5e-3, options=ScanOptions(window_rad=(-0.16, 0.16, -0.02, 0.04))
     )
     hits = cast_detailed(directions_of((-0.16, 0.16, -0.02, 0.04), 0.5e-3), scene, EPOCH)
     in_break = hits.groove == 0
@@ -351,7 +371,9 @@ def test_growth_linear_accelerating_and_in_length() -> None:
 
 def test_a_rough_face_is_hit_on_its_height_field() -> None:
     scene = flat_scene(1.0, roughness_m=0.05e-3, texture_seed=3)
-    scan, _ = simulate_scan(scene, EPOCH, step_rad=1e-3, window_rad=(-0.2, 0.2, -0.2, 0.2))
+    scan, _ = simulate_scan(
+        scene, EPOCH, step_rad=1e-3, options=ScanOptions(window_rad=(-0.2, 0.2, -0.2, 0.2))
+    )
     abd = scene.frame.from_scanner(scan.points)
     height = scene.roughness.height_m(abd[:, :2])
     assert np.abs(abd[:, 2] + height).max() < 1e-11

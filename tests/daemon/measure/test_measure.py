@@ -341,12 +341,14 @@ def test_a_groove_narrower_than_the_footprint_is_measured_with_the_scans_blur(sc
 
 
 def _noisy_beams(
-    shape: str, width: float, depth: float, sigma: float, seed: int, span: float, n: int
+    section: tuple[str, float, float, float], seed: int, span: float, n: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """n beams at random offsets within +-span across a modelled section: their depths
-    with 0.3 mm of range noise and their brightness with 15 % (grain) noise."""
+    """n beams at random offsets within +-span across a modelled section (shape, width,
+    depth, blur sigma): their depths with 0.3 mm of range noise and their brightness with
+    15 % (grain) noise."""
     from crackwatch.daemon.measure.section import model_brightness, model_depth
 
+    shape, width, depth, sigma = section
     rng = np.random.default_rng(seed)
     v = rng.uniform(-span, span, n)
     d = model_depth(v, shape, width, depth, 0.0, sigma) + rng.normal(0, 0.3e-3, v.size)
@@ -370,7 +372,7 @@ def test_the_walls_brightness_tells_a_v_from_a_rectangle():
     width, depth, sigma = 5e-3, 4e-3, 0.94e-3
     depth_only_err, bright_err, bright_v = [], [], 0
     for seed in range(20):
-        v, d, b = _noisy_beams("v", width, depth, sigma, seed, 7e-3, 1500)
+        v, d, b = _noisy_beams(("v", width, depth, sigma), seed, 7e-3, 1500)
         depth_only = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3)
         bright = fit_section(
             v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0), Brightness(b, 0.15, 200)
@@ -396,7 +398,7 @@ def test_brightness_keeps_a_rectangle_a_rectangle():
     width, depth, sigma = 5e-3, 4e-3, 0.94e-3
     errors, rect = [], 0
     for seed in range(20):
-        v, d, b = _noisy_beams("rect", width, depth, sigma, seed, 7e-3, 1500)
+        v, d, b = _noisy_beams(("rect", width, depth, sigma), seed, 7e-3, 1500)
         fit = fit_section(v, d, 0.7 * width, 2.5e-3, sigma, 1e-3, None, Brightness(b, 0.15, 200))
         errors.append(abs(fit.width_m - width))
         rect += fit.shape == "rect"
@@ -420,7 +422,7 @@ def test_brightness_shows_a_v_too_narrow_to_resolve():
     for shape, width, depth in (("v", 2.5e-3, 2.5e-3), ("rect", 2.4e-3, 2.5e-3)):
         width_err, depth_err, right, blind_err = [], [], 0, []
         for seed in range(20):
-            v, d, b = _noisy_beams(shape, width, depth, sigma, seed, 5e-3, 600)
+            v, d, b = _noisy_beams((shape, width, depth, sigma), seed, 5e-3, 600)
             blind = fit_section(v, d, 1.5e-3, 1.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0))
             fit = fit_section(
                 v, d, 1.5e-3, 1.5e-3, sigma, 1e-3, ScanBlur(1.0, 1.0), Brightness(b, 0.15, 200)
@@ -554,7 +556,7 @@ def test_brightness_picks_the_shape_where_the_grid_hides_a_narrow_section():
     blur = ScanBlur(0.15, 0.2, 0.15)
     errors, blind_errors, v_count = [], [], 0
     for seed in range(10):
-        v, d, b = _noisy_beams("v", width, depth, sigma, seed, 6e-3, 600)
+        v, d, b = _noisy_beams(("v", width, depth, sigma), seed, 6e-3, 600)
         blind = fit_section(v, d, 2e-3, 2e-3, 0.94e-3, 1e-3, blur)
         fit = fit_section(v, d, 2e-3, 2e-3, 0.94e-3, 1e-3, blur, Brightness(b, 0.15, 200))
         blind_errors.append(blind.width_m - width)

@@ -53,7 +53,10 @@ def blurred(shape: str, x: np.ndarray, width_m: float, grow: str, change_m: floa
     return np.interp(x, fine, smooth)
 
 
-def scan_section(rng, shape, width_m, grow="stretch", change_m=0.0, n=3000, centre_m=0.0):
+def scan_section(rng, shape, width_m, change=("stretch", 0.0), n=3000, centre_m=0.0):
+    """n noisy beams across a blurred section, collapsed; `change` is (how it grows,
+    by how much in metres)."""
+    grow, change_m = change
     reach = width_m / 2 + 3 * SIGMA_M + 2e-3
     x = rng.uniform(-reach, reach, n)
     along = rng.uniform(0.0, 0.2, n)
@@ -85,7 +88,7 @@ def test_stretched_and_opened_sections_read_their_change(shape: str, grow: str) 
         found = []
         for _ in range(5):
             reference = scan_section(rng, shape, width)
-            current = scan_section(rng, shape, width, grow, change, centre_m=0.1e-3)
+            current = scan_section(rng, shape, width, (grow, change), centre_m=0.1e-3)
             measured = width_change(reference, current, width)
             assert measured is not None and measured.sigma_m < 0.1e-3
             found.append(measured.change_m)
@@ -107,7 +110,7 @@ def test_sigma_covers_the_error() -> None:
         width = rng.uniform(3e-3, 6e-3)
         change = rng.uniform(0.0, 0.4e-3)
         reference = scan_section(rng, shape, width, n=2000)
-        current = scan_section(rng, shape, width, "open", change, n=2000)
+        current = scan_section(rng, shape, width, ("open", change), n=2000)
         found = width_change(reference, current, width)
         assert found is not None
         errors.append(found.change_m - change)
@@ -203,7 +206,7 @@ def test_fit_is_the_least_squares_minimum_of_the_slow_objective() -> None:
     rng = np.random.default_rng(9)
     width = 4.5e-3
     reference = scan_section(rng, "semi", width, n=1500)
-    current = scan_section(rng, "semi", width, "stretch", 0.3e-3, n=1500)
+    current = scan_section(rng, "semi", width, ("stretch", 0.3e-3), n=1500)
     found = width_change(reference, current, width)
     fit = WallFit.of(reference, current, width)
     assert found is not None and fit is not None

@@ -10,7 +10,7 @@ from crackwatch.daemon.measure.analysis import detect_panel
 from crackwatch.daemon.measure.reference import fit_reference_plane
 from crackwatch.daemon.measure.surface import exponents, fit_height_field
 from crackwatch.daemon.pipeline import analyze
-from crackwatch.sim.bowed import bowed_panel_scan as panel_scan
+from crackwatch.sim.bowed import BowedPanel, bowed_panel_scan
 
 
 def slow_value(field, uv: np.ndarray) -> np.ndarray:
@@ -51,13 +51,13 @@ def test_height_field_matches_its_oracles():
 @pytest.mark.slow
 def test_a_flat_face_keeps_its_plane():
     for seed in range(3):
-        plane = detect_panel(panel_scan(seed=seed)).plane
+        plane = detect_panel(bowed_panel_scan(BowedPanel(), seed=seed)).plane
         assert plane.height is None and plane.describe() == {"surface": "plane"}
 
 
 @pytest.mark.parametrize(("sag_m", "twist_m"), [(0.006, 0.0), (0.02, 0.0), (0.0, 0.004)])
 def test_a_bowed_or_twisted_face_gets_a_surface_and_its_true_noise(sag_m, twist_m):
-    scan = panel_scan(sag_m, twist_m)
+    scan = bowed_panel_scan(BowedPanel(sag_m, twist_m))
     plane = fit_reference_plane(scan.points)
     assert plane.height is not None
     assert plane.noise_sigma_m == pytest.approx(0.3e-3, rel=0.1)
@@ -74,7 +74,7 @@ def test_a_bowed_or_twisted_face_gets_a_surface_and_its_true_noise(sag_m, twist_
     ("sag_m", "twist_m"), [(0.0, 0.0), (0.006, 0.0), (0.02, 0.0), (0.0, 0.004)]
 )
 def test_breaks_on_a_bowed_panel_are_found_and_measured(sag_m, twist_m):
-    result = analyze(panel_scan(sag_m, twist_m, step_rad=1e-3, seed=1))
+    result = analyze(bowed_panel_scan(BowedPanel(sag_m, twist_m), step_rad=1e-3, seed=1))
     breaks = result.measurement.breaks
     assert len(breaks) == 1
     (b,) = breaks

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import datetime as dt
 from pathlib import Path
 
@@ -13,6 +14,8 @@ from test_store_identity import crack
 from crackwatch.daemon.cli import main
 from crackwatch.daemon.store import (
     AlertThresholds,
+    KeptScan,
+    ScanReconstruction,
     check_alerts,
     history,
     mark_scan,
@@ -37,11 +40,14 @@ DAY = dt.timedelta(days=1)
 
 def _scan(store: Store, target: str, day: int, breaks) -> list[str]:
     when = T0 + day * DAY
+    settings = {"step_mrad": 7.0, "quality": "high"}
+    kept = KeptScan(target, when, f"scans/{target}/{day}.ptx", f"{day:064}", 1000, 7e-3)
     scan_id = record_scan(
-        store, target, when, f"scans/{target}/{day}.ptx", f"{day:064}", 1000, 7e-3,
-        scanner="HDS7000 #42", settings={"step_mrad": 7.0, "quality": "high"},
-    )  # fmt: skip
-    record_reconstruction(store, scan_id, 0.011, n_points=1000, seconds={"reconstruct": 1.5})
+        store, dataclasses.replace(kept, scanner="HDS7000 #42", settings=settings)
+    )
+    record_reconstruction(
+        store, scan_id, ScanReconstruction(0.011, n_points=1000, seconds={"reconstruct": 1.5})
+    )
     labels = record_measurements(store, scan_id, breaks)
     depth = DepthMap(np.where(np.eye(3, 4) > 0, np.nan, 0.001 * day))
     result = {
@@ -65,7 +71,9 @@ def installation(state: Path) -> Store:
     _scan(store, "site/a", 1, [b, cd])  # B3 and B4 merge
     _scan(store, "site/a", 2, [c, d])  # and split again
     _scan(store, "site/b", 0, [a])
-    failed = record_scan(store, "site/b", T0 + DAY, "scans/site/b/1.ptx", "f" * 64, 10, None)
+    failed = record_scan(
+        store, KeptScan("site/b", T0 + DAY, "scans/site/b/1.ptx", "f" * 64, 10, None)
+    )
     mark_scan(store, failed, "failed", error="GeometryError: no panel")
     return store
 
@@ -104,7 +112,9 @@ def test_copy_to_postgresql_keeps_every_row(pg_database, tmp_path: Path) -> None
     assert open_alerts(destination) == open_alerts(source)
     # The daemon carries on in the copy: labels continue, new ids do not collide.
     when = T0 + 5 * DAY
-    scan_id = record_scan(destination, "site/a", when, "scans/site/a/5.ptx", "e" * 64, 1, None)
+    scan_id = record_scan(
+        destination, KeptScan("site/a", when, "scans/site/a/5.ptx", "e" * 64, 1, None)
+    )
     assert scan_id == max(r[0] for r in before["scans"]) + 1
     assert record_measurements(destination, scan_id, [crack(0.0), crack(0.3)]) == ["B1", "B6"]
     start_cycle(destination, "site/c")

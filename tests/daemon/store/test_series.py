@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from sqlalchemy import select
 
-from crackwatch.daemon.pipeline import run_cycle
+from crackwatch.daemon.pipeline import Processing, run_cycle
 from crackwatch.daemon.store import AlertThresholds, break_series, open_alerts
 from crackwatch.daemon.store.alerts import TrendSeries, crossings
 from crackwatch.daemon.store.breakseries import BreakSeries
@@ -65,7 +65,7 @@ def test_daily_series_alerts_only_on_growth_and_reads_its_rate(store, tmp_path) 
         scene=scene, step_mrad=2.0, clock=DailyClock(), seed=4, beam="hds7000"
     ) as scanner:
         for _ in range(days):
-            run_cycle(store, tmp_path, "panel", scanner, alerts=LIMITS)
+            run_cycle(store, tmp_path, "panel", scanner, Processing(alerts=LIMITS))
     series = {s.break_label: s for s in break_series(store, target="panel")}
     # One identity per break, measured in every scan.
     assert sorted(len(s) for s in series.values()) == [days, days]
@@ -116,7 +116,7 @@ def test_a_still_fork_at_the_cards_step_raises_no_alert(store, tmp_path) -> None
         scene=scene, step_mrad=7.0, clock=DailyClock(scene.epoch), seed=0, beam="hds7000"
     ) as scanner:
         for _ in range(6):
-            run_cycle(store, tmp_path, "panel", scanner, alerts=LIMITS)
+            run_cycle(store, tmp_path, "panel", scanner, Processing(alerts=LIMITS))
     assert all(g.width_rate_m_per_s == 0.0 for g in scene.grooves)
     assert [(a.break_label, a.kind) for a in open_alerts(store)] == []
 

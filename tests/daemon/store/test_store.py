@@ -21,6 +21,7 @@ from crackwatch.daemon.measure.crosssection import collapse
 from crackwatch.daemon.store import (
     DB_FILENAME,
     HistoryRow,
+    KeptScan,
     Store,
     break_series,
     growth_rates,
@@ -60,22 +61,24 @@ def crack(
 
 def add_scan(store: Store, day: float, target: str = "panel-a") -> int:
     when = T0 + day * DAY
-    return record_scan(store, target, when, f"scans/{target}/{day}.ptx", f"{day:064}", 1000, 7e-3)
+    return record_scan(
+        store, KeptScan(target, when, f"scans/{target}/{day}.ptx", f"{day:064}", 1000, 7e-3)
+    )
 
 
 def test_record_scan_is_idempotent(store: Store) -> None:
-    first = record_scan(store, "panel-a", T0, "scans/a.ptx", "ab" * 32, 1000, 7e-3)
-    again = record_scan(store, "panel-a", T0, "scans/a.ptx", "ab" * 32, 1000, 7e-3)
-    other = record_scan(store, "panel-a", T0 + DAY, "scans/b.ptx", "cd" * 32, 1000, None)
+    first = record_scan(store, KeptScan("panel-a", T0, "scans/a.ptx", "ab" * 32, 1000, 7e-3))
+    again = record_scan(store, KeptScan("panel-a", T0, "scans/a.ptx", "ab" * 32, 1000, 7e-3))
+    other = record_scan(store, KeptScan("panel-a", T0 + DAY, "scans/b.ptx", "cd" * 32, 1000, None))
     assert again == first
     assert other != first
     with store.session() as s:
         assert s.scalar(select(func.count()).select_from(ScanRecord)) == 2
         assert s.get(ScanRecord, first).status == "kept"
     with pytest.raises(InputError, match="already has scan"):
-        record_scan(store, "panel-a", T0, "scans/a.ptx", "ef" * 32, 1000, 7e-3)
+        record_scan(store, KeptScan("panel-a", T0, "scans/a.ptx", "ef" * 32, 1000, 7e-3))
     with pytest.raises(InputError, match="timezone-aware"):
-        record_scan(store, "panel-a", T0.replace(tzinfo=None), "x.ptx", "0" * 64, 1, None)
+        record_scan(store, KeptScan("panel-a", T0.replace(tzinfo=None), "x.ptx", "0" * 64, 1, None))
 
 
 def test_scans_to_process_and_mark_scan(store: Store) -> None:
@@ -442,7 +445,7 @@ def test_writer_waits_for_the_lock(sqlite_store: Store, tmp_path: Path) -> None:
 def test_times_come_back_aware_utc(store: Store, tmp_path: Path) -> None:
     paris = dt.timezone(dt.timedelta(hours=1))
     local = dt.datetime(2026, 12, 12, 11, 30, 15, 250000, tzinfo=paris)
-    scan = record_scan(store, "panel-a", local, "a.ptx", "0" * 64, 10, None)
+    scan = record_scan(store, KeptScan("panel-a", local, "a.ptx", "0" * 64, 10, None))
     record_measurements(store, scan, [crack(0.0)])
     with store.session() as s:
         back = s.get(ScanRecord, scan)

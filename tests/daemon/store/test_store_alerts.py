@@ -17,6 +17,7 @@ from sqlalchemy import select
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
     AlertThresholds,
+    KeptScan,
     Store,
     acknowledge_alert,
     break_history,
@@ -64,7 +65,9 @@ def crossings(
 
 
 def add(store: Store, day: float, widths_mm: list[float], sigma_mm: float = 0.1) -> int:
-    scan = record_scan(store, "panel-a", T0 + day * DAY, f"{day}.ptx", f"{day:064}", 10, None)
+    scan = record_scan(
+        store, KeptScan("panel-a", T0 + day * DAY, f"{day}.ptx", f"{day:064}", 10, None)
+    )
     record_measurements(store, scan, [crack(0.1 * i, w, sigma_mm) for i, w in enumerate(widths_mm)])
     return scan
 
@@ -290,7 +293,9 @@ def test_incremental_check_agrees_with_the_full_history(store: Store) -> None:
             breaks.append(crack(0.1, 3.0 + rng.normal(0, 0.05), 0.05))
         if i >= 20:  # B3 appears and widens fast
             breaks.append(crack(0.2, 1.0 + 0.3 * (day - 5) + rng.normal(0, 0.02), 0.05))
-        scan = record_scan(store, "panel-a", T0 + i * quarter, f"{i}.ptx", f"{i:064}", 10, None)
+        scan = record_scan(
+            store, KeptScan("panel-a", T0 + i * quarter, f"{i}.ptx", f"{i:064}", 10, None)
+        )
         record_measurements(store, scan, breaks)
         scans.append(scan)
         for limits in (every, windowed):
@@ -304,7 +309,7 @@ def test_incremental_check_agrees_with_the_full_history(store: Store) -> None:
     # Recovery records an older scan last: checked on the history up to it, and the
     # latest scan's running sums now include it.
     old = record_scan(
-        store, "panel-a", T0 + 10 * quarter + dt.timedelta(hours=3), "o", "o", 1, None
+        store, KeptScan("panel-a", T0 + 10 * quarter + dt.timedelta(hours=3), "o", "o", 1, None)
     )
     record_measurements(store, old, [crack(0.0, 2.2, 0.05), crack(0.1, 3.4, 0.05)])
     for scan in (old, scans[-1], scans[30]):

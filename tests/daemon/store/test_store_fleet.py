@@ -19,7 +19,7 @@ from test_store import crack
 
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.scheduler import Daemon
-from crackwatch.daemon.store import open_store, record_measurements, record_scan, upgrade
+from crackwatch.daemon.store import KeptScan, open_store, record_measurements, record_scan, upgrade
 from crackwatch.daemon.store.cycles import advance_cycle, start_cycle
 from crackwatch.daemon.store.db import Store
 from crackwatch.daemon.store.models import Break, Cycle, Measurement
@@ -133,7 +133,9 @@ def _record_concurrently(database: str | Path, offsets_m: list[float], rounds: i
         try:
             for r in range(rounds):
                 when = T0 + dt.timedelta(hours=i + r * len(stores))
-                scan = record_scan(stores[i], "site/a", when, f"{i}-{r}", "0" * 64, 1, None)
+                scan = record_scan(
+                    stores[i], KeptScan("site/a", when, f"{i}-{r}", "0" * 64, 1, None)
+                )
                 barrier.wait()
                 labels[i] += record_measurements(stores[i], scan, [crack(offsets_m[i])])
         except BaseException as exc:  # reported by the test thread

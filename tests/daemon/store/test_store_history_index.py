@@ -23,6 +23,7 @@ from sqlalchemy.orm import aliased
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.crosssection import collapse
 from crackwatch.daemon.store import (
+    KeptScan,
     break_history,
     break_series,
     history,
@@ -62,7 +63,9 @@ def fill(store: Store) -> None:
     (no change), one with no breaks, one scan measured again by a second method."""
     for i in range(6):
         for target in ("site/a", "site/b"):
-            scan = record_scan(store, target, T0 + i * HOUR, f"{target}/{i}", f"{i:064}", 1, None)
+            scan = record_scan(
+                store, KeptScan(target, T0 + i * HOUR, f"{target}/{i}", f"{i:064}", 1, None)
+            )
             breaks = [] if (target, i) == ("site/b", 2) else [
                 crack(0.0, 0.002 + 1e-5 * i, section=i != 1),
                 crack(0.05, 0.003, section=True),
@@ -166,7 +169,7 @@ def test_migration_0008_fills_what_recording_keeps(new_database) -> None:  # typ
         assert times == [(1, T0), (2, T0 + HOUR), (3, T0 + 2 * HOUR), (3, T0 + 2 * HOUR)]
         assert kept_methods(store) == counted_methods(store) == {"site/a": ("1", 3, 3, ("2", "1"))}
         # Recording after the migration carries the counts on.
-        scan = record_scan(store, "site/a", T0 + 5 * HOUR, "q", "0" * 64, 1, None)
+        scan = record_scan(store, KeptScan("site/a", T0 + 5 * HOUR, "q", "0" * 64, 1, None))
         record_measurements(store, scan, [crack(0.0, 0.002, section=False)], method="2")
         assert kept_methods(store) == counted_methods(store) == {"site/a": ("1", 3, 4, ("2", "1"))}
     finally:

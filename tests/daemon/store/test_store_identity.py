@@ -15,6 +15,7 @@ from sqlalchemy import select
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
+    KeptScan,
     Store,
     break_history,
     identity,
@@ -53,7 +54,9 @@ def crack(
 
 
 def scan(store: Store, day: int, breaks: list[MeasuredBreak]) -> list[str]:
-    scan_id = record_scan(store, "wall", T0 + day * DAY, f"s{day}.ptx", f"{day:064}", 10, None)
+    scan_id = record_scan(
+        store, KeptScan("wall", T0 + day * DAY, f"s{day}.ptx", f"{day:064}", 10, None)
+    )
     return record_measurements(store, scan_id, breaks)
 
 

@@ -21,6 +21,7 @@ from sqlalchemy import inspect, select, text
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.store import (
     DB_FILENAME,
+    KeptScan,
     current_revision,
     head_revision,
     history,
@@ -331,7 +332,10 @@ def test_first_release_database_upgrades_with_its_data(tmp_path: Path) -> None:
     when = dt.datetime(2026, 12, 16, 10, tzinfo=dt.UTC)
     settings = {"quality": "high"}
     scan = record_scan(
-        store, "panel-a", when, "s5.ptx", "e" * 64, 1000, 0.007, scanner="sim", settings=settings
+        store,
+        KeptScan(
+            "panel-a", when, "s5.ptx", "e" * 64, 1000, 0.007, scanner="sim", settings=settings
+        ),
     )
     assert record_measurements(store, scan, [crack(0.1), crack(0.0015), crack(0.3)]) == [
         "B2",
@@ -465,7 +469,10 @@ def test_packing_revision_converts_both_ways(database: str | Path) -> None:
     assert schema_diff(store) == []
     # Labels continue after the upgrade, on either backend.
     scan = record_scan(
-        store, "panel-a", dt.datetime(2026, 12, 16, 10, tzinfo=dt.UTC), "s5.ptx", "e" * 64, 1, None
+        store,
+        KeptScan(
+            "panel-a", dt.datetime(2026, 12, 16, 10, tzinfo=dt.UTC), "s5.ptx", "e" * 64, 1, None
+        ),
     )
     assert record_measurements(store, scan, [crack(0.1), crack(0.0015), crack(0.3)]) == [
         "B2",

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from crackwatch.daemon.pipeline import run_cycle
-from crackwatch.daemon.store import history, record_scan
+from crackwatch.daemon.store import KeptScan, history, record_scan
 from crackwatch.daemon.store.db import Store
 from crackwatch.daemon.store.results import (
     DEPTH_UNIT_M,
@@ -39,8 +39,10 @@ def test_depth_map_packs_to_ten_micrometres_and_keeps_the_holes() -> None:
 
 
 def test_results_are_kept_replaced_and_read(store: Store) -> None:
-    first = record_scan(store, "site/a", T0, "a", "0" * 64, 1, None)
-    later = record_scan(store, "site/a", T0 + dt.timedelta(hours=1), "b", "1" * 64, 1, None)
+    first = record_scan(store, KeptScan("site/a", T0, "a", "0" * 64, 1, None))
+    later = record_scan(
+        store, KeptScan("site/a", T0 + dt.timedelta(hours=1), "b", "1" * 64, 1, None)
+    )
     depth = DepthMap(np.array([[0.001, np.nan], [0.0, 0.002]]))
     doc = {"scan": {"rows": 2, "columns": 2}, "breaks": [{"id": "B1"}, {"id": "B2"}]}
     assert scan_result(store, first) is None

@@ -23,7 +23,7 @@ from fastapi.testclient import TestClient
 from webstore import DAYS, TARGET
 
 from crackwatch.daemon.cli import main
-from crackwatch.daemon.store import open_store, upgrade
+from crackwatch.daemon.store import KeptScan, open_store, upgrade
 from crackwatch.daemon.web.app import AppSettings, create_app
 from crackwatch.daemon.web.security import Guard, check_bind, is_loopback, read_token
 from crackwatch.drivers.errors import InputError
@@ -308,8 +308,8 @@ def test_a_fleet_target_named_site_slash_target_is_served(tmp_path: Path) -> Non
     line = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
     when = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
     for day in range(3):
-        scan = record_scan(store, "bridge/pier-3", when + dt.timedelta(days=day), f"s{day}",
-                           f"{day:064}", 1, None)  # fmt: skip
+        at = when + dt.timedelta(days=day)
+        scan = record_scan(store, KeptScan("bridge/pier-3", at, f"s{day}", f"{day:064}", 1, None))
         crack = MeasuredBreak(line, np.full(11, 0.002), 1e-4, 0.2, 0.004, 300)
         record_measurements(store, scan, [crack])
     store.close()

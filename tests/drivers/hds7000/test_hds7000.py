@@ -31,7 +31,7 @@ from crackwatch.drivers.errors import (
     ScannerError,
     ScannerTimeout,
 )
-from crackwatch.drivers.hds7000.driver import HDS7000Scanner
+from crackwatch.drivers.hds7000.driver import HDS7000Scanner, HDS7000Settings
 from crackwatch.drivers.scan import Scan
 from crackwatch.drivers.scanner import backend_options, make_scanner
 from crackwatch.sim.backend import SimScanner
@@ -70,7 +70,7 @@ def pty_instrument(faults: Faults | None = None) -> Iterator[PtyServer]:
 def driver(port: str, **options: float) -> HDS7000Scanner:
     settings: dict[str, float] = {"timeout_s": FAULT_TIMEOUT_S, "retries": 3, "backoff_s": 0.01}
     settings.update(options)
-    return HDS7000Scanner(port, **settings)  # type: ignore[arg-type]
+    return HDS7000Scanner(HDS7000Settings(port, **settings))  # type: ignore[arg-type]
 
 
 def assert_same_scan(got: Scan, want: Scan) -> None:
@@ -240,9 +240,9 @@ def test_url_query_builds_an_instrument_and_step_is_configured() -> None:
 def test_backend_options_are_the_factorys_keywords() -> None:
     assert {"port", "timeout_s", "retries", "step_mrad"} <= backend_options("hds7000")
     with pytest.raises(InputError, match="retries"):
-        HDS7000Scanner("loop://", retries=-1)
+        HDS7000Scanner(HDS7000Settings("loop://", retries=-1))
     with pytest.raises(InputError, match="timeout_s"):
-        HDS7000Scanner("loop://", timeout_s=0)
+        HDS7000Scanner(HDS7000Settings("loop://", timeout_s=0))
 
 
 def test_every_driver_error_is_a_scanner_error() -> None:
@@ -254,8 +254,8 @@ def test_every_driver_error_is_a_scanner_error() -> None:
 def test_serve_runs_until_stopped_and_announces_its_port() -> None:
     announced: queue.SimpleQueue[str] = queue.SimpleQueue()
     stop = threading.Event()
-    options = {"seed": 2, "faults": Faults(corrupt_every=6), "announce": announced.put}
-    thread = threading.Thread(target=serve, kwargs={**options, "stop": stop}, daemon=True)
+    options = {"faults": Faults(corrupt_every=6), "announce": announced.put, "stop": stop}
+    thread = threading.Thread(target=serve, args=(SimScanner(seed=2),), kwargs=options, daemon=True)
     thread.start()
     try:
         line = announced.get(timeout=10.0)
