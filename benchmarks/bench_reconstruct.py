@@ -88,6 +88,32 @@ def canonical(rows: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
 
 def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, faces_out: str) -> None:
     """Run one configuration and print one JSON line; its faces go to `faces_out` (.npy)."""
+    pts = scan_like_cloud(n, step_m, centred)
+    run = _runner(config, pts, alpha)
+    base_rss = peak_rss_mb()
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = run()
+    seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
+    peak = peak_rss_mb()
+    faces, info = _faces_of(config, pts, result)
+    if faces is not None:
+        np.save(faces_out, faces)
+    print(
+        json.dumps(
+            {
+                "seconds": seconds,
+                "cpu_seconds": cpu_seconds,
+                "peak_mb": peak,
+                "base_mb": base_rss,
+                "faces": None if faces is None else len(faces),
+                **info,
+            }
+        )
+    )
+
+
+def _runner(config: str, pts: npt.NDArray[np.float64], alpha: float) -> Callable[[], Any]:
+    """The timed call of `config` on `pts`, its imports and set-up done."""
     from scipy.spatial import Delaunay
 
     from crackwatch.daemon.alpha import (
@@ -97,9 +123,6 @@ def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, face
         small_pages,
     )
 
-    pts = scan_like_cloud(n, step_m, centred)
-    faces: npt.NDArray[np.int64] | None = None
-    info: dict[str, Any] = {}
     run: Callable[[], Any]
     if config == "delaunay":
         # The floors run under the engine's memory policy too (daemon/alpha/pages.py), so that
@@ -147,11 +170,16 @@ def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, face
     else:
         raise SystemExit(f"unknown configuration {config!r}")
 
-    base_rss = peak_rss_mb()
-    t0, c0 = time.perf_counter(), time.process_time()
-    result = run()
-    seconds, cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
-    peak = peak_rss_mb()
+    return run
+
+
+def _faces_of(
+    config: str, pts: npt.NDArray[np.float64], result: Any
+) -> tuple[npt.NDArray[np.int64] | None, dict[str, Any]]:
+    """The faces of a configuration's result as rows of input point indices (None for
+    the bare Delaunay runs), with what else it reports."""
+    faces: npt.NDArray[np.int64] | None = None
+    info: dict[str, Any] = {}
     if config in OURS:
         faces = np.sort(np.asarray(result.mesh.faces, dtype=np.int64), axis=1)
         info = {
@@ -168,20 +196,7 @@ def worker(config: str, n: int, alpha: float, step_m: float, centred: bool, face
     elif config == "pymeshlab":
         mesh = result.current_mesh()
         faces, info["match_m"] = to_input_faces(pts, mesh.vertex_matrix(), mesh.face_matrix())
-    if faces is not None:
-        np.save(faces_out, faces)
-    print(
-        json.dumps(
-            {
-                "seconds": seconds,
-                "cpu_seconds": cpu_seconds,
-                "peak_mb": peak,
-                "base_mb": base_rss,
-                "faces": None if faces is None else len(faces),
-                **info,
-            }
-        )
-    )
+    return faces, info
 
 
 def available(config: str) -> bool:

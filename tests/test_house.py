@@ -87,3 +87,53 @@ def test_no_module_is_longer_than_a_reader_holds():
         if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES
     }
     assert long == {}
+
+
+MAX_FUNCTION_LINES = 80
+# Functions let past MAX_FUNCTION_LINES, each with the reason. An entry whose function
+# is gone or has come under the limit fails the test too, so the list only shrinks.
+LONG_FUNCTIONS = {
+    # Being rewritten with its module by the width work, which splits it (as the
+    # per-file ruff ignore in pyproject.toml for its long parameter list goes with it).
+    "daemon/measure/profile.py::measure_path",
+}
+
+
+def function_lengths() -> dict[str, int]:
+    """Lines of every function in the source, the benchmarks and the tests."""
+    lengths = {}
+    for folder in (*FOLDERS, "benchmarks", "tests"):
+        for path in sorted((ROOT / folder).rglob("*.py")):
+            if "migrations" not in path.parts:
+                lengths |= lengths_in(path.read_text(), path.relative_to(ROOT).as_posix())
+    return lengths
+
+
+def lengths_in(source: str, where: str) -> dict[str, int]:
+    """Lines of each function of `source` (def line to its last line; methods and nested
+    functions too, each on its own) by where::qualified name."""
+    lengths = {}
+    stack: list[tuple[ast.AST, str]] = [(ast.parse(source), "")]
+    while stack:
+        node, prefix = stack.pop()
+        for child in ast.iter_child_nodes(node):
+            name = prefix
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                name = f"{prefix}{child.name}."
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                assert child.end_lineno is not None
+                lengths[f"{where}::{name[:-1]}"] = child.end_lineno - child.lineno + 1
+            stack.append((child, name))
+    return lengths
+
+
+def test_no_function_is_longer_than_a_reader_holds():
+    long = {name: n for name, n in function_lengths().items() if n > MAX_FUNCTION_LINES}
+    assert {name: n for name, n in long.items() if name not in LONG_FUNCTIONS} == {}
+    assert LONG_FUNCTIONS - set(long) == set(), "no longer long: take it off LONG_FUNCTIONS"
+
+
+def test_function_lengths_count_methods_and_nested_functions_whole():
+    source = "class A:\n    def f(self):\n        def g():\n" + "            pass\n" * 90
+    source += "\n\nasync def h():\n    pass\n"
+    assert lengths_in(source, "x.py") == {"x.py::A.f": 92, "x.py::A.f.g": 91, "x.py::h": 2}

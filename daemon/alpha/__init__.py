@@ -137,20 +137,23 @@ def alpha_shape(  # noqa: PLR0913 - the front takes each knob a caller turns; th
         # The untiled complex keeps its own copy: the mesh must not change with the input.
         pts = pts.copy() if pts is points else pts
         cx = complex_of(pts, chosen, opts.qhull_options)
-        if chosen_mode == "surface":
-            return _surface(cx, value, opts)
-        if value == "auto":
-            found, steps = cx.auto(
-                opts.lam, opts.mu, opts.max_components, opts.manifold, opts.max_outside
-            )
-            return cx.shape(found, lam=opts.lam, mu=opts.mu, search=steps, count_components=True)
-        return cx.shape(value, lam=opts.lam, mu=opts.mu)
+        return _surface(cx, value, opts) if chosen_mode == "surface" else _solid(cx, value, opts)
     count = (os.cpu_count() or 1) if n_workers is None else n_workers
     layout: Tiles = "auto" if tiles is None else tiles
     with tile_runner(count, dask_address) as runner:
         if value == "auto":
             return tiled_auto_shape(pts, layout, runner, chosen, opts)
         return tiled_shape(pts, value, layout, runner, chosen, opts)
+
+
+def _solid(cx: AlphaComplex, alpha: float | Literal["auto"], opts: AlphaOptions) -> AlphaShape:
+    """mode="solid" on the untiled complex."""
+    if alpha == "auto":
+        found, steps = cx.auto(
+            opts.lam, opts.mu, opts.max_components, opts.manifold, opts.max_outside
+        )
+        return cx.shape(found, lam=opts.lam, mu=opts.mu, search=steps, count_components=True)
+    return cx.shape(alpha, lam=opts.lam, mu=opts.mu)
 
 
 def _surface(cx: AlphaComplex, alpha: float | Literal["auto"], opts: AlphaOptions) -> AlphaShape:

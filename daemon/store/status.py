@@ -10,7 +10,7 @@ from __future__ import annotations
 import datetime as dt
 from typing import Any
 
-from sqlalchemy import case, func, select
+from sqlalchemy import Select, case, func, select
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
@@ -27,6 +27,43 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
     history and alerts read, methods.py; None before any measurement),
     method_scans (the scans it measured) and measured_scans (by any method).
     """
+
+    query = _status_query()
+    with use_session(store, write=False) as session:
+        rows = session.execute(query).mappings().all()
+        last_errors = dict(
+            session.execute(
+                select(ScanRecord.target_id, ScanRecord.error)
+                .where(ScanRecord.status == "failed")
+                .order_by(ScanRecord.time)
+            ).all()
+        )
+        methods = active_methods(session)
+    return [
+        {
+            "target": r["name"],
+            "interval_s": r["interval_s"],
+            "no_scan_intervals": r["no_scan_intervals"],
+            "scans": r["scans"] or 0,
+            "processed": r["processed"] or 0,
+            "failed": r["failed"] or 0,
+            "kept": r["kept"] or 0,
+            "last_scan": None if r["last_scan"] is None else str(r["last_scan"]),
+            "breaks": r["breaks"] or 0,
+            "merged_breaks": r["merged_breaks"] or 0,
+            "open_alerts": r["open_alerts"] or 0,
+            "last_error": last_errors.get(r["id"]),
+            "method": None if r["name"] not in methods else methods[r["name"]].method,
+            "method_scans": 0 if r["name"] not in methods else methods[r["name"]].scans,
+            "measured_scans": 0 if r["name"] not in methods else methods[r["name"]].measured_scans,
+        }
+        for r in rows
+    ]
+
+
+def _status_query() -> Select[Any]:
+    """Per target (by name): its scans counted by status and its latest, its active and
+    merged breaks, its open alerts."""
 
     def count(state: str) -> Any:
         return func.sum(case((ScanRecord.status == state, 1), else_=0))
@@ -58,7 +95,7 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
         .group_by(Alert.target_id)
         .subquery()
     )
-    query = (
+    return (
         select(
             Target.id,
             Target.name,
@@ -74,36 +111,6 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
         .outerjoin(alerts, alerts.c.target_id == Target.id)
         .order_by(Target.name)
     )
-    with use_session(store, write=False) as session:
-        rows = session.execute(query).mappings().all()
-        last_errors = dict(
-            session.execute(
-                select(ScanRecord.target_id, ScanRecord.error)
-                .where(ScanRecord.status == "failed")
-                .order_by(ScanRecord.time)
-            ).all()
-        )
-        methods = active_methods(session)
-    return [
-        {
-            "target": r["name"],
-            "interval_s": r["interval_s"],
-            "no_scan_intervals": r["no_scan_intervals"],
-            "scans": r["scans"] or 0,
-            "processed": r["processed"] or 0,
-            "failed": r["failed"] or 0,
-            "kept": r["kept"] or 0,
-            "last_scan": None if r["last_scan"] is None else str(r["last_scan"]),
-            "breaks": r["breaks"] or 0,
-            "merged_breaks": r["merged_breaks"] or 0,
-            "open_alerts": r["open_alerts"] or 0,
-            "last_error": last_errors.get(r["id"]),
-            "method": None if r["name"] not in methods else methods[r["name"]].method,
-            "method_scans": 0 if r["name"] not in methods else methods[r["name"]].scans,
-            "measured_scans": 0 if r["name"] not in methods else methods[r["name"]].measured_scans,
-        }
-        for r in rows
-    ]
 
 
 def last_scan_times(store: Store | Session) -> dict[str, dt.datetime]:
