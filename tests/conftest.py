@@ -1,4 +1,5 @@
-"""Shared fixtures: the store on SQLite and on a throw-away PostgreSQL server, the default scene.
+"""Shared fixtures: the store on SQLite and on a throw-away PostgreSQL server, the default scene,
+the dashboard's filled state directory.
 
 `store` (and `database`, what it is opened from) runs each test that takes it
 twice: on a SQLite file in a fresh state directory and on an empty database
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from pg_server import PgServer, ServerUnavailable
+from webstore import fill_store
 
 from crackwatch.daemon.store import Store, open_store, upgrade
 from crackwatch.sim.scene import Scene, default_scene
@@ -86,3 +88,15 @@ def store(database: str | Path) -> Iterator[Store]:
 def scene() -> Scene:
     """The default scene (sim/scenes/default.toml)."""
     return default_scene()
+
+
+@pytest.fixture(scope="session")
+def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A state directory of daily scans of a widening break with its alert (webstore.py),
+    for the dashboard and the exports; tests that write copy it."""
+    state = tmp_path_factory.mktemp("web") / "state"
+    store = open_store(state)
+    upgrade(store)
+    fill_store(store, state)
+    store.close()
+    return state

@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import datetime as dt
-from collections.abc import Iterator
 from pathlib import Path
-
-import pytest
 
 from crackwatch.daemon.cli import main
 from crackwatch.daemon.config import Config, TargetConfig
 from crackwatch.daemon.idle import IDLE_FILE, idle_tallies, note_idle
 from crackwatch.daemon.scheduler import Daemon
-from crackwatch.daemon.store import Store, open_store, upgrade
+from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.cycles import cycle_counts
 from crackwatch.drivers.errors import NoNewScan, ScannerTimeout
 from crackwatch.drivers.folder import FolderScanner, FolderSettings
@@ -27,17 +24,10 @@ def _daemon(store: Store, state: Path, watch: Path, cycles: int) -> Daemon:
     return Daemon(Config(targets=(target,)), state, store, max_cycles=cycles)
 
 
-@pytest.fixture
-def sqlite(tmp_path: Path) -> Iterator[Store]:
-    """The state directory's own SQLite: what `crackwatch status --state-dir` reads."""
-    store = open_store(tmp_path / "state")
-    upgrade(store)
-    yield store
-    store.close()
-
-
-def test_an_empty_folder_is_idle_not_failed(tmp_path: Path, sqlite: Store, scene, capsys) -> None:
-    store = sqlite
+def test_an_empty_folder_is_idle_not_failed(
+    tmp_path: Path, sqlite_store: Store, scene, capsys
+) -> None:
+    store = sqlite_store
     watch, state = tmp_path / "watch", tmp_path / "state"
     watch.mkdir()
     daemon = _daemon(store, state, watch, 3)
@@ -80,11 +70,11 @@ def test_a_damaged_tally_starts_again(tmp_path: Path) -> None:
 
 
 def test_status_warns_when_scans_stop_even_without_the_daemon(
-    tmp_path: Path, sqlite: Store, scene, capsys
+    tmp_path: Path, sqlite_store: Store, scene, capsys
 ) -> None:
     from crackwatch.daemon.pipeline import run_cycle
 
-    store = sqlite
+    store = sqlite_store
     state = tmp_path / "state"
     old = dt.datetime.now(dt.UTC) - dt.timedelta(hours=5)
     with SimScanner(scene=scene, step_mrad=6.0, clock=lambda: old) as sim:

@@ -8,21 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 from sqlalchemy import select
-from webstore import DAYS, START, TARGET, fill_store
+from webstore import DAYS, START, TARGET
 
 from crackwatch.daemon.cli import main
-from crackwatch.daemon.store import open_store, upgrade
+from crackwatch.daemon.store import open_store
 from crackwatch.daemon.store.models import Break, Measurement, ScanRecord
 
 
-@pytest.fixture(scope="module")
-def state(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    state = tmp_path_factory.mktemp("export") / "state"
-    store = open_store(state)
-    upgrade(store)
-    fill_store(store, state)
-    store.close()
-    return state
+@pytest.fixture
+def state(filled: Path) -> Path:
+    """The session's filled state directory: the exports only read it."""
+    return filled
 
 
 def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:

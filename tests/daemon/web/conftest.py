@@ -1,4 +1,4 @@
-"""The dashboard tests' store: filled once per session (webstore.py), copied per test."""
+"""The dashboard tests' store: the session's filled one (tests/conftest.py), copied per test."""
 
 from __future__ import annotations
 
@@ -6,20 +6,6 @@ import shutil
 from pathlib import Path
 
 import pytest
-from webstore import fill_store
-
-from crackwatch.daemon.store import open_store, upgrade
-
-
-@pytest.fixture(scope="session")
-def filled(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Daily scans of a widening break with its alert; the tests only read it."""
-    state = tmp_path_factory.mktemp("web") / "state"
-    store = open_store(state)
-    upgrade(store)
-    fill_store(store, state)
-    store.close()
-    return state
 
 
 @pytest.fixture
