@@ -190,6 +190,14 @@ def run_demo(
 
         daemon = Daemon(config, state_dir, store, scanner_factory=scanner_for, max_cycles=cycles)
         daemon.run()
+    _report(store, state_dir, scene, start, instrument.injected["disconnects"], daemon)
+
+
+def _report(
+    store: Store, state_dir: Path, scene: Scene, start: dt.datetime, lost: int, daemon: Daemon
+) -> None:
+    """What the demo prints once its cycles have run: the measured histories, the
+    simulated truth, the injected fault (`lost` scans), the open alerts."""
     for target in (DEMO_TARGET, WIRE_TARGET):
         rows = history(store, target=target, since=start)
         print()
@@ -201,7 +209,7 @@ def run_demo(
     print(truth_table(scene, sorted({r.time for r in rows})))
     print()
     print(
-        f"injected fault: the virtual instrument lost {instrument.injected['disconnects']} "
+        f"injected fault: the virtual instrument lost {lost} "
         f"scan(s) mid-transfer; failed cycles: {sum(daemon.failures.values())}"
     )
     print(alerts_text(open_alerts(store)))
