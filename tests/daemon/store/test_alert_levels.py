@@ -15,6 +15,7 @@ from crackwatch.daemon.notifications.outbox import Notifier
 from crackwatch.daemon.scheduler import Daemon
 from crackwatch.daemon.store import (
     AlertThresholds,
+    KeptScan,
     Store,
     check_alerts,
     open_alerts,
@@ -44,7 +45,8 @@ def crack(width_mm: float, sigma_mm: float = 0.1) -> MeasuredBreak:
 
 def scan_of(store: Store, day: int, width_mm: float, target: str = "wall") -> int:
     scan = record_scan(
-        store, target, T0 + dt.timedelta(days=day), f"{target}{day}.ptx", f"{day:064}", 10, None
+        store,
+        KeptScan(target, T0 + dt.timedelta(days=day), f"{target}{day}.ptx", f"{day:064}", 10, None),
     )
     record_measurements(store, scan, [crack(width_mm)])
     return scan

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from crackwatch.daemon.cli import main
-from crackwatch.daemon.store import Store, mark_scan, open_alerts, record_scan
+from crackwatch.daemon.store import KeptScan, Store, mark_scan, open_alerts, record_scan
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle, start_cycle
 from crackwatch.daemon.store.health import (
     HealthSettings,
@@ -30,7 +30,8 @@ SETTINGS = HealthSettings(no_scan_intervals=2.0, unreachable_cycles=3, min_point
 def scan(store: Store, hours: float, points: int = 1000, target: str = "wall") -> int:
     when = T0 + hours * HOUR
     return record_scan(
-        store, target, when, f"{hours}.ptx", "0" * 64, points, 0.007, scanner="HDS7000 #42"
+        store,
+        KeptScan(target, when, f"{hours}.ptx", "0" * 64, points, 0.007, scanner="HDS7000 #42"),
     )
 
 
@@ -152,7 +153,7 @@ def test_status_shows_health_with_the_daemon_dead(
     store = open_store(state)
     upgrade(store)
     now = dt.datetime.now(dt.UTC)
-    record_scan(store, "wall", now - 5 * HOUR, "a.ptx", "0" * 64, 1000, 0.007)
+    record_scan(store, KeptScan("wall", now - 5 * HOUR, "a.ptx", "0" * 64, 1000, 0.007))
     set_schedule(store, "wall", 3600.0, 2.0)  # the daemon scheduled it, then died
     for _ in range(3):
         fail_cycle(store, start_cycle(store, "wall"), "no answer", attempts=3)
@@ -187,7 +188,9 @@ def test_the_daemon_raises_no_scan_while_its_folder_stays_empty(
     watch = tmp_path / "watch"
     watch.mkdir()
     now = dt.datetime.now(dt.UTC)
-    old = record_scan(store, "wall", now - dt.timedelta(seconds=30), "o.ptx", "0" * 64, 1000, None)
+    old = record_scan(
+        store, KeptScan("wall", now - dt.timedelta(seconds=30), "o.ptx", "0" * 64, 1000, None)
+    )
     mark_scan(store, old, "processed")
     target = TargetConfig(
         "wall", "folder", interval_s=0.2, scanner={"folder": str(watch), "stable_s": 0}
