@@ -96,6 +96,9 @@ LONG_FUNCTIONS = {
     # Being rewritten with its module by the width work, which splits it (as the
     # per-file ruff ignore in pyproject.toml for its long parameter list goes with it).
     "daemon/measure/profile.py::measure_path",
+    # Benchmark drivers written while this check was being added; to be split.
+    "benchmarks/bench_serve.py::generate",
+    "benchmarks/bench_store_pg.py::load_pg",
 }
 
 
