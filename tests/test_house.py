@@ -93,9 +93,6 @@ MAX_FUNCTION_LINES = 80
 # Functions let past MAX_FUNCTION_LINES, each with the reason. An entry whose function
 # is gone or has come under the limit fails the test too, so the list only shrinks.
 LONG_FUNCTIONS = {
-    # Being rewritten with its module by the width work, which splits it (as the
-    # per-file ruff ignore in pyproject.toml for its long parameter list goes with it).
-    "daemon/measure/profile.py::measure_path",
     # Benchmark drivers written while this check was being added; to be split.
     "benchmarks/bench_serve.py::generate",
     "benchmarks/bench_store_pg.py::load_pg",
