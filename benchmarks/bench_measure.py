@@ -33,7 +33,7 @@ from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.sim.backend import BEAMS
 from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Groove, Scene, builtin_scene, default_scene
-from crackwatch.sim.score import score, summarize
+from scoring import score, summarize
 
 
 def _groove(centre, angle_deg, length, width, depth) -> Groove:

@@ -20,7 +20,7 @@ from crackwatch.daemon.pipeline import analyze
 from crackwatch.sim.backend import BEAMS
 from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Groove, Scene, default_scene
-from crackwatch.sim.score import score
+from scoring import score
 
 
 def _shaped(

@@ -35,7 +35,7 @@ from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.formats import read_scan
 from crackwatch.drivers.scan import Scan
 from crackwatch.sim.instrument import simulate_scan
-from crackwatch.sim.score import Score, score
+from scoring import Score, score
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_measure import scenes

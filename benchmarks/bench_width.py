@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.drivers.ptx import read_ptx_scans
-from crackwatch.sim.score import BUFFER_M, densify
+from scoring import BUFFER_M, densify
 
 
 def _load(path: Path) -> ModuleType:

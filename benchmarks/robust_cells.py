@@ -2,7 +2,7 @@
 
 A cell is a condition (a `crackwatch.sim.variations.Variation` on our simulator, or a
 set of tlsgen options) scanned on a few seeds; every true break of every scan is scored
-with the buffer method (`crackwatch.sim.score`, 5 mm): width error = median of the
+with the buffer method (`benchmarks/scoring.py`, 5 mm): width error = median of the
 extracted break's width profile minus the true median width over the stretch it covers.
 `judge` divides the cell's errors by the targets that apply to its step and range:
 
@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from crackwatch.sim.score import score
+from scoring import score
 
 WIDTH_TARGET_MM = 0.25
 DEPTH_TARGET_MM = 0.5

@@ -3,7 +3,7 @@
 tlsgen (its README: the team's shared validation folder) is not ours and is not copied
 here: its path is an argument, and it is loaded from there as a module. Each scan goes
 through its PTX text and crackwatch's own PTX reader, as a user's file would; its truth
-is converted to the scorer's format (`crackwatch.sim.score`): each crack's `centerline`
+is converted to the scorer's format (`benchmarks/scoring.py`): each crack's `centerline`
 (scanner frame, on the face) with its `width_profile_mm` and `depth_profile_mm` in metres.
 A series day d is scanned at the start time plus d days (PTX carries no time).
 

@@ -19,8 +19,8 @@ from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.formats import read_scan
 from crackwatch.drivers.loading import cloud_scan
 from crackwatch.drivers.scan import Scan
-from crackwatch.sim.score import score
 from crackwatch.sim.truth import Truth
+from scoring import score
 
 TURN = Rotation.from_euler("zyx", [33, 5, -4], degrees=True).as_matrix()
 

@@ -26,8 +26,8 @@ from crackwatch.daemon.measure.family import (
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.sim.instrument import HDS7000, simulate_scan
 from crackwatch.sim.scene import Groove, Panel, Scene, default_scene
-from crackwatch.sim.score import score
 from crackwatch.sim.variations import Variation
+from scoring import score
 
 SIGMA_M = 0.94e-3
 SHAPES = {

@@ -20,7 +20,7 @@ from crackwatch.daemon.pipeline import analyze
 from crackwatch.sim.backend import BEAMS
 from crackwatch.sim.instrument import simulate_scan
 from crackwatch.sim.scene import Groove, Scene
-from crackwatch.sim.score import BUFFER_M, densify
+from scoring import BUFFER_M, densify
 
 SPACING = 0.001
 PARENT_HEADING = math.atan2(0.03, 0.22)

@@ -74,6 +74,20 @@ def chromium_driver(width: int = 1280, height: int = 1400) -> Iterator[Any]:
         driver.quit()
 
 
+def click_and_load(driver: Any, element: Any, timeout_s: float = 30.0) -> None:
+    """Click `element` (a link or a form's button) and wait until the page it leads to has
+    loaded: the old document gone and the new one complete. Reading the page straight after
+    a click races the navigation (an empty page, or nodes of the old document)."""
+    from selenium.webdriver.support import expected_conditions
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    old = driver.find_element("tag name", "html")
+    element.click()
+    wait = WebDriverWait(driver, timeout_s)
+    wait.until(expected_conditions.staleness_of(old))
+    wait.until(lambda d: d.execute_script("return document.readyState") == "complete")
+
+
 def screenshot(driver: Any, tmp_path: Path, name: str) -> Path:
     """Save a full-page PNG under tmp_path, and under $CRACKWATCH_SCREENSHOT_DIR when set."""
     height = driver.execute_script("return document.documentElement.scrollHeight")

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from browser import chromium_driver, screenshot, serving
+from browser import chromium_driver, click_and_load, screenshot, serving
 from sqlalchemy import text
 from webstore import TARGET
 
@@ -34,7 +34,7 @@ def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:
         assert "mm/day" in body or "rate" in body
         screenshot(driver, tmp_path, "dashboard-index")
 
-        driver.find_element(By.LINK_TEXT, "B1").click()
+        click_and_load(driver, driver.find_element(By.LINK_TEXT, "B1"))
         assert f"{TARGET} B1" in driver.find_element(By.TAG_NAME, "h1").text
         plot = driver.find_element(By.CSS_SELECTOR, "svg.plot")
         assert plot.find_elements(By.CSS_SELECTOR, "path.band")
@@ -43,7 +43,7 @@ def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:
         assert "mm/day" in driver.find_element(By.TAG_NAME, "body").text
         screenshot(driver, tmp_path, "dashboard-break")
 
-        driver.find_element(By.CSS_SELECTOR, "table a[href^='/scans/']").click()
+        click_and_load(driver, driver.find_element(By.CSS_SELECTOR, "table a[href^='/scans/']"))
         depth = driver.find_element(By.CSS_SELECTOR, "svg.depthmap")
         drawn = depth.find_elements(By.CSS_SELECTOR, "g.break")
         labels = [g.get_attribute("data-break") for g in drawn]
@@ -65,10 +65,10 @@ def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:
         screenshot(driver, tmp_path, "dashboard-scan")
 
         driver.get(url)
-        driver.find_element(By.CSS_SELECTOR, "div.alert button").click()
+        click_and_load(driver, driver.find_element(By.CSS_SELECTOR, "div.alert button"))
         body = driver.find_element(By.TAG_NAME, "body").text
         assert "no open alerts" in body
-        driver.find_element(By.LINK_TEXT, "B1").click()
+        click_and_load(driver, driver.find_element(By.LINK_TEXT, "B1"))
         assert "acknowledged" in driver.find_element(By.TAG_NAME, "body").text
     assert " 500" not in log.read_text()
 
@@ -83,7 +83,7 @@ def test_token_login_then_ack(state: Path, tmp_path: Path) -> None:
     token_file.chmod(0o600)
     with serving(state, "--token-file", str(token_file)) as (url, log), chromium_driver() as driver:
         driver.get(url)
-        driver.find_element(By.CSS_SELECTOR, "div.alert button").click()
+        click_and_load(driver, driver.find_element(By.CSS_SELECTOR, "div.alert button"))
         assert "Log in" in driver.find_element(By.TAG_NAME, "h1").text
         field = driver.find_element(By.NAME, "token")
         field.send_keys("not-the-token-at-all")
@@ -92,7 +92,7 @@ def test_token_login_then_ack(state: Path, tmp_path: Path) -> None:
         field = driver.find_element(By.NAME, "token")
         field.send_keys(token)
         field.submit()
-        driver.find_element(By.CSS_SELECTOR, "div.alert button").click()
+        click_and_load(driver, driver.find_element(By.CSS_SELECTOR, "div.alert button"))
         assert "no open alerts" in driver.find_element(By.TAG_NAME, "body").text
         assert token not in driver.page_source
         screenshot(driver, tmp_path, "dashboard-after-login")
@@ -150,7 +150,7 @@ def test_tiers_and_health_alerts_as_a_person_sees_them(state: Path, tmp_path: Pa
         assert "no scan for" in body and "intervals" in body
         screenshot(driver, tmp_path, "dashboard-health")
 
-        by_kind["unreachable:alarm"].find_element(By.TAG_NAME, "button").click()
+        click_and_load(driver, by_kind["unreachable:alarm"].find_element(By.TAG_NAME, "button"))
         kinds = [
             a.get_attribute("data-kind") for a in driver.find_elements(By.CSS_SELECTOR, "div.alert")
         ]

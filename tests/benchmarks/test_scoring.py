@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from crackwatch.sim.score import score
+from scoring import score
 
 
 def _truth() -> dict[str, object]:
