@@ -341,41 +341,28 @@ def alert_by_id(store: Store, alert_id: int) -> AlertView | None:
     return None if row is None else AlertView(*row)
 
 
+def _scan_query() -> Any:
+    """A ScanView's columns, each scan with its target's name."""
+    return select(
+        ScanRecord.id,
+        Target.name,
+        ScanRecord.time,
+        ScanRecord.status,
+        ScanRecord.n_points,
+        ScanRecord.path,
+        ScanRecord.error,
+    ).join(Target, Target.id == ScanRecord.target_id)
+
+
 def recent_scans(store: Store, target: str, limit: int = 20) -> list[ScanView]:
     """The target's latest scans, newest first."""
-    query = (
-        select(
-            ScanRecord.id,
-            Target.name,
-            ScanRecord.time,
-            ScanRecord.status,
-            ScanRecord.n_points,
-            ScanRecord.path,
-            ScanRecord.error,
-        )
-        .join(Target, Target.id == ScanRecord.target_id)
-        .where(Target.name == target)
-        .order_by(ScanRecord.time.desc())
-        .limit(limit)
-    )
+    query = _scan_query().where(Target.name == target).order_by(ScanRecord.time.desc()).limit(limit)
     with use_session(store, write=False) as session:
         return [ScanView(*row) for row in session.execute(query).all()]
 
 
 def scan_by_id(store: Store, scan_id: int) -> ScanView | None:
-    query = (
-        select(
-            ScanRecord.id,
-            Target.name,
-            ScanRecord.time,
-            ScanRecord.status,
-            ScanRecord.n_points,
-            ScanRecord.path,
-            ScanRecord.error,
-        )
-        .join(Target, Target.id == ScanRecord.target_id)
-        .where(ScanRecord.id == scan_id)
-    )
+    query = _scan_query().where(ScanRecord.id == scan_id)
     with use_session(store, write=False) as session:
         row = session.execute(query).first()
     return None if row is None else ScanView(*row)
