@@ -84,7 +84,15 @@ def edge_keys(edges: IndexArray) -> npt.NDArray[np.int64]:
 
 def face_edges(faces: IndexArray) -> IndexArray:
     """(3 f, 2) the edges of (f, 3) faces, each with its ends sorted."""
-    return np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    # Each face against itself rotated by one corner, ends ordered by minimum and maximum:
+    # numpy's sort along a two-long axis costs several times more.
+    rotated = np.empty_like(faces)
+    rotated[:, :2] = faces[:, 1:]
+    rotated[:, 2] = faces[:, 0]
+    edges = np.empty((faces.shape[0], 3, 2), dtype=faces.dtype)
+    np.minimum(faces, rotated, out=edges[:, :, 0])
+    np.maximum(faces, rotated, out=edges[:, :, 1])
+    return edges.reshape(-1, 2)
 
 
 def count_overused(keys: npt.NDArray[np.int64]) -> int:
