@@ -116,9 +116,6 @@ class Config:
         """The thresholds `target` is checked against."""
         return self.alerts if target.alerts is None else target.alerts
 
-    def target_alerts(self) -> dict[str, AlertThresholds]:
-        return {t.name: self.alerts_of(t) for t in self.targets}
-
 
 _TOP_KEYS = {"state_dir", "database_url", "log_level", "target", "alerts", "notify", "health"}
 _TARGET_KEYS = {
