@@ -5,7 +5,8 @@ at the time the clock gives, so a fake clock makes a growing groove grow; the tr
 the last scan is kept in `last_truth`. The `beam` option picks the beam model: "ideal"
 (one exact ray per beam, the default) or "hds7000" (the card's Gaussian footprint with
 64 sub-rays, mixed pixels, power-dependent noise and dropouts). No serial link, no timing
-of a real scan (the virtual instrument on a pty or TCP port is another module).
+of a real scan (the virtual instrument on a pty or TCP port is another module). The `move`
+setting moves the scanner between its scans (`crackwatch.sim.moves`).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from crackwatch.drivers.errors import InputError, ScannerError
 from crackwatch.drivers.scan import Scan
 from crackwatch.drivers.scanner import Scanner, register_backend
 from crackwatch.sim.instrument import HDS7000, ScanOptions, simulate_scan
+from crackwatch.sim.moves import ScannerMove
 from crackwatch.sim.optics import BeamProfile
 from crackwatch.sim.scene import Scene, default_scene, load_scene
 from crackwatch.sim.truth import Truth
@@ -39,7 +41,8 @@ class SimScanner(Scanner):
     Options: `scene` (a Scene, a TOML path or built-in scene name, or None for the default
     scene), `step_mrad` (angular step) or `preset` (a named step of the HDS 7000 profile,
     which wins), `seed` (noise; combined with each scan's time), `clock` (returns the
-    current timezone-aware UTC time), `beam` ("ideal", "hds7000" or a `BeamProfile`).
+    current timezone-aware UTC time), `beam` ("ideal", "hds7000" or a `BeamProfile`),
+    and through `configure`, `move` (where the scanner stands at each of its scans).
     """
 
     def __init__(
@@ -62,6 +65,8 @@ class SimScanner(Scanner):
         self.step_rad = HDS7000.step_rad(preset) if preset is not None else _step_rad(step_mrad)
         self.beam = _beam(beam)
         self.last_truth: Truth | None = None
+        self.move = ScannerMove()
+        self.scans_taken = 0
         self._connected = False
 
     def connect(self) -> None:
@@ -74,9 +79,10 @@ class SimScanner(Scanner):
         return {"ready": self._connected, "simulated": True}
 
     def configure(self, **settings: Any) -> None:
-        """Accepts `step_mrad`, `preset` and `window_rad` (az_min, az_max, el_min, el_max
-        or None; within the HDS 7000's field of view)."""
-        unknown = set(settings) - {"step_mrad", "preset", "window_rad"}
+        """Accepts `step_mrad`, `preset`, `window_rad` (az_min, az_max, el_min, el_max
+        or None; within the HDS 7000's field of view) and `move` (a `ScannerMove`, counted
+        from the next scan)."""
+        unknown = set(settings) - {"step_mrad", "preset", "window_rad", "move"}
         if unknown:
             raise InputError(f"sim scanner: unknown setting(s) {', '.join(sorted(unknown))}")
         if "step_mrad" in settings:
@@ -88,6 +94,11 @@ class SimScanner(Scanner):
             if window is not None:
                 HDS7000.check_window(window)
             self.window_rad = window
+        if "move" in settings:
+            move = settings["move"]
+            if not isinstance(move, ScannerMove):
+                raise InputError(f"sim scanner: move must be a ScannerMove, got {move!r}")
+            self.move, self.scans_taken = move, 0
 
     def scan(self) -> Scan:
         if not self._connected:
@@ -95,14 +106,18 @@ class SimScanner(Scanner):
         at = self.clock()
         if not isinstance(at, dt.datetime) or at.tzinfo is None:
             raise ScannerError(f"sim scanner: clock returned {at!r}, not an aware datetime")
+        pose_rad, position_m = self.move.pose(self.scans_taken, self.seed)
         scan, self.last_truth = simulate_scan(
             self.scene,
             at,
             step_rad=self.step_rad,
             seed=self.seed,
             beam=self.beam,
-            options=ScanOptions(window_rad=self.window_rad),
+            options=ScanOptions(
+                pose_rad=pose_rad, position_m=position_m, window_rad=self.window_rad
+            ),
         )
+        self.scans_taken += 1
         return scan
 
     def close(self) -> None:

@@ -2,7 +2,9 @@
 
 One scan writes a PTX file (`--out`) and optionally its truth (`--truth`). With
 `--series N` the scans of a series go to the directory `--out` as scan_000.ptx ...
-with truth_000.json ... beside them (the truth is what a series is for). Variations
+with truth_000.json ... beside them (the truth is what a series is for); `--move-*` and
+`--drift-*` move the scanner between its scans, `--surroundings` gives the panel a floor
+and a side wall to register on. Variations
 (`crackwatch.sim.variations`) are named options: `--section`, `--intensity` and
 `--mixing` take NAME or NAME,key=value,...; the rest are numbers in their unit. Errors
 are `InputError`s naming the option; nothing is written before every option is valid.
@@ -55,6 +57,18 @@ def add_scan_arguments(s: argparse.ArgumentParser) -> None:
         "--jitter-pose-mrad", type=float, default=0.0,
         help="series: scanner rotation between scans, up to 0.2 mrad",
     )  # fmt: skip
+    s.add_argument(
+        "--move-after", type=int, metavar="K",
+        help="series: the scanner jumps before scan K (0-based) by --move-mrad and --move-mm",
+    )  # fmt: skip
+    s.add_argument("--move-mrad", type=float, default=0.0, help="series: the jump's turn, mrad")
+    s.add_argument("--move-mm", type=float, default=0.0, help="series: the jump's shift, mm")
+    s.add_argument("--drift-mrad", type=float, default=0.0, help="series: turn per scan, mrad")
+    s.add_argument("--drift-mm", type=float, default=0.0, help="series: shift per scan, mm")
+    s.add_argument(
+        "--surroundings", action="store_true",
+        help="a floor below the panel and a wall left of it (what registration holds on to)",
+    )  # fmt: skip
 
 
 def variation_of(args: argparse.Namespace) -> Variation:
@@ -77,17 +91,23 @@ def run_scan(args: argparse.Namespace) -> int:
     from crackwatch.sim.backend import BEAMS
     from crackwatch.sim.instrument import simulate_scan
     from crackwatch.sim.scene import default_scene, load_scene
+    from crackwatch.sim.surroundings import with_room
     from crackwatch.sim.truth import write_truth
 
     scene = load_scene(args.scene) if args.scene else default_scene()
+    if args.surroundings:
+        scene = with_room(scene)
     variation = variation_of(args)
     if args.mixing and args.beam == "ideal":
         raise InputError("--mixing needs --beam hds7000 (the ideal beam is one ray)")
     beam = BEAMS[args.beam]
     if args.series is not None:
         return _run_series(args, scene, variation)
-    if args.jitter_pose_mrad or args.growth_mm_per_day != "0":
-        raise InputError("--growth-mm-per-day and --jitter-pose-mrad need --series N")
+    moving = (args.move_after, args.move_mrad, args.move_mm, args.drift_mrad, args.drift_mm)
+    if args.jitter_pose_mrad or args.growth_mm_per_day != "0" or any(moving):
+        raise InputError(
+            "--growth-mm-per-day, --jitter-pose-mrad, --move-* and --drift-* need --series N"
+        )
     scene = variation.apply(scene)
     at = args.at or scene.epoch
     scan, truth = simulate_scan(
@@ -111,6 +131,7 @@ def run_scan(args: argparse.Namespace) -> int:
 def _run_series(args: argparse.Namespace, scene: Scene, variation: Variation) -> int:
     from crackwatch.drivers.ptx import write_ptx
     from crackwatch.sim.backend import BEAMS
+    from crackwatch.sim.moves import ScannerMove
     from crackwatch.sim.series import Series, simulate_series
     from crackwatch.sim.truth import write_truth
 
@@ -121,7 +142,10 @@ def _run_series(args: argparse.Namespace, scene: Scene, variation: Variation) ->
             f"--growth-mm-per-day: expected numbers separated by commas, got "
             f"{args.growth_mm_per_day!r}"
         ) from None
-    series = Series(args.series, growth, args.jitter_pose_mrad)
+    move = ScannerMove(
+        args.move_after, args.move_mrad, args.move_mm, args.drift_mrad, args.drift_mm
+    )
+    series = Series(args.series, growth, args.jitter_pose_mrad, move=move)
     series.growth_for(len(scene.grooves))
     if args.truth:
         raise InputError("--series writes truth_NNN.json beside each scan; drop --truth")

@@ -13,9 +13,11 @@
 
 `ScanOptions` varies the instrument: the range mixing of the footprint's sub-rays
 (`crackwatch.sim.mixing`), the intensity transfer (`crackwatch.sim.intensity`) and the
-scanner's pose, a small rotation of the scanner about its origin (a series of scans
-from a tripod that settles): beams keep their grid directions in the scanner's frame,
-the scene stays put, and points and truth are given in the rotated scanner's frame.
+scanner's pose, a small rotation of the scanner about its origin and a shift of that
+origin (a series of scans from a tripod that settles or is bumped): beams keep their grid
+directions in the scanner's frame, the scene stays put, and points and truth are given in
+the moved scanner's frame. A scene with surroundings (a floor, a side wall) is scanned
+over a window wide enough to see them.
 
 The noise comes from `seed` and the microsecond of the scan time only, so equal seed and
 time give identical scans; the work is split into chunks of beams, which changes nothing
@@ -54,6 +56,12 @@ MAX_BEAMS = 20_000_000
 # Sub-rays cast at once: bounds the memory (about 1 kB per sub-ray in temporaries).
 CHUNK_SUB_RAYS = 1 << 17
 MAX_THREADS = 4
+# A scanner moved this far from the scene's origin is no longer "the same station".
+MAX_POSITION_M = 0.2
+# A scene with surroundings is scanned this much wider on every side, so that a floor
+# and a side wall a few centimetres off the panel are in view, and stay in view when
+# the scanner turns by a few milliradians.
+SURROUNDINGS_MARGIN_RAD = 0.03
 _UNIX_EPOCH = dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
 
 
@@ -107,6 +115,8 @@ class ScanOptions:
         pose_rad: rotation vector (3,) of the scanner about its origin, radians, in the
             scene's frame: world -> scanner is this rotation's inverse applied to
             directions cast, so a point's scanner coordinates turn by its inverse.
+        position_m: the scanner's origin (3,) in the scene's frame, metres (within
+            MAX_POSITION_M of the scene's origin).
         window_rad: (az_min, az_max, el_min, el_max) of the beams; columns start at
             az_min and rows at el_max, stepping by exactly the scan's step while inside
             the window. None: the panel's window (`default_window`).
@@ -115,6 +125,7 @@ class ScanOptions:
     mixing: Mixing = field(default_factory=Mixing)
     intensity: IntensityTransfer = field(default_factory=IntensityTransfer)
     pose_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     window_rad: tuple[float, float, float, float] | None = None
 
     def __post_init__(self) -> None:
@@ -127,6 +138,15 @@ class ScanOptions:
         if math.hypot(*pose) > 0.05:
             raise InputError(f"pose_rad must be a small rotation (<= 0.05 rad), got {pose}")
         object.__setattr__(self, "pose_rad", pose)
+        try:
+            position = tuple(float(v) for v in self.position_m)
+        except (TypeError, ValueError):
+            raise InputError(f"position_m must be three numbers, got {self.position_m!r}") from None
+        if len(position) != 3 or not all(math.isfinite(v) for v in position):
+            raise InputError(f"position_m must be three finite numbers, got {self.position_m!r}")
+        if math.hypot(*position) > MAX_POSITION_M:
+            raise InputError(f"position_m must be within {MAX_POSITION_M} m, got {position}")
+        object.__setattr__(self, "position_m", position)
 
     def world_to_scanner(self) -> FloatArray:
         """(3, 3) matrix taking scene-frame vectors to the scanner's frame."""
@@ -184,15 +204,16 @@ def simulate_scan(
     rows, cols = el.shape
     rng = np.random.default_rng([seed % 2**64, _micros(at) % 2**64])
 
+    position = np.asarray(options.position_m)
     if beam is None:
-        hits = cast_detailed(cast_along, scene, at)
+        hits = cast_detailed(cast_along, scene, at, origin_m=position)
         valid = hits.surface != Surface.NONE
         noisy_range = hits.range_m + scene.range_noise_m * rng.standard_normal(rows * cols)
         power = reflectance_of(hits, scene) * hits.cos_incidence
         intensity = options.intensity(power, hits.range_m)
         mixed = np.zeros(rows * cols, dtype=bool)
     else:
-        range_m, power, mixed = _beam_returns(cast_along, scene, at, beam, options.mixing)
+        range_m, power, mixed = _beam_returns(cast_along, position, scene, at, beam, options)
         # Both draws cover every beam, so a beam's noise does not depend on the others.
         gauss = rng.standard_normal(rows * cols)
         uniform = rng.random(rows * cols)
@@ -220,33 +241,45 @@ def simulate_scan(
         time=at,
         settings=settings,
     )
-    truth = replace(rotated_truth(truth_at(scene, at), to_scanner), mixed=mixed.reshape(rows, cols))
+    truth = rotated_truth(truth_at(scene, at), to_scanner, position)
+    truth = replace(truth, mixed=mixed.reshape(rows, cols))
     return scan, truth
 
 
-def rotated_truth(truth: Truth, to_scanner: FloatArray) -> Truth:
-    """`truth` with its points and normal turned by `to_scanner` (3, 3)."""
-    if np.array_equal(to_scanner, np.eye(3)):
+def rotated_truth(
+    truth: Truth, to_scanner: FloatArray, position_m: FloatArray | None = None
+) -> Truth:
+    """`truth` in the frame of a scanner at `position_m` (3,) (None: the origin) turned by
+    `to_scanner` (3, 3): its points shifted, then points and normal turned."""
+    shift = np.zeros(3) if position_m is None else np.asarray(position_m, dtype=np.float64)
+    if np.array_equal(to_scanner, np.eye(3)) and not shift.any():
         return truth
     grooves = tuple(
         replace(
             g,
-            start_m=to_scanner @ g.start_m,
-            end_m=to_scanner @ g.end_m,
-            centerline_m=None if g.centerline_m is None else g.centerline_m @ to_scanner.T,
+            start_m=to_scanner @ (g.start_m - shift),
+            end_m=to_scanner @ (g.end_m - shift),
+            centerline_m=None
+            if g.centerline_m is None
+            else (g.centerline_m - shift) @ to_scanner.T,
         )
         for g in truth.grooves
     )
     return replace(
         truth,
         grooves=grooves,
-        face_center_m=to_scanner @ truth.face_center_m,
+        face_center_m=to_scanner @ (truth.face_center_m - shift),
         face_normal=to_scanner @ truth.face_normal,
     )
 
 
 def _beam_returns(
-    directions: FloatArray, scene: Scene, at: dt.datetime, beam: BeamProfile, mixing: Mixing
+    directions: FloatArray,
+    position_m: FloatArray,
+    scene: Scene,
+    at: dt.datetime,
+    beam: BeamProfile,
+    options: ScanOptions,
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     """Mixed range, power and mixed flag of each beam, in chunks of beams."""
     n = directions.shape[0]
@@ -258,8 +291,8 @@ def _beam_returns(
     def run(start: int) -> None:
         part = slice(start, min(n, start + per_chunk))
         origins, rays = sub_rays(directions[part], beam)
-        hits = cast_rays(origins, rays, scene, at)
-        returns = combine(hits, reflectance_of(hits, scene), beam, mixing)
+        hits = cast_rays(origins + position_m, rays, scene, at)
+        returns = combine(hits, reflectance_of(hits, scene), beam, options.mixing)
         range_m[part] = returns.range_m
         power[part] = returns.power
         mixed[part] = returns.mixed
@@ -272,11 +305,12 @@ def _beam_returns(
 
 
 def default_window(scene: Scene, step_rad: float) -> tuple[float, float, float, float]:
-    """The panel box's angular extent plus `MARGIN_STEPS` steps on every side."""
+    """The panel box's angular extent plus `MARGIN_STEPS` steps on every side (and
+    SURROUNDINGS_MARGIN_RAD more when the scene has surroundings)."""
     corners = scene.panel.corners_m()
     az = np.arctan2(corners[:, 0], corners[:, 1])
     el = np.arctan2(corners[:, 2], np.hypot(corners[:, 0], corners[:, 1]))
-    margin = MARGIN_STEPS * step_rad
+    margin = MARGIN_STEPS * step_rad + (SURROUNDINGS_MARGIN_RAD if scene.surroundings else 0.0)
     return (
         float(az.min() - margin),
         float(az.max() + margin),

@@ -10,7 +10,8 @@ the wood, then bisected to below 1e-10 m; where the surface is smooth a last sec
 step lands exactly on it, where it jumps (a vertical wall) the first point in the wood
 is the hit. A broad-phase grid over the face keeps the break tests to the few segments
 near each ray. Rays that miss the panel (or pass through a break that runs off its edge)
-hit the background wall or return nothing.
+hit the background wall or the scene's surroundings (`crackwatch.sim.surroundings`), or
+return nothing.
 
 Limits: a solid sliver thinner than the march step (a quarter of the narrowest break,
 at most 0.25 mm) can be stepped over; the incidence inside breaks comes from a central
@@ -32,6 +33,7 @@ from crackwatch.drivers.arrays import FloatArray, IntArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.sim.scene import Scene
 from crackwatch.sim.segments import Segments, break_depth, segment_table, slot_grid
+from crackwatch.sim.surroundings import Plane, first_plane_hit, incidence_cos
 
 
 class Surface(enum.IntEnum):
@@ -96,10 +98,14 @@ def cast(
     return hits.range_m, hits.surface
 
 
-def cast_detailed(directions: npt.ArrayLike, scene: Scene, at: dt.datetime) -> Hits:
-    """`cast` plus the groove index, the incidence and the face point of each hit."""
+def cast_detailed(
+    directions: npt.ArrayLike, scene: Scene, at: dt.datetime, origin_m: FloatArray | None = None
+) -> Hits:
+    """`cast` plus the groove index, the incidence and the face point of each hit; the rays
+    start at `origin_m` (3,) (None: the scene's origin)."""
     d = _unit_directions(directions)
-    return cast_rays(np.zeros_like(d), d, scene, at)
+    origins = np.zeros_like(d) if origin_m is None else np.broadcast_to(origin_m, d.shape)
+    return cast_rays(origins, d, scene, at)
 
 
 def cast_rays(origins: FloatArray, directions: FloatArray, scene: Scene, at: dt.datetime) -> Hits:
@@ -151,14 +157,24 @@ def cast_rays(origins: FloatArray, directions: FloatArray, scene: Scene, at: dt.
     cos_inc[idx] = np.abs(np.einsum("ij,ij->i", d[hit], normal[hit]))
     face_ab[idx] = o[hit, :2] + t_hit[hit, None] * d[hit, :2]
 
-    if scene.background_distance_m is not None:
-        wall = (surface == Surface.NONE) & (directions[:, 1] > 0.0)
-        range_m[wall] = (scene.background_distance_m - origins[wall, 1]) / directions[wall, 1]
-        surface[wall] = Surface.BACKGROUND
-        cos_inc[wall] = directions[wall, 1]
-    return Hits(
+    hits = Hits(
         range_m=range_m, surface=surface, groove=groove, cos_incidence=cos_inc, face_ab_m=face_ab
     )
+    _hit_background(origins, directions, scene, hits)
+    return hits
+
+
+def _hit_background(origins: FloatArray, directions: FloatArray, scene: Scene, hits: Hits) -> None:
+    """Rays that missed the panel onto the wall behind it and the surroundings, in place."""
+    planes = scene.surroundings
+    if scene.background_distance_m is not None:
+        planes = (Plane((0.0, 1.0, 0.0), scene.background_distance_m), *planes)
+    missed = np.flatnonzero(hits.surface == Surface.NONE)
+    t_wall, which = first_plane_hit(origins[missed], directions[missed], planes)
+    wall = missed[which >= 0]
+    hits.range_m[wall] = t_wall[which >= 0]
+    hits.surface[wall] = Surface.BACKGROUND
+    hits.cos_incidence[wall] = incidence_cos(directions[wall], planes, which[which >= 0])
 
 
 # --- the face and the sides -----------------------------------------------------------------

@@ -3,7 +3,8 @@
 A scene is plain, validated geometry: a `Panel` (a box; pose by distance, centre, yaw and
 roll), its breaks (`Groove`: a polyline centreline with a width and a depth profile along
 it, a cross-section shape, optional branch of another break, growth over time), the face's
-roughness and grain, an optional background wall and the range noise. `load_scene` reads
+roughness and grain, an optional background wall, other planes around the panel
+(`surroundings`: a floor, a side wall) and the range noise. `load_scene` reads
 one from TOML (or names a built-in scene); `default_scene` is the packaged example. The
 panel frame (`PanelFrame`) maps face coordinates (a, b, depth) to the scanner frame.
 
@@ -28,6 +29,7 @@ from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
 from crackwatch.sim.groove import GROOVE_SHAPES, Groove
 from crackwatch.sim.polyline import clip_to_face, distance_to_polyline, polylines_overlap
+from crackwatch.sim.surroundings import Plane, check_in_front
 from crackwatch.sim.texture import Roughness, grain_reflectance, make_roughness
 
 __all__ = [
@@ -154,6 +156,8 @@ class Scene:
     Inside a break the wood reflects `interior_reflectance` times what the face does
     (dirt, moisture, shade: 0.3-1.5).
     `texture_seed` fixes roughness and grain (they are the scene, not the noise).
+    `surroundings` are planes besides the wall behind (`crackwatch.sim.surroundings`),
+    with the scanner and the panel in front of each.
 
     Grooves without an epoch of their own get this one when the scene is built; a later
     `dataclasses.replace(scene, epoch=...)` therefore leaves the grooves' epochs alone.
@@ -172,6 +176,7 @@ class Scene:
     interior_reflectance: float = 1.0
     background_reflectance: float = 0.35
     texture_seed: int = 0
+    surroundings: tuple[Plane, ...] = ()
     frame: PanelFrame = field(init=False, repr=False, compare=False)
     roughness: Roughness | None = field(init=False, repr=False, compare=False)
 
@@ -211,6 +216,8 @@ class Scene:
         )
         if float(self.frame.origin_m @ self.frame.n) >= 0.0:
             raise InputError("the scanner must be in front of the panel's face")
+        corners = np.vstack([np.zeros(3), self.panel.corners_m()])
+        check_in_front(self.surroundings, corners, "the scanner or the panel")
         if self.background_distance_m is not None:
             far_y = float(self.panel.corners_m()[:, 1].max())
             if not self.background_distance_m > far_y:

@@ -4,12 +4,14 @@
 all or one per break; it replaces the scene's own width rates), the pose jitter of the
 scanner between scans (a rotation about its origin whose rotation vector is drawn
 uniformly in the ball of radius `jitter_pose_mrad`, afresh for each scan from the seed
-and the scan's index; the first scan is at the nominal pose) and the interval between
-scans. Every scan draws fresh noise (the simulator's noise follows the scan time).
+and the scan's index; the first scan is at the nominal pose), the scanner's moves
+(`crackwatch.sim.moves`: a jump before some scan and a drift between every two, in
+rotation and translation, turned after the jitter) and the interval between scans.
+Every scan draws fresh noise (the simulator's noise follows the scan time).
 `simulate_series` returns the scans with the truth of each, in its own scanner frame.
 
-Not modelled: growth other than the width's, translation of the scanner, drift within a
-scan, seasons (temperature, moisture).
+Not modelled: growth other than the width's, drift within a scan, seasons (temperature,
+moisture).
 """
 
 from __future__ import annotations
@@ -20,10 +22,12 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.scan import Scan
 from crackwatch.sim.instrument import simulate_scan
+from crackwatch.sim.moves import ScannerMove
 from crackwatch.sim.optics import BeamProfile
 from crackwatch.sim.scene import Scene
 from crackwatch.sim.truth import Truth
@@ -42,6 +46,7 @@ class Series:
     growth_mm_per_day: tuple[float, ...] = (0.0,)
     jitter_pose_mrad: float = 0.0
     interval_s: float = _DAY_S
+    move: ScannerMove = ScannerMove()  # noqa: RUF009 - frozen, immutable
 
     def __post_init__(self) -> None:
         if isinstance(self.scans, bool) or not isinstance(self.scans, int):
@@ -79,6 +84,18 @@ class Series:
         radius = self.jitter_pose_mrad * 1e-3 * rng.random() ** (1.0 / 3.0)
         return tuple(float(v) for v in direction * radius)  # type: ignore[return-value]
 
+    def scanner_pose(
+        self, index: int, seed: int
+    ) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """(rotation vector rad, origin m) of the scanner at scan `index`: the jitter,
+        then the move."""
+        jitter = self.pose_rad(index, seed)
+        if self.move.still:
+            return jitter, (0.0, 0.0, 0.0)
+        turn, origin = self.move.pose(index, seed)
+        rotvec = (Rotation.from_rotvec(turn) * Rotation.from_rotvec(jitter)).as_rotvec()
+        return (float(rotvec[0]), float(rotvec[1]), float(rotvec[2])), origin
+
 
 def growing_scene(scene: Scene, growth_mm_per_day: Sequence[float]) -> Scene:
     """`scene` with break k widening at growth_mm_per_day[k] (no acceleration)."""
@@ -114,5 +131,5 @@ def simulate_series(
             step_rad=variation.step_rad(2.0),
             seed=seed,
             beam=beam,
-            options=variation.scan_options(series.pose_rad(i, seed)),
+            options=variation.scan_options(*series.scanner_pose(i, seed)),
         )

@@ -102,9 +102,15 @@ class Variation:
                 changes["background_distance_m"] = max(wall, far_y + _WALL_GAP_M)
         return replace(scene, **changes) if changes else scene
 
-    def scan_options(self, pose_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> ScanOptions:
-        """The instrument's side of this variation, at a scanner pose."""
-        return ScanOptions(mixing=self.mixing, intensity=self.intensity, pose_rad=pose_rad)
+    def scan_options(
+        self,
+        pose_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        position_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> ScanOptions:
+        """The instrument's side of this variation, at a scanner pose and position."""
+        return ScanOptions(
+            mixing=self.mixing, intensity=self.intensity, pose_rad=pose_rad, position_m=position_m
+        )
 
     def step_rad(self, default_mrad: float) -> float:
         return (self.step_mrad if self.step_mrad is not None else default_mrad) * 1e-3
