@@ -90,8 +90,8 @@ def run_scan(args: argparse.Namespace) -> int:
     from crackwatch.drivers.ptx import write_ptx
     from crackwatch.sim.backend import BEAMS
     from crackwatch.sim.instrument import simulate_scan
+    from crackwatch.sim.moves import with_room
     from crackwatch.sim.scene import default_scene, load_scene
-    from crackwatch.sim.surroundings import with_room
     from crackwatch.sim.truth import write_truth
 
     scene = load_scene(args.scene) if args.scene else default_scene()

@@ -8,18 +8,23 @@ by `drift_mrad` and shift by `drift_mm` in directions drawn afresh for each step
 first scan is at the nominal pose. `pose(index, seed)` gives the scanner's rotation
 vector (radians) and origin (metres) in the scene's frame for scan `index`.
 
+`with_room` gives a scene the surroundings (`crackwatch.sim.surroundings.room`) that fix
+a moved scanner's pose.
+
 Not modelled: a move within a scan, a scanner that comes back to where it was.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from crackwatch.drivers.errors import InputError
+from crackwatch.sim.scene import Scene
+from crackwatch.sim.surroundings import ROOM_GAP_M, room
 
 # Beyond these the scanner is not at "its" station any more (and the simulator's pose
 # limits, 50 mrad and 0.2 m, hold over a long drift).
@@ -97,3 +102,9 @@ def _random_step(rng: np.random.Generator, mrad: float, mm: float) -> tuple[Rota
     axis /= np.linalg.norm(axis)
     direction /= np.linalg.norm(direction)
     return Rotation.from_rotvec(axis * mrad * 1e-3), direction * mm * 1e-3
+
+
+def with_room(scene: Scene, gap_m: float = ROOM_GAP_M) -> Scene:
+    """`scene` with the `room` of its panel added to its surroundings."""
+    planes = room(scene.panel.corners_m(), gap_m)
+    return replace(scene, surroundings=(*scene.surroundings, *planes))

@@ -4,7 +4,7 @@ A scan of a flat face alone cannot tell where the scanner stood along that face:
 shift within its plane leaves the face where it was. A real installation sees more: the
 floor the panel stands over, the wall beside it, the wall behind. `Plane` is one such
 infinite plane, `room` gives a panel a floor just below it and a wall just left of it
-(`with_room`: a scene with them),
+(`crackwatch.sim.moves.with_room`: a scene with them),
 and `first_plane_hit` casts rays onto the planes (the nearest one in front of each ray).
 The panel stays in front of every plane (checked by `check_in_front`), so a ray that meets
 the panel meets it before any plane. Planes return as the background wall does (its
@@ -16,16 +16,12 @@ No ray casting of the panel here, and no I/O.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 
 from crackwatch.drivers.arrays import FloatArray, IntArray
 from crackwatch.drivers.errors import InputError
-
-if TYPE_CHECKING:
-    from crackwatch.sim.scene import Scene
 
 # How far the floor and the side wall of `room` stand off the panel's box.
 ROOM_GAP_M = 0.02
@@ -61,12 +57,6 @@ def room(corners_m: FloatArray, gap_m: float = ROOM_GAP_M) -> tuple[Plane, ...]:
     floor = Plane((0.0, 0.0, -1.0), -(float(corners_m[:, 2].min()) - gap_m))
     side = Plane((-1.0, 0.0, 0.0), -(float(corners_m[:, 0].min()) - gap_m))
     return (floor, side)
-
-
-def with_room(scene: Scene, gap_m: float = ROOM_GAP_M) -> Scene:
-    """`scene` with the `room` of its panel added to its surroundings."""
-    planes = room(scene.panel.corners_m(), gap_m)
-    return replace(scene, surroundings=(*scene.surroundings, *planes))
 
 
 def check_in_front(planes: tuple[Plane, ...], points_m: FloatArray, what: str) -> None:

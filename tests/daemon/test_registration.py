@@ -14,10 +14,9 @@ from scipy.spatial.transform import Rotation
 from crackwatch.daemon import registration
 from crackwatch.daemon.registration import Scales, prepare, register
 from crackwatch.drivers.errors import GeometryError, InputError
-from crackwatch.sim.moves import ScannerMove
+from crackwatch.sim.moves import ScannerMove, with_room
 from crackwatch.sim.scene import default_scene
 from crackwatch.sim.series import Series, simulate_series
-from crackwatch.sim.surroundings import with_room
 from crackwatch.sim.variations import Variation
 
 pytestmark = pytest.mark.skipif(not registration.available(), reason="needs small_gicp")

@@ -19,11 +19,11 @@ from crackwatch.drivers.errors import InputError
 from crackwatch.drivers.ptx import read_ptx
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.instrument import ScanOptions, simulate_scan
-from crackwatch.sim.moves import ScannerMove
+from crackwatch.sim.moves import ScannerMove, with_room
 from crackwatch.sim.raycast import Surface, cast_detailed
 from crackwatch.sim.scene import default_scene
 from crackwatch.sim.series import Series, simulate_series
-from crackwatch.sim.surroundings import Plane, first_plane_hit, room, with_room
+from crackwatch.sim.surroundings import Plane, first_plane_hit, room
 
 AT = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
 POSE_RAD = (0.003, -0.002, 0.004)
