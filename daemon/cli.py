@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from crackwatch.daemon import logs
+from crackwatch.daemon.blas import one_blas_thread
 from crackwatch.daemon.commands import (
     cmd_alerts,
     cmd_analyze,
@@ -325,7 +326,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         level = "WARNING"
     logs.configure(level)
     try:
-        return int(args.func(args))
+        with one_blas_thread():
+            return int(args.func(args))
     except CrackwatchError as exc:
         print(f"crackwatch {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_ERROR

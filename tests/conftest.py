@@ -18,10 +18,18 @@ import pytest
 from pg_server import PgServer, ServerUnavailable
 from webstore import fill_store
 
+from crackwatch.daemon.blas import one_blas_thread
 from crackwatch.daemon.store import Store, open_store, upgrade
 from crackwatch.sim.scene import Scene, default_scene
 
 BACKENDS = ("sqlite", "postgresql")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _one_blas_thread() -> Iterator[None]:
+    """The tests run the product's code as its commands do: one BLAS thread."""
+    with one_blas_thread():
+        yield
 
 
 def _unavailable(reason: str) -> None:
