@@ -7,6 +7,15 @@ Both resolutions are those the JSON form had (6 and 7 decimals of a metre),
 far below what a scanner resolves, and int32 spans +-2 km of coordinates and
 214 mm of width. Portable: a BLOB on SQLite, bytea on PostgreSQL.
 
+A centreline of georeferenced coordinates (a site hundreds of km from its
+datum) reaches beyond +-2 km: it is kept as the tag `ORIGIN_TAG`, its origin
+(three little-endian float64 metres: its first point rounded to whole
+kilometres) and then the int32 micrometres from that origin, so that it keeps
+the micrometre and costs 28 bytes more. The tag makes such a blob 4 bytes past
+a whole number of points, which no plain centreline is, so the two forms read
+apart without a column to say which, and the plain form stays what every
+existing store holds.
+
 A cross-section (measure/crosssection.py) of n bins is kept as (n + 1) * 3
 little-endian int32: first the footprint sigma it was binned by (tenths of a
 micrometre) and two zeros, then per bin the offset and depth in tenths of a
@@ -33,8 +42,13 @@ from crackwatch.drivers.errors import StoreError
 
 CENTRELINE_UNIT_M = 1e-6
 PROFILE_UNIT_M = 1e-7
+ORIGIN_TAG = b"CWo1"
+ORIGIN_ROUNDING_M = 1000.0
 _INT32 = np.dtype("<i4")
+_FLOAT64 = np.dtype("<f8")
 _LIMIT = np.iinfo(np.int32).max
+_POINT_BYTES = 3 * _INT32.itemsize
+_HEADER_BYTES = len(ORIGIN_TAG) + 3 * _FLOAT64.itemsize
 
 
 def _pack_many(arrays: Sequence[FloatArray], unit_m: float, what: str) -> list[bytes]:
@@ -51,8 +65,22 @@ def _pack_many(arrays: Sequence[FloatArray], unit_m: float, what: str) -> list[b
 
 
 def pack_centrelines(centrelines: Sequence[FloatArray]) -> list[bytes]:
-    """Each (k, 3) metres centreline as its stored bytes."""
-    return _pack_many(centrelines, CENTRELINE_UNIT_M, "centreline")
+    """Each (k, 3) metres centreline as its stored bytes (from an origin where it is far)."""
+    limit_m = _LIMIT * CENTRELINE_UNIT_M
+    far = [c.size > 0 and float(np.abs(c).max()) > limit_m for c in centrelines]
+    if not any(far):
+        return _pack_many(centrelines, CENTRELINE_UNIT_M, "centreline")
+    return [
+        _pack_from_origin(c) if f else _pack_many([c], CENTRELINE_UNIT_M, "centreline")[0]
+        for c, f in zip(centrelines, far, strict=True)
+    ]
+
+
+def _pack_from_origin(centreline: FloatArray) -> bytes:
+    points = centreline.reshape(-1, 3)
+    origin = np.round(points[0] / ORIGIN_ROUNDING_M) * ORIGIN_ROUNDING_M
+    body = _pack_many([points - origin], CENTRELINE_UNIT_M, "centreline (from its origin)")[0]
+    return ORIGIN_TAG + origin.astype(_FLOAT64).tobytes() + body
 
 
 def pack_profiles(profiles: Sequence[FloatArray]) -> list[bytes]:
@@ -81,7 +109,7 @@ def pack_sections(sections: Sequence[CrossSection | None]) -> list[bytes | None]
 
 def unpack_section(blob: bytes) -> CrossSection:
     """The cross-section of stored bytes."""
-    if len(blob) % (3 * _INT32.itemsize) or not blob:
+    if len(blob) % _POINT_BYTES or not blob:
         raise StoreError(f"a stored cross-section of {len(blob)} bytes is not whole bins")
     values = np.frombuffer(blob, dtype=_INT32).reshape(-1, 3)
     bins = values[1:]
@@ -93,11 +121,19 @@ def unpack_section(blob: bytes) -> CrossSection:
     )
 
 
+def _has_origin(blob: bytes) -> bool:
+    return len(blob) % _POINT_BYTES == _HEADER_BYTES % _POINT_BYTES and blob.startswith(ORIGIN_TAG)
+
+
 def unpack_centreline(blob: bytes) -> FloatArray:
     """The (k, 3) metres centreline of stored bytes."""
-    if len(blob) % (3 * _INT32.itemsize):
+    origin = np.zeros(3)
+    if _has_origin(blob):
+        origin = np.frombuffer(blob, dtype=_FLOAT64, count=3, offset=len(ORIGIN_TAG))
+        blob = blob[_HEADER_BYTES:]
+    if len(blob) % _POINT_BYTES:
         raise StoreError(f"a stored centreline of {len(blob)} bytes is not whole points")
-    return np.frombuffer(blob, dtype=_INT32).reshape(-1, 3) * CENTRELINE_UNIT_M
+    return np.frombuffer(blob, dtype=_INT32).reshape(-1, 3) * CENTRELINE_UNIT_M + origin
 
 
 def unpack_centrelines(blobs: Sequence[bytes]) -> list[FloatArray]:
@@ -105,8 +141,10 @@ def unpack_centrelines(blobs: Sequence[bytes]) -> list[FloatArray]:
     if not blobs:
         return []
     blobs = [bytes(b) for b in blobs]
+    if any(_has_origin(b) for b in blobs):
+        return [unpack_centreline(b) for b in blobs]
     points = unpack_centreline(b"".join(blobs))
-    ends = np.cumsum([len(b) // (3 * _INT32.itemsize) for b in blobs])
+    ends = np.cumsum([len(b) // _POINT_BYTES for b in blobs])
     return np.split(points, ends[:-1])
 
 
