@@ -9,7 +9,11 @@ alert per target (a break's warning) and a health alert. Then every page and API
 route is asked `--requests` times through the app in process (FastAPI's TestClient:
 the app's own time, no network), at most `--budget-s` seconds per route, and each
 route's median, p95 and slowest are printed as a Markdown table. The store lives in a
-temporary directory, deleted at the end (`--keep DIR` keeps it, and reuses one).
+temporary directory, deleted at the end (`--keep DIR` keeps it, and reuses one: one of an
+older schema revision is migrated, timed). The break summaries the daemon keeps are
+filled as its start would (`summaries.refresh_missing`, timed; nothing to do after a
+migration, which fills them), and what refreshing them adds to recording a scan is
+timed last.
 
 Not a test: run it by hand, once (it writes some GB and takes minutes),
 `python benchmarks/bench_serve.py [--targets N] [--breaks N] [--scans N] [--keep DIR]`.
@@ -31,8 +35,15 @@ from pathlib import Path
 import numpy as np
 
 from crackwatch.daemon.measure import METHOD_VERSION
-from crackwatch.daemon.store import DB_FILENAME, open_store, upgrade
+from crackwatch.daemon.store import (
+    DB_FILENAME,
+    current_revision,
+    head_revision,
+    open_store,
+    upgrade,
+)
 from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles
+from crackwatch.daemon.store.summaries import refresh_missing, refresh_scan
 
 T0 = dt.datetime(2025, 1, 1, tzinfo=dt.UTC)
 HOUR_S = 3600.0
@@ -143,6 +154,36 @@ def generate(state: Path, n_targets: int, n_breaks: int, n_scans: int) -> float:
     return time.perf_counter() - t_start
 
 
+def fill_summaries(state: Path) -> float:
+    """The break summaries the daemon would have kept (summaries.py); the seconds it took."""
+    t_start = time.perf_counter()
+    store = open_store(state)
+    refresh_missing(store)
+    store.close()
+    return time.perf_counter() - t_start
+
+
+def measure_refresh(state: Path, n_targets: int, n_scans: int, rounds: int) -> str:
+    """What the summaries add to recording a scan: refreshing the breaks of a target's
+    latest scan (each break's whole history read and fitted), median and p95 in ms."""
+    rng = np.random.default_rng(5)
+    store = open_store(state)
+    times = []
+    for t in rng.integers(0, n_targets, rounds):
+        scan_id = (n_scans - 1) * n_targets + int(t) + 1
+        t0 = time.perf_counter()
+        with store.session(write=True) as session:
+            refresh_scan(session, scan_id, METHOD_VERSION)
+        times.append((time.perf_counter() - t0) * 1e3)
+    store.close()
+    times.sort()
+    p95 = times[min(len(times) - 1, int(np.ceil(0.95 * len(times))) - 1)]
+    return (
+        f"refreshing the summaries of a scan's breaks ({rounds} scans): median "
+        f"{statistics.median(times):.1f} ms, p95 {p95:.1f} ms"
+    )
+
+
 def routes(n_targets: int, n_breaks: int, n_scans: int) -> dict[str, list[str]]:
     """Each route (as a name) and the URLs asked of it, spread over the store."""
     rng = np.random.default_rng(3)
@@ -217,6 +258,14 @@ def main() -> None:
         if not (state / DB_FILENAME).exists():
             seconds = generate(state, args.targets, args.breaks, args.scans)
             print(f"generated in {seconds:.0f} s", flush=True)
+        store = open_store(state)
+        if current_revision(store) != head_revision():
+            t0 = time.perf_counter()
+            before = current_revision(store)
+            upgrade(store)
+            print(f"migrated {before} -> {head_revision()} in {time.perf_counter() - t0:.0f} s")
+        store.close()
+        print(f"summaries filled in {fill_summaries(state):.0f} s", flush=True)
         size_gb = (state / DB_FILENAME).stat().st_size / 1e9
         n = args.targets * args.breaks * args.scans
         print(
@@ -228,6 +277,7 @@ def main() -> None:
         lines = measure(state, routes(args.targets, args.breaks, args.scans), args.requests,
                         args.budget_s)  # fmt: skip
         print("\n".join(lines))
+        print(measure_refresh(state, args.targets, args.scans, rounds=10))
         print(f"load average after: {os.getloadavg()[0]:.1f}")
     finally:
         if args.keep is None:

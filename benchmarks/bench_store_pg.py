@@ -4,9 +4,11 @@
    (17,520 a break), so T = 57 puts 9.99 million measurements in the table.
    The rows are made by the server itself (INSERT ... SELECT over
    generate_series, in scan-time order as a fleet writes them: one break's
-   rows are spread over the whole table), at schema revision 0007 with the
+   rows are spread over the whole table), at schema revision 0010 (with the
+   scans' times and method counts record_measurements keeps), with the
    measurements' indexes and foreign-key checks off during the load, then
-   the migrations to the newest revision run on them (timed). 2-point
+   the migrations to the newest revision run on them (timed: the break
+   summaries' backfill). 2-point
    centrelines: the rows' width is not what is timed. `break_history` of one
    break (17,520 rows, numpy arrays) through the Python API, for 100 random
    breaks, median and 95th percentile after one warm-up read of each (the
@@ -65,7 +67,7 @@ from crackwatch.daemon.store.scanbreaks import ScanBreaks
 T0 = dt.datetime(2025, 1, 1, tzinfo=dt.UTC)
 HOURS = 2 * 8760
 BREAKS_A_TARGET = 10
-LOAD_REVISION = "0007"
+LOAD_REVISION = "0010"
 LINE = pack_centrelines([np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])])[0]
 PROFILE = pack_profiles([np.array([0.002, 0.002])])[0]
 HISTORY_DB = "history"
@@ -131,11 +133,11 @@ def load_pg(url: str, n_targets: int) -> None:
             cur.execute(f"DROP INDEX {name}")
         # Each break's first measurement is its reference (change 0); later ones refer to it.
         cur.execute(
-            "INSERT INTO measurements (id, break_id, scan_id, width_median_m, width_mean_m, "
-            "width_max_m, width_sigma_m, length_m, depth_m, n_points, centerline, "
+            "INSERT INTO measurements (id, break_id, scan_id, scan_time, width_median_m, "
+            "width_mean_m, width_max_m, width_sigma_m, length_m, depth_m, n_points, centerline, "
             "width_profile_m, method, change_m, change_sigma_m, reference_id) "
-            "SELECT g + 1, b + 1, (b / %(per)s) * %(h)s + h + 1, w, w, w + 1e-4, 1e-4, 0.2, "
-            "0.004, 300, %(line)s, %(profile)s, %(method)s, "
+            "SELECT g + 1, b + 1, (b / %(per)s) * %(h)s + h + 1, %(t0)s + h * interval '1 hour', "
+            "w, w, w + 1e-4, 1e-4, 0.2, 0.004, 300, %(line)s, %(profile)s, %(method)s, "
             "CASE WHEN h = 0 THEN 0 ELSE w - 0.002 END, 7e-5, "
             "CASE WHEN h = 0 THEN NULL ELSE b + 1 END "
             "FROM (SELECT g, g / %(nb)s AS h, g %% %(nb)s AS b, "
@@ -148,8 +150,17 @@ def load_pg(url: str, n_targets: int) -> None:
                 "line": LINE,
                 "profile": PROFILE,
                 "method": METHOD_VERSION,
+                "t0": T0,
             },
         )
+        # The method counts record_measurements keeps (revision 0008): every scan measured.
+        cur.execute(
+            "INSERT INTO target_methods (target_id, method, scans, first_measurement_id) "
+            "SELECT t + 1, %(method)s, %(h)s, t * %(per)s + 1 FROM generate_series(0, %(n)s - 1) t",
+            {"method": METHOD_VERSION, "h": Int8(HOURS), "per": Int8(BREAKS_A_TARGET),
+             "n": Int8(n_targets)},
+        )  # fmt: skip
+        cur.execute("UPDATE targets SET measured_scans = %(h)s", {"h": Int8(HOURS)})
         cur.execute("SET maintenance_work_mem = '512MB'")
         for name, definition in constraints:
             cur.execute(f"ALTER TABLE measurements ADD CONSTRAINT {name} {definition}")

@@ -36,6 +36,7 @@ from crackwatch.daemon.frame import (
     local_frame,
     with_scanner_position,
 )
+from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
 from crackwatch.daemon.region import Region, crop
 from crackwatch.daemon.store import KeptScan, ScanReconstruction, Store
@@ -52,6 +53,7 @@ from crackwatch.daemon.store.record import (
     scans_to_process,
 )
 from crackwatch.daemon.store.results import DepthMap, record_scan_result
+from crackwatch.daemon.store.summaries import refresh_scan
 from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans, write_ptx
 from crackwatch.drivers.scan import Scan
@@ -304,12 +306,14 @@ def process_scan(
 def _record_results(
     store: Store, scan_id: int, result: Analysis, cycle_id: int | None
 ) -> list[str]:
-    """The scan's measurements, what a dashboard shows of it and its cycle's end, in one
-    transaction: a crash or a refusal between them leaves none of them, the scan kept."""
+    """The scan's measurements, its breaks' summaries, what a dashboard shows of it and its
+    cycle's end, in one transaction: a crash or a refusal between them leaves none of them,
+    the scan kept."""
     panel = result.measurement.panel
     depth_map = DepthMap.of(result.scan.valid, panel.depth_m, panel.on_panel)
     with use_session(store, write=True) as session:
         labels = record_measurements(session, scan_id, result.measurement.breaks)
+        refresh_scan(session, scan_id, METHOD_VERSION)
         record_scan_result(session, scan_id, result.to_json(), labels, depth_map)
         if cycle_id is not None:
             advance_cycle(session, cycle_id, "recorded")

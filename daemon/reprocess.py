@@ -36,6 +36,7 @@ from crackwatch.daemon.pipeline import analyze, sha256_of
 from crackwatch.daemon.store.db import Store
 from crackwatch.daemon.store.measurements import record_measurements
 from crackwatch.daemon.store.models import Measurement, ScanRecord, Target, as_utc
+from crackwatch.daemon.store.summaries import refresh_target
 from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans
 
@@ -169,5 +170,6 @@ def _reprocess_target(
         for scan, breaks in measured:
             record_measurements(session, scan.scan_id, breaks, method=METHOD_VERSION)
             rows += len(breaks)
+        refresh_target(session, target, METHOD_VERSION)
     log.info("target %s: %d scans measured by method %s", target, len(measured), METHOD_VERSION)
     return Reprocessed(target, METHOD_VERSION, len(measured), rows, skipped)

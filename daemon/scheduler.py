@@ -71,9 +71,11 @@ from crackwatch.daemon.store.cycles import (
     start_cycle,
     targets_with_open_cycles,
 )
+from crackwatch.daemon.store.db import retry_conflicts
 from crackwatch.daemon.store.health import recently_cleared, set_schedule, update_health
 from crackwatch.daemon.store.ownership import Claim, claim_targets
 from crackwatch.daemon.store.status import last_scan_times
+from crackwatch.daemon.store.summaries import refresh_missing
 from crackwatch.drivers.errors import CrackwatchError, NoNewScan, ScannerError, StoreError
 from crackwatch.drivers.scanner import Scanner, make_scanner
 
@@ -322,6 +324,8 @@ class Daemon:
         # are settled too; those of another daemon's targets are its own.
         orphans = self.claim.unowned(targets_with_open_cycles(self.store))
         settled = settle_interrupted_cycles(self.store, [*names, *orphans])
+        # Breaks a tool other than the daemon measured (a store it did not write).
+        retry_conflicts(lambda: refresh_missing(self.store, names))
         if removed or adopted or recovered or settled:
             log.info(
                 "recovery: %d unfinished write(s) removed, %d unrecorded scan(s) adopted, "

@@ -8,7 +8,10 @@ shuts it down and removes everything. `new_database()` gives each test an
 empty database of its own. A benchmark may keep a server's directory between
 runs instead (`start(root=DIR)` makes it or starts it again, `stop(remove=False)`).
 The server is throw-away, so it runs without fsync; its time zone is far
-from UTC, so a time read in the session's zone shows.
+from UTC, so a time read in the session's zone shows. A temporary server has a
+watchdog (this file run as a program, in a session of its own) that stops it and
+removes its directory when the process that started it is gone without stopping
+it: a pytest run killed by SIGTERM or SIGKILL runs no fixture teardown.
 
 This module knows nothing of crackwatch's schema.
 """
@@ -22,7 +25,9 @@ import os
 import pwd
 import shutil
 import subprocess
+import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,6 +74,7 @@ class PgServer:
     bindir: Path
     user: str | None
     _names: itertools.count[int] = field(default_factory=lambda: itertools.count(1))
+    _watchdog: subprocess.Popen[bytes] | None = None
 
     @property
     def data(self) -> Path:
@@ -121,6 +127,15 @@ class PgServer:
             if temporary:
                 shutil.rmtree(root, ignore_errors=True)
             raise
+        if temporary:
+            server._watchdog = subprocess.Popen(
+                [sys.executable, __file__, "watch", str(os.getpid()), str(root), str(bindir),
+                 user or ""],
+                start_new_session=True,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )  # fmt: skip
         return server
 
     def _run(self, program: str, *args: str) -> None:
@@ -161,8 +176,37 @@ class PgServer:
         """Stop the server; remove its directory unless `remove` is False (kept for a
         later `start(root=...)`: then a clean shutdown, so nothing needs recovery)."""
         mode = "immediate" if remove else "fast"
+        if self._watchdog is not None:
+            self._watchdog.terminate()
+            self._watchdog.wait()
+            self._watchdog = None
         try:
             self._run("pg_ctl", "-D", str(self.data), "-m", mode, "-w", "stop")
         finally:
             if remove:
                 shutil.rmtree(self.root, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def watch(parent: int, root: Path, bindir: Path, user: str | None, poll_s: float = 0.5) -> None:
+    """Wait for `parent` to end, then stop the server in `root` and remove the directory
+    (nothing to do when `stop` ended the server first: it ends this watch)."""
+    while _alive(parent):
+        time.sleep(poll_s)
+    server = PgServer(root, bindir, user)
+    with contextlib.suppress(ServerUnavailable):
+        server._run("pg_ctl", "-D", str(server.data), "-m", "immediate", "-w", "stop")
+    shutil.rmtree(root, ignore_errors=True)
+
+
+if __name__ == "__main__" and len(sys.argv) == 6 and sys.argv[1] == "watch":
+    watch(int(sys.argv[2]), Path(sys.argv[3]), Path(sys.argv[4]), sys.argv[5] or None)

@@ -6,6 +6,8 @@
   numpy arrays (breakseries.py; one SELECT, no object per row; on
   PostgreSQL each column packed by the server, packedhistory.py): the API
   for analysis, plots and long series.
+- `latest_break_history` the latest N of them (a bounded read), `history_page` a
+  page of one break's records (`HistoryPage`: a window, after a time, a limit).
 - `break_series` returns a BreakSeries per break of a target (or of all).
 - `growth_rates` and `BreakSeries.trend()` give the trend figures (trends.py).
 
@@ -25,6 +27,7 @@ import datetime as dt
 import itertools
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -107,11 +110,43 @@ def history(
 
     Each target's rows are those of its method (methods.py), or of `method`.
     """
+    return _history(store, target, break_label, HistoryPage(since, until), method)
+
+
+@dataclass(frozen=True)
+class HistoryPage:
+    """A page of a history: `since <= time < until`, after `after` (the previous page's
+    last time: one break's rows have one time each), at most `limit` rows."""
+
+    since: dt.datetime | None = None
+    until: dt.datetime | None = None
+    after: dt.datetime | None = None
+    limit: int | None = None
+
+
+def history_page(
+    store: Store | Session, target: str, break_label: str, page: HistoryPage
+) -> list[HistoryRow]:
+    """One page of a break's `history`, oldest first, under its target's method."""
+    return _history(store, target, break_label, page, None)
+
+
+def _history(
+    store: Store | Session,
+    target: str | None,
+    break_label: str | None,
+    page: HistoryPage,
+    method: str | None,
+) -> list[HistoryRow]:
     with use_session(store, write=False) as session:
-        query = _select(target, break_label, since, until, with_names=True, in_mm=True).order_by(
-            Measurement.scan_time, Target.name, Break.number
-        )
+        query = _select(
+            target, break_label, page.since, page.until, with_names=True, in_mm=True
+        ).order_by(Measurement.scan_time, Target.name, Break.number)
         query = query.where(_method_condition(session, target, method))
+        if page.after is not None:
+            query = query.where(Measurement.scan_time > as_utc(page.after, "after"))
+        if page.limit is not None:
+            query = query.limit(page.limit)
         result = session.connection().execute(query)
         try:
             return _history_rows(result.cursor)
@@ -166,7 +201,7 @@ def break_history(
                 Measurement.scan_time, Measurement.scan_id
             )
             rows = _fetch(session, query.where(Measurement.method == chosen))
-            series = _series(target, break_label, rows, chosen)
+            series = series_of_rows(target, break_label, rows, chosen)
         if not len(series) and not session.scalar(
             select(Break.id)
             .join(Target, Target.id == Break.target_id)
@@ -174,6 +209,19 @@ def break_history(
         ):
             raise InputError(f"target {target!r} has no break {break_label!r}")
     return series
+
+
+def latest_break_history(
+    store: Store | Session, target: str, break_label: str, last: int
+) -> BreakSeries:
+    """The latest `last` measurements of a break under its target's method (`break_history`
+    of them): a bounded read whatever the history's length, for a page's plot."""
+    if last < 1:
+        raise InputError(f"last: must be at least 1, got {last}")
+    with use_session(store, write=False) as session:
+        method = _target_method(session, target)
+        since = _latest_since(session, target, break_label, method, last)
+        return break_history(session, target, break_label, since=since, method=method)
 
 
 def break_series(
@@ -197,7 +245,9 @@ def break_series(
     groups: dict[tuple[str, str], list[Sequence[Any]]] = {}
     for row in rows:
         groups.setdefault((row[0], row[1]), []).append(row[2:])
-    return [_series(name, label, group, group[0][-3]) for (name, label), group in groups.items()]
+    return [
+        series_of_rows(name, label, group, group[0][-3]) for (name, label), group in groups.items()
+    ]
 
 
 def growth_rates(rows: Iterable[HistoryRow]) -> dict[tuple[str, str], Trend]:
@@ -308,6 +358,27 @@ def _filtered(
 _reference = aliased(Measurement)
 
 
+def _latest_since(
+    session: Session, target: str, break_label: str, method: str | None, last: int
+) -> dt.datetime | None:
+    """The time of the break's `last`-th latest measurement (None when it has fewer):
+    `last` entries of ix_measurements_history read backwards."""
+    break_id = (
+        select(Break.id)
+        .join(Target, Target.id == Break.target_id)
+        .where(Target.name == target, Break.label == break_label)
+        .scalar_subquery()
+    )
+    found = session.scalar(
+        select(Measurement.scan_time)
+        .where(Measurement.break_id == break_id, Measurement.method == method)
+        .order_by(Measurement.scan_time.desc())
+        .offset(last - 1)
+        .limit(1)
+    )
+    return None if found is None else as_utc(found, "scan time")
+
+
 def _target_method(session: Session, target: str) -> str | None:
     coverage = active_methods(session, [target]).get(target)
     return None if coverage is None else coverage.method
@@ -325,9 +396,12 @@ def _method_condition(session: Session, target: str | None, method: str | None) 
     )
 
 
-def _series(
+def series_of_rows(
     target: str, label: str, rows: Sequence[Sequence[Any]], method: str | None
 ) -> BreakSeries:
+    """One break's BreakSeries from rows of the history SELECT without names, in time
+    order: time (ISO text or datetime), scan id, width, sigma, length, depth, change and
+    its sigma (m, None where not measured), method, reference width and sigma (m)."""
     if not rows:
         empty = np.zeros(0)
         return BreakSeries(

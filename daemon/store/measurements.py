@@ -19,6 +19,10 @@ measurement: the break's first measurement under the same method that has a
 cross-section (measure/change.py compares the two sections). A break's first
 such measurement is its own reference, change zero.
 
+The summaries of the breaks measured under the method (summaries.py) are
+deleted in the same transaction: the caller refreshes them, or readers compute
+them from the history, never from a row older than the measurements.
+
 Writes go through SQLAlchemy Core statements compiled once and run on the
 driver's cursor (driver.py), one executemany per statement a scan. This module
 does not read history (history.py) nor check alerts (alerts.py).
@@ -38,6 +42,7 @@ from sqlalchemy import (
     String,
     bindparam,
     case,
+    delete,
     func,
     insert,
     literal,
@@ -56,6 +61,7 @@ from crackwatch.daemon.store.identity import MIN_MATCH_BUFFER_M, Matching, match
 from crackwatch.daemon.store.locks import lock_scan_target
 from crackwatch.daemon.store.models import (
     Break,
+    BreakSummaryRow,
     Measurement,
     ScanRecord,
     Target,
@@ -194,6 +200,13 @@ INSERT_MEASUREMENT = insert(MEASUREMENTS).values(
     reference_id=bindparam("m_reference"),
     scan_time=bindparam("m_time", type_=MEASUREMENTS.c.scan_time.type),
 )
+SUMMARIES = BreakSummaryRow.__table__
+# The summaries of the breaks measured, under the method: older than the new rows now
+# (the caller refreshes them in its transaction, summaries.py; none is read stale).
+FORGET_SUMMARIES = delete(SUMMARIES).where(
+    SUMMARIES.c.break_id.in_(bindparam("break_ids", expanding=True)),
+    SUMMARIES.c.method == METHOD,
+)
 TARGET_METHODS = TargetMethod.__table__
 _TARGET = bindparam("t_target", type_=Integer())
 # One more scan measured by the method on the target (no row: its first, below).
@@ -264,6 +277,7 @@ def record_measurements(
             links = _links(conn, measured, break_ids, lines, method)
             stored_time = bind_value(conn, MEASUREMENTS.c.scan_time, state.time)
             driver_execute(conn, INSERT_MEASUREMENT, measured.rows(scan_id, links, stored_time))
+            conn.execute(FORGET_SUMMARIES, {"break_ids": sorted(set(break_ids)), "method": method})
             _count_scan(conn, state, method)
         driver_execute(conn, MARK_PROCESSED, {"scan_id": scan_id})
         return labels

@@ -303,6 +303,38 @@ class Measurement(Base):
     )
 
 
+class BreakSummaryRow(Base):
+    """A break's latest measurement (mm) and its growth rate (mm/day) over all its
+    measurements under one method, as `history.break_history(...).trend()` gives them:
+    what a page listing every break reads, a row a break (summaries.py keeps it).
+
+    record_measurements deletes the rows of the breaks it measures under its method
+    (never a stale row); whoever records refreshes them in the same transaction
+    (summaries.py); a break with no row is computed from its history by the reader.
+    """
+
+    __tablename__ = "break_summaries"
+    __table_args__ = (
+        UniqueConstraint("break_id", "method", name="uq_break_summaries_break_method"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    break_id: Mapped[int] = mapped_column(ForeignKey("breaks.id"))
+    method: Mapped[str] = mapped_column(String(32))
+    measurements: Mapped[int] = mapped_column(Integer)
+    last_scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"))
+    last_time: Mapped[dt.datetime] = mapped_column(UTCDateTime())
+    width_mm: Mapped[float] = mapped_column(Float)
+    width_sigma_mm: Mapped[float] = mapped_column(Float)
+    length_mm: Mapped[float] = mapped_column(Float)
+    depth_mm: Mapped[float] = mapped_column(Float)
+    rate_mm_per_day: Mapped[float | None] = mapped_column(Float)
+    rate_se_mm_per_day: Mapped[float | None] = mapped_column(Float)
+    rate_ci95_low_mm_per_day: Mapped[float | None] = mapped_column(Float)
+    rate_ci95_high_mm_per_day: Mapped[float | None] = mapped_column(Float)
+    rate_sigma_mm_per_day: Mapped[float | None] = mapped_column(Float)
+
+
 class Alert(Base):
     """A threshold a break crossed beyond its measurement uncertainty, or a target's or
     its scanner's health gone wrong.

@@ -20,16 +20,17 @@ from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 from urllib.parse import quote
 
-from fastapi import FastAPI, Form, HTTPException, Request
+from fastapi import FastAPI, Form, HTTPException, Query, Request
 from fastapi.responses import HTMLResponse, JSONResponse, RedirectResponse, Response
 from fastapi.templating import Jinja2Templates
+from pydantic import BaseModel, ConfigDict, Field
 from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from crackwatch.daemon.store import Store, acknowledge_alert, open_alerts
-from crackwatch.daemon.store.history import break_history, history
+from crackwatch.daemon.store.history import HistoryPage, history_page, latest_break_history
 from crackwatch.daemon.web import queries
 from crackwatch.daemon.web.depthmap import depth_map_svg
 from crackwatch.daemon.web.security import COOKIE, Guard, Session
@@ -39,6 +40,11 @@ from crackwatch.drivers.ptx import read_ptx_scans
 
 TEMPLATES = Path(__file__).parent / "templates"
 LOOPBACK_HOSTS = ("127.0.0.1", "localhost", "::1", "[::1]")
+# A break page plots at most this many of its latest measurements (a bounded read).
+PAGE_MEASUREMENTS = 2000
+# A history API page: this many records unless asked for fewer, never more than the most.
+HISTORY_PAGE = 1000
+HISTORY_PAGE_MOST = 10_000
 
 
 @dataclass(frozen=True)
@@ -84,6 +90,19 @@ def create_app(settings: AppSettings) -> FastAPI:
     for add in (_add_pages, _add_forms, _add_api, _add_api_ack):
         add(app, ctx)
     return app
+
+
+class HistoryQuery(BaseModel):
+    """The query of a page of a break's history."""
+
+    model_config = ConfigDict(frozen=True)
+
+    since: dt.datetime | None = Field(None, description="Records at or after this time")
+    until: dt.datetime | None = Field(None, description="Records before this time")
+    after: dt.datetime | None = Field(
+        None, description="Records after this time (the previous page's last: `X-Next-After`)"
+    )
+    limit: int = Field(HISTORY_PAGE, ge=1, le=HISTORY_PAGE_MOST, description="Records at most")
 
 
 class _Routes:
@@ -132,12 +151,10 @@ def _add_pages(app: FastAPI, ctx: _Routes) -> None:
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def index(request: Request) -> Response:
         health = queries.target_health(ctx.store, ctx.settings.intervals_s, ctx.settings.state_dir)
+        breaks = queries.summaries_by_target(ctx.store)
+        scans = queries.recent_scans_by_target(ctx.store, limit=8)
         targets = [
-            {
-                "health": h,
-                "breaks": queries.break_summaries(ctx.store, h.name),
-                "scans": queries.recent_scans(ctx.store, h.name, limit=8),
-            }
+            {"health": h, "breaks": breaks.get(h.name, []), "scans": scans.get(h.name, [])}
             for h in health
         ]
         context = {"targets": targets, "alerts": queries.alerts(ctx.store, open_only=True)}
@@ -151,14 +168,17 @@ def _add_pages(app: FastAPI, ctx: _Routes) -> None:
     def break_page(request: Request, target: str, label: str) -> Response:
         if not queries.break_exists(ctx.store, target, label):
             raise HTTPException(404, f"target {target!r} has no break {label!r}")
-        series = break_history(ctx.store, target, label)
-        summary = queries.break_summary(ctx.store, target, series)
+        summary = queries.break_summary(ctx.store, target, label)
         if summary is None:
             raise HTTPException(404, f"target {target!r} has no measurement of break {label!r}")
+        # The plot and table show the latest measurements; the figures are the whole
+        # history's (the store's summary).
+        series = latest_break_history(ctx.store, target, label, PAGE_MEASUREMENTS)
         context = {
             "target": target,
             "summary": summary,
-            "plot": width_history_svg(series),
+            "shown": len(series),
+            "plot": width_history_svg(series, rate_mm_per_day=summary.rate.rate_mm_per_day),
             "recent": list(zip(series.datetimes()[-20:], series.width_mm[-20:],
                                series.width_sigma_mm[-20:], series.length_mm[-20:],
                                series.depth_mm[-20:], series.scan_id[-20:], strict=True))[::-1],
@@ -248,15 +268,36 @@ def _add_api(app: FastAPI, ctx: _Routes) -> None:
         "/api/targets/{target:path}/breaks/{label}/history",
         tags=["breaks"],
         summary="A break's measurements, oldest first (the `history --format json` records)",
-    )
+        description=(
+            "One page of records in `since <= time < until`: at most `limit` of them. "
+            "When more follow, the response has a `Link: <URL>; rel=\"next\"` header (and "
+            "`X-Next-After`, the time of the page's last record): the same query with "
+            "`after` set to it gives the next page."
+        ),
+        responses={200: {"headers": {
+            "Link": {"description": 'The next page, `<URL>; rel="next"` (absent on the last)',
+                     "schema": {"type": "string"}},
+            "X-Next-After": {"description": "The `after` of the next page (absent on the last)",
+                             "schema": {"type": "string", "format": "date-time"}},
+        }}},
+    )  # fmt: skip
     def api_history(
-        target: str, label: str, since: dt.datetime | None = None, until: dt.datetime | None = None
+        request: Request,
+        response: Response,
+        target: str,
+        label: str,
+        page: Annotated[HistoryQuery, Query()],
     ) -> list[dict[str, Any]]:
         if not queries.break_exists(ctx.store, target, label):
             raise HTTPException(404, f"target {target!r} has no break {label!r}")
-        rows = history(
-            ctx.store, target=target, break_label=label, since=_utc(since), until=_utc(until)
-        )
+        window = HistoryPage(_utc(page.since), _utc(page.until), _utc(page.after), page.limit + 1)
+        rows = history_page(ctx.store, target, label, window)
+        if len(rows) > page.limit:
+            rows = rows[: page.limit]
+            last = rows[-1].time.astimezone(dt.UTC).isoformat()
+            url = request.url.include_query_params(after=last)
+            response.headers["Link"] = f'<{url}>; rel="next"'
+            response.headers["X-Next-After"] = last
         return [r.to_json() for r in rows]
 
     @app.get("/api/targets/{target:path}/scans", tags=["scans"], summary="A target's latest scans")

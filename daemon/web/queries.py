@@ -2,7 +2,8 @@
 
 Each function is one or two SELECTs; the figures of breaks (latest width,
 growth rate and its interval) are those of the store's history API
-(`history.break_series` and `BreakSeries.trend`), never computed a second way.
+(`history.break_history` and `BreakSeries.trend`), kept a row a break by the store
+(summaries.py), never computed a second way.
 
 This module writes nothing and formats nothing.
 """
@@ -18,11 +19,11 @@ from typing import Any
 from sqlalchemy import func, select
 
 from crackwatch.daemon.idle import IdleTally, idle_tallies
+from crackwatch.daemon.store import summaries
 from crackwatch.daemon.store.alerts import UNITS
 from crackwatch.daemon.store.cycles import cycle_counts
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.health import HealthSettings
-from crackwatch.daemon.store.history import BreakSeries, break_series
 from crackwatch.daemon.store.models import Alert, Break, Measurement, ScanRecord, Target
 from crackwatch.daemon.store.status import status
 from crackwatch.daemon.store.trends import RateFit, t_quantile
@@ -90,6 +91,8 @@ class BreakSummary:
     depth_mm: float | None
     last_scan_id: int | None
     rate: RateFit
+    # The highest level of the break's open alerts (None: none open).
+    alert_level: str | None = None
 
     def rate_interval(self) -> tuple[float, float] | None:
         """The 95 % interval of the rate with its full uncertainty (as the rate alert uses)."""
@@ -117,6 +120,7 @@ class BreakSummary:
             "rate_mm_per_day": self.rate.rate_mm_per_day,
             "rate_uncertainty_mm_per_day": self.rate.rate_uncertainty_mm_per_day(),
             "rate_ci95_mm_per_day": None if ci is None else list(ci),
+            "alert": self.alert_level,
         }
 
 
@@ -218,65 +222,47 @@ def target_health(
     return out
 
 
-def break_summaries(store: Store, target: str) -> list[BreakSummary]:
-    """The breaks of `target` by number, each with its latest measurement and trend.
+def break_summaries(
+    store: Store, target: str | None = None, label: str | None = None
+) -> list[BreakSummary]:
+    """The breaks of every target (or of `target`, or its break `label`) by target name
+    and number, each with its latest measurement, trend and open alert level.
 
-    The figures are the store's own (`history.break_series` and its `trend()`), so
-    the page shows what `crackwatch history` prints.
+    The figures are the store's own (summaries.py: those of `history.break_history`
+    and its `trend()`, kept a row a break), so the page shows what `crackwatch
+    history` prints, reading a row a break.
     """
-    series = {s.break_label: s for s in break_series(store, target=target)}
-    out = []
-    for label, state, first_seen, last_seen in _break_rows(store, target):
-        s = series.get(label)
-        if s is not None and len(s):
-            out.append(_summary(target, label, state, first_seen, last_seen, s))
+    return [
+        BreakSummary(
+            target=f.target,
+            label=f.label,
+            status=f.status,
+            first_seen=f.first_seen,
+            last_seen=f.last_seen,
+            width_mm=f.width_mm,
+            width_sigma_mm=f.width_sigma_mm,
+            length_mm=f.length_mm,
+            depth_mm=f.depth_mm,
+            last_scan_id=f.last_scan_id,
+            rate=f.rate,
+            alert_level=f.alert_level,
+        )
+        for f in summaries.break_summaries(store, target, label)
+    ]
+
+
+def summaries_by_target(store: Store) -> dict[str, list[BreakSummary]]:
+    """Every target's breaks (`break_summaries`), by target name."""
+    out: dict[str, list[BreakSummary]] = {}
+    for b in break_summaries(store):
+        out.setdefault(b.target, []).append(b)
     return out
 
 
-def break_summary(store: Store, target: str, series: BreakSeries) -> BreakSummary | None:
-    """One break's summary from its series, read already (`history.break_history`): the
-    same figures as its entry in `break_summaries`, without reading the target's other
-    breaks; None for a break with no measurement."""
-    for label, state, first_seen, last_seen in _break_rows(store, target, series.break_label):
-        if len(series):
-            return _summary(target, label, state, first_seen, last_seen, series)
-    return None
-
-
-def _break_rows(store: Store, target: str, label: str | None = None) -> list[Any]:
-    query = (
-        select(Break.label, Break.status, Break.first_seen, Break.last_seen)
-        .join(Target, Target.id == Break.target_id)
-        .where(Target.name == target)
-        .order_by(Break.number)
-    )
-    if label is not None:
-        query = query.where(Break.label == label)
-    with use_session(store, write=False) as session:
-        return list(session.execute(query).all())
-
-
-def _summary(
-    target: str,
-    label: str,
-    state: str,
-    first_seen: dt.datetime,
-    last_seen: dt.datetime,
-    s: BreakSeries,
-) -> BreakSummary:
-    return BreakSummary(
-        target=target,
-        label=label,
-        status=state,
-        first_seen=first_seen,
-        last_seen=last_seen,
-        width_mm=float(s.width_mm[-1]),
-        width_sigma_mm=float(s.width_sigma_mm[-1]),
-        length_mm=float(s.length_mm[-1]),
-        depth_mm=float(s.depth_mm[-1]),
-        last_scan_id=int(s.scan_id[-1]),
-        rate=s.trend().rate_fit(),
-    )
+def break_summary(store: Store, target: str, label: str) -> BreakSummary | None:
+    """One break's summary (None for a break with no measurement)."""
+    found = break_summaries(store, target, label)
+    return found[0] if found else None
 
 
 def break_exists(store: Store, target: str, label: str) -> bool:
@@ -359,6 +345,28 @@ def recent_scans(store: Store, target: str, limit: int = 20) -> list[ScanView]:
     query = _scan_query().where(Target.name == target).order_by(ScanRecord.time.desc()).limit(limit)
     with use_session(store, write=False) as session:
         return [ScanView(*row) for row in session.execute(query).all()]
+
+
+def recent_scans_by_target(store: Store, limit: int = 20) -> dict[str, list[ScanView]]:
+    """Each target's latest `limit` scans, newest first, by target name; one SELECT, an
+    index seek a target ((target_id, time) leads the scans' unique constraint)."""
+    latest = (
+        select(ScanRecord.id)
+        .where(ScanRecord.target_id == Target.id)
+        .order_by(ScanRecord.time.desc())
+        .limit(limit)
+        .correlate(Target)
+    )
+    query = (
+        _scan_query()
+        .where(ScanRecord.id.in_(latest.scalar_subquery()))
+        .order_by(Target.name, ScanRecord.time.desc())
+    )
+    out: dict[str, list[ScanView]] = {}
+    with use_session(store, write=False) as session:
+        for row in session.execute(query).all():
+            out.setdefault(row[1], []).append(ScanView(*row))
+    return out
 
 
 def scan_by_id(store: Store, scan_id: int) -> ScanView | None:

@@ -69,8 +69,14 @@ def _time_label(t: np.datetime64, span_days: float) -> str:
     return value.strftime("%H:%M:%S")
 
 
-def width_history_svg(series: BreakSeries, frame: Frame | None = None) -> str:
-    """The series' widths against time: ±2 sigma band, points, trend line, axes."""
+def width_history_svg(
+    series: BreakSeries, frame: Frame | None = None, rate_mm_per_day: float | None = None
+) -> str:
+    """The series' widths against time: ±2 sigma band, points, trend line, axes.
+
+    The trend line has the slope `rate_mm_per_day` when given (the whole history's,
+    for a plot of its latest part), else the series' own growth rate.
+    """
     f = frame or Frame()
     title = f"width of {series.target} {series.break_label} against time"
     if len(series) == 0:
@@ -113,11 +119,11 @@ def width_history_svg(series: BreakSeries, frame: Frame | None = None) -> str:
             f'<circle cx="{a:.2f}" cy="{b:.2f}" r="2.5" fill="#1f4e8c"/>'
             for a, b in zip(x.tolist(), py(w).tolist(), strict=True)
         ]
-    trend = series.trend()
-    if trend.rate_mm_per_day is not None:
-        intercept = float(w.mean() - trend.rate_mm_per_day * days.mean())
+    rate = series.trend().rate_mm_per_day if rate_mm_per_day is None else rate_mm_per_day
+    if rate is not None:
+        intercept = float(w.mean() - rate * days.mean())
         ends = np.array([0.0, span])
-        line = _path(px(ends), py(intercept + trend.rate_mm_per_day * ends))
+        line = _path(px(ends), py(intercept + rate * ends))
         parts.append(
             f'<path class="trend" d="{line}" stroke="#c0392b" stroke-width="1.5" '
             'stroke-dasharray="6 4" fill="none"/>'

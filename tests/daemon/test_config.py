@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
 import pytest
@@ -84,4 +85,8 @@ def test_config_check_command(tmp_path, capsys):
 
 def test_the_shipped_example_configuration_is_valid():
     example = ROOT / "deploy" / "crackwatch.toml"
-    assert load_config(example).targets[0].name == "beam-north"
+    config = load_config(example)
+    assert config.targets[0].name == "beam-north"
+    # Every [health] key the example sets is the one the daemon runs on.
+    shown = tomllib.loads(example.read_text())["health"]
+    assert shown and all(getattr(config.health, key) == value for key, value in shown.items())

@@ -15,12 +15,14 @@ from pathlib import Path
 
 import pytest
 from sqlalchemy import text
+from summarycheck import assert_summaries_match
 
 from crackwatch.daemon import reprocess as reprocess_module
 from crackwatch.daemon.cli import main
 from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.daemon.pipeline import run_cycle
 from crackwatch.daemon.store import open_store, upgrade
+from crackwatch.daemon.store.summaries import break_summaries
 from crackwatch.drivers.errors import GeometryError
 from crackwatch.sim.backend import SimScanner
 
@@ -99,6 +101,11 @@ def test_reprocess_adds_rows_under_the_new_method_and_history_follows(state, cap
     code, out, _ = run(capsys, "history", "--state-dir", str(state), "--format", "json")
     assert code == 0
     assert {r["method"] for r in json.loads(out)} == {NEXT}
+    # The breaks' summaries under the new method, refreshed in the reprocessing's transaction.
+    store = open_store(state)
+    assert assert_summaries_match(store) == 2 * len(firsts)
+    assert {f.method for f in break_summaries(store)} == {NEXT}
+    store.close()
     code, out, _ = run(capsys, "status", "--state-dir", str(state))
     assert f"method {NEXT}: 3 of 3 measured scans" in out
     # Nothing left to do the second time.

@@ -199,9 +199,10 @@ def test_revision_0009_keeps_old_alerts_as_alarms_and_back(new_database) -> None
     from crackwatch.daemon.store import downgrade, open_store, upgrade
 
     store = open_store(new_database())
-    upgrade(store, "0008")
-    for day in range(3):
+    upgrade(store)
+    for day in range(3):  # recorded by today's code, then the schema taken back to 0008
         scan_of(store, day, 7.0)
+    downgrade(store, "0008")
     now = dt.datetime.now(dt.UTC)
     with store.session() as s:  # an alert as revision 0008 wrote it
         s.execute(

@@ -326,17 +326,23 @@ def test_a_fleet_target_named_site_slash_target_is_served(tmp_path: Path) -> Non
 
 
 def test_a_break_page_summary_is_its_entry_in_the_targets_list(state: Path) -> None:
-    """The break page summarises its break from the series it read, without the rest."""
+    """The break page's summary is its entry in the list, and both are the history's."""
+    from summarycheck import assert_summaries_match
+
     from crackwatch.daemon.store import break_history
     from crackwatch.daemon.web import queries
 
     store = open_store(state)
     try:
+        # The daemon's cycles kept a summary row for every break.
+        assert assert_summaries_match(store) == 2
         listed = queries.break_summaries(store, TARGET)
         assert len(listed) == 2
         for entry in listed:
+            assert queries.break_summary(store, TARGET, entry.label) == entry
             series = break_history(store, TARGET, entry.label)
-            assert queries.break_summary(store, TARGET, series) == entry
+            assert entry.rate == series.trend().rate_fit()
+            assert entry.width_mm == float(series.width_mm[-1])
     finally:
         store.close()
 
@@ -366,3 +372,55 @@ def test_health_alerts_and_the_stored_schedule_in_the_api(state: Path) -> None:
             f"/api/alerts/{alerts['unreachable']['id']}/ack", headers={"X-Requested-With": "t"}
         )
         assert ack.status_code == 200
+
+
+def test_history_comes_in_pages(client: TestClient) -> None:
+    url = f"/api/targets/{TARGET}/breaks/B1/history"
+    whole = client.get(url).json()
+    assert len(whole) == DAYS
+    pages, link, params = [], None, {"limit": 4}
+    while True:
+        response = client.get(link or url, params=None if link else params)
+        assert response.status_code == 200
+        pages.append(response.json())
+        found = re.match(r'<(.+)>; rel="next"', response.headers.get("link", ""))
+        if found is None:
+            assert "x-next-after" not in response.headers
+            break
+        assert response.headers["x-next-after"] == pages[-1][-1]["time"]
+        link = found.group(1)
+    assert [len(p) for p in pages] == [4, DAYS - 4]
+    assert [r for p in pages for r in p] == whole
+    after = client.get(url, params={"after": whole[1]["time"], "limit": 2}).json()
+    assert after == whole[2:4]
+    for bad in ({"limit": 0}, {"limit": 10_001}, {"after": "yesterday"}):
+        assert client.get(url, params=bad).status_code == 422, bad
+    doc = client.get("/api/openapi.json").json()
+    described = doc["paths"]["/api/targets/{target}/breaks/{label}/history"]["get"]
+    assert {"since", "until", "after", "limit"} <= {p["name"] for p in described["parameters"]}
+    assert {"Link", "X-Next-After"} <= set(described["responses"]["200"]["headers"])
+
+
+def test_a_break_page_reads_its_latest_measurements(
+    client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from crackwatch.daemon.web import app as app_module
+
+    monkeypatch.setattr(app_module, "PAGE_MEASUREMENTS", 3)
+    page = client.get(f"/targets/{TARGET}/breaks/B1").text
+    assert f"the plot shows the latest 3 of {DAYS} measurements" in page
+    # The table lists those three, newest first; the figures are the whole history's.
+    history = client.get(f"/api/targets/{TARGET}/breaks/B1/history").json()
+    scans = re.findall(r'<td><a href="/scans/(\d+)">', page)
+    assert [int(s) for s in scans] == [r["scan"] for r in history[::-1][:3]]
+    (b1,) = [b for b in client.get(f"/api/targets/{TARGET}/breaks").json() if b["break"] == "B1"]
+    assert b1["measurements"] == DAYS and f"over {DAYS} measurements" in page
+
+
+def test_a_break_with_an_open_alert_says_its_level(client: TestClient) -> None:
+    breaks = {b["break"]: b for b in client.get(f"/api/targets/{TARGET}/breaks").json()}
+    assert breaks["B1"]["alert"] == "alarm" and breaks["B2"]["alert"] is None
+    alert_id = client.get("/api/alerts").json()[0]["id"]
+    client.post(f"/api/alerts/{alert_id}/ack", headers={"X-Requested-With": "t"})
+    breaks = {b["break"]: b for b in client.get(f"/api/targets/{TARGET}/breaks").json()}
+    assert breaks["B1"]["alert"] is None

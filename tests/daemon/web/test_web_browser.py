@@ -30,7 +30,8 @@ def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:
         assert TARGET in body
         assert "Open alerts" in body and "widened" in body
         rows = driver.find_elements(By.CSS_SELECTOR, "table.breaks tr")
-        assert [r.find_element(By.TAG_NAME, "td").text for r in rows[1:]] == ["B1", "B2"]
+        # B1's open alarm is said beside its label.
+        assert [r.find_element(By.TAG_NAME, "td").text for r in rows[1:]] == ["B1 alarm", "B2"]
         assert "mm/day" in body or "rate" in body
         screenshot(driver, tmp_path, "dashboard-index")
 
