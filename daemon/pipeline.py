@@ -85,11 +85,7 @@ class Analysis:
         if self.region is not None:
             return self.region.to_json()
         # Without a region the panel is what detect_panel finds in the whole scan.
-        return {
-            "given": None,
-            "surface": "the dominant plane of the whole scan (least median of squares) and "
-            "the beams within its outline; give --region to choose the monitored surface",
-        }
+        return {"given": None, "surface": self.measurement.panel.surface_taken}
 
     def mesh_in_file_frame(self) -> trimesh.Trimesh:
         """The reconstructed surface with its vertices in the file's frame."""

@@ -27,11 +27,12 @@ from crackwatch.daemon.measure.centerline import (
     kept_spans,
     trace_paths,
 )
+from crackwatch.daemon.measure.face import fit_face
 from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
 from crackwatch.daemon.measure.junction import Junctions, completed
 from crackwatch.daemon.measure.mixed import mixed_pixels
 from crackwatch.daemon.measure.profile import BreakBeams, ProfileSettings, measure_path
-from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
+from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.daemon.measure.section import NOMINAL_BLUR, ScanBlur, footprint_sigma_m
 from crackwatch.daemon.measure.segment import (
     MIN_REGION_POINTS,
@@ -69,6 +70,7 @@ class PanelDetection:
         intensity: (n,) each beam's returned intensity, the instrument's scale.
         grid_edges: (m, 2) point indices of neighbouring beams in the scan's grid.
         scanner_position: (3,) the beams' origin, metres.
+        surface_taken: which surface of the scan was taken as the face, and why.
     """
 
     plane: ReferencePlane
@@ -80,6 +82,7 @@ class PanelDetection:
     intensity: FloatArray
     grid_edges: npt.NDArray[np.intp]
     scanner_position: FloatArray
+    surface_taken: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,7 +110,8 @@ def detect_panel(scan: Scan) -> PanelDetection:
     points = scan.points
     if len(points) == 0:
         raise GeometryError("the scan has no valid points")
-    plane = fit_reference_plane(points, scan.scanner_position)
+    taken = fit_face(points, scan.scanner_position)
+    plane = taken.plane
     depth = plane.depth(points)
     mouths = beam_mouths(scan, plane)
     detection = detection_threshold_m(plane.noise_sigma_m, len(points))
@@ -123,6 +127,7 @@ def detect_panel(scan: Scan) -> PanelDetection:
         intensity=scan.intensity[scan.valid],
         grid_edges=grid_edges(scan),
         scanner_position=scan.scanner_position,
+        surface_taken=taken.statement(),
     )
 
 
