@@ -20,6 +20,11 @@ configuration from one line. The file looks like:
     [target.scanner]                        # options passed to the backend
     step_mrad = 7.0
 
+    [[target]]
+    name = "panel-b"                        # a second area of the same scans:
+    scan_of = "panel-a"                     # measured on panel-a's scans (no backend,
+    region = "1,0.5,-1,2,1.5,1"             # scanner or interval of its own), in its region
+
     [target.alerts.alarm]                   # optional: this target's own thresholds,
     change_mm = 0.8                         # key by key over those of [alerts]
 
@@ -95,6 +100,9 @@ class TargetConfig:
     scanner_position: tuple[float, float, float] | None = None
     # Its alert thresholds: [alerts] with its own [target.alerts] over them (None: none set).
     alerts: AlertThresholds | None = None
+    # The target whose scans this one is measured on (one scanner, one scan a cycle; the
+    # backend, scanner options, interval and scanner position are that target's).
+    scan_of: str | None = None
 
     def view(self) -> ScanView:
         """How the pipeline looks at this target's scans."""
@@ -116,6 +124,10 @@ class Config:
         """The thresholds `target` is checked against."""
         return self.alerts if target.alerts is None else target.alerts
 
+    def sharers_of(self, target: TargetConfig) -> tuple[TargetConfig, ...]:
+        """The targets measured on `target`'s scans."""
+        return tuple(t for t in self.targets if t.scan_of == target.name)
+
 
 _TOP_KEYS = {"state_dir", "database_url", "log_level", "target", "alerts", "notify", "health"}
 _TARGET_KEYS = {
@@ -128,7 +140,10 @@ _TARGET_KEYS = {
     "region",
     "scanner_position",
     "alerts",
+    "scan_of",
 }
+# What a target that takes another's scans has from it, never of its own.
+_SCAN_KEYS = ("backend", "interval_s", "max_cycle_s", "scanner", "scanner_position")
 
 
 def _check_type(path: Path, key: str, value: Any, types: tuple[type, ...], what: str) -> None:
@@ -222,7 +237,33 @@ def _target(path: Path, i: int, raw: Any, alerts: AlertThresholds) -> TargetConf
         alerts=None
         if "alerts" not in raw
         else parse_alert_thresholds(raw["alerts"], str(path), key=f"{where}.alerts", base=alerts),
+        scan_of=raw.get("scan_of"),
     )
+
+
+def _with_scans_of(path: Path, i: int, raw: Any, targets: list[Any]) -> Any:
+    """A target that takes another's scans (`scan_of`), with that target's scanner keys."""
+    if not isinstance(raw, dict) or "scan_of" not in raw:
+        return raw
+    where = f"target[{i}]"
+    leader_name = raw["scan_of"]
+    _check_type(path, f"{where}.scan_of", leader_name, (str,), "a target's name")
+    given = [k for k in _SCAN_KEYS if k in raw]
+    if given:
+        raise ConfigError(
+            path, f"{where}.{given[0]}", f"given by target {leader_name!r} (scan_of), not here"
+        )
+    leaders = [t for t in targets if isinstance(t, dict) and t.get("name") == leader_name]
+    if not leaders or leaders[0] is raw:
+        problem = "its own name" if leaders else "no target of that name"
+        raise ConfigError(path, f"{where}.scan_of", f"{leader_name!r}: {problem}")
+    if "scan_of" in leaders[0]:
+        raise ConfigError(
+            path,
+            f"{where}.scan_of",
+            f"{leader_name!r} takes its own scans from {leaders[0]['scan_of']!r}: name that one",
+        )
+    return {**{k: leaders[0][k] for k in _SCAN_KEYS if k in leaders[0]}, **raw}
 
 
 def _region(path: Path, where: str, raw: Any) -> Region | None:
@@ -272,7 +313,10 @@ def load_config(path: str | Path) -> Config:
     if not isinstance(alerts, dict):
         raise ConfigError(path, "alerts", "must be a table ([alerts])")
     thresholds = parse_alert_thresholds(alerts, str(path))
-    parsed = tuple(_target(path, i, t, thresholds) for i, t in enumerate(targets))
+    parsed = tuple(
+        _target(path, i, _with_scans_of(path, i, t, targets), thresholds)
+        for i, t in enumerate(targets)
+    )
     names = [t.name for t in parsed]
     duplicate = next((n for n in names if names.count(n) > 1), None)
     if duplicate is not None:

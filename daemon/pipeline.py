@@ -41,7 +41,7 @@ from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, me
 from crackwatch.daemon.region import Region, crop
 from crackwatch.daemon.store import KeptScan, ScanReconstruction, Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
-from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle
+from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle, start_cycle
 from crackwatch.daemon.store.db import retry_conflicts, use_session
 from crackwatch.daemon.store.record import (
     mark_scan,
@@ -237,11 +237,22 @@ class Processing:
         alerts: the alert thresholds checked after each scan (None: no alerts).
         view: the target's region and scanner position (None: the whole scan, the
             scanner at the origin).
+        sharers: the targets measured on the same scans (one scanner, one scan a
+            cycle), each with its own processing; each keeps its own copy of the scan.
     """
 
     alpha: float | str = "auto"
     alerts: AlertThresholds | None = None
     view: ScanView | None = None
+    sharers: tuple[Sharer, ...] = ()
+
+
+@dataclass(frozen=True)
+class Sharer:
+    """A target that takes its scans from another target's cycle."""
+
+    target: str
+    processing: Processing
 
 
 def process_scan(
@@ -329,9 +340,28 @@ def run_cycle(
     With `cycle_id`, the cycle's state in the store follows each stage. The
     scanner is told once the scan is kept (`Scanner.acknowledge`); a scan it
     gives again after a crash, which recovery has already finished, is not
-    processed twice.
+    processed twice. The targets that share `target`'s scans (`processing.sharers`)
+    each keep the scan, in a cycle of their own, before the scanner is told, and
+    are measured after `target`.
     """
     scan = scanner.scan()
+    kept = [_keep(store, state_dir, target, scan, cycle_id)]
+    for sharer in processing.sharers:
+        kept.append(_keep(store, state_dir, sharer.target, scan, start_cycle(store, sharer.target)))
+    scanner.acknowledge(scan)
+    results = [
+        _process_kept(store, name, scan, run, proc)
+        for (name, run), proc in zip(
+            kept, [processing, *(s.processing for s in processing.sharers)], strict=True
+        )
+    ]
+    return results[0]
+
+
+def _keep(
+    store: Store, state_dir: Path, target: str, scan: Scan, cycle_id: int | None
+) -> tuple[str, tuple[int, str, str | None, int | None]]:
+    """Keep `scan` for `target` and record it; its id, status, error and the cycle."""
     path, digest = keep_scan(scan, state_dir, target)
     # One transaction: a kill lands either before it (an orphan file, which
     # recovery adopts into this cycle) or after it (a kept scan of a kept cycle).
@@ -352,7 +382,17 @@ def run_cycle(
         if cycle_id is not None:
             advance_cycle(session, cycle_id, "kept", scan_id=scan_id)
         status, error = scan_status(session, scan_id)
-    scanner.acknowledge(scan)
+    return target, (scan_id, status, error, cycle_id)
+
+
+def _process_kept(
+    store: Store,
+    target: str,
+    scan: Scan,
+    run: tuple[int, str, str | None, int | None],
+    processing: Processing,
+) -> tuple[int, list[str]]:
+    scan_id, status, error, cycle_id = run
     if status != "kept":
         # A scan given again after a crash, which recovery has already finished.
         log.info("target %s scan %d: already %s on an earlier start", target, scan_id, status)

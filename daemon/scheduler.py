@@ -60,7 +60,7 @@ from crackwatch.daemon.idle import note_idle
 from crackwatch.daemon.notifications.channels import read_urls
 from crackwatch.daemon.notifications.outbox import Notifier
 from crackwatch.daemon.notify import notify, watchdog_interval_s
-from crackwatch.daemon.pipeline import Processing, process_pending, run_cycle
+from crackwatch.daemon.pipeline import Processing, Sharer, process_pending, run_cycle
 from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
 from crackwatch.daemon.store import Store, open_alerts
 from crackwatch.daemon.store.cycles import (
@@ -139,7 +139,7 @@ class Daemon:
                         self.state_dir,
                         target.name,
                         scanner,
-                        Processing(target.alpha, self.config.alerts_of(target), target.view()),
+                        self._processing(target),
                         cycle_id,
                     )
                 return
@@ -166,6 +166,14 @@ class Daemon:
                     fail_cycle(self.store, cycle_id, str(exc), attempts=attempt)
                 raise
 
+    def _processing(self, target: TargetConfig) -> Processing:
+        """How `target`'s scans are processed, and those of the targets sharing them."""
+        sharers = tuple(
+            Sharer(t.name, Processing(t.alpha, self.config.alerts_of(t), t.view()))
+            for t in self.config.sharers_of(target)
+        )
+        return Processing(target.alpha, self.config.alerts_of(target), target.view(), sharers)
+
     def _cycle(self, target: TargetConfig) -> None:
         if self._stop.is_set():
             return
@@ -186,9 +194,12 @@ class Daemon:
             log.exception("target %s: unexpected error in cycle", target.name)
         finally:
             self._running.pop(target.name, None)
-        self._check_health(target.name)
+        sharing = [target.name, *(t.name for t in self.config.sharers_of(target))]
+        for name in sharing:
+            self._check_health(name)
         with self._lock:
-            self.cycles[target.name] += 1
+            for name in sharing:
+                self.cycles[name] += 1
             if self.max_cycles is not None and all(
                 n >= self.max_cycles for n in self.cycles.values()
             ):
@@ -259,6 +270,8 @@ class Daemon:
             set_schedule(
                 self.store, target.name, target.interval_s, config.health.no_scan_intervals
             )
+            if target.scan_of is not None:
+                continue  # measured in the cycles of the target whose scans it takes
             # The schedule's truth is the configuration and the store's last scan:
             # a cycle that is overdue runs once, at once; one that is not waits.
             due = now

@@ -1,0 +1,140 @@
+"""Several targets on one scanner (`scan_of`): one scan a cycle, kept and measured for each
+target in its own region; the configuration's errors."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from sqlalchemy import func, select
+
+from crackwatch.daemon.config import Config, ConfigError, TargetConfig, load_config
+from crackwatch.daemon.region import parse_region
+from crackwatch.daemon.scheduler import Daemon
+from crackwatch.daemon.store import Store, open_store, upgrade
+from crackwatch.daemon.store.history import history
+from crackwatch.daemon.store.models import Cycle, ScanRecord, Target
+from crackwatch.sim.backend import SimScanner
+from crackwatch.sim.truth import truth_at
+
+LEADER = """
+[[target]]
+name = "panel-a"
+backend = "sim"
+interval_s = 60
+max_cycle_s = 120
+region = [-1, 0.5, -1, 0, 1.2, 1]
+[target.scanner]
+step_mrad = 3.0
+"""
+
+
+@pytest.fixture
+def store(tmp_path: Path):
+    s = open_store(tmp_path)
+    upgrade(s)
+    yield s
+    s.close()
+
+
+def test_a_target_on_another_targets_scans_takes_its_scanner_keys(tmp_path: Path) -> None:
+    config = tmp_path / "c.toml"
+    sharer = '[[target]]\nname = "panel-b"\nscan_of = "panel-a"\nregion = [0, 0.5, -1, 1, 1.2, 1]\n'
+    config.write_text(LEADER + sharer)
+    loaded = load_config(config)
+    leader, shared = loaded.targets
+    assert shared.scan_of == "panel-a" and leader.scan_of is None
+    assert (shared.backend, shared.interval_s, shared.max_cycle_s, shared.scanner) == (
+        "sim",
+        60.0,
+        120.0,
+        {"step_mrad": 3.0},
+    )
+    assert shared.region is not None and shared.region != leader.region
+    assert loaded.sharers_of(leader) == (shared,) and loaded.sharers_of(shared) == ()
+
+
+@pytest.mark.parametrize(
+    ("sharer", "message"),
+    [
+        (
+            'scan_of = "panel-a"\nbackend = "sim"',
+            "target[1].backend: given by target 'panel-a' (scan_of), not here",
+        ),
+        (
+            'scan_of = "panel-a"\ninterval_s = 5',
+            "target[1].interval_s: given by target 'panel-a' (scan_of), not here",
+        ),
+        ('scan_of = "nowhere"', "target[1].scan_of: 'nowhere': no target of that name"),
+        ('scan_of = "panel-b"', "target[1].scan_of: 'panel-b': its own name"),
+        ("scan_of = 3", "target[1].scan_of: must be a target's name, got int 3"),
+    ],
+)
+def test_a_bad_scan_of_names_the_target_and_key(tmp_path: Path, sharer: str, message: str) -> None:
+    config = tmp_path / "c.toml"
+    config.write_text(LEADER + f'[[target]]\nname = "panel-b"\n{sharer}\n')
+    with pytest.raises(ConfigError) as err:
+        load_config(config)
+    assert str(err.value) == f"{config}: {message}"
+
+
+def test_a_chain_of_scan_of_is_refused(tmp_path: Path) -> None:
+    config = tmp_path / "c.toml"
+    config.write_text(
+        LEADER
+        + '[[target]]\nname = "panel-b"\nscan_of = "panel-a"\n'
+        + '[[target]]\nname = "panel-c"\nscan_of = "panel-b"\n'
+    )
+    with pytest.raises(ConfigError, match=r"target\[2\]\.scan_of: 'panel-b' takes its own scans"):
+        load_config(config)
+
+
+class CountingScanner(SimScanner):
+    scans = 0
+
+    def scan(self):  # type: ignore[no-untyped-def]
+        CountingScanner.scans += 1
+        return super().scan()
+
+
+@pytest.mark.slow
+def test_two_regions_of_one_scanner_are_measured_on_one_scan_a_cycle(
+    tmp_path: Path, store: Store, scene
+) -> None:
+    first, second = truth_at(scene, scene.epoch).grooves  # in the scanner's frame
+    middle_x = (first.centerline_m[:, 0].max() + second.centerline_m[:, 0].min()) / 2
+    left = parse_region(f"-1,0.5,-1,{middle_x},1.2,1")
+    right = parse_region(f"{middle_x},0.5,-1,1,1.2,1")
+    config = Config(
+        targets=(
+            TargetConfig("panel-a", "sim", interval_s=0.5, region=left),
+            TargetConfig("panel-b", "sim", interval_s=0.5, region=right, scan_of="panel-a"),
+        )
+    )
+    CountingScanner.scans = 0
+    daemon = Daemon(
+        config,
+        tmp_path,
+        store,
+        scanner_factory=lambda t: CountingScanner(scene=scene, step_mrad=3.0),
+        max_cycles=2,
+    )
+    daemon.run()
+    assert CountingScanner.scans == 2
+    assert daemon.cycles == {"panel-a": 2, "panel-b": 2}
+    for target, groove in (("panel-a", first), ("panel-b", second)):
+        rows = history(store, target=target)
+        assert [r.break_label for r in rows] == ["B1", "B1"], target
+        assert rows[0].width_mm == pytest.approx(groove.width_m * 1e3, abs=0.6)
+        assert len(list((tmp_path / "scans" / target).glob("*.ptx"))) == 2
+    with store.session() as s:
+        scans = dict(
+            s.execute(
+                select(Target.name, func.count(ScanRecord.id))
+                .join(ScanRecord, ScanRecord.target_id == Target.id)
+                .group_by(Target.name)
+            ).all()
+        )
+        states = s.scalars(select(Cycle.state)).all()
+    assert scans == {"panel-a": 2, "panel-b": 2}
+    assert states == ["recorded"] * 4
