@@ -11,9 +11,9 @@ from sqlalchemy import func, select
 from crackwatch.daemon.config import Config, ConfigError, TargetConfig, load_config
 from crackwatch.daemon.region import parse_region
 from crackwatch.daemon.scheduler import Daemon
-from crackwatch.daemon.store import Store, open_store, upgrade
+from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.history import history
-from crackwatch.daemon.store.models import Cycle, ScanRecord, Target
+from crackwatch.daemon.store.models import Cycle, Measurement, ScanRecord, Target
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.truth import truth_at
 
@@ -27,14 +27,6 @@ region = [-1, 0.5, -1, 0, 1.2, 1]
 [target.scanner]
 step_mrad = 3.0
 """
-
-
-@pytest.fixture
-def store(tmp_path: Path):
-    s = open_store(tmp_path)
-    upgrade(s)
-    yield s
-    s.close()
 
 
 def test_a_target_on_another_targets_scans_takes_its_scanner_keys(tmp_path: Path) -> None:
@@ -122,12 +114,15 @@ def test_two_regions_of_one_scanner_are_measured_on_one_scan_a_cycle(
     daemon.run()
     assert CountingScanner.scans == 2
     assert daemon.cycles == {"panel-a": 2, "panel-b": 2}
-    for target, groove in (("panel-a", first), ("panel-b", second)):
-        rows = history(store, target=target)
-        assert [r.break_label for r in rows] == ["B1", "B1"], target
-        assert rows[0].width_mm == pytest.approx(groove.width_m * 1e3, abs=0.6)
+    for target in ("panel-a", "panel-b"):
+        assert [r.break_label for r in history(store, target=target)] == ["B1", "B1"], target
         assert len(list((tmp_path / "scans" / target).glob("*.ptx"))) == 2
     with store.session() as s:
+        lines = s.execute(
+            select(Target.name, Measurement.centerline)
+            .join(ScanRecord, ScanRecord.target_id == Target.id)
+            .join(Measurement, Measurement.scan_id == ScanRecord.id)
+        ).all()
         scans = dict(
             s.execute(
                 select(Target.name, func.count(ScanRecord.id))
@@ -137,4 +132,9 @@ def test_two_regions_of_one_scanner_are_measured_on_one_scan_a_cycle(
         )
         states = s.scalars(select(Cycle.state)).all()
     assert scans == {"panel-a": 2, "panel-b": 2}
+    # Each target measured its own groove, in its own region.
+    assert len(lines) == 4
+    for name, line in lines:
+        on_left = line[:, 0] < middle_x
+        assert on_left.all() if name == "panel-a" else not on_left.any(), name
     assert states == ["recorded"] * 4
