@@ -11,7 +11,9 @@ binned cross-section, from which the store measures width changes; "3", the
 shape-free width: a continuous family of sections fitted to the collapsed beams
 wherever a break is at least two spacings and three footprint sigmas across, the
 depth integral over a depth-only section fit (no intensities) where it is
-narrower, each with the sections the beams cannot tell apart in its sigma.
+narrower, each with the sections the beams cannot tell apart in its sigma; "4",
+the same widths, the family's width sigma the spread under the misfit's profile
+over the width (every member the beams cannot tell apart weighed in).
 """
 
-METHOD_VERSION = "3"
+METHOD_VERSION = "4"

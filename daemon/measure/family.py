@@ -24,14 +24,19 @@ reads as a sharper blur: the blur is free, from SIGMA_FLOOR of the nominal
 footprint to SIGMA_SLACK times the footprint spread by the incidence across the
 break.
 
-The width's uncertainty is read from the family itself: the fit is made again
-with the width held at trial values on each side, every other parameter free,
-and the width's 2-sigma interval is where the misfit grows by 4 (in units of the
-residual variance, or the scan's range noise where that is larger, the bins
-weighted by their beams and the residuals' correlation along the section
-counted). Sections the beams cannot tell apart (a steep dim wall and a blurred
-sharp edge, a narrower deeper section and a wider shallower one) fit alike, so
-their widths fall inside that interval.
+The width's uncertainty is read from the family itself: from the best fit's
+width outwards, the width is held at a grid of trial values, every other
+parameter refitted (each start's fit followed along the grid), and the width's
+sigma is its root mean square distance from the best under the profile's
+likelihood exp(-chi2 / 2), chi2 the misfit's growth in units of the residual
+variance (or the scan's range noise where that is larger, the bins weighted by
+their beams and the residuals' correlation along the section counted). Sections
+the beams cannot tell apart (a steep dim wall and a blurred sharp edge, a
+narrower deeper section and a wider shallower one) fit alike, so their widths
+weigh in. The best fit's own width is the one reported: where the profile is
+flat (a section a few footprints wide) the likelihood's mean would pull every
+section towards the middle of the family, a rectangle wider and a V narrower
+still.
 
 Not here: which beams form the section (`profile.py`), the three-shape model used
 where a break is too few beams wide for this family (`section.py`).
@@ -64,14 +69,14 @@ DEEPEST_BOUNDS = (0.1, 0.9)
 # no wall to fit; a rectangle is reached by the exponent as well).
 MAX_WALL_SHARE = 0.95
 MAX_EVALUATIONS = 80
-# Misfit growth that bounds the width's 2-sigma interval (one parameter).
+# Misfit growth that bounds a 2-sigma interval (one parameter).
 TWO_SIGMA_CHI2 = 4.0
-# Trial widths for that interval: steps of this many standard errors of the
-# width (at most PROFILE_FIRST of the width), doubled until the misfit passes
-# TWO_SIGMA_CHI2 (at most PROFILE_STEPS: out to twice the width).
-PROFILE_START = 2.0
-PROFILE_FIRST = 0.125
-PROFILE_STEPS = 5
+# The width's profile: held widths in steps of this share of the best fit's width,
+# out to where the misfit has grown by PROFILE_CUT (a likelihood of exp(-4.5), 1 %
+# of the best's) or at most GRID_STEPS steps each side.
+GRID_SHARE = 0.06
+PROFILE_CUT = 9.0
+GRID_STEPS = 16
 # A fitted blur this close to a bound says nothing of the beam.
 PINNED = 0.98
 _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(24)
@@ -281,34 +286,22 @@ class _Problem:
 
 def fit_family(section: CrossSection, start: FamilyStart) -> FamilyFit:
     """Fit the family to the binned, collapsed beams `section` from `start`: the best of
-    the fits from EXPONENT_STARTS, and the width's interval over the family."""
+    the fits from EXPONENT_STARTS, and the width's spread about it under the misfit's
+    profile over the width."""
     problem = _problem(section, start)
-    solutions = []
-    for a0 in EXPONENT_STARTS:
-        first = np.array(
-            [
-                start.centre_m,
-                start.width_m,
-                0.5,
-                start.depth_m,
-                np.log(a0),
-                0.3,
-                start.sigma_m,
-                np.log(a0),
-            ]
-        )
-        solutions.append(problem.solve(first))
+    solutions = [problem.solve(_first(start, a0)) for a0 in EXPONENT_STARTS]
     best, cost = min(solutions, key=lambda s: s[1])
     unit = _unit_variance(problem, best, cost, start.noise_m)
-    width_sd, depth_sd = _standard_errors(problem, best, unit)
-    interval = _width_interval(problem, [p for p, _ in solutions], (best, cost, unit), width_sd)
-    low, high = interval
+    profile = _width_profile(problem, [p for p, _ in solutions], float(best[1]), unit)
+    width = float(best[1])
+    spread = profile.spread_about(width)
+    _, depth_sd = _standard_errors(problem, best, unit)
     return FamilyFit(
         shape=problem.shape_of(best),
         sigma_m=float(best[6]),
         sigma_bounds_m=(float(problem.lo[6]), float(problem.hi[6])),
-        width_sigma_m=0.25 * (high - low),
-        width_interval_m=interval,
+        width_sigma_m=spread,
+        width_interval_m=(width - 2 * spread, width + 2 * spread),
         depth_sigma_m=depth_sd,
         rms_m=float(np.sqrt(2 * cost / problem.weight.dot(problem.weight))),
     )
@@ -386,41 +379,90 @@ def _standard_errors(problem: _Problem, best: FloatArray, unit: float) -> tuple[
     )
 
 
-def _width_interval(
-    problem: _Problem,
-    starts: list[FloatArray],
-    optimum: tuple[FloatArray, float, float],
-    width_sd: float,
-) -> tuple[float, float]:
-    """The widths, each side of the best, at which the misfit (every other parameter
-    refitted from each of `starts`, the fits from every exponent started from, the
-    least kept: the family's valleys are not one) has grown by TWO_SIGMA_CHI2 units
-    of the best's (`optimum`: parameters, cost, unit variance). Trial steps start at PROFILE_START
-    standard errors (at least a bin, at most PROFILE_FIRST of the width: where the
-    family is degenerate the linearised error says nothing) and double; the crossing
-    is interpolated in the square root of the growth (linear for a parabola). A side
-    that never reaches it keeps its last step, or the width's bound."""
-    best, cost, unit = optimum
-    width = float(best[1])
+def misfit_profile(section: CrossSection, start: FamilyStart, widths_m: FloatArray) -> FloatArray:
+    """(k,) the growth of the misfit (the sum of the bins' squared residuals weighted
+    by their beams, square metres) over the best fit's, with the width held at each of
+    `widths_m` (k,), every other parameter refitted from each fit from EXPONENT_STARTS.
+    Over a range noise's variance per beam, it is a chi2."""
+    problem = _problem(section, start)
+    solutions = [problem.solve(_first(start, a0)) for a0 in EXPONENT_STARTS]
+    cost = min(c for _, c in solutions)
+    held = []
+    for w in np.asarray(widths_m, dtype=np.float64):
+        held.append(min(problem.solve(p, fixed_width=float(w))[1] for p, _ in solutions))
+    return 2.0 * (np.asarray(held) - min(cost, *held))
+
+
+def _first(start: FamilyStart, exponent: float) -> FloatArray:
+    """The fit's first parameters from `start` with both walls' `exponent`."""
+    log_a = np.log(exponent)
+    return np.array(
+        [start.centre_m, start.width_m, 0.5, start.depth_m, log_a, 0.3, start.sigma_m, log_a]
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class _WidthProfile:
+    """The family's least misfit with the width held at each of a uniform grid of
+    widths (every other parameter refitted)."""
+
+    width: FloatArray
+    cost: FloatArray
+    unit: float
+    step_m: float
+
+    def spread_about(self, width_m: float) -> float:
+        """The root mean square distance of the width from `width_m` under the profile
+        likelihood exp(-chi2 / 2) over the grid (a flat prior over the widths the grid
+        spans), the grid's own step counted as a uniform error."""
+        chi2 = 2.0 * (self.cost - self.cost.min()) / self.unit
+        weight = np.exp(-0.5 * chi2)
+        weight /= weight.sum()
+        variance = float(weight @ (self.width - width_m) ** 2) + self.step_m**2 / 12.0
+        return float(np.sqrt(variance))
+
+
+def _width_profile(
+    problem: _Problem, starts: list[FloatArray], width_m: float, unit: float
+) -> _WidthProfile:
+    """The misfit's profile over the width: from the best fit's `width_m` outwards in
+    steps of GRID_SHARE of it (at least a bin) on each side, each held width refitted
+    from every branch's fit at the previous one (the fits from each exponent started
+    from, followed along: the family's valleys are not one), until the misfit has grown
+    by PROFILE_CUT units `unit` over the least so far, the width's bound, or
+    GRID_STEPS steps."""
     bin_m = problem.box_m * np.sqrt(12.0)
-    step = min(max(PROFILE_START * width_sd, bin_m), PROFILE_FIRST * width)
-    ends = []
-    for sign, bound in ((-1.0, problem.lo[1]), (1.0, problem.hi[1])):
-        reached, grown = 0.0, 0.0
-        trial = step
-        for _ in range(PROFILE_STEPS):
-            trial = min(trial, abs(bound - width))
-            if trial <= reached:
+    step = max(GRID_SHARE * width_m, bin_m)
+    widths: list[float] = []
+    costs: list[float] = []
+    for sign in (-1.0, 1.0):
+        branch = _distinct(problem, starts)
+        for k in range(0 if sign < 0 else 1, GRID_STEPS + 1):
+            held = width_m + sign * k * step
+            if not problem.lo[1] < held < problem.hi[1]:
                 break
-            held = width + sign * trial
-            trial_cost = min(problem.solve(p, fixed_width=held)[1] for p in starts)
-            chi2 = max(2 * (trial_cost - cost) / unit, 0.0)
-            if chi2 >= TWO_SIGMA_CHI2:
-                # sqrt(chi2) rises from sqrt(grown) at `reached` to sqrt(chi2) at `trial`.
-                a, b = np.sqrt(grown), np.sqrt(chi2)
-                reached += (trial - reached) * (np.sqrt(TWO_SIGMA_CHI2) - a) / max(b - a, 1e-12)
+            fits = [problem.solve(p, fixed_width=held) for p in branch]
+            branch = _distinct(problem, [p for p, _ in fits])
+            c = min(c for _, c in fits)
+            widths.append(held)
+            costs.append(c)
+            if 2.0 * (c - min(costs)) / unit > PROFILE_CUT:
                 break
-            reached, grown = trial, chi2
-            trial *= 2.0
-        ends.append(width + sign * reached)
-    return float(ends[0]), float(ends[1])
+    order = np.argsort(widths)
+    return _WidthProfile(
+        width=np.asarray(widths)[order],
+        cost=np.asarray(costs)[order],
+        unit=unit,
+        step_m=step,
+    )
+
+
+def _distinct(problem: _Problem, fits: list[FloatArray]) -> list[FloatArray]:
+    """`fits` less those within a thousandth of the bounds' span of an earlier one
+    (branches that have joined one valley)."""
+    span = problem.hi - problem.lo
+    kept: list[FloatArray] = []
+    for p in fits:
+        if all(np.max(np.abs(p - q) / span) > 1e-3 for q in kept):
+            kept.append(p)
+    return kept

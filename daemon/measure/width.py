@@ -4,8 +4,9 @@ three-shape fallback where the break is too few beams wide.
 Where the break is at least FAMILY_SPACINGS point spacings and RESOLVE_WIDTHS
 footprint sigmas across (`family_applies`), the continuous family of
 `family.py` is fitted to the binned, collapsed beams: the width is the fitted
-mouth, the depth the fitted deepest point, the width's uncertainty the interval
-over every member of the family the beams cannot tell from the best. Nothing
+mouth, the depth the fitted deepest point, the width's uncertainty its spread
+under the misfit's profile over the width (every member of the family the beams
+cannot tell from the best, weighted by how well it fits). Nothing
 is picked from a list and the intensities are not used.
 
 Narrower (at the card's 7 mrad step every break under 14 mm), one or two beams

@@ -21,6 +21,7 @@ from crackwatch.daemon.measure.family import (
     SectionShape,
     fill_factor,
     fit_family,
+    misfit_profile,
     model_depth,
 )
 from crackwatch.daemon.pipeline import analyze
@@ -73,17 +74,7 @@ def test_fill_factor_is_the_sections_area(exponent: float) -> None:
     assert fill_factor(2.0) == pytest.approx(np.pi / 4)
 
 
-SQUARE_MISS = pytest.mark.xfail(
-    strict=True,
-    reason="a nearly square section's interval starts 0.0-0.25 mm above its width on 4 of "
-    "5 draws: sharp edges over V-like walls fit its corners better than the square does",
-)
-
-
-@pytest.mark.parametrize(
-    "name",
-    [pytest.param(n, marks=SQUARE_MISS) if n == "nearly square" else n for n in sorted(SHAPES)],
-)
+@pytest.mark.parametrize("name", sorted(SHAPES))
 def test_width_interval_covers_the_truth(name: str) -> None:
     # Binned beams of a known member with the noise of 30 beams of 0.3 mm per bin, on
     # five noise draws: a 2-sigma interval holds the truth in about 19 of 20, so in
@@ -105,6 +96,21 @@ def test_width_interval_covers_the_truth(name: str) -> None:
         # A misfit at the noise: the family holds every one of these sections.
         assert fit.rms_m <= 2 * 0.3e-3 / np.sqrt(30)
     assert covered >= 4, covered
+
+
+def test_the_misfit_profile_pins_a_rectangles_narrow_edge_not_its_wide_one() -> None:
+    # Noiseless beams of a 5 mm x 4 mm rectangle through a 0.95 mm footprint, ten beams
+    # of 0.3 mm noise per bin: narrower members cannot match its floor and walls, wider
+    # ones of lower fill can (benchmarks/bench_identifiability.py).
+    sigma = 0.95e-3
+    shape = SectionShape(-2.5e-3, 2.5e-3, 0.0, 4e-3, 30.0, 0.95)
+    v = np.arange(-8e-3, 8e-3, sigma / 4)
+    section = CrossSection(v, model_depth(v, shape, sigma), np.full(len(v), 10), sigma)
+    start = FamilyStart(5e-3, 4e-3, 0.0, sigma, 0.3e-3)
+    chi2 = misfit_profile(section, start, np.array([4.0e-3, 5.0e-3, 6.0e-3])) / 0.3e-3**2
+    assert chi2[1] < 0.1
+    assert chi2[0] > 100
+    assert chi2[2] < 4
 
 
 def _three_break_scene() -> Scene:
