@@ -7,7 +7,9 @@ daemon does; then the history, the trends and the alerts are read back from the 
 Each true break is matched to the store's break labels whose latest centreline lies
 within the buffer (5 mm mean distance) of its truth, and judged:
 
-- scatter of its widths about their least-squares trend (residual RMS) / 0.10 mm;
+- scatter of its widths about their least-squares trend (residual RMS) / 0.10 mm (the
+  scatter of the width changes since the break's reference scan, which the trends and
+  alerts read, is printed beside it, not judged);
 - |rate - true rate| / max(20 % of the true rate, 0.03 mm/day);
 - a break that does not grow must raise no alert (change 0.5 mm, rate 0.03 mm/day):
   0 alerts -> ratio 0, n alerts -> 1 + n;
@@ -77,6 +79,7 @@ class SeriesBreak:
     rate_mm_per_day: float | None
     scatter_mm: float | None
     alerts: int
+    change_scatter_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,7 @@ def run_series(
         days = np.array([(r.time - t0).total_seconds() / 86400.0 for r in mine]) if t0 else None
         trend = trends.get((TARGET, main)) if main else None
         complete = len(mine) == n
+        changes = np.array([np.nan if r.change_mm is None else r.change_mm for r in mine])
         breaks.append(
             SeriesBreak(
                 truth_index=k,
@@ -178,6 +182,9 @@ def run_series(
                 rate_mm_per_day=trend.rate_mm_per_day if trend and complete else None,
                 scatter_mm=_scatter(days, widths) if days is not None and complete else None,
                 alerts=sum(a.break_label in labels for a in alerts),
+                change_scatter_mm=_scatter(days, changes)
+                if days is not None and complete and np.isfinite(changes).all()
+                else None,
             )
         )
     spurious = len({lb for lb, _ in known} - set(owner))
@@ -193,6 +200,11 @@ def series_row(cell: SeriesCell) -> str:
             "no label in every scan"
             if b.rate_mm_per_day is None
             else f"rate {b.rate_mm_per_day:+.3f}/d, scatter {b.scatter_mm:.3f} mm"
+        )
+        + (
+            ""
+            if b.change_scatter_mm is None
+            else f" (of the changes the trend reads: {b.change_scatter_mm:.3f} mm)"
         )
         + f", labels {len(b.labels)}, alerts {b.alerts}"
         for b in cell.breaks
