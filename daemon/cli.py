@@ -33,6 +33,7 @@ from crackwatch.daemon.commands import (
     cmd_sim_scan,
     cmd_sim_serve,
     cmd_status,
+    cmd_target_rebase,
     parse_time,
 )
 from crackwatch.daemon.paths import (
@@ -190,6 +191,17 @@ def _add_store_commands(sub: Any) -> None:
     _add_state_dir(p)
     p.add_argument("--config", help="the daemon's configuration, to show each next run")
     p.set_defaults(func=cmd_status)
+
+    p = sub.add_parser("target", help="a target's reference scan")
+    tsub = p.add_subparsers(dest="target_command", required=True, metavar="ACTION")
+    t = tsub.add_parser(
+        "rebase",
+        help="a new reference scan after a deliberate re-installation (identities carry over)",
+    )
+    _add_state_dir(t)
+    t.add_argument("target", metavar="TARGET", help="the target's name")
+    t.add_argument("--scan", type=int, help="this scan id (default: the newest registered scan)")
+    t.set_defaults(func=cmd_target_rebase)
 
     p = sub.add_parser("export", help="history, break geometry or a report to a file")
     esub = p.add_subparsers(dest="export_command", required=True, metavar="WHAT")

@@ -306,6 +306,18 @@ def cmd_alerts(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_target_rebase(args: argparse.Namespace) -> int:
+    from crackwatch.daemon.store.registrations import rebase
+
+    _, store = _store(args)
+    scan_id = rebase(store, args.target, args.scan)
+    print(
+        f"{args.target}: scan {scan_id} is the new reference scan; later scans register to "
+        "it and its breaks keep their labels"
+    )
+    return 0
+
+
 def cmd_reprocess(args: argparse.Namespace) -> int:
     from crackwatch.daemon.reprocess import reprocess
 

@@ -42,6 +42,8 @@ configuration from one line. The file looks like:
     unreachable_cycles = 3                  # ... when this many cycles in a row got no scan
     min_points_share = 0.5                  # ... when a scan has less than this share of
                                             # the usual point count
+    move_tolerance_mm = 2.0                 # ... when the scanner moved more than this
+    move_tolerance_mrad = 1.0               # (or turned more) since its reference scan
 
     [notify]                                # optional; see daemon/notifications/channels.py
     urls_file = "/etc/crackwatch/notify-urls"   # apprise URLs, one a line (secrets)

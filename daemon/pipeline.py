@@ -1,4 +1,4 @@
-"""One monitoring cycle: acquire -> keep -> reconstruct -> measure -> record.
+"""One monitoring cycle: acquire -> keep -> reconstruct -> measure -> register -> record.
 
 Each stage is a plain function; `run_cycle` strings them together for one
 target. The raw scan is written (atomically) and recorded in the store before
@@ -28,17 +28,12 @@ from crackwatch.daemon.alpha import (
     alpha_shape,
     with_small_pages,
 )
-from crackwatch.daemon.beams import grid_cloud
-from crackwatch.daemon.frame import (
-    LocalFrame,
-    ScanView,
-    check_range,
-    local_frame,
-    with_scanner_position,
-)
+from crackwatch.daemon.detect import detect_scan
+from crackwatch.daemon.frame import LocalFrame, ScanView
 from crackwatch.daemon.measure import METHOD_VERSION
-from crackwatch.daemon.measure.analysis import ScanMeasurement, detect_panel, measure_breaks
-from crackwatch.daemon.region import Region, crop
+from crackwatch.daemon.measure.analysis import ScanMeasurement, measure_breaks
+from crackwatch.daemon.region import Region
+from crackwatch.daemon.registered import Placement, place_scan, record_placement
 from crackwatch.daemon.store import KeptScan, ScanReconstruction, Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle, start_cycle
@@ -150,16 +145,8 @@ def analyze(
     """
     t0 = time.perf_counter()
     view = view or ScanView()
-    source = view.source
-    seen = with_scanner_position(scan, view.scanner_position, source)
-    if view.region is not None:
-        seen = crop(seen, view.region, source)
-    check_range(seen, source)
-    if seen.shape[0] == 1:
-        # an unorganized cloud: its beams' grid from the scanner position
-        seen = grid_cloud(seen, source)
-    local, frame = local_frame(seen)
-    panel = detect_panel(local)
+    detected = detect_scan(scan, view)
+    seen, local, frame, panel = detected.seen, detected.local, detected.frame, detected.panel
     t1 = time.perf_counter()
     points = local.points[panel.on_panel]
     tiled = workers is not None or dask_address is not None or len(points) > TILED_ABOVE_POINTS
@@ -261,19 +248,29 @@ def process_scan(
     scan: Scan,
     processing: Processing = Processing(),
     cycle_id: int | None = None,
+    state_dir: Path | None = None,
 ) -> list[str]:
-    """Reconstruct, measure and record a kept scan, then check the alert thresholds.
+    """Reconstruct, measure, register and record a kept scan, then check the alert
+    thresholds.
 
-    A processing failure is recorded on the scan (and its cycle), not raised.
+    With `state_dir` (where the reference scans are kept) the scan is registered to its
+    target's reference scan (registered.py) and its breaks are recorded in the registered
+    frame; a scan that does not register is kept, marked failed with why, and its breaks
+    are not compared. A processing failure is recorded on the scan (and its cycle), not
+    raised.
     """
     alerts = processing.alerts
     try:
         result = analyze(scan, processing.alpha, view=processing.view)
+        placement = _place(store, state_dir, scan_id, result, processing.view)
     except CrackwatchError as exc:
         log.warning("scan %d failed: %s", scan_id, exc)
         mark_scan(store, scan_id, "failed", error=str(exc))
         if cycle_id is not None:
             fail_cycle(store, cycle_id, f"processing failed: {exc}", attempts=1)
+        return []
+    if placement is not None and placement.problem is not None:
+        _unregistered(store, scan_id, placement, cycle_id)
         return []
     if cycle_id is not None:
         advance_cycle(store, cycle_id, "measured")
@@ -289,7 +286,9 @@ def process_scan(
         ),
     )
     try:
-        labels = retry_conflicts(lambda: _record_results(store, scan_id, result, cycle_id))
+        labels = retry_conflicts(
+            lambda: _record_results(store, scan_id, result, cycle_id, placement)
+        )
     except StoreError:
         raise
     except CrackwatchError as exc:
@@ -310,18 +309,52 @@ def process_scan(
     return labels
 
 
+def _place(
+    store: Store, state_dir: Path | None, scan_id: int, result: Analysis, view: ScanView | None
+) -> Placement | None:
+    """The scan registered to its target's reference (None: not registered)."""
+    if state_dir is None:
+        return None
+    t0 = time.perf_counter()
+    panel = result.measurement.panel
+    placement = place_scan(store, state_dir, scan_id, result.scan, panel, view or ScanView())
+    result.seconds["register"] = time.perf_counter() - t0
+    return placement
+
+
+def _unregistered(store: Store, scan_id: int, placement: Placement, cycle_id: int | None) -> None:
+    """A scan that did not register: kept, its registration stored, marked failed."""
+    error = f"not registered to its reference scan: {placement.problem}"
+    log.warning("scan %d %s", scan_id, error)
+    with use_session(store, write=True) as session:
+        record_placement(session, scan_id, placement)
+        mark_scan(session, scan_id, "failed", error=error)
+    if cycle_id is not None:
+        fail_cycle(store, cycle_id, error, attempts=1)
+
+
 def _record_results(
-    store: Store, scan_id: int, result: Analysis, cycle_id: int | None
+    store: Store,
+    scan_id: int,
+    result: Analysis,
+    cycle_id: int | None,
+    placement: Placement | None,
 ) -> list[str]:
-    """The scan's measurements, its breaks' summaries, what a dashboard shows of it and its
-    cycle's end, in one transaction: a crash or a refusal between them leaves none of them,
-    the scan kept."""
+    """The scan's registration, measurements (in the registered frame), its breaks'
+    summaries, what a dashboard shows of it and its cycle's end, in one transaction: a
+    crash or a refusal between them leaves none of them, the scan kept."""
     panel = result.measurement.panel
     depth_map = DepthMap.of(result.scan.valid, panel.depth_m, panel.on_panel)
+    breaks = result.measurement.breaks
+    shown = result.to_json()
     with use_session(store, write=True) as session:
-        labels = record_measurements(session, scan_id, result.measurement.breaks)
+        if placement is not None:
+            record_placement(session, scan_id, placement)
+            breaks = placement.breaks(breaks)
+            shown["registration"] = placement.to_json()
+        labels = record_measurements(session, scan_id, breaks)
         refresh_scan(session, scan_id, METHOD_VERSION)
-        record_scan_result(session, scan_id, result.to_json(), labels, depth_map)
+        record_scan_result(session, scan_id, shown, labels, depth_map)
         if cycle_id is not None:
             advance_cycle(session, cycle_id, "recorded")
     return labels
@@ -402,7 +435,7 @@ def _process_kept(
             else:
                 fail_cycle(store, cycle_id, f"processing failed: {error}", attempts=1)
         return scan_id, scan_labels(store, scan_id)
-    labels = process_scan(store, scan_id, scan, processing, cycle_id)
+    labels = process_scan(store, scan_id, scan, processing, cycle_id, state_dir)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
     return scan_id, labels
 
@@ -431,5 +464,5 @@ def process_pending(
         own = (
             processing.get(target, Processing()) if isinstance(processing, Mapping) else processing
         )
-        process_scan(store, scan_id, scans[0], own)
+        process_scan(store, scan_id, scans[0], own, state_dir=state_dir)
     return len(pending)

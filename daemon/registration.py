@@ -6,7 +6,7 @@ scan's (the registered frame), so each scan is registered rigidly to it: the tra
 that maps this scan's scanner-frame points onto the reference's.
 
 The registration is small_gicp's point-to-plane ICP, coarse to fine, on the whole scan
-less its breaks and mixed pixels (the caller's mask: a widening break is not a motion).
+less its breaks (the caller's mask: a widening break is not a motion).
 A flat face alone cannot fix a shift along itself; its outline fixes it only to about a
 point spacing, and a slide along the face costs nothing, so the geometry must hold all
 six degrees of freedom: the panel's sides, a floor, a wall beside or behind it. Whether
@@ -19,6 +19,8 @@ multiples of the point spacing, the residual and the restarts' spread that say
 
 A scan registers when its residual is within the noise bound, at least half of it
 overlaps the reference, and the restarts agree; `Registration.problem` says why not.
+A reference whose own geometry does not fix a pose (the same test, the reference
+registered to itself) says so in `Reference.problem`: nothing can be registered to it.
 
 What this module does not do: decide what a move means for the history (the pipeline
 and the store do), or register scans of different stations (one scanner, one place).
@@ -26,6 +28,7 @@ and the store do), or register scans of different stations (one scanner, one pla
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -127,13 +130,13 @@ class Registration:
 
     def problem(self) -> str | None:
         """Why the scan does not register (None: it does)."""
+        if not self.overlap >= MIN_OVERLAP:
+            return f"overlap {self.overlap:.0%} with the reference scan, below {MIN_OVERLAP:.0%}"
         if not self.residual_m <= self.residual_limit_m:
             return (
                 f"residual {self.residual_m * 1e3:.3f} mm above the noise bound "
                 f"{self.residual_limit_m * 1e3:.3f} mm"
             )
-        if not self.overlap >= MIN_OVERLAP:
-            return f"overlap {self.overlap:.0%} with the reference scan, below {MIN_OVERLAP:.0%}"
         if not self.spread_m <= self.spread_limit_m:
             return (
                 f"the scan does not fix the scanner's pose: restarts end "
@@ -175,16 +178,22 @@ class _Level:
 
 @dataclass(frozen=True, eq=False)
 class Reference:
-    """A reference scan prepared for registration (`prepare`): centred, at every scale."""
+    """A reference scan prepared for registration (`prepare`): centred, at every scale.
+
+    `problem` says why no scan can be registered to it (None: scans can): its own
+    geometry does not fix a pose (registered to itself, the restarts disagree).
+    """
 
     centroid_m: FloatArray
     levels: tuple[_Level, ...]
     scales: Scales
     n_points: int
+    problem: str | None = None
 
 
 def prepare(points: FloatArray, scales: Scales) -> Reference:
-    """The reference scan's registration points (n, 3), at each pass's scale."""
+    """The reference scan's registration points (n, 3), at each pass's scale, and whether
+    its geometry fixes a pose (the restart test of the scan registered to itself)."""
     backend = _backend()
     cloud = _usable(points, "reference scan")
     centroid = cloud.mean(axis=0)
@@ -195,7 +204,16 @@ def prepare(points: FloatArray, scales: Scales) -> Reference:
             centred, voxel * scales.spacing_m, num_neighbors=NORMAL_NEIGHBOURS
         )
         levels.append(_Level(down, tree, voxel * scales.spacing_m, reach * scales.spacing_m))
-    return Reference(centroid, tuple(levels), scales, len(cloud))
+    reference = Reference(centroid, tuple(levels), scales, len(cloud))
+    itself = register(reference, cloud, scales)
+    if itself.spread_m <= itself.spread_limit_m:
+        return reference
+    why = (
+        f"the reference scan does not fix the scanner's pose (registered to itself, restarts "
+        f"end {itself.spread_m * 1e3:.2f} mm apart): a flat face alone cannot, its "
+        "surroundings must be in the scan"
+    )
+    return dataclasses.replace(reference, problem=why)
 
 
 def register(reference: Reference, points: FloatArray, scales: Scales) -> Registration:

@@ -14,7 +14,9 @@ that the old method measured but the new one cannot is an error too (the
 target's new rows would have a hole); one that failed before and fails again
 is skipped. No alert is raised for the past: alerts follow the next scans.
 Each target is looked at as the daemon does (its region and scanner position,
-`views`, from the configuration); without them, the whole scan.
+`views`, from the configuration); without them, the whole scan. Breaks go to the
+registered frame with each scan's stored registration; a scan that did not register
+is skipped (scans from before registration have none and are taken as they are).
 
 This module is the command's engine; the command line is cli.py.
 """
@@ -33,9 +35,11 @@ from crackwatch.daemon.frame import ScanView
 from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.pipeline import analyze, sha256_of
+from crackwatch.daemon.registered import in_frame
 from crackwatch.daemon.store.db import Store
 from crackwatch.daemon.store.measurements import record_measurements
 from crackwatch.daemon.store.models import Measurement, ScanRecord, Target, as_utc
+from crackwatch.daemon.store.registrations import registered_frame, registration_problem
 from crackwatch.daemon.store.summaries import refresh_target
 from crackwatch.drivers.errors import CrackwatchError, InputError, StoreError
 from crackwatch.drivers.ptx import read_ptx_scans
@@ -153,6 +157,10 @@ def _reprocess_target(
     measured: list[tuple[KeptScan, list[MeasuredBreak]]] = []
     skipped = 0
     for scan in scans:
+        if registration_problem(store, scan.scan_id) is not None:
+            # It did not register: its breaks are not compared, by this method either.
+            skipped += 1
+            continue
         try:
             result = analyze(read_ptx_scans(scan.path)[0], alpha, view=view)
         except CrackwatchError as exc:
@@ -164,7 +172,9 @@ def _reprocess_target(
                 f"{scan.path}: scan {scan.scan_id} of target {target!r} cannot be measured by "
                 f"method {METHOD_VERSION} ({exc}); nothing of {target!r} was reprocessed"
             ) from exc
-        measured.append((scan, list(result.measurement.breaks)))
+        frame = registered_frame(store, scan.scan_id)
+        breaks = result.measurement.breaks
+        measured.append((scan, list(breaks if frame is None else in_frame(breaks, frame))))
     rows = 0
     with store.session(write=True) as session:
         for scan, breaks in measured:

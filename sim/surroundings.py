@@ -24,7 +24,7 @@ from crackwatch.drivers.arrays import FloatArray, IntArray
 from crackwatch.drivers.errors import InputError
 
 # How far the floor and the side wall of `room` stand off the panel's box.
-ROOM_GAP_M = 0.02
+ROOM_GAP_M = 0.1
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,11 @@ forgets nor repeats one):
   median point count of up to USUAL_SCANS scans before it (at least MIN_USUAL):
   fog, an obstruction, a changed window;
 - fit_failed (target): its newest scan was kept but could not be measured (the
-  reference surface could not be fitted, or no panel found).
+  reference surface could not be fitted, or no panel found, or it did not register to
+  its reference scan);
+- moved (scanner): its newest registered scan puts the scanner more than
+  `move_tolerance_mm` or `move_tolerance_mrad` from where it stood for the target's
+  reference scan (store/registrations.py); a rebase onto that scan ends it.
 
 `update_health` compares the conditions with the target's current health alerts
 (those not cleared): a condition that holds with none is raised (level alarm),
@@ -50,13 +54,20 @@ from crackwatch.daemon.store.models import (
     utc_now,
 )
 from crackwatch.daemon.store.record import get_or_create
+from crackwatch.daemon.store.registrations import latest_registration
 from crackwatch.drivers.errors import InputError
 
 log = logging.getLogger(__name__)
 
 USUAL_SCANS = 10
 MIN_USUAL = 3
-_KEYS = ("no_scan_intervals", "unreachable_cycles", "min_points_share")
+_KEYS = (
+    "no_scan_intervals",
+    "unreachable_cycles",
+    "min_points_share",
+    "move_tolerance_mm",
+    "move_tolerance_mrad",
+)
 
 
 @dataclass(frozen=True)
@@ -66,6 +77,8 @@ class HealthSettings:
     no_scan_intervals: float = 2.0
     unreachable_cycles: int = 3
     min_points_share: float = 0.5
+    move_tolerance_mm: float = 2.0
+    move_tolerance_mrad: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -99,6 +112,8 @@ def parse_health(
         ("no_scan_intervals", 1.0, math.inf),
         ("unreachable_cycles", 1.0, math.inf),
         ("min_points_share", 0.0, 1.0),
+        ("move_tolerance_mm", 0.0, math.inf),
+        ("move_tolerance_mrad", 0.0, math.inf),
     ):
         value = raw.get(key, getattr(base, key))
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -114,6 +129,8 @@ def parse_health(
         no_scan_intervals=float(values["no_scan_intervals"]),
         unreachable_cycles=int(values["unreachable_cycles"]),
         min_points_share=float(values["min_points_share"]),
+        move_tolerance_mm=float(values["move_tolerance_mm"]),
+        move_tolerance_mrad=float(values["move_tolerance_mrad"]),
     )
 
 
@@ -224,6 +241,9 @@ def conditions(
                     scanner_id=newest.scanner_id,
                 )
             )
+    moved = _moved(session, target, settings)
+    if moved is not None:
+        found.append(moved)
     if scans and scans[0].status == "failed":
         found.append(
             Condition(
@@ -236,6 +256,27 @@ def conditions(
             )
         )
     return found
+
+
+def _moved(session: Session, target: str, settings: HealthSettings) -> Condition | None:
+    """The scanner moved beyond its tolerance since the target's reference scan."""
+    latest = latest_registration(session, target)
+    if latest is None:
+        return None
+    moved_mm, turned_mrad = latest.translation_m * 1e3, latest.rotation_rad * 1e3
+    if moved_mm <= settings.move_tolerance_mm and turned_mrad <= settings.move_tolerance_mrad:
+        return None
+    return Condition(
+        "moved",
+        moved_mm,
+        settings.move_tolerance_mm,
+        f"{target}: scanner moved {moved_mm:.1f} mm / {turned_mrad:.1f} mrad since its "
+        f"reference scan (scan {latest.scan_id}; tolerance {settings.move_tolerance_mm:g} mm "
+        f"/ {settings.move_tolerance_mrad:g} mrad); its scans are registered onto the "
+        f"reference, after a deliberate re-installation run `crackwatch target rebase {target}`",
+        scan_id=latest.scan_id,
+        scanner_id=latest.scanner_id,
+    )
 
 
 def _failed_acquisitions(session: Session, target: str, n: int) -> str | None:

@@ -1,9 +1,9 @@
 """The store's tables as SQLAlchemy 2.x typed declarative models.
 
 Targets (monitored panels), the scanners that scan them, the scans kept for
-them and their reconstructions, the breaks known on each target, one
-measurement per break per scan, the alerts raised on breaks, and what a
-remote dashboard shows of each processed scan. Only portable
+them, their reconstructions and registrations (to the target's reference scans),
+the breaks known on each target, one measurement per break per scan, the alerts
+raised on breaks, and what a remote dashboard shows of each processed scan. Only portable
 column types, so the same models run on SQLite and PostgreSQL; times are
 timezone-aware UTC on the Python side whatever the database keeps.
 
@@ -43,7 +43,7 @@ SCAN_STATUSES = ("kept", "processed", "failed")
 BREAK_STATUSES = ("active", "merged")
 # A break's kinds, then a target's or its scanner's (health: health.py).
 BREAK_ALERT_KINDS = ("width", "rate", "change")
-HEALTH_ALERT_KINDS = ("no_scan", "unreachable", "few_points", "fit_failed")
+HEALTH_ALERT_KINDS = ("no_scan", "unreachable", "few_points", "fit_failed", "moved")
 ALERT_KINDS = (*BREAK_ALERT_KINDS, *HEALTH_ALERT_KINDS)
 ALERT_LEVELS = ("warning", "alarm")
 # A monitoring cycle's states, in order; "failed" may follow any of them.
@@ -428,4 +428,48 @@ class ScanResult(Base):
     depth_rows: Mapped[int | None] = mapped_column(Integer)
     depth_columns: Mapped[int | None] = mapped_column(Integer)
     depth_map: Mapped[bytes | None] = mapped_column(LargeBinary)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+
+
+class TargetReference(Base):
+    """A reference scan of a target: the scans after it are registered to it.
+
+    A target's first registered scan is its first reference; `crackwatch target rebase`
+    adds another (after a re-installation), whose `frame` maps its scanner frame onto
+    the target's registered frame (the first reference's), so that identity and history
+    stay in one frame. The newest row (by id) is the current reference. `frame` is a
+    4 x 4 matrix as 16 numbers, row-major.
+    """
+
+    __tablename__ = "target_references"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    target_id: Mapped[int] = mapped_column(ForeignKey("targets.id"), index=True)
+    scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"))
+    frame: Mapped[list[float]] = mapped_column(JSON)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+
+
+class ScanRegistration(Base):
+    """A scan registered to its target's reference scan (daemon/registration.py).
+
+    `transform` maps the scan's scanner frame onto the reference scan's (16 numbers,
+    row-major), `translation_m` and `rotation_rad` are its size (the scanner's move since
+    that reference); `residual_m`, `overlap` and `spread_m` the fit's figures. `problem`
+    says why the scan did not register (NULL: it did); such a scan is kept, marked
+    failed, and its breaks are not compared.
+    """
+
+    __tablename__ = "scan_registrations"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    scan_id: Mapped[int] = mapped_column(ForeignKey("scans.id"), unique=True)
+    reference_id: Mapped[int] = mapped_column(ForeignKey("target_references.id"))
+    transform: Mapped[list[float] | None] = mapped_column(JSON)
+    translation_m: Mapped[float | None] = mapped_column(Float)
+    rotation_rad: Mapped[float | None] = mapped_column(Float)
+    residual_m: Mapped[float | None] = mapped_column(Float)
+    overlap: Mapped[float | None] = mapped_column(Float)
+    spread_m: Mapped[float | None] = mapped_column(Float)
+    problem: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)

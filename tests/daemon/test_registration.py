@@ -50,7 +50,9 @@ def errors(found: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
 
 def test_a_jump_is_recovered_where_the_surroundings_fix_it() -> None:
     (reference, moved), series = series_scans(with_room(default_scene()))
-    found = register(prepare(reference.points, SCALES), moved.points, SCALES)
+    prepared = prepare(reference.points, SCALES)
+    assert prepared.problem is None
+    found = register(prepared, moved.points, SCALES)
     assert found.problem() is None
     # The transform within the noise: a tenth of a spacing in translation and its
     # angle over the scan's 1 m extent.
@@ -81,7 +83,9 @@ def test_a_still_scan_registers_to_no_move() -> None:
 
 def test_a_flat_face_alone_does_not_register() -> None:
     (reference, moved), _ = series_scans(default_scene())
-    found = register(prepare(reference.points, SCALES), moved.points, SCALES)
+    prepared = prepare(reference.points, SCALES)
+    assert "the reference scan does not fix the scanner's pose" in (prepared.problem or "")
+    found = register(prepared, moved.points, SCALES)
     assert found.residual_m <= found.residual_limit_m, "the residual cannot see a slide"
     assert "does not fix the scanner's pose" in (found.problem() or "")
     assert not found.registered
