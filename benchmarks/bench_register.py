@@ -5,9 +5,9 @@ The default scene with a floor and a side wall (`crackwatch.sim.moves.with_room`
 scanned by the simulated HDS 7000 (ideal beam or its footprint) at the step given, once
 at the nominal pose (the reference) and once after a jump of the scanner; both are
 detected as the daemon does (registered.py: the points outside the breaks). It prints
-the points, the time to prepare the reference (once per reference and process), the time
-to register the moved scan (median of the repeats), scipy's Delaunay of the same points
-(median of the repeats), their ratio, and the registration's error against the
+the points, the wall and CPU time to prepare the reference (once per reference and
+process, its self-check included), to register the moved scan and for scipy's Delaunay of
+the same points (medians of the repeats), their ratios, and the registration's error against the
 simulator's true pose.
 
 Not a test: run it by hand,
@@ -34,13 +34,15 @@ from crackwatch.sim.moves import ScannerMove, with_room
 from crackwatch.sim.scene import default_scene
 
 
-def timed(run, repeats: int) -> tuple[float, object]:
-    times, out = [], None
+def timed(run, repeats: int) -> tuple[tuple[float, float], object]:
+    """(median wall s, median CPU s) of `repeats` runs, and the last run's result."""
+    wall, cpu, out = [], [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = run()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return (statistics.median(wall), statistics.median(cpu)), out
 
 
 def main() -> None:
@@ -78,10 +80,15 @@ def main() -> None:
         f"step {args.step_mrad:g} mrad, beam {args.beam}, jump {args.jump_mrad:g} mrad / "
         f"{args.jump_mm:g} mm: {len(points)} points (reference {len(ref_points)})"
     )
-    print(f"  prepare reference  {t_prepare:7.3f} s (once per reference)")
-    print(f"  register           {t_register:7.3f} s")
-    print(f"  Delaunay (scipy)   {t_delaunay:7.3f} s")
-    print(f"  ratio              {t_register / t_delaunay:7.3f} (target <= 0.3)")
+    print("                     wall s    CPU s")
+    for name, (wall, cpu) in (
+        ("prepare reference", t_prepare),
+        ("register", t_register),
+        ("Delaunay (scipy)", t_delaunay),
+    ):
+        print(f"  {name:<18} {wall:7.3f}  {cpu:7.3f}")
+    ratios = (t_register[0] / t_delaunay[0], t_register[1] / t_delaunay[1])
+    print(f"  register / Delaunay {ratios[0]:6.3f}  {ratios[1]:7.3f} (target <= 0.3)")
     print(
         f"  {found.describe()}; error {Rotation.from_matrix(error[:3, :3]).magnitude() * 1e3:.3f}"  # type: ignore[union-attr]
         f" mrad, {np.linalg.norm(error[:3, 3]) * 1e3:.3f} mm; residual "

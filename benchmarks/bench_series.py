@@ -10,8 +10,13 @@ measured change), their scatter about the robust trend, the rate against the
 truth and the alerts raised, and how many changes lie within 2 sigma of the
 true change.
 
+With `--move-mrad`/`--move-mm` the scanner jumps before scan `--move-after` (0-based)
+and the panel gets a floor and a side wall to register on (`with_room`); the health
+alerts ("moved") are checked after each cycle and listed with the others.
+
 Not a test: run it by hand,
-`python benchmarks/bench_series.py [--days 8] [--step-mrad 2] [--seed 0]`.
+`python benchmarks/bench_series.py [--days 8] [--step-mrad 2] [--seed 0]
+[--move-after 4 --move-mrad 5 --move-mm 10]`.
 """
 
 from __future__ import annotations
@@ -25,7 +30,9 @@ import numpy as np
 
 from crackwatch.daemon.pipeline import Processing, run_cycle
 from crackwatch.daemon.store import AlertThresholds, break_series, open_alerts, open_store, upgrade
+from crackwatch.daemon.store.health import HealthSettings, update_health
 from crackwatch.sim.backend import SimScanner
+from crackwatch.sim.moves import ScannerMove, with_room
 from crackwatch.sim.scene import Groove, Panel, Scene
 
 EPOCH = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
@@ -69,16 +76,20 @@ class DailyClock:
         return self.now
 
 
-def run_series(state: Path, days: int, step_mrad: float, seed: int) -> None:
-    """The daily cycles, with the alert checks."""
+def run_series(state: Path, days: int, step_mrad: float, seed: int, move: ScannerMove) -> None:
+    """The daily cycles, with the alert checks (and the health checks of a moving scanner)."""
     store = open_store(state)
     upgrade(store)
-    the_scene = scene()
+    the_scene = scene() if move.still else with_room(scene())
+    clock = DailyClock()
     with SimScanner(
-        scene=the_scene, step_mrad=step_mrad, clock=DailyClock(), seed=seed, beam="hds7000"
+        scene=the_scene, step_mrad=step_mrad, clock=clock, seed=seed, beam="hds7000"
     ) as scanner:
+        scanner.configure(move=move)
         for _ in range(days):
             run_cycle(store, state, "panel", scanner, Processing(alerts=THRESHOLDS))
+            if not move.still:
+                update_health(store, "panel", HealthSettings(), now=clock.now)
     store.close()
 
 
@@ -123,6 +134,8 @@ def report(state: Path) -> None:
             f"{', '.join(raised) or 'none'}"
         )
     print(f"changes within 2 sigma of the truth: {covered} of {total}")
+    health = [a for a in alerts if a.break_label is None]
+    print(f"health alerts: {'; '.join(a.message for a in health) or 'none'}")
     store.close()
 
 
@@ -132,10 +145,15 @@ def main() -> None:
     parser.add_argument("--step-mrad", type=float, default=2.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--keep", type=Path, help="keep the state directory here")
+    parser.add_argument("--move-after", type=int, default=4)
+    parser.add_argument("--move-mrad", type=float, default=0.0)
+    parser.add_argument("--move-mm", type=float, default=0.0)
     args = parser.parse_args()
+    moving = args.move_mrad or args.move_mm
+    move = ScannerMove(args.move_after, args.move_mrad, args.move_mm) if moving else ScannerMove()
     with tempfile.TemporaryDirectory() as tmp:
         state = args.keep or Path(tmp)
-        run_series(state, args.days, args.step_mrad, args.seed)
+        run_series(state, args.days, args.step_mrad, args.seed, move)
         report(state)
 
 
