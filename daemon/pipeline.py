@@ -383,7 +383,7 @@ def run_cycle(
         kept.append(_keep(store, state_dir, sharer.target, scan, start_cycle(store, sharer.target)))
     scanner.acknowledge(scan)
     results = [
-        _process_kept(store, name, scan, run, proc)
+        _process_kept(store, state_dir, (name, scan), run, proc)
         for (name, run), proc in zip(
             kept, [processing, *(s.processing for s in processing.sharers)], strict=True
         )
@@ -420,11 +420,12 @@ def _keep(
 
 def _process_kept(
     store: Store,
-    target: str,
-    scan: Scan,
+    state_dir: Path,
+    kept: tuple[str, Scan],
     run: tuple[int, str, str | None, int | None],
     processing: Processing,
 ) -> tuple[int, list[str]]:
+    target, scan = kept
     scan_id, status, error, cycle_id = run
     if status != "kept":
         # A scan given again after a crash, which recovery has already finished.
