@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
+import shutil
 import time
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
@@ -378,9 +380,11 @@ def run_cycle(
     are measured after `target`.
     """
     scan = scanner.scan()
-    kept = [_keep(store, state_dir, target, scan, cycle_id)]
+    first = _keep(store, state_dir, target, scan, cycle_id)
+    kept = [first[:2]]
     for sharer in processing.sharers:
-        kept.append(_keep(store, state_dir, sharer.target, scan, start_cycle(store, sharer.target)))
+        cycle = start_cycle(store, sharer.target)
+        kept.append(_keep(store, state_dir, sharer.target, scan, cycle, first[2])[:2])
     scanner.acknowledge(scan)
     results = [
         _process_kept(store, state_dir, (name, scan), run, proc)
@@ -391,11 +395,54 @@ def run_cycle(
     return results[0]
 
 
+def share_kept_scan(kept: Path, digest: str, state_dir: Path, target: str) -> Path:
+    """Keep the scan file `kept` (of another target, sha256 `digest`) for `target` too.
+
+    A hard link where the file system has them (no second copy on disk), else a copy;
+    either appears under its final name in one rename, as `keep_scan`'s files do.
+    """
+    folder = state_dir / SCANS_DIR / target
+    path = folder / kept.name
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if path.exists():
+            if sha256_of(path) != digest:
+                raise StoreError(
+                    f"{path}: already holds a different scan of target {target!r}; "
+                    "the shared scan was not kept"
+                )
+            return path
+        tmp = folder / f".{kept.name}.share.tmp"
+        tmp.unlink(missing_ok=True)
+        try:
+            os.link(kept, tmp)
+        except OSError:
+            shutil.copyfile(kept, tmp)
+        os.replace(tmp, path)
+        folder_fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(folder_fd)
+        finally:
+            os.close(folder_fd)
+    except OSError as exc:
+        raise StoreError(f"cannot keep the scan in {folder}: {exc.strerror}") from None
+    return path
+
+
 def _keep(
-    store: Store, state_dir: Path, target: str, scan: Scan, cycle_id: int | None
-) -> tuple[str, tuple[int, str, str | None, int | None]]:
-    """Keep `scan` for `target` and record it; its id, status, error and the cycle."""
-    path, digest = keep_scan(scan, state_dir, target)
+    store: Store,
+    state_dir: Path,
+    target: str,
+    scan: Scan,
+    cycle_id: int | None,
+    kept: tuple[Path, str] | None = None,
+) -> tuple[str, tuple[int, str, str | None, int | None], tuple[Path, str]]:
+    """Keep `scan` for `target` (sharing the file `kept` where given) and record it; its
+    id, status, error and the cycle, and the file with its sha256."""
+    if kept is None:
+        path, digest = keep_scan(scan, state_dir, target)
+    else:
+        path, digest = share_kept_scan(*kept, state_dir, target), kept[1]
     # One transaction: a kill lands either before it (an orphan file, which
     # recovery adopts into this cycle) or after it (a kept scan of a kept cycle).
     with use_session(store, write=True) as session:
@@ -415,7 +462,7 @@ def _keep(
         if cycle_id is not None:
             advance_cycle(session, cycle_id, "kept", scan_id=scan_id)
         status, error = scan_status(session, scan_id)
-    return target, (scan_id, status, error, cycle_id)
+    return target, (scan_id, status, error, cycle_id), (path, digest)
 
 
 def _process_kept(

@@ -9,11 +9,13 @@ import pytest
 from sqlalchemy import func, select
 
 from crackwatch.daemon.config import Config, ConfigError, TargetConfig, load_config
+from crackwatch.daemon.pipeline import sha256_of, share_kept_scan
 from crackwatch.daemon.region import parse_region
 from crackwatch.daemon.scheduler import Daemon
 from crackwatch.daemon.store import Store
 from crackwatch.daemon.store.history import history
 from crackwatch.daemon.store.models import Cycle, Measurement, ScanRecord, Target
+from crackwatch.drivers.errors import StoreError
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.truth import truth_at
 
@@ -116,7 +118,10 @@ def test_two_regions_of_one_scanner_are_measured_on_one_scan_a_cycle(
     assert daemon.cycles == {"panel-a": 2, "panel-b": 2}
     for target in ("panel-a", "panel-b"):
         assert [r.break_label for r in history(store, target=target)] == ["B1", "B1"], target
-        assert len(list((tmp_path / "scans" / target).glob("*.ptx"))) == 2
+    files = [sorted((tmp_path / "scans" / t).glob("*.ptx")) for t in ("panel-a", "panel-b")]
+    assert [f.name for f in files[0]] == [f.name for f in files[1]] and len(files[0]) == 2
+    # One file on disk for both targets: a hard link, not a second copy.
+    assert all(a.samefile(b) for a, b in zip(*files, strict=True))
     with store.session() as s:
         lines = s.execute(
             select(Target.name, Measurement.centerline)
@@ -138,3 +143,29 @@ def test_two_regions_of_one_scanner_are_measured_on_one_scan_a_cycle(
         on_left = line[:, 0] < middle_x
         assert on_left.all() if name == "panel-a" else not on_left.any(), name
     assert states == ["recorded"] * 4
+
+
+def test_a_shared_scan_is_linked_or_copied_and_never_written_over(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    kept = tmp_path / "scans" / "panel-a" / "20261221T100000.000000Z.ptx"
+    kept.parent.mkdir(parents=True)
+    kept.write_text("a scan\n")
+    digest = sha256_of(kept)
+    linked = share_kept_scan(kept, digest, tmp_path, "panel-b")
+    assert linked.samefile(kept) and linked.parent.name == "panel-b"
+    assert share_kept_scan(kept, digest, tmp_path, "panel-b") == linked  # given again: kept
+
+    def no_links(*_: object) -> None:
+        raise OSError(1, "Operation not permitted")
+
+    monkeypatch.setattr("os.link", no_links)
+    copied = share_kept_scan(kept, digest, tmp_path, "panel-c")
+    assert not copied.samefile(kept) and copied.read_text() == "a scan\n"
+    other = tmp_path / "scans" / "panel-d" / kept.name
+    other.parent.mkdir()
+    other.write_text("another scan\n")
+    with pytest.raises(StoreError, match="already holds a different scan of target 'panel-d'"):
+        share_kept_scan(kept, digest, tmp_path, "panel-d")
+    assert other.read_text() == "another scan\n"
+    assert not list(tmp_path.glob("scans/*/.*.tmp"))
