@@ -81,6 +81,7 @@ UNITS = {
     "unreachable": "cycles",
     "few_points": "share of the usual points",
     "fit_failed": "scans",
+    "moved": "mm",
 }
 
 
