@@ -13,6 +13,7 @@ import pytest
 from bench_series import BREAKS, THRESHOLDS, DailyClock, scene
 
 from crackwatch.daemon import registration
+from crackwatch.daemon.cli import main
 from crackwatch.daemon.pipeline import Processing, run_cycle
 from crackwatch.daemon.store import break_series, open_alerts, open_store, upgrade
 from crackwatch.daemon.store.health import HealthSettings, update_health
@@ -109,3 +110,34 @@ def test_scans_that_cannot_register_fail_with_why_and_the_daemon_goes_on(
     found = break_series(store, target=TARGET)
     assert {s.break_label for s in found} == {f"B{k + 1}" for k in range(len(BREAKS))}
     assert all(len(s) == SCANS for s in found), "the failed scans are not compared"
+
+
+def test_a_rebase_after_a_reinstallation_carries_identities_and_clears_the_alert(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    state = tmp_path / "state"
+    store = open_store(state)
+    upgrade(store)
+    clock = DailyClock()
+    settings = HealthSettings()
+    kinds = []
+    move = ScannerMove(jump_after=2, jump_mrad=4.0, jump_mm=12.0)
+    with SimScanner(scene=with_room(scene()), step_mrad=2.0, clock=clock, seed=0) as scanner:
+        scanner.configure(move=move)
+        for i in range(5):
+            if i == 3:
+                assert main(["target", "rebase", TARGET, "--state-dir", str(state)]) == 0
+                assert "is the new reference scan" in capsys.readouterr().out
+            run_cycle(store, state, TARGET, scanner, Processing(alerts=THRESHOLDS))
+            raised, cleared = update_health(store, TARGET, settings, now=clock.now)
+            kinds.append(([a.kind for a in raised], [a.kind for a in cleared]))
+    # Raised at the jump, cleared by the first scan after the rebase (4 mrad, 12 mm
+    # from the old reference, nothing from the new one).
+    assert kinds[2] == (["moved"], []) and kinds[3] == ([], ["moved"])
+    found = break_series(store, target=TARGET)
+    assert {s.break_label for s in found} == {f"B{k + 1}" for k in range(len(BREAKS))}
+    assert all(len(s) == 5 for s in found), "the same identities before and after the rebase"
+    with store.session() as session:
+        ids = session.scalars(select_scan_ids()).all()
+    # The scans after the rebase are still placed in the first reference's frame.
+    assert np.linalg.norm(registered_frame(store, ids[-1])[:3, 3]) == pytest.approx(12e-3, abs=1e-3)
