@@ -8,9 +8,12 @@ centrelines). The copy is one transaction on the destination: a failure or
 a difference leaves it as empty as it was. On PostgreSQL the id sequences
 are moved past the copied ids, so the daemon's next rows do not collide.
 
-The raw scans are not copied: they stay in the state directory, whose paths
-the scans table keeps. This module migrates neither database beyond making
-the destination's schema the newest (`migrate.upgrade`, under its lock).
+A table the database keeps by triggers (the scans' counts, scancounts.py) is
+not copied: the destination's triggers fill it from the copied rows, and its
+counts are compared with the source's. The raw scans are not copied: they
+stay in the state directory, whose paths the scans table keeps. This module
+migrates neither database beyond making the destination's schema the newest
+(`migrate.upgrade`, under its lock).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from sqlalchemy import Column, Connection, Table, bindparam, func, select, text,
 from crackwatch.daemon.store.db import Store
 from crackwatch.daemon.store.migrate import current_revision, head_revision, upgrade
 from crackwatch.daemon.store.models import Base
+from crackwatch.daemon.store.scancounts import DERIVED, counted
 from crackwatch.drivers.errors import StoreError
 
 BATCH_ROWS = 5000
@@ -69,12 +73,20 @@ def copy_store(source: Store, destination: Store) -> CopyReport:
                     "row(s); copy into an empty database"
                 )
         for table in tables:
-            counts[table.name] = _copy_table(src, dst, table)
+            # A derived table is the destination's own triggers' (scancounts.py): verified.
+            if not table.info.get(DERIVED):
+                counts[table.name] = _copy_table(src, dst, table)
         if destination.shared:
             for table in tables:
                 _move_sequence(dst, table)
         for table in tables:
-            _verify_table(src, dst, table, source.location, destination.location)
+            if not table.info.get(DERIVED):
+                _verify_table(src, dst, table, source.location, destination.location)
+        if counted(src) != counted(dst):
+            raise StoreError(
+                f"{destination.location}: the scans' counts differ from {source.location} "
+                "after the copy"
+            )
     return CopyReport(rows=counts, revision=head)
 
 

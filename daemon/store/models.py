@@ -36,6 +36,7 @@ from sqlalchemy.types import TypeDecorator
 
 from crackwatch.daemon.measure.crosssection import CrossSection
 from crackwatch.daemon.store.packing import PackedCentreline, PackedProfile, PackedSection
+from crackwatch.daemon.store.scancounts import install as install_scan_counts
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import InputError
 
@@ -278,6 +279,16 @@ class Measurement(Base):
             "scan_time",
             postgresql_include=list(HISTORY_COLUMNS),
         ),
+        # SQLite has no INCLUDE: the same columns in the key, so that a break's history
+        # (and its summary's refresh) reads one range of the index, not a row per page.
+        Index(
+            "ix_measurements_history_covering",
+            "break_id",
+            "method",
+            "scan_time",
+            *HISTORY_COLUMNS,
+            info={"dialect": "sqlite"},
+        ).ddl_if(dialect="sqlite"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
@@ -333,6 +344,21 @@ class BreakSummaryRow(Base):
     rate_ci95_low_mm_per_day: Mapped[float | None] = mapped_column(Float)
     rate_ci95_high_mm_per_day: Mapped[float | None] = mapped_column(Float)
     rate_sigma_mm_per_day: Mapped[float | None] = mapped_column(Float)
+
+
+class TargetScanCount(Base):
+    """How many scans of a target have a status: kept by triggers on the scans table
+    (scancounts.py), so that `status` reads a row a (target, status), not every scan."""
+
+    __tablename__ = "target_scan_counts"
+    __table_args__ = (
+        UniqueConstraint("target_id", "status", name="uq_target_scan_counts_target_status"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    target_id: Mapped[int] = mapped_column(ForeignKey("targets.id"))
+    status: Mapped[str] = mapped_column(String(16))
+    scans: Mapped[int] = mapped_column(Integer)
 
 
 class Alert(Base):
@@ -473,3 +499,6 @@ class ScanRegistration(Base):
     spread_m: Mapped[float | None] = mapped_column(Float)
     problem: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime(), default=utc_now)
+
+
+install_scan_counts(Base.metadata, TargetScanCount.__table__)

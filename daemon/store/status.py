@@ -15,7 +15,14 @@ from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.methods import active_methods
-from crackwatch.daemon.store.models import Alert, Break, ScanRecord, Target, as_utc
+from crackwatch.daemon.store.models import (
+    Alert,
+    Break,
+    ScanRecord,
+    Target,
+    TargetScanCount,
+    as_utc,
+)
 
 
 def status(store: Store | Session) -> list[dict[str, Any]]:
@@ -66,19 +73,28 @@ def _status_query() -> Select[Any]:
     merged breaks, its open alerts."""
 
     def count(state: str) -> Any:
-        return func.sum(case((ScanRecord.status == state, 1), else_=0))
+        counted = TargetScanCount.scans
+        return func.sum(case((TargetScanCount.status == state, counted), else_=0))
 
+    # The counts the scans' triggers keep (scancounts.py), a row a target and status.
     scans = (
         select(
-            ScanRecord.target_id,
-            func.count(ScanRecord.id).label("scans"),
+            TargetScanCount.target_id,
+            func.sum(TargetScanCount.scans).label("scans"),
             count("processed").label("processed"),
             count("failed").label("failed"),
             count("kept").label("kept"),
-            func.max(ScanRecord.time).label("last_scan"),
         )
-        .group_by(ScanRecord.target_id)
+        .group_by(TargetScanCount.target_id)
         .subquery()
+    )
+    # The latest: one seek down the scans' (target_id, time) unique index a target.
+    last_scan = (
+        select(func.max(ScanRecord.time))
+        .where(ScanRecord.target_id == Target.id)
+        .correlate(Target)
+        .scalar_subquery()
+        .label("last_scan")
     )
     breaks = (
         select(
@@ -101,7 +117,11 @@ def _status_query() -> Select[Any]:
             Target.name,
             Target.interval_s,
             Target.no_scan_intervals,
-            scans,
+            scans.c.scans,
+            scans.c.processed,
+            scans.c.failed,
+            scans.c.kept,
+            last_scan,
             breaks.c.breaks,
             breaks.c.merged_breaks,
             alerts.c.open_alerts,

@@ -77,7 +77,7 @@ def summary_values(series: BreakSeries) -> dict[str, Any] | None:
         "method": series.method,
         "measurements": rate.n,
         "last_scan_id": int(series.scan_id[-1]),
-        "last_time": series.datetimes()[-1],
+        "last_time": series.time[-1].astype("datetime64[us]").item().replace(tzinfo=dt.UTC),
         "width_mm": float(series.width_mm[-1]),
         "width_sigma_mm": float(series.width_sigma_mm[-1]),
         "length_mm": float(series.length_mm[-1]),
@@ -165,10 +165,10 @@ def break_summaries(
             Break.status,
             Break.first_seen,
             Break.last_seen,
-            BreakSummaryRow,
+            *SUMMARIES.columns,
         )
         .join(Target, Target.id == Break.target_id)
-        .outerjoin(BreakSummaryRow, BreakSummaryRow.break_id == Break.id)
+        .outerjoin(SUMMARIES, SUMMARIES.c.break_id == Break.id)
         .order_by(Target.name, Break.number)
     )
     if target is not None:
@@ -179,11 +179,12 @@ def break_summaries(
         methods = active_methods(session, None if target is None else [target])
         rows = session.execute(query).all()
         # A break's rows, one a method: the target's is picked (none: computed from history).
-        by_break: dict[int, tuple[str, Sequence[Any], dict[str, BreakSummaryRow]]] = {}
-        for name, break_id, *head, kept in rows:
+        by_break: dict[int, tuple[str, Sequence[Any], dict[str, Any]]] = {}
+        for row in rows:
+            name, break_id, *head = row[:6]
             entry = by_break.setdefault(break_id, (name, head, {}))
-            if kept is not None:
-                entry[2][kept.method] = kept
+            if row.method is not None:
+                entry[2][row.method] = row
         levels = _open_levels(session, set(by_break))
         out: list[BreakFigures] = []
         for break_id, (name, head, kept) in by_break.items():
@@ -197,15 +198,17 @@ def break_summaries(
 
 
 def _figures(
-    session: Session, target: str, head: Sequence[Any], kept: BreakSummaryRow | None, method: str
+    session: Session, target: str, head: Sequence[Any], kept: Any, method: str
 ) -> BreakFigures | None:
+    """A break's figures from its summary row (`kept`: a row with the summaries' columns),
+    or computed from its history when it has none."""
     label, status, first_seen, last_seen = head
     if kept is None:
         values = summary_values(break_history(session, target, label, method=method))
         if values is None:
             return None
     else:
-        values = {c.name: getattr(kept, c.name) for c in SUMMARIES.columns}
+        values = kept._mapping
     low, high = values["rate_ci95_low_mm_per_day"], values["rate_ci95_high_mm_per_day"]
     return BreakFigures(
         target=target,

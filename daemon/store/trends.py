@@ -22,6 +22,7 @@ Plain numpy/scipy on arrays; no database, no formatting.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -103,8 +104,10 @@ class Trend:
         return self.rate_fit().rate_lower_bound_mm_per_day()
 
 
+@functools.lru_cache(maxsize=4096)
 def t_quantile(dof: int, confidence: float = CONFIDENCE) -> float:
-    """Two-sided Student's t factor for `dof` degrees of freedom."""
+    """Two-sided Student's t factor for `dof` degrees of freedom (kept once computed: a
+    page of a thousand breaks asks it a few thousand times, for a few distinct counts)."""
     return float(stats.t.ppf(0.5 + confidence / 2, dof))
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -31,6 +32,7 @@ from crackwatch.daemon.store.cycles import advance_cycle, start_cycle
 from crackwatch.daemon.store.db import Store
 from crackwatch.daemon.store.models import Base
 from crackwatch.daemon.store.results import DepthMap, record_scan_result, scan_result
+from crackwatch.daemon.store.scancounts import DERIVED, counted
 from crackwatch.daemon.store.status import status
 from crackwatch.drivers.errors import StoreError
 
@@ -78,10 +80,14 @@ def installation(state: Path) -> Store:
     return store
 
 
-def _dump(store: Store) -> dict[str, list[tuple]]:
+def _dump(store: Store) -> dict[str, Any]:
+    """Every table's rows in id order; the scans' counts (made by each database's own
+    triggers, in its own order) as the counts they hold."""
     with store.engine.connect() as conn:
         return {
-            t.name: [tuple(r) for r in conn.execute(t.select().order_by(*t.primary_key))]
+            t.name: counted(conn)
+            if t.info.get(DERIVED)
+            else [tuple(r) for r in conn.execute(t.select().order_by(*t.primary_key))]
             for t in Base.metadata.sorted_tables
         }
 
@@ -98,7 +104,11 @@ def test_copy_to_postgresql_keeps_every_row(pg_database, tmp_path: Path) -> None
     assert np.isnan(kept.depth_map.depth_m).sum() == 3
     # The same rows, read back through the models on each backend.
     before, after = _dump(source), _dump(destination)
+    assert before["target_scan_counts"]  # the scans' counts, made by the copy's triggers
     for table in before:
+        if isinstance(before[table], dict):
+            assert after[table] == before[table], table
+            continue
         assert len(after[table]) == len(before[table])
         for x, y in zip(before[table], after[table], strict=True):
             assert len(x) == len(y)

@@ -262,6 +262,31 @@ def test_history_reads_the_history_index_only(pg_database) -> None:  # type: ign
         store.close()
 
 
+def test_sqlite_reads_a_history_from_the_covering_index(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    store = open_store(tmp_path / "state")
+    try:
+        upgrade(store)
+        fill(store)
+        with store.connection(write=True) as conn:
+            conn.execute(text("ANALYZE"))
+            plan = " ".join(
+                str(r[-1])
+                for r in conn.execute(
+                    text(
+                        "EXPLAIN QUERY PLAN SELECT m.scan_time, m.scan_id, m.width_median_m, "
+                        "m.width_sigma_m, m.length_m, m.depth_m, m.change_m, m.change_sigma_m, "
+                        "m.reference_id FROM measurements m "
+                        "WHERE m.break_id = 1 AND m.method = '1' ORDER BY m.scan_time"
+                    )
+                )
+            )
+        # The rows in time order from the index alone: no table row, no sort.
+        assert "COVERING INDEX ix_measurements_history_covering" in plan
+        assert "TEMP B-TREE" not in plan
+    finally:
+        store.close()
+
+
 def test_packed_columns_read_what_a_fetch_reads(pg_database) -> None:  # type: ignore[no-untyped-def]
     store = open_store(pg_database())
     rows = text(

@@ -278,8 +278,16 @@ def test_downgrade_refuses_to_drop_a_second_method(tmp_path: Path) -> None:
 
 
 def schema_diff(store) -> list:
+    """What the database lacks or has beyond the models (an index the models make on
+    one backend only, info "dialect", is not expected on the others)."""
     with store.engine.connect() as conn:
-        return compare_metadata(MigrationContext.configure(conn), Base.metadata)
+        dialect = conn.dialect.name
+
+        def include(obj, name, kind, reflected, compare_to) -> bool:  # type: ignore[no-untyped-def]
+            return reflected or obj.info.get("dialect", dialect) == dialect
+
+        context = MigrationContext.configure(conn, opts={"include_object": include})
+        return compare_metadata(context, Base.metadata)
 
 
 def test_first_release_database_upgrades_with_its_data(tmp_path: Path) -> None:

@@ -23,6 +23,7 @@ from crackwatch.daemon.store import (
     AlertThresholds,
     KeptScan,
     check_alerts,
+    head_revision,
     open_store,
     record_measurements,
     record_scan,
@@ -149,7 +150,7 @@ def test_migration_0011_backfills_a_store_at_0010(database: str | Path) -> None:
         record(store, "site/c", day, [widened(crack(0.0), day, 2e-4)], method=old)
     expected = {(f.target, f.label): f for f in break_summaries(store)}
     assert downgrade(store, "0010") == "0010"
-    assert upgrade(store, "0011") == "0011"
+    assert upgrade(store) == head_revision()
     assert _rows(store) == 4
     assert assert_summaries_match(store) == 4
     assert {(f.target, f.label): f for f in break_summaries(store)} == expected
