@@ -64,7 +64,7 @@ def test_revision_0012_over_0011_with_data_and_back(tmp_path: Path) -> None:
                                  value=1, uncertainty=0, threshold=1, message="x")
         )  # fmt: skip
     # One head, and the upgrade keeps the older rows.
-    assert upgrade(store) == head_revision() == "0012" == current_revision(store)
+    assert upgrade(store) == head_revision() == current_revision(store)
     tables = set(inspect(store.engine).get_table_names())
     assert {"target_references", "scan_registrations"} <= tables
     with store.session(write=True) as session:
