@@ -29,9 +29,22 @@ from crackwatch.daemon.measure.centerline import (
 )
 from crackwatch.daemon.measure.face import fit_face
 from crackwatch.daemon.measure.footprint import Mouths, beam_mouths, grid_edges
-from crackwatch.daemon.measure.junction import Junctions, completed
+from crackwatch.daemon.measure.junction import (
+    Junctions,
+    Reaches,
+    along_across,
+    completed,
+    joined_end_to_end,
+    outside,
+    shared_stretches,
+)
 from crackwatch.daemon.measure.mixed import mixed_pixels
-from crackwatch.daemon.measure.profile import BreakBeams, ProfileSettings, measure_path
+from crackwatch.daemon.measure.profile import (
+    MIN_MEMBER_POINTS,
+    BreakBeams,
+    ProfileSettings,
+    measure_path,
+)
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.daemon.measure.section import NOMINAL_BLUR, ScanBlur, footprint_sigma_m
 from crackwatch.daemon.measure.segment import (
@@ -42,7 +55,7 @@ from crackwatch.daemon.measure.segment import (
     inside_outline,
     merge_fragments,
 )
-from crackwatch.drivers.arrays import BoolArray, FloatArray
+from crackwatch.drivers.arrays import BoolArray, FloatArray, IntArray
 from crackwatch.drivers.errors import GeometryError
 from crackwatch.drivers.scan import Scan
 
@@ -153,6 +166,12 @@ def measure_breaks(
     owners = _owners(paths, of_region, regions, uv, spacing)
     widths = _widths(paths, owners, area, spacing)
     paths = joined_across(paths, [w / 2 + spacing for w in widths], spacing)
+    count = len(paths)
+    reaches_m = [w / 2 + spacing for w in widths]
+    paths, of_region, regions = _joined_through(paths, of_region, regions, (reaches_m, spacing))
+    if len(paths) < count:
+        owners = _owners(paths, of_region, regions, uv, spacing)
+        widths = _widths(paths, owners, area, spacing)
     spans = kept_spans(paths, [w / 2 + spacing for w in widths], spacing / 4)
     kept = [k for k, span in enumerate(spans) if span is not None]
     full = [paths[k] for k in kept]
@@ -161,20 +180,12 @@ def measure_breaks(
     paths = [p[a : b + 1] for p, (a, b) in zip(full, kept_spans_, strict=True)]
     owners = _owners(paths, of_region, regions, uv, spacing)
     widths = _widths(paths, owners, area, spacing)
-    # A beam is integrated across the break whose whole path (to its junction
-    # nodes) is nearest to it, so breaks that meet or run close do not count
-    # each other's beams: a branch's root claims the beams along it in its
-    # parent's mouth, which its parent's stations there then do without.
-    # Beams beyond any break's reach (its width, the footprint, a spacing or two)
-    # are no one's: bounding the search keeps it cheap on a fine scan.
-    dense = [densify_uv(p, spacing / 4)[0] for p in full]
     range_m = float(np.median(np.linalg.norm(panel.mouths.xyz - panel.scanner_position, axis=1)))
-    sigma0 = footprint_sigma_m(range_m)
-    bound = max(widths) + 3 * sigma0 + 2 * spacing
-    labels = np.append(np.repeat(np.arange(len(paths)), [len(d) for d in dense]), -1)
-    _, j = cKDTree(np.vstack(dense)).query(uv, distance_upper_bound=bound)
-    nearest_path = labels[np.minimum(j, len(labels) - 1)]
-    junctions = Junctions(full, kept_spans_, spacing, spacing)
+    reaches = Reaches([w / 2 for w in widths], footprint_sigma_m(range_m), spacing)
+    nearest_path = _nearest_paths(full, uv, reaches)
+    window_m = (settings or ProfileSettings()).window_spacings * spacing
+    shared, owners, allowed = _unshared(panel, (full, owners, nearest_path), reaches, window_m)
+    junctions = Junctions(full, kept_spans_, spacing, spacing, shared, window_m)
 
     def measure(k: int, blur: ScanBlur | None) -> MeasuredBreak | None:
         beams = BreakBeams(
@@ -183,7 +194,7 @@ def measure_breaks(
             plane=panel.plane,
             detection_m=panel.detection_m,
             scanner_position=panel.scanner_position,
-            allowed=panel.on_panel & (nearest_path == k),
+            allowed=allowed[k],
             mixed=panel.mixed,
             intensity=panel.intensity,
         )
@@ -206,6 +217,86 @@ def measure_breaks(
     measured = [b if _keeps(b, mixing) else measure(k, blur) for k, b in enumerate(measured)]
     measured = completed(measured, junctions, panel.plane)
     return ScanMeasurement(panel=panel, breaks=tuple(b for b in measured if b is not None))
+
+
+def _joined_through(
+    paths: list[FloatArray],
+    of_region: list[int],
+    regions: list[npt.NDArray[np.intp]],
+    reaches: tuple[list[float], float],
+) -> tuple[list[FloatArray], list[int], list[npt.NDArray[np.intp]]]:
+    """The paths joined end to end where they run on straight (`junction.joined_end_to_end`,
+    `reaches` the paths' reaches and the spacing), and the regions a joined path spans
+    made one."""
+    joined, groups = joined_end_to_end(paths, *reaches)
+    if len(joined) == len(paths):
+        return paths, of_region, regions
+    label = list(range(len(regions)))
+
+    def root(i: int) -> int:
+        while label[i] != i:
+            i = label[i]
+        return i
+
+    for group in groups:
+        first = root(of_region[group[0]])
+        for k in group[1:]:
+            label[root(of_region[k])] = first
+    roots = sorted({root(i) for i in range(len(regions))})
+    index = {r: n for n, r in enumerate(roots)}
+    merged = [
+        np.concatenate([regions[i] for i in range(len(regions)) if root(i) == r]) for r in roots
+    ]
+    return joined, [index[root(of_region[g[0]])] for g in groups], merged
+
+
+def _nearest_paths(full: list[FloatArray], uv: FloatArray, reaches: Reaches) -> IntArray:
+    """(n,) per beam, the break whose whole path (to its junction nodes) is nearest
+    to it, -1 beyond any break's reach (its width, the footprint, a spacing or two).
+
+    A beam is integrated across that break only, so breaks that meet or run close
+    do not count each other's beams; bounding the search keeps it cheap on a fine
+    scan."""
+    spacing = reaches.spacing_m
+    dense = [densify_uv(p, spacing / 4)[0] for p in full]
+    bound = 2 * max(reaches.half_widths_m) + 3 * reaches.sigma_m + 2 * spacing
+    labels = np.append(np.repeat(np.arange(len(full)), [len(d) for d in dense]), -1)
+    _, j = cKDTree(np.vstack(dense)).query(uv, distance_upper_bound=bound)
+    return labels[np.minimum(j, len(labels) - 1)]
+
+
+def _unshared(
+    panel: PanelDetection,
+    breaks: tuple[list[FloatArray], list[npt.NDArray[np.intp]], IntArray],
+    reaches: Reaches,
+    window_m: float,
+) -> tuple[list[FloatArray], list[npt.NDArray[np.intp]], list[BoolArray]]:
+    """Per break (its whole path, its region's beams, each beam's nearest break): the
+    stretches of it shared with another break (`junction.shared_stretches`), its
+    region's beams outside them, and the (n,) beams that may be integrated across it
+    (on the panel, nearest to it, outside them). A break whose deep beams outside
+    them span less than one station's window keeps them all and no stretch: it has
+    no others."""
+    full, owners, nearest = breaks
+    uv, step = panel.mouths.uv, reaches.spacing_m / 4
+    allowed = [panel.on_panel & (nearest == k) for k in range(len(full))]
+    shared = shared_stretches(full, [uv[a] for a in allowed], reaches, window_m)
+    kept_owners = []
+    for k, own in enumerate(owners):
+        if not len(shared[k]):
+            kept_owners.append(own)
+            continue
+        clean = own[outside(full[k], shared[k], uv[own], step)]
+        deep = clean[panel.depth_m[clean] > panel.detection_m]
+        along = along_across(full[k], uv[deep], step)[0]
+        if len(deep) < MIN_MEMBER_POINTS or np.ptp(along) < window_m:
+            shared[k] = np.zeros((0, 2))
+            kept_owners.append(own)
+            continue
+        kept_owners.append(clean)
+        index = np.flatnonzero(allowed[k])
+        allowed[k][index] = outside(full[k], shared[k], uv[index], step)
+    return shared, kept_owners, allowed
 
 
 def _break_regions(panel: PanelDetection, mesh: trimesh.Trimesh) -> list[npt.NDArray[np.intp]]:

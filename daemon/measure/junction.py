@@ -1,15 +1,23 @@
-"""Breaks that meet: each measured break completed to its junction nodes, on its own beams.
+"""Breaks that meet: each break measured on its own beams and completed to its nodes.
 
 Where a branch leaves its parent, or one break crosses another, the beams near
 the node belong to both mouths at once: no width there is either break's own.
+A break's stations integrate the beams within its reach across it (half its
+width, three footprint sigmas and a spacing); another break's mouth blurs into
+the beams within half its width and three footprint sigmas of its centreline.
+`shared_stretches` finds, along each break's whole path, the stretches where
+the two overlap (read from the beams themselves), and no beam placed along
+them is measured for it (`outside`): neither in its section's fit nor in its
+stations' widths, so a branch never borrows its parent's floor or width, nor
+the arm of an X the other arm's. A break with too little left outside them (a
+short branch at a coarse step) is measured on all its beams, as it has no
+others.
+
 Each break is measured along the stretch of its path outside the other's reach
-(`centerline.kept_spans`); here it is given back the rest of its path, up to
-the node, and every station whose band of beams reaches into another break's
-mouth takes its width from the break's own stations on either side of it
-(linear along the centreline, constant past its last own station). A path
-never borrows the other's floor or width: the beams it integrates are those
-nearer to it than to any other path (`analysis.measure_breaks`), and the
-stations those cannot tell apart are bridged by its own.
+(`centerline.kept_spans`); `completed` gives it back the rest of its path, up
+to the node, and every station in a shared stretch, or whose band reaches into
+another break's mouth, takes its width from the break's own stations on either
+side of it (linear along the centreline, a robust line past its last own one).
 
 Geometry only; loops over breaks (a handful), never over points.
 """
@@ -24,7 +32,7 @@ from scipy.spatial import cKDTree
 from scipy.stats import theilslopes
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
-from crackwatch.daemon.measure.centerline import densify_uv
+from crackwatch.daemon.measure.centerline import MAX_TURN_RAD, SMOOTH_SPACINGS, densify_uv
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.drivers.arrays import BoolArray, FloatArray
 
@@ -39,12 +47,100 @@ class Junctions:
         band_m: how far across a break the beams measured for it lie beyond its half
             width (the footprint's three sigmas and a spacing), metres.
         spacing_m: the point spacing, metres.
+        shared: per break, (m, 2) [start, end] places along `full_uv` (arc length,
+            metres) of the stretches no beam is measured along (`shared_stretches`).
+        window_m: the length of centreline a station's width averages over, metres.
     """
 
     full_uv: list[FloatArray]
     spans: list[tuple[int, int]]
     band_m: float
     spacing_m: float
+    shared: list[FloatArray]
+    window_m: float
+
+
+@dataclass(frozen=True)
+class Reaches:
+    """How far across the breaks of one scan their beams reach.
+
+    Attributes:
+        half_widths_m: per break, half its (rough) width, metres.
+        sigma_m: the footprint's standard deviation across a break, metres.
+        spacing_m: the point spacing, metres.
+    """
+
+    half_widths_m: list[float]
+    sigma_m: float
+    spacing_m: float
+
+    def band_m(self, k: int) -> float:
+        """How far from break k's centreline the beams measured for it lie."""
+        return self.half_widths_m[k] + 3 * self.sigma_m + self.spacing_m
+
+    def mouth_m(self, k: int) -> float:
+        """How far from break k's centreline its mouth shows in a beam's depth."""
+        return self.half_widths_m[k] + 3 * self.sigma_m
+
+
+def along_across(
+    line: FloatArray, points: FloatArray, step_m: float
+) -> tuple[FloatArray, FloatArray]:
+    """(n,) arc length along a (k, 2) polyline of the foot of each 2D point and its
+    signed offset across, to within step_m / 2; continued straight past its ends."""
+    dense, arc, tangents = densify_uv(line, step_m)
+    _, j = cKDTree(dense).query(points)
+    rel = points - dense[j]
+    t = tangents[j]
+    return arc[j] + np.einsum("ij,ij->i", rel, t), rel[:, 1] * t[:, 0] - rel[:, 0] * t[:, 1]
+
+
+def shared_stretches(
+    full_uv: list[FloatArray], beams_uv: list[FloatArray], reaches: Reaches, window_m: float
+) -> list[FloatArray]:
+    """Per break, the (m, 2) [start, end] stretches along its whole path `full_uv[k]`
+    (arc length, metres) where a beam within its band (`Reaches.band_m`) lies in
+    another break's mouth (`Reaches.mouth_m`); `beams_uv[k]` (n_k, 2) the beams that
+    may be measured for it. Two stretches less than a station's `window_m` apart are
+    one: no station between them would hold only the break's own beams (at an X
+    the beams nearest the other break's path are not the break's at all). Loops
+    over pairs of breaks, never over points."""
+    step = reaches.spacing_m / 4
+    out = []
+    for k, line in enumerate(full_uv):
+        along, across = along_across(line, beams_uv[k], step)
+        band = np.abs(across) <= reaches.band_m(k)
+        hit = np.zeros(len(along), dtype=bool)
+        for j, other in enumerate(full_uv):
+            if j != k and band.any():
+                hit[band] |= distance_to_line(other, beams_uv[k][band], step) <= reaches.mouth_m(j)
+        out.append(_intervals(np.sort(along[hit]), window_m))
+    return out
+
+
+def _intervals(sorted_s: FloatArray, gap_m: float) -> FloatArray:
+    """(m, 2) [first, last] of the runs of sorted values no more than `gap_m` apart."""
+    if not len(sorted_s):
+        return np.zeros((0, 2))
+    cut = np.flatnonzero(np.diff(sorted_s) > gap_m)
+    return np.column_stack([sorted_s[np.r_[0, cut + 1]], sorted_s[np.r_[cut, len(sorted_s) - 1]]])
+
+
+def outside(
+    line: FloatArray, stretches: FloatArray, points: FloatArray, step_m: float
+) -> BoolArray:
+    """(n,) True for the 2D points whose place along `line` lies in none of the
+    (m, 2) `stretches`."""
+    along, _ = along_across(line, points, step_m)
+    return ~within(along, stretches)
+
+
+def within(s: FloatArray, stretches: FloatArray) -> BoolArray:
+    """(n,) True where the arc lengths `s` lie in one of the (m, 2) [start, end]
+    `stretches`."""
+    if not len(stretches):
+        return np.zeros(len(s), dtype=bool)
+    return ((s[:, None] >= stretches[:, 0]) & (s[:, None] <= stretches[:, 1])).any(axis=1)
 
 
 def completed(
@@ -60,7 +156,10 @@ def completed(
             out.append(None)
             continue
         line, widths = _extended(line, b.width_profile_m, junctions.full_uv[k], junctions.spans[k])
-        inside = np.zeros(len(line), dtype=bool)
+        # A station whose window reaches into a shared stretch read part of it.
+        along, _ = along_across(junctions.full_uv[k], line, junctions.spacing_m / 4)
+        pad = junctions.window_m / 2
+        inside = within(along, junctions.shared[k] + np.array([-pad, pad]))
         for j, other in enumerate(lines):
             if j == k or other is None:
                 continue
@@ -141,4 +240,65 @@ def bridged_widths(line: FloatArray, widths: FloatArray, inside: BoolArray) -> F
     # widths they measured (one noisy station does not set the end's width).
     lo, hi = (float(q) for q in np.quantile(widths[own], [0.25, 0.75]))
     out[ends] = np.clip(intercept + slope * arc[ends], max(lo, 0.0), max(hi, 0.0))
+    return out
+
+
+def joined_end_to_end(
+    paths: list[FloatArray], reaches_m: list[float], spacing_m: float
+) -> tuple[list[FloatArray], list[list[int]]]:
+    """Paths (each (k, 2)) two of whose ends meet, within the two reaches, and which
+    run on straight through there (within MAX_TURN_RAD) joined into one: the arms of
+    an X whose beams fell into separate regions, or two pieces of one break cut where
+    another crosses it (breaks that touch end to end at a sharper angle stay two).
+    Straightest pairs first, each end joined once. Returns the paths and, per path,
+    the indices of the paths it was joined from. Loops over pairs of paths (a
+    handful), never over points."""
+    ends = [_ends(p, spacing_m) for p in paths]
+    candidates = []
+    for a in range(len(paths)):
+        for b in range(a + 1, len(paths)):
+            for ea, (pa, da) in enumerate(ends[a]):
+                for eb, (pb, db) in enumerate(ends[b]):
+                    gap = float(np.linalg.norm(pa - pb))
+                    straight = -float(da @ db)
+                    if gap <= reaches_m[a] + reaches_m[b] and straight >= np.cos(MAX_TURN_RAD):
+                        candidates.append((straight, a, ea, b, eb))
+    out: list[FloatArray | None] = list(paths)
+    # Which path each original path now lies in, and at which end of it.
+    owner = list(range(len(paths)))
+    used: set[tuple[int, int]] = set()
+    for _, a, ea, b, eb in sorted(candidates, reverse=True):
+        if (a, ea) in used or (b, eb) in used or owner[a] == owner[b]:
+            continue
+        used |= {(a, ea), (b, eb)}
+        first, second = out[owner[a]], out[owner[b]]
+        assert first is not None and second is not None
+        pa, pb = ends[a][ea][0], ends[b][eb][0]
+        # Orient the two so that the meeting ends are the first's last, the second's first.
+        if np.linalg.norm(first[0] - pa) < np.linalg.norm(first[-1] - pa):
+            first = first[::-1]
+        if np.linalg.norm(second[-1] - pb) < np.linalg.norm(second[0] - pb):
+            second = second[::-1]
+        keep, gone = owner[a], owner[b]
+        out[keep], out[gone] = np.vstack([first, second]), None
+        owner = [keep if o == gone else o for o in owner]
+    kept = [k for k, p in enumerate(out) if p is not None]
+    return [p for p in out if p is not None], [
+        [i for i, o in enumerate(owner) if o == k] for k in kept
+    ]
+
+
+def _ends(path: FloatArray, spacing_m: float) -> list[tuple[FloatArray, FloatArray]]:
+    """The (position, outward unit direction) of both ends of a (k, 2) path, the
+    direction over twice the smoothing window (or the whole path, if shorter)."""
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    reach = 2 * SMOOTH_SPACINGS * spacing_m
+    inner = (
+        path[int(np.searchsorted(arc, min(reach, arc[-1])))],
+        path[int(np.searchsorted(arc, max(arc[-1] - reach, 0.0)))],
+    )
+    out = []
+    for end, towards in ((path[0], inner[0]), (path[-1], inner[1])):
+        step = end - towards
+        out.append((end, step / max(float(np.linalg.norm(step)), 1e-12)))
     return out
