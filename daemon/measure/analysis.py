@@ -37,6 +37,7 @@ from crackwatch.daemon.measure.junction import (
     joined_end_to_end,
     outside,
     shared_stretches,
+    without_duplicates,
 )
 from crackwatch.daemon.measure.mixed import mixed_pixels
 from crackwatch.daemon.measure.profile import (
@@ -166,12 +167,10 @@ def measure_breaks(
     owners = _owners(paths, of_region, regions, uv, spacing)
     widths = _widths(paths, owners, area, spacing)
     paths = joined_across(paths, [w / 2 + spacing for w in widths], spacing)
-    count = len(paths)
     reaches_m = [w / 2 + spacing for w in widths]
     paths, of_region, regions = _joined_through(paths, of_region, regions, (reaches_m, spacing))
-    if len(paths) < count:
-        owners = _owners(paths, of_region, regions, uv, spacing)
-        widths = _widths(paths, owners, area, spacing)
+    owners = _owners(paths, of_region, regions, uv, spacing)
+    widths = _widths(paths, owners, area, spacing)
     spans = kept_spans(paths, [w / 2 + spacing for w in widths], spacing / 4)
     kept = [k for k, span in enumerate(spans) if span is not None]
     full = [paths[k] for k in kept]
@@ -225,10 +224,14 @@ def _joined_through(
     regions: list[npt.NDArray[np.intp]],
     reaches: tuple[list[float], float],
 ) -> tuple[list[FloatArray], list[int], list[npt.NDArray[np.intp]]]:
-    """The paths joined end to end where they run on straight (`junction.joined_end_to_end`,
-    `reaches` the paths' reaches and the spacing), and the regions a joined path spans
-    made one."""
-    joined, groups = joined_end_to_end(paths, *reaches)
+    """The paths without the stretches that trace another again
+    (`junction.without_duplicates`), joined end to end where they run on straight
+    (`junction.joined_end_to_end`), `reaches` the paths' reaches and the spacing; the
+    regions a joined path spans made one."""
+    reaches_m, spacing = reaches
+    paths, kept = without_duplicates(paths, reaches_m, spacing)
+    of_region = [of_region[k] for k in kept]
+    joined, groups = joined_end_to_end(paths, [reaches_m[k] for k in kept], spacing)
     if len(joined) == len(paths):
         return paths, of_region, regions
     label = list(range(len(regions)))

@@ -32,7 +32,12 @@ from scipy.spatial import cKDTree
 from scipy.stats import theilslopes
 
 from crackwatch.daemon.measure.breaks import MeasuredBreak
-from crackwatch.daemon.measure.centerline import MAX_TURN_RAD, SMOOTH_SPACINGS, densify_uv
+from crackwatch.daemon.measure.centerline import (
+    MAX_TURN_RAD,
+    MIN_BRANCH_ANGLE_RAD,
+    SMOOTH_SPACINGS,
+    densify_uv,
+)
 from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.drivers.arrays import BoolArray, FloatArray
 
@@ -302,3 +307,106 @@ def _ends(path: FloatArray, spacing_m: float) -> list[tuple[FloatArray, FloatArr
         step = end - towards
         out.append((end, step / max(float(np.linalg.norm(step)), 1e-12)))
     return out
+
+
+def without_duplicates(
+    paths: list[FloatArray], reaches_m: list[float], spacing_m: float
+) -> tuple[list[FloatArray], list[int]]:
+    """Paths (each (k, 2)) with the stretches that trace another path again cut off.
+
+    At the card's step the longest geodesic of a region may run from one break into
+    another that crosses it, whose beams are then traced again as a path of their
+    own. A duplicate is an end stretch of a path lying within the other's reach,
+    longer than the two reaches (more than two breaks that meet share at their node)
+    and running along it (within MIN_BRANCH_ANGLE_RAD: a branch leaves at more). It
+    stays with the path that runs straight along it: it is cut from the other one
+    where that one turns into it (by more than MIN_BRANCH_ANGLE_RAD against its own
+    stretch as long before it), else from the shorter of the two. A path left no
+    longer than its reach is dropped: it was the other's tip. Returns the paths left
+    and their indices in `paths`. Loops over pairs of paths (a handful), never over
+    points."""
+    step = spacing_m / 4
+    out = [p.copy() for p in paths]
+    order = np.argsort([_length(p) for p in paths], kind="stable").tolist()
+    for n, k in enumerate(order):
+        for j in order[n + 1 :]:
+            if len(out[k]) < 2 or len(out[j]) < 2:
+                continue
+            longer = reaches_m[j] + reaches_m[k]
+            mine = _duplicated(out[k], out[j], longer, reaches_m[j], step)
+            if mine is None:
+                continue
+            theirs = _duplicated(out[j], out[k], longer, reaches_m[k], step)
+            if theirs is not None and _turns_into(out[j], theirs):
+                out[j] = out[j][theirs[0] : theirs[1]]
+            else:
+                out[k] = out[k][mine[0] : mine[1]]
+    kept = [k for k, p in enumerate(out) if len(p) >= 2 and _length(p) > reaches_m[k]]
+    return [out[k] for k in kept], kept
+
+
+def _duplicated(
+    path: FloatArray, other: FloatArray, longer_m: float, reach_m: float, step_m: float
+) -> tuple[int, int] | None:
+    """The (start, stop) slice of `path` left once its end stretches longer than
+    `longer_m` that lie within `reach_m` of `other` and run along it are cut off;
+    None where it has none."""
+    near = distance_to_line(other, path, step_m) <= reach_m
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    lo, hi = 0, len(path)
+    for reverse in (False, True):
+        flags = near[::-1] if reverse else near
+        run = len(flags) if flags.all() else int(np.argmin(flags))
+        if run < 2:
+            continue
+        index = np.arange(len(path) - run, len(path)) if reverse else np.arange(run)
+        if np.ptp(arc[index]) <= longer_m or not _along(path[index], other, step_m):
+            continue
+        if reverse:
+            hi = min(hi, len(path) - run + 1)
+        else:
+            lo = max(lo, run - 1)
+    if (lo, hi) == (0, len(path)):
+        return None
+    return (lo, hi) if hi > lo else (0, 0)
+
+
+def _turns_into(path: FloatArray, kept: tuple[int, int]) -> bool:
+    """Whether `path` turns by more than MIN_BRANCH_ANGLE_RAD into the stretch outside
+    its `kept` slice: the chord of that stretch against the chord of as long a stretch
+    of the path before it (False where the path has not as much before it)."""
+    lo, hi = kept
+    if hi <= lo:
+        return False
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    # The cut stretch runs from `cut` to `end`; as long a stretch before it, back
+    # from `cut` to `before`.
+    if hi < len(path):
+        cut, end = hi - 1, len(path) - 1
+        start = 2 * arc[cut] - arc[end]
+        if start < 0:
+            return False
+        before = int(np.searchsorted(arc, start))
+    else:
+        cut, end = lo, 0
+        start = 2 * arc[cut] - arc[end]
+        if start > arc[-1]:
+            return False
+        before = min(int(np.searchsorted(arc, start)), len(path) - 1)
+    into, prior = path[end] - path[cut], path[cut] - path[before]
+    norms = float(np.linalg.norm(into) * np.linalg.norm(prior))
+    return norms > 0 and float(into @ prior) / norms < np.cos(MIN_BRANCH_ANGLE_RAD)
+
+
+def _along(stretch: FloatArray, other: FloatArray, step_m: float) -> bool:
+    """Whether the (k, 2) `stretch` runs along `other` within MIN_BRANCH_ANGLE_RAD: its
+    chord against the chord of its feet on `other`."""
+    dense = densify_uv(other, step_m)[0]
+    _, j = cKDTree(dense).query(stretch[[0, -1]])
+    own, feet = stretch[-1] - stretch[0], dense[j[1]] - dense[j[0]]
+    norms = float(np.linalg.norm(own) * np.linalg.norm(feet))
+    return norms > 0 and abs(float(own @ feet)) / norms >= np.cos(MIN_BRANCH_ANGLE_RAD)
+
+
+def _length(path: FloatArray) -> float:
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())

@@ -24,6 +24,7 @@ from crackwatch.daemon.measure.junction import (
     outside,
     shared_stretches,
     within,
+    without_duplicates,
 )
 from crackwatch.daemon.pipeline import analyze
 from crackwatch.sim.backend import BEAMS
@@ -360,9 +361,8 @@ def test_the_arms_of_an_x_at_the_cards_step_are_one_break_through_it():
     """The `crossing` scene at 7 mrad (a 5 mm rectangle and a 6 mm V crossing a 7 mm
     rounded break), seeds 0-5: the rectangle's beams on either side of the crossing
     fall into separate paths, each ending at the node; they are one break running
-    through it (>= 95 % of it covered by that one break) on at least five of six
-    seeds. Joined within each region only, it was two breaks on all six (0.49-0.53
-    each)."""
+    through it (>= 95 % of it covered by that one break; measured: all six). Joined
+    within each region only, it was two breaks on all six (0.49-0.53 each)."""
     scene = builtin_scene("crossing")
     through = 0
     for seed in range(6):
@@ -374,3 +374,25 @@ def test_the_arms_of_an_x_at_the_cards_step_are_one_break_through_it():
         on = [b for b in breaks if _covered(b.centerline_m, rect) >= 0.5]
         through += len(on) == 1 and _covered(rect, on[0].centerline_m) >= 0.95
     assert through >= 5
+
+
+def test_a_stretch_traced_twice_stays_with_the_path_that_runs_straight_along_it():
+    """A geodesic that runs along one break and turns 60 degrees into another (traced
+    again as a path of its own) loses that stretch; a path that traces the middle of
+    a longer one again is dropped; a branch leaving at 20 degrees keeps its root."""
+    spacing = 0.002
+    reaches = [0.005] * 4
+    a = math.radians(60.0)
+    arm_end = np.array([-0.08 * math.cos(a), -0.08 * math.sin(a)])
+    turned = np.vstack([_line((0.15, 0.0), (0.0, 0.0)), _line((0.0, 0.0), arm_end)[1:]])
+    arm = _line(arm_end, (-0.004 * math.cos(a), -0.004 * math.sin(a)))
+    spur = _line((0.06, 0.001), (0.12, 0.001))
+    b = math.radians(20.0)
+    branch = _line((0.1, 0.0), (0.1 + 0.08 * math.cos(b), 0.08 * math.sin(b)))
+    paths, kept = without_duplicates([turned, arm, spur, branch], reaches, spacing)
+    assert kept == [0, 1, 3]
+    # The turned path now ends at the corner, the arm and the branch are whole.
+    assert np.linalg.norm(paths[0][-1]) <= 2 * spacing
+    assert np.all(paths[0][:, 1] == 0.0)
+    np.testing.assert_array_equal(paths[1], arm)
+    np.testing.assert_array_equal(paths[2], branch)

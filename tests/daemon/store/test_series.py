@@ -12,16 +12,18 @@ import datetime as dt
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 from sqlalchemy import select
 
 from crackwatch.daemon.pipeline import Processing, run_cycle
 from crackwatch.daemon.store import AlertThresholds, break_series, open_alerts
 from crackwatch.daemon.store.alerts import TrendSeries, crossings
 from crackwatch.daemon.store.breakseries import BreakSeries
-from crackwatch.daemon.store.models import Break
+from crackwatch.daemon.store.models import Break, Measurement
 from crackwatch.daemon.store.trends import fit_trend
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.scene import Groove, Panel, Scene, builtin_scene
+from scoring import BUFFER_M, densify
 
 EPOCH = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
 DAY_S = 86400.0
@@ -147,3 +149,58 @@ def test_a_series_with_no_change_after_its_reference_trends_on_its_widths() -> N
     np.testing.assert_array_equal(sigma, np.full(n, 0.05))
     np.testing.assert_array_equal(width, widths)
     assert series.trend().rate_mm_per_day == pytest.approx(0.1, abs=1e-9)
+
+
+@pytest.mark.slow
+def test_the_arms_of_an_x_keep_one_identity_through_a_still_series(store, tmp_path) -> None:
+    # The `crossing` scene at the card's step, six daily still scans: the rectangle's
+    # beams on either side of the crossing were two breaks in every scan (two
+    # identities, one a 2-4 mm piece of the 5 mm groove), and the rounded break was
+    # cut in two where the V crosses it in two of them (a 61 mm piece seen twice).
+    # Each groove now has one identity holding its longest measurement in every scan,
+    # all of whose measurements lie on that groove more than on any other, and neither the rectangle's nor
+    # the rounded break's is recorded as split or merged.
+    scene = builtin_scene("crossing")
+    scans = 6
+    with SimScanner(
+        scene=scene, step_mrad=7.0, clock=DailyClock(scene.epoch), seed=0, beam="hds7000"
+    ) as scanner:
+        for _ in range(scans):
+            run_cycle(store, tmp_path, "panel", scanner, Processing(alerts=LIMITS))
+        truth = scanner.last_truth
+    with store.session() as session:
+        rows = session.execute(
+            select(
+                Break.label,
+                Break.status,
+                Break.split_from_id,
+                Measurement.scan_id,
+                Measurement.centerline,
+            ).join(Break, Break.id == Measurement.break_id)
+        ).all()
+    lines = [g.centerline_m for g in truth.grooves]
+    on = {}
+    longest: dict[tuple[int, int], tuple[float, str]] = {}
+    for label, _, _, scan_id, centreline in rows:
+        cover = [_covered(centreline, g) for g in lines]
+        groove = int(np.argmax(cover))
+        on.setdefault(label, set()).add(groove)
+        held = _covered(lines[groove], centreline)
+        if held > longest.get((groove, scan_id), (0.0, ""))[0]:
+            longest[(groove, scan_id)] = (held, label)
+    for groove in range(len(lines)):
+        labels = {longest[(groove, s)][1] for s in {r.scan_id for r in rows}}
+        assert len(labels) == 1, (groove, labels)
+        (label,) = labels
+        assert on[label] == {groove}
+    status = {r.label: (r.status, r.split_from_id) for r in rows}
+    for groove in (0, 1):
+        label = next(iter({longest[(groove, s)][1] for s in {r.scan_id for r in rows}}))
+        assert status[label] == ("active", None)
+    assert len({r.scan_id for r in rows}) == scans
+
+
+def _covered(line: np.ndarray, other: np.ndarray) -> float:
+    """Share of `line` within the scorer's buffer of `other`."""
+    near = cKDTree(densify(other)[0])
+    return float(np.mean(near.query(densify(line)[0])[0] <= BUFFER_M))
