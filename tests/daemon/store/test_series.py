@@ -158,8 +158,8 @@ def test_the_arms_of_an_x_keep_one_identity_through_a_still_series(store, tmp_pa
     # identities, one a 2-4 mm piece of the 5 mm groove), and the rounded break was
     # cut in two where the V crosses it in two of them (a 61 mm piece seen twice).
     # Each groove now has one identity holding its longest measurement in every scan,
-    # all of whose measurements lie on that groove more than on any other, and neither the rectangle's nor
-    # the rounded break's is recorded as split or merged.
+    # all of whose measurements lie on that groove more than on any other, and neither
+    # the rectangle's nor the rounded break's is recorded as split or merged.
     scene = builtin_scene("crossing")
     scans = 6
     with SimScanner(
