@@ -160,11 +160,14 @@ def completed(
         if b is None or line is None:
             out.append(None)
             continue
-        line, widths = _extended(line, b.width_profile_m, junctions.full_uv[k], junctions.spans[k])
-        # A station whose window reaches into a shared stretch read part of it.
-        along, _ = along_across(junctions.full_uv[k], line, junctions.spacing_m / 4)
+        full, span = junctions.full_uv[k], junctions.spans[k]
         pad = junctions.window_m / 2
-        inside = within(along, junctions.shared[k] + np.array([-pad, pad]))
+        shared = junctions.shared[k] + np.array([-pad, pad])
+        ends = within(along_across(full, line[[0, -1]], junctions.spacing_m / 4)[0], shared)
+        cut = (span[0] > 0 or bool(ends[0]), span[1] < len(full) - 1 or bool(ends[1]))
+        line, widths = _extended(line, b.width_profile_m, full, cut)
+        # A station whose window reaches into a shared stretch read part of it.
+        inside = within(along_across(full, line, junctions.spacing_m / 4)[0], shared)
         for j, other in enumerate(lines):
             if j == k or other is None:
                 continue
@@ -186,13 +189,13 @@ def distance_to_line(line: FloatArray, points: FloatArray, step_m: float) -> Flo
 
 
 def _extended(
-    line: FloatArray, widths: FloatArray, full: FloatArray, span: tuple[int, int]
+    line: FloatArray, widths: FloatArray, full: FloatArray, cut: tuple[bool, bool]
 ) -> tuple[FloatArray, FloatArray]:
-    """The measured line (k, 2) with the samples of its whole path `full` beyond the
-    stretch `span` it was measured along, at the ends that span cut; the new samples'
-    widths are NaN (`bridged_widths` fills them)."""
-    head = full[: span[0]] if span[0] > 0 else full[:0]
-    tail = full[span[1] + 1 :] if span[1] < len(full) - 1 else full[:0]
+    """The measured line (k, 2) with the samples of its whole path `full` beyond its
+    ends, at the ends `cut` says its measurement stopped short of (its span, or a
+    stretch it shares); the new samples' widths are NaN (`bridged_widths` fills them)."""
+    head = full if cut[0] else full[:0]
+    tail = full if cut[1] else full[:0]
     # Only the samples beyond the measured line's ends (it may reach past its
     # span), resampled to stations as far apart as the line's own.
     step = float(np.median(np.linalg.norm(np.diff(line, axis=0), axis=1)))
