@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from sqlalchemy import select
 
 from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.daemon.store import (
@@ -42,6 +43,7 @@ from crackwatch.daemon.store import (
     open_store,
     upgrade,
 )
+from crackwatch.daemon.store.models import Measurement
 from crackwatch.daemon.store.packing import pack_centrelines, pack_profiles
 from crackwatch.daemon.store.summaries import refresh_missing, refresh_scan
 
@@ -163,9 +165,10 @@ def fill_summaries(state: Path) -> float:
     return time.perf_counter() - t_start
 
 
-def measure_refresh(state: Path, n_targets: int, n_scans: int, rounds: int) -> str:
+def measure_refresh(state: Path, shape: tuple[int, int, int], rounds: int) -> str:
     """What the summaries add to recording a scan: refreshing the breaks of a target's
     latest scan (each break's whole history read and fitted), median and p95 in ms."""
+    n_targets, n_breaks, n_scans = shape
     rng = np.random.default_rng(5)
     store = open_store(state)
     times = []
@@ -173,7 +176,11 @@ def measure_refresh(state: Path, n_targets: int, n_scans: int, rounds: int) -> s
         scan_id = (n_scans - 1) * n_targets + int(t) + 1
         t0 = time.perf_counter()
         with store.session(write=True) as session:
-            refresh_scan(session, scan_id, METHOD_VERSION)
+            # The method the store was filled with (a newer crackwatch may name another).
+            method = session.scalar(
+                select(Measurement.method).where(Measurement.scan_id == scan_id).limit(1)
+            )
+            assert refresh_scan(session, scan_id, method) == n_breaks
         times.append((time.perf_counter() - t0) * 1e3)
     store.close()
     times.sort()
@@ -277,7 +284,7 @@ def main() -> None:
         lines = measure(state, routes(args.targets, args.breaks, args.scans), args.requests,
                         args.budget_s)  # fmt: skip
         print("\n".join(lines))
-        print(measure_refresh(state, args.targets, args.scans, rounds=10))
+        print(measure_refresh(state, (args.targets, args.breaks, args.scans), rounds=10))
         print(f"load average after: {os.getloadavg()[0]:.1f}")
     finally:
         if args.keep is None:
