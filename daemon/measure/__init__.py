@@ -13,7 +13,9 @@ wherever a break is at least two spacings and three footprint sigmas across, the
 depth integral over a depth-only section fit (no intensities) where it is
 narrower, each with the sections the beams cannot tell apart in its sigma; "4",
 the same widths, the family's width sigma the spread under the misfit's profile
-over the width (every member the beams cannot tell apart weighed in).
+over the width (every member the beams cannot tell apart weighed in), the
+fallback's holding every one of the three shapes' widths on a section too narrow
+to show its shape.
 """
 
 METHOD_VERSION = "4"

@@ -497,11 +497,14 @@ def _three_shape_read(
         return None
     profile, depth, fit = read
     widths = [float(np.median(profile))]
-    for other in alike_fits(v, d, (width0, known.d_floor, sigma0), spacing, blur):
+    section_resolved = resolved(width0, sigma0, spacing, blur)
+    # A section too narrow to show its shape lies anywhere between a rectangle and a V
+    # of its depth integral: every shape's width counts, however alike they fit.
+    sizes = (width0, known.d_floor, sigma0)
+    for other in alike_fits(v, d, sizes, spacing, blur, every=not section_resolved):
         alt = _integral_width(beams, band, st, known, other)
         if alt is not None:
             widths.append(float(np.median(alt[0])))
-    section_resolved = resolved(width0, sigma0, spacing, blur)
     return _Read(
         profile=profile,
         depth_m=depth,

@@ -468,15 +468,20 @@ def alike_fits(
     sizes: tuple[float, float, float],
     spacing_m: float,
     blur: ScanBlur | None = None,
+    every: bool = False,
 ) -> list[SectionFit]:
     """Every shape fitted to the depths alone (`sizes`: the rough width, depth and the
     nominal footprint sigma), the blur pinned as `fit_section` pins it on a section too
     narrow to show its own; those that explain the depths alike (within SHAPE_CHI2 of
-    the best): the sections the depths cannot tell apart."""
+    the best): the sections the depths cannot tell apart. With `every`, all of them:
+    on a section too narrow to show its shape (`resolved`), a misfit within the noise
+    says nothing of it."""
     width0, depth0, sigma0 = sizes
     pin_m = sigma0 if blur is None else min(blur.pin_ratio, SIGMA_SLACK) * sigma0
     pin = pin_m if pin_m >= spacing_m / np.sqrt(12.0) else None
     fits = [_fit(s, v, d, width0, depth0, sigma0, pinned_sigma=pin) for s in FILL]
+    if every:
+        return fits
     best = min(f.rms_m for f in fits)
     variance = max(best, 1e-9) ** 2
     return [f for f in fits if len(v) * (f.rms_m**2 - best**2) / variance <= SHAPE_CHI2]
