@@ -227,7 +227,8 @@ class Processing:
         view: the target's region and scanner position (None: the whole scan, the
             scanner at the origin).
         sharers: the targets measured on the same scans (one scanner, one scan a
-            cycle), each with its own processing; each keeps its own copy of the scan.
+            cycle), each with its own processing; each keeps the scan (a hard link of
+            the first target's file where the file system allows).
     """
 
     alpha: float | str = "auto"
@@ -380,18 +381,13 @@ def run_cycle(
     are measured after `target`.
     """
     scan = scanner.scan()
-    first = _keep(store, state_dir, target, scan, cycle_id)
-    kept = [first[:2]]
+    first = _keep(store, state_dir, _Keeping(target, scan, cycle_id))
+    runs = [(first, processing)]
     for sharer in processing.sharers:
-        cycle = start_cycle(store, sharer.target)
-        kept.append(_keep(store, state_dir, sharer.target, scan, cycle, first[2])[:2])
+        keeping = _Keeping(sharer.target, scan, start_cycle(store, sharer.target), first.file)
+        runs.append((_keep(store, state_dir, keeping), sharer.processing))
     scanner.acknowledge(scan)
-    results = [
-        _process_kept(store, state_dir, (name, scan), run, proc)
-        for (name, run), proc in zip(
-            kept, [processing, *(s.processing for s in processing.sharers)], strict=True
-        )
-    ]
+    results = [_process_kept(store, state_dir, scan, kept, proc) for kept, proc in runs]
     return results[0]
 
 
@@ -429,20 +425,37 @@ def share_kept_scan(kept: Path, digest: str, state_dir: Path, target: str) -> Pa
     return path
 
 
-def _keep(
-    store: Store,
-    state_dir: Path,
-    target: str,
-    scan: Scan,
-    cycle_id: int | None,
-    kept: tuple[Path, str] | None = None,
-) -> tuple[str, tuple[int, str, str | None, int | None], tuple[Path, str]]:
-    """Keep `scan` for `target` (sharing the file `kept` where given) and record it; its
-    id, status, error and the cycle, and the file with its sha256."""
-    if kept is None:
+@dataclass(frozen=True)
+class _Keeping:
+    """A scan to keep for a target: the cycle it is kept in, and the file of the target it
+    shares the scan with (None: written anew)."""
+
+    target: str
+    scan: Scan
+    cycle_id: int | None
+    shared_file: tuple[Path, str] | None = None
+
+
+@dataclass(frozen=True)
+class _Kept:
+    """A scan kept and recorded for a target: its record's id and status (and error)."""
+
+    target: str
+    scan_id: int
+    status: str
+    error: str | None
+    cycle_id: int | None
+    file: tuple[Path, str]
+
+
+def _keep(store: Store, state_dir: Path, keeping: _Keeping) -> _Kept:
+    """Keep the scan for its target (sharing the file where given) and record it."""
+    target, scan = keeping.target, keeping.scan
+    if keeping.shared_file is None:
         path, digest = keep_scan(scan, state_dir, target)
     else:
-        path, digest = share_kept_scan(*kept, state_dir, target), kept[1]
+        digest = keeping.shared_file[1]
+        path = share_kept_scan(*keeping.shared_file, state_dir, target)
     # One transaction: a kill lands either before it (an orphan file, which
     # recovery adopts into this cycle) or after it (a kept scan of a kept cycle).
     with use_session(store, write=True) as session:
@@ -459,29 +472,24 @@ def _keep(
                 settings=scan.settings.to_json(),
             ),
         )
-        if cycle_id is not None:
-            advance_cycle(session, cycle_id, "kept", scan_id=scan_id)
+        if keeping.cycle_id is not None:
+            advance_cycle(session, keeping.cycle_id, "kept", scan_id=scan_id)
         status, error = scan_status(session, scan_id)
-    return target, (scan_id, status, error, cycle_id), (path, digest)
+    return _Kept(target, scan_id, status, error, keeping.cycle_id, (path, digest))
 
 
 def _process_kept(
-    store: Store,
-    state_dir: Path,
-    kept: tuple[str, Scan],
-    run: tuple[int, str, str | None, int | None],
-    processing: Processing,
+    store: Store, state_dir: Path, scan: Scan, kept: _Kept, processing: Processing
 ) -> tuple[int, list[str]]:
-    target, scan = kept
-    scan_id, status, error, cycle_id = run
-    if status != "kept":
+    target, scan_id, cycle_id = kept.target, kept.scan_id, kept.cycle_id
+    if kept.status != "kept":
         # A scan given again after a crash, which recovery has already finished.
-        log.info("target %s scan %d: already %s on an earlier start", target, scan_id, status)
+        log.info("target %s scan %d: already %s on an earlier start", target, scan_id, kept.status)
         if cycle_id is not None:
-            if status == "processed":
+            if kept.status == "processed":
                 advance_cycle(store, cycle_id, "recorded")
             else:
-                fail_cycle(store, cycle_id, f"processing failed: {error}", attempts=1)
+                fail_cycle(store, cycle_id, f"processing failed: {kept.error}", attempts=1)
         return scan_id, scan_labels(store, scan_id)
     labels = process_scan(store, scan_id, scan, processing, cycle_id, state_dir)
     log.info("target %s scan %d: breaks %s", target, scan_id, ", ".join(labels) or "none")
