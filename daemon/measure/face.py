@@ -29,7 +29,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from crackwatch.daemon.measure.reference import ReferencePlane, fit_reference_plane
+from crackwatch.daemon.measure.reference import (
+    RESOLUTION_FLOOR_M,
+    ReferencePlane,
+    fit_reference_plane,
+)
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import GeometryError
 
@@ -104,13 +108,14 @@ def local_noise_m(points: FloatArray, tree: cKDTree, seed: int = 0) -> float:
 def fit_face(points: FloatArray, scanner_position: FloatArray, seed: int = 0) -> Face:
     """The monitored face of (n, 3) points, metres (module docstring)."""
     plane = fit_reference_plane(points, scanner_position, seed)
+    share = float(np.mean(np.abs(plane.depth(points)) <= FACE_SIGMAS * plane.noise_sigma_m))
     if len(points) < CANDIDATE_POINTS:
-        return Face(plane, False, 1.0, plane.noise_sigma_m)
+        # Too few beams for neighbourhoods: the reference fit's own residual is all there is.
+        return Face(plane, False, share, plane.noise_sigma_m)
     tree = cKDTree(points)
-    noise = max(local_noise_m(points, tree, seed), 1e-6)
+    noise = max(local_noise_m(points, tree, seed), RESOLUTION_FLOOR_M)
     if plane.noise_sigma_m <= SINGLE_SURFACE_RATIO * noise:
-        near = np.abs(plane.depth(points)) <= FACE_SIGMAS * plane.noise_sigma_m
-        return Face(plane, False, float(near.mean()), noise)
+        return Face(plane, False, share, noise)
     normal, origin = _largest_plane(points, tree, noise, seed)
     on_face = np.abs((points - origin) @ normal) <= FACE_SIGMAS * noise
     if on_face.sum() < CANDIDATE_POINTS:
