@@ -13,7 +13,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -76,13 +76,24 @@ def chromium_driver(width: int = 1280, height: int = 1400) -> Iterator[Any]:
 
 def click_and_load(driver: Any, element: Any, timeout_s: float = 30.0) -> None:
     """Click `element` (a link or a form's button) and wait until the page it leads to has
-    loaded: the old document gone and the new one complete. Reading the page straight after
-    a click races the navigation (an empty page, or nodes of the old document)."""
+    loaded."""
+    _load_after(driver, element.click, timeout_s)
+
+
+def submit_and_load(driver: Any, field: Any, timeout_s: float = 30.0) -> None:
+    """Submit the form that holds `field` and wait until the page it leads to has loaded."""
+    _load_after(driver, field.submit, timeout_s)
+
+
+def _load_after(driver: Any, action: Callable[[], None], timeout_s: float) -> None:
+    """Run `action` and wait for the old document to go and the new one to be complete.
+    Reading the page straight after a navigation races it: an empty page, or nodes of the
+    old document that vanish under the next call."""
     from selenium.webdriver.support import expected_conditions
     from selenium.webdriver.support.ui import WebDriverWait
 
     old = driver.find_element("tag name", "html")
-    element.click()
+    action()
     wait = WebDriverWait(driver, timeout_s)
     wait.until(expected_conditions.staleness_of(old))
     wait.until(lambda d: d.execute_script("return document.readyState") == "complete")

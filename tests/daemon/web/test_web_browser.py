@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from browser import chromium_driver, click_and_load, screenshot, serving
+from browser import chromium_driver, click_and_load, screenshot, serving, submit_and_load
 from sqlalchemy import text
 from webstore import TARGET
 
@@ -88,11 +88,11 @@ def test_token_login_then_ack(state: Path, tmp_path: Path) -> None:
         assert "Log in" in driver.find_element(By.TAG_NAME, "h1").text
         field = driver.find_element(By.NAME, "token")
         field.send_keys("not-the-token-at-all")
-        field.submit()
+        submit_and_load(driver, field)
         assert "not accepted" in driver.find_element(By.TAG_NAME, "body").text
         field = driver.find_element(By.NAME, "token")
         field.send_keys(token)
-        field.submit()
+        submit_and_load(driver, field)
         click_and_load(driver, driver.find_element(By.CSS_SELECTOR, "div.alert button"))
         assert "no open alerts" in driver.find_element(By.TAG_NAME, "body").text
         assert token not in driver.page_source
