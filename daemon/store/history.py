@@ -436,9 +436,16 @@ def series_of_rows(
 
 
 def _datetime64(values: Sequence[Any]) -> TimeArray:
-    """UTC datetime64[us] from the driver's values: ISO text (SQLite) or datetimes."""
+    """UTC datetime64[us] from the driver's values: ISO text (SQLite) or datetimes.
+
+    The store writes SQLite's times as zone-less UTC text; text that carries an offset
+    (rows written by hand, "+00:00") is read through datetime, which applies it."""
     if isinstance(values[0], str):
-        return np.array(values, dtype="datetime64[us]")
+        text = np.asarray(values, dtype=str)
+        offset = (np.char.find(text, "+", 19) >= 0) | (np.char.find(text, "-", 19) >= 0)
+        if not offset.any():
+            return text.astype("datetime64[us]")
+        return _datetime64([dt.datetime.fromisoformat(v) for v in values])
     return np.array(
         [v.astimezone(dt.UTC).replace(tzinfo=None) if v.tzinfo else v for v in values],
         dtype="datetime64[us]",
