@@ -25,6 +25,12 @@ micrometre and the beam count.
 work on many at once (one numpy pass for a whole scan); `PackedCentreline` /
 `PackedProfile` / `PackedSection` are the column types, so the ORM reads
 float64 arrays (and sections) back. This module knows no tables.
+
+A measured value beyond what the form holds (a centreline spanning more than
++-2 km from its origin, a width over 214 mm) is a GeometryError: the scan's
+measurement is wrong or not a crack's, and its scan fails, where a StoreError
+would say the store itself cannot be used and stop acquisition. A stored blob
+that does not unpack is a StoreError: the database holds something broken.
 """
 
 from __future__ import annotations
@@ -38,7 +44,7 @@ from sqlalchemy.types import TypeDecorator
 
 from crackwatch.daemon.measure.crosssection import CrossSection
 from crackwatch.drivers.arrays import FloatArray
-from crackwatch.drivers.errors import StoreError
+from crackwatch.drivers.errors import GeometryError, StoreError
 
 CENTRELINE_UNIT_M = 1e-6
 PROFILE_UNIT_M = 1e-7
@@ -57,7 +63,9 @@ def _pack_many(arrays: Sequence[FloatArray], unit_m: float, what: str) -> list[b
     counts = np.fromiter((a.size for a in arrays), dtype=np.intp, count=len(arrays))
     scaled = np.rint(np.concatenate([a.reshape(-1) for a in arrays]) / unit_m)
     if scaled.size and np.abs(scaled).max() > _LIMIT:
-        raise StoreError(f"a {what} is beyond the stored range of +-{_LIMIT * unit_m:g} m")
+        raise GeometryError(
+            f"a measured {what} is beyond the stored range of +-{_LIMIT * unit_m:g} m"
+        )
     packed = scaled.astype(_INT32).tobytes()
     ends = (np.cumsum(counts) * _INT32.itemsize).tolist()
     starts = [0, *ends[:-1]]

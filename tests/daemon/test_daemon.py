@@ -509,3 +509,34 @@ def test_measurements_the_store_refuses_fail_the_scan_not_the_daemon(
     (s,) = status(store)
     assert s["failed"] == 1 and "measurements not recorded" in s["last_error"]
     assert process_pending(store, tmp_path) == 0
+
+
+def test_a_measurement_the_store_cannot_hold_fails_its_scan_not_the_daemon(
+    tmp_path, store, scene, monkeypatch
+):
+    """A centreline spanning kilometres (a wrong measurement) is past the stored range:
+    the scan is kept and marked failed; acquisition goes on, and the next scan records."""
+    import dataclasses
+
+    from crackwatch.daemon import pipeline
+
+    record = pipeline.record_measurements
+    calls = []
+
+    def stretched(session, scan_id, breaks, **kwargs):
+        calls.append(scan_id)
+        if len(calls) == 1:
+            first = breaks[0]
+            far = first.centerline_m.copy()
+            far[-1, 0] += 3000.0
+            breaks = [dataclasses.replace(first, centerline_m=far), *breaks[1:]]
+        return record(session, scan_id, breaks, **kwargs)
+
+    monkeypatch.setattr(pipeline, "record_measurements", stretched)
+    with SimScanner(scene=scene, step_mrad=4.0) as scanner:
+        _, first = run_cycle(store, tmp_path, "panel", scanner)
+        _, second = run_cycle(store, tmp_path, "panel", scanner)
+    assert first == [] and second
+    (s,) = status(store)
+    assert s["failed"] == 1 and "beyond the stored range" in s["last_error"]
+    assert len(list((tmp_path / "scans").rglob("*.ptx*"))) == 2, "both scans kept"

@@ -19,7 +19,7 @@ from crackwatch.daemon.store.packing import (
     unpack_centreline,
     unpack_centrelines,
 )
-from crackwatch.drivers.errors import StoreError
+from crackwatch.drivers.errors import GeometryError, StoreError
 
 T0 = dt.datetime(2026, 12, 12, 10, 0, tzinfo=dt.UTC)
 
@@ -61,7 +61,7 @@ def test_a_stored_centreline_of_broken_length_is_refused() -> None:
 def test_a_centreline_longer_than_the_stored_span_is_refused() -> None:
     c = line((6.0e5, 0.0, 0.0))
     c[-1, 0] += 3000.0
-    with pytest.raises(StoreError, match="beyond the stored range"):
+    with pytest.raises(GeometryError, match=r"measured centreline .*beyond the stored range"):
         pack_centrelines([c])
 
 
