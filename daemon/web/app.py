@@ -1,7 +1,8 @@
 """The dashboard's routes: HTML pages under /, the JSON API under /api/ (OpenAPI described).
 
-Pages: `/` (targets' health, open alerts, breaks, recent scans), a page per
-break (width history plot, figures, alert history), a page per scan (depth
+Pages: `/` (open alerts, a row a target: its health and the breaks that stand
+out, overview.py), a page per target (its health, alerts, breaks and latest
+scans), a page per break (width history plot, figures, alert history), a page per scan (depth
 map with the breaks), a login form when a token is set, and the alert
 acknowledgement form. API: targets, breaks, a break's history (the records of
 `crackwatch history --format json`), scans, alerts, acknowledging one.
@@ -31,7 +32,7 @@ from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from crackwatch.daemon.store import Store, acknowledge_alert, open_alerts
 from crackwatch.daemon.store.history import HistoryPage, history_page, latest_break_history
-from crackwatch.daemon.web import queries
+from crackwatch.daemon.web import overview, queries
 from crackwatch.daemon.web.depthmap import depth_map_svg
 from crackwatch.daemon.web.security import COOKIE, Guard, Session
 from crackwatch.daemon.web.svg import fmt_time, width_history_svg
@@ -45,6 +46,8 @@ PAGE_MEASUREMENTS = 2000
 # A history API page: this many records unless asked for fewer, never more than the most.
 HISTORY_PAGE = 1000
 HISTORY_PAGE_MOST = 10_000
+# A target page links its latest scans, this many.
+TARGET_SCANS = 12
 
 
 @dataclass(frozen=True)
@@ -150,14 +153,11 @@ def _add_pages(app: FastAPI, ctx: _Routes) -> None:
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def index(request: Request) -> Response:
-        health = queries.target_health(ctx.store, ctx.settings.intervals_s, ctx.settings.state_dir)
-        breaks = queries.summaries_by_target(ctx.store)
-        scans = queries.recent_scans_by_target(ctx.store, limit=8)
-        targets = [
-            {"health": h, "breaks": breaks.get(h.name, []), "scans": scans.get(h.name, [])}
-            for h in health
-        ]
-        context = {"targets": targets, "alerts": queries.alerts(ctx.store, open_only=True)}
+        alerts = queries.alerts(ctx.store, open_only=True)
+        rows = overview.target_rows(
+            ctx.store, ctx.settings.intervals_s, ctx.settings.state_dir, alerts
+        )
+        context = {"targets": rows, "alerts": alerts}
         return ctx.page(request, "index.html", context)
 
     @app.get(
@@ -185,6 +185,26 @@ def _add_pages(app: FastAPI, ctx: _Routes) -> None:
             "alerts": queries.alerts(ctx.store, target=target, break_label=label),
         }  # fmt: skip
         return ctx.page(request, "break.html", context)
+
+    # After the break page: a target's path would match its breaks' paths too.
+    @app.get("/targets/{target:path}", response_class=HTMLResponse, include_in_schema=False)
+    def target_page(request: Request, target: str) -> Response:
+        health = [
+            h
+            for h in queries.target_health(
+                ctx.store, ctx.settings.intervals_s, ctx.settings.state_dir
+            )
+            if h.name == target
+        ]
+        if not health:
+            raise HTTPException(404, f"no target {target!r}")
+        context = {
+            "h": health[0],
+            "breaks": queries.break_summaries(ctx.store, target),
+            "scans": queries.recent_scans(ctx.store, target, limit=TARGET_SCANS),
+            "alerts": queries.alerts(ctx.store, target=target, open_only=True),
+        }
+        return ctx.page(request, "target.html", context)
 
     @app.get("/scans/{scan_id}", response_class=HTMLResponse, include_in_schema=False)
     def scan_page(request: Request, scan_id: int) -> Response:

@@ -347,28 +347,6 @@ def recent_scans(store: Store, target: str, limit: int = 20) -> list[ScanView]:
         return [ScanView(*row) for row in session.execute(query).all()]
 
 
-def recent_scans_by_target(store: Store, limit: int = 20) -> dict[str, list[ScanView]]:
-    """Each target's latest `limit` scans, newest first, by target name; one SELECT, an
-    index seek a target ((target_id, time) leads the scans' unique constraint)."""
-    latest = (
-        select(ScanRecord.id)
-        .where(ScanRecord.target_id == Target.id)
-        .order_by(ScanRecord.time.desc())
-        .limit(limit)
-        .correlate(Target)
-    )
-    query = (
-        _scan_query()
-        .where(ScanRecord.id.in_(latest.scalar_subquery()))
-        .order_by(Target.name, ScanRecord.time.desc())
-    )
-    out: dict[str, list[ScanView]] = {}
-    with use_session(store, write=False) as session:
-        for row in session.execute(query).all():
-            out.setdefault(row[1], []).append(ScanView(*row))
-    return out
-
-
 def scan_by_id(store: Store, scan_id: int) -> ScanView | None:
     query = _scan_query().where(ScanRecord.id == scan_id)
     with use_session(store, write=False) as session:

@@ -90,6 +90,35 @@ def test_history_is_the_cli_json(
     assert later.json() == api[2:]
 
 
+def test_the_index_has_a_row_a_target_and_the_target_page_its_breaks(
+    client: TestClient,
+) -> None:
+    """The index names each target's widest and fastest-widening break (from the same
+    summaries as the API); the target's page lists every break, newest scans linked."""
+    breaks = {b["break"]: b for b in client.get(f"/api/targets/{TARGET}/breaks").json()}
+    widest = max(breaks.values(), key=lambda b: b["width_mm"])
+    fastest = max(breaks.values(), key=lambda b: b["rate_mm_per_day"])
+    index = client.get("/").text
+    (row,) = re.findall(r'<tr data-target="[^"]*">.*?</tr>', index, re.S)
+    cells = re.findall(r"<td[^>]*>(.*?)</td>", row, re.S)
+    assert (
+        re.sub("<[^>]+>", "", cells[8])
+        .strip()
+        .startswith(f"{widest['break']} {widest['width_mm']:.3f} ± ")
+    )
+    assert f">{fastest['break']}</a> {fastest['rate_mm_per_day']:.4g} ± " in cells[9]
+    assert re.sub("<[^>]+>", "", cells[7]).strip() == "1 (alarm)", "B1's open alarm"
+    assert 'table class="breaks"' not in index
+    page = client.get(f"/targets/{TARGET}")
+    assert page.status_code == 200
+    listed = re.findall(r'<td><a href="/targets/[^"]+/breaks/([^"]+)">', page.text)
+    assert listed == list(breaks)
+    scans = client.get(f"/api/targets/{TARGET}/scans").json()
+    linked = re.findall(r'<a href="/scans/(\d+)"', page.text)
+    assert [int(s) for s in linked] == [s["id"] for s in scans[: len(linked)]] and linked
+    assert client.get("/targets/nope").status_code == 404
+
+
 def test_unknown_names_are_404(client: TestClient) -> None:
     assert client.get("/api/targets/nope/breaks").status_code == 404
     assert client.get(f"/api/targets/{TARGET}/breaks/B9/history").status_code == 404
@@ -192,7 +221,9 @@ def test_page_login_with_token(token_client: TestClient) -> None:
 
 def test_pages_show_plots(client: TestClient) -> None:
     index = client.get("/").text
-    assert TARGET in index and "B1" in index and "mm/day" in index
+    assert TARGET in index and f'href="/targets/{TARGET}"' in index
+    target = client.get(f"/targets/{TARGET}").text
+    assert f'href="/targets/{TARGET}/breaks/B1"' in target and "mm/day" in target
     page = client.get(f"/targets/{TARGET}/breaks/B1").text
     assert "<svg" in page and 'class="band"' in page and 'class="trend"' in page
     scan_id = client.get(f"/api/targets/{TARGET}/scans").json()[0]["id"]
@@ -315,7 +346,9 @@ def test_a_fleet_target_named_site_slash_target_is_served(tmp_path: Path) -> Non
     store.close()
     for client in _client(state):
         index = client.get("/")
-        assert index.status_code == 200 and 'href="/targets/bridge/pier-3/breaks/B1"' in index.text
+        assert index.status_code == 200 and 'href="/targets/bridge/pier-3"' in index.text
+        page = client.get("/targets/bridge/pier-3")
+        assert page.status_code == 200 and 'href="/targets/bridge/pier-3/breaks/B1"' in page.text
         assert client.get("/targets/bridge/pier-3/breaks/B1").status_code == 200
         (b1,) = client.get("/api/targets/bridge/pier-3/breaks").json()
         assert b1["break"] == "B1" and b1["measurements"] == 3

@@ -29,11 +29,20 @@ def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:
         body = driver.find_element(By.TAG_NAME, "body").text
         assert TARGET in body
         assert "Open alerts" in body and "widened" in body
+        # A row a target: its open alarm counted, B1 (widening 1 mm a day) its fastest.
+        (row,) = driver.find_elements(By.CSS_SELECTOR, "table.targets tr[data-target]")
+        cells = [c.text for c in row.find_elements(By.TAG_NAME, "td")]
+        assert cells[0] == TARGET and cells[7] == "1 (alarm)"
+        assert cells[9].startswith("B1 ") and "fastest widening (mm/day)" in body
+        screenshot(driver, tmp_path, "dashboard-index")
+
+        click_and_load(driver, driver.find_element(By.LINK_TEXT, TARGET))
+        assert driver.find_element(By.TAG_NAME, "h1").text == TARGET
         rows = driver.find_elements(By.CSS_SELECTOR, "table.breaks tr")
         # B1's open alarm is said beside its label.
         assert [r.find_element(By.TAG_NAME, "td").text for r in rows[1:]] == ["B1 alarm", "B2"]
-        assert "mm/day" in body or "rate" in body
-        screenshot(driver, tmp_path, "dashboard-index")
+        assert "mm/day" in driver.find_element(By.TAG_NAME, "body").text
+        screenshot(driver, tmp_path, "dashboard-target")
 
         click_and_load(driver, driver.find_element(By.LINK_TEXT, "B1"))
         assert f"{TARGET} B1" in driver.find_element(By.TAG_NAME, "h1").text
@@ -69,6 +78,7 @@ def test_dashboard_pages_and_ack(state: Path, tmp_path: Path) -> None:
         click_and_load(driver, driver.find_element(By.CSS_SELECTOR, "div.alert button"))
         body = driver.find_element(By.TAG_NAME, "body").text
         assert "no open alerts" in body
+        click_and_load(driver, driver.find_element(By.LINK_TEXT, TARGET))
         click_and_load(driver, driver.find_element(By.LINK_TEXT, "B1"))
         assert "acknowledged" in driver.find_element(By.TAG_NAME, "body").text
     assert " 500" not in log.read_text()
