@@ -61,7 +61,11 @@ from crackwatch.daemon.notifications.channels import read_urls
 from crackwatch.daemon.notifications.outbox import Notifier
 from crackwatch.daemon.notify import notify, watchdog_interval_s
 from crackwatch.daemon.pipeline import Processing, Sharer, process_pending, run_cycle
-from crackwatch.daemon.recovery import adopt_orphan_scans, remove_partial_writes
+from crackwatch.daemon.recovery import (
+    adopt_orphan_scans,
+    remove_partial_writes,
+    share_missed_scans,
+)
 from crackwatch.daemon.store import Store, open_alerts
 from crackwatch.daemon.store.cycles import (
     advance_cycle,
@@ -327,6 +331,12 @@ class Daemon:
         names = [t.name for t in self.config.targets]
         self.claim = claim_targets(self.store, names)
         removed = remove_partial_writes(self.state_dir, names)
+        sharing = {
+            t.name: [s.name for s in self.config.sharers_of(t)]
+            for t in self.config.targets
+            if self.config.sharers_of(t)
+        }
+        shared = share_missed_scans(self.store, self.state_dir, sharing)
         adopted = adopt_orphan_scans(self.store, self.state_dir, names)
         processing = {
             t.name: Processing(t.alpha, self.config.alerts_of(t), t.view())
@@ -339,11 +349,12 @@ class Daemon:
         settled = settle_interrupted_cycles(self.store, [*names, *orphans])
         # Breaks a tool other than the daemon measured (a store it did not write).
         retry_conflicts(lambda: refresh_missing(self.store, names))
-        if removed or adopted or recovered or settled:
+        if removed or shared or adopted or recovered or settled:
             log.info(
-                "recovery: %d unfinished write(s) removed, %d unrecorded scan(s) adopted, "
-                "%d kept scan(s) processed, %d interrupted cycle(s) settled",
-                removed, adopted, recovered, settled,
+                "recovery: %d unfinished write(s) removed, %d scan(s) shared with a target "
+                "that missed them, %d unrecorded scan(s) adopted, %d kept scan(s) processed, "
+                "%d interrupted cycle(s) settled",
+                removed, shared, adopted, recovered, settled,
             )  # fmt: skip
         if self.notifier is not None:
             self._post_alerts()

@@ -9,7 +9,7 @@ import pytest
 from sqlalchemy import func, select
 
 from crackwatch.daemon.config import Config, ConfigError, TargetConfig, load_config
-from crackwatch.daemon.pipeline import sha256_of, share_kept_scan
+from crackwatch.daemon.pipeline import Processing, run_cycle, sha256_of, share_kept_scan
 from crackwatch.daemon.region import parse_region
 from crackwatch.daemon.scheduler import Daemon
 from crackwatch.daemon.store import Store
@@ -169,3 +169,47 @@ def test_a_shared_scan_is_linked_or_copied_and_never_written_over(
         share_kept_scan(kept, digest, tmp_path, "panel-d")
     assert other.read_text() == "another scan\n"
     assert not list(tmp_path.glob("scans/*/.*.tmp"))
+
+
+@pytest.mark.slow
+def test_a_scan_kept_for_its_owner_alone_before_a_stop_is_shared_at_start(
+    tmp_path: Path, store: Store, scene
+) -> None:
+    """A kill between the owner's keep and its sharer's leaves the scan with the owner only:
+    the next start shares it, records it for the sharer and measures it in its region."""
+    first, second = truth_at(scene, scene.epoch).grooves
+    middle_x = (first.centerline_m[:, 0].max() + second.centerline_m[:, 0].min()) / 2
+    owner = TargetConfig(
+        "panel-a", "sim", interval_s=3600, region=parse_region(f"-1,0.5,-1,{middle_x},1.2,1")
+    )
+    sharer = TargetConfig(
+        "panel-b", "sim", interval_s=3600, scan_of="panel-a",
+        region=parse_region(f"{middle_x},0.5,-1,1,1.2,1"),
+    )  # fmt: skip
+    with SimScanner(scene=scene, step_mrad=3.0) as scanner:
+        run_cycle(store, tmp_path, "panel-a", scanner, Processing(view=owner.view()))
+    assert not (tmp_path / "scans" / "panel-b").exists()
+
+    daemon = Daemon(Config(targets=(owner, sharer)), tmp_path, store, max_cycles=1)
+    daemon.start()
+    daemon.stop()
+    daemon.wait()
+    (kept,) = (tmp_path / "scans" / "panel-a").glob("*.ptx")
+    shared = tmp_path / "scans" / "panel-b" / kept.name
+    assert shared.samefile(kept)
+    rows = history(store, target="panel-b")
+    assert [r.break_label for r in rows] == ["B1"]
+    with store.session() as s:
+        line = s.scalars(
+            select(Measurement.centerline)
+            .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
+            .join(Target, Target.id == ScanRecord.target_id)
+            .where(Target.name == "panel-b")
+        ).one()
+    assert (line[:, 0] > middle_x).all(), "measured in the sharer's own region"
+    # Started again, nothing more is shared: the sharer holds the owner's latest scan.
+    again = Daemon(Config(targets=(owner, sharer)), tmp_path, store, max_cycles=1)
+    again.start()
+    again.stop()
+    again.wait()
+    assert [r.break_label for r in history(store, target="panel-b")] == ["B1"]
