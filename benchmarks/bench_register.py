@@ -65,7 +65,10 @@ def main() -> None:
         )  # fmt: skip
         detected = detect_scan(scan, ScanView())
         clouds.append(
-            (registration_points(detected.seen, detected.panel), scales_of(detected.panel))
+            (
+                registration_points(detected.whole, detected.seen, detected.panel),
+                scales_of(detected.panel),
+            )
         )
     (ref_points, ref_scales), (points, scales) = clouds
     t_prepare, reference = timed(lambda: prepare(ref_points, ref_scales), args.repeats)

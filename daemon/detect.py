@@ -26,23 +26,27 @@ from crackwatch.drivers.scan import Scan
 @dataclass(frozen=True, eq=False)
 class Detected:
     """`seen`: the scan in the file's frame as measured (positioned, cropped, gridded);
-    `local`: the same less `frame`'s offset; `panel`: its panel, in the local frame."""
+    `local`: the same less `frame`'s offset; `panel`: its panel, in the local frame;
+    `whole`: the scan positioned, before the region cropped it (`seen` itself where no
+    region was given): registration takes the region's surroundings too."""
 
     seen: Scan
     local: Scan
     frame: LocalFrame
     panel: PanelDetection
+    whole: Scan
 
 
 def detect_scan(scan: Scan, view: ScanView) -> Detected:
     """`scan` seen as `view` says, in its local frame, with its panel detected."""
     source = view.source
-    seen = with_scanner_position(scan, view.scanner_position, source)
+    seen = whole = with_scanner_position(scan, view.scanner_position, source)
     if view.region is not None:
-        seen = crop(seen, view.region, source)
+        seen = crop(whole, view.region, source)
     check_range(seen, source)
     if seen.shape[0] == 1:
         # an unorganized cloud: its beams' grid from the scanner position
         seen = grid_cloud(seen, source)
     local, frame = local_frame(seen)
-    return Detected(seen=seen, local=local, frame=frame, panel=detect_panel(local))
+    whole = seen if view.region is None else whole
+    return Detected(seen=seen, local=local, frame=frame, panel=detect_panel(local), whole=whole)

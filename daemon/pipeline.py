@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
+from crackwatch.daemon import registration
 from crackwatch.daemon.alpha import (
     TILED_ABOVE_POINTS,
     AlphaOptions,
@@ -35,7 +36,13 @@ from crackwatch.daemon.frame import LocalFrame, ScanView
 from crackwatch.daemon.measure import METHOD_VERSION
 from crackwatch.daemon.measure.analysis import ScanMeasurement, measure_breaks
 from crackwatch.daemon.region import Region
-from crackwatch.daemon.registered import Placement, place_scan, record_placement
+from crackwatch.daemon.registered import (
+    Placement,
+    place_scan,
+    record_placement,
+    registration_points,
+    scales_of,
+)
 from crackwatch.daemon.store import KeptScan, ScanReconstruction, Store
 from crackwatch.daemon.store.alerts import AlertThresholds, check_alerts, notify
 from crackwatch.daemon.store.cycles import advance_cycle, fail_cycle, start_cycle
@@ -69,7 +76,9 @@ class Analysis:
     """The result of reconstructing and measuring one scan.
 
     The shape and the panel are in the local frame the scan was measured in
-    (`frame.offset_m` less than the file's); the breaks' centrelines are in the file's."""
+    (`frame.offset_m` less than the file's); the breaks' centrelines are in the file's.
+    `scan` is the scan as measured (the region's beams); `whole` the scan before the
+    region cropped it (None: `scan` itself), which registration takes."""
 
     scan: Scan
     shape: AlphaShape
@@ -77,6 +86,7 @@ class Analysis:
     seconds: dict[str, float]
     frame: LocalFrame = field(default_factory=lambda: LocalFrame(offset_m=np.zeros(3)))
     region: Region | None = None
+    whole: Scan | None = None
 
     def _region_json(self) -> dict[str, Any]:
         if self.region is not None:
@@ -173,6 +183,7 @@ def analyze(
         seconds={"detect": t1 - t0, "reconstruct": t2 - t1, "measure": t3 - t2},
         frame=frame,
         region=view.region,
+        whole=None if detected.whole is seen else detected.whole,
     )
 
 
@@ -320,7 +331,13 @@ def _place(
         return None
     t0 = time.perf_counter()
     panel = result.measurement.panel
-    placement = place_scan(store, state_dir, scan_id, result.scan, panel, view or ScanView())
+    # Without small_gicp nothing registers: the whole scan is not searched for the breaks.
+    points = (
+        registration_points(result.whole or result.scan, result.scan, panel)
+        if registration.available()
+        else np.zeros((0, 3))
+    )
+    placement = place_scan(store, state_dir, scan_id, points, scales_of(panel), view or ScanView())
     result.seconds["register"] = time.perf_counter() - t0
     return placement
 

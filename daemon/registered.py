@@ -6,7 +6,8 @@ frame) to its target's current reference scan
 frame, or why the scan did not register. A target's first scan becomes its first
 reference (the identity). The reference's prepared clouds are kept in memory, so a
 reference is read back from its kept file and detected again only once per process (or
-after a rebase). `record_placement` writes the placement in the caller's transaction;
+after a rebase). A target's region is measured, but the whole scan (its breaks left out)
+is registered. `record_placement` writes the placement in the caller's transaction;
 `Placement.breaks` moves the breaks' centrelines into the registered frame, where
 identity matching (store/identity.py) compares them.
 
@@ -30,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import cKDTree
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon import registration
@@ -110,14 +112,26 @@ def in_frame(breaks: Sequence[MeasuredBreak], frame: FloatArray) -> tuple[Measur
     )
 
 
-def registration_points(seen: Scan, panel: PanelDetection) -> FloatArray:
-    """The scan's points (file frame) that take part: all but those in breaks.
+def registration_points(whole: Scan, seen: Scan, panel: PanelDetection) -> FloatArray:
+    """The scan's points (file frame) that take part: the whole scan, but the breaks.
+
+    `seen` is the scan as measured (the target's region of `whole`, or `whole` itself)
+    and `panel` its detection; the points in its breaks are left out of `whole`. A
+    region's surroundings take part: a flat region alone does not fix the pose, the
+    room around it does, and every target of one scanner moves with it.
 
     Mixed pixels stay: off the panel most are a footprint spread over one surface seen
     at a grazing angle (a floor), the very points that fix the pose; the few blends of
     two surfaces at an edge have no plane near them and drop out of the residual."""
     in_break = panel.on_panel & (panel.depth_m > panel.detection_m)
-    return seen.points[~in_break]
+    if whole is seen:
+        return seen.points[~in_break]
+    broken = seen.points[in_break]
+    if len(broken) == 0:
+        return whole.points
+    # The region's points are the whole scan's own values, copied: equal, not near.
+    distance, _ = cKDTree(broken).query(whole.points, distance_upper_bound=1e-12)
+    return whole.points[~(distance == 0.0)]
 
 
 def scales_of(panel: PanelDetection) -> Scales:
@@ -125,9 +139,11 @@ def scales_of(panel: PanelDetection) -> Scales:
 
 
 def place_scan(
-    store: Store, state_dir: Path, scan_id: int, seen: Scan, panel: PanelDetection, view: ScanView
+    store: Store, state_dir: Path, scan_id: int, points: FloatArray, scales: Scales, view: ScanView
 ) -> Placement | None:
-    """Register the scan `scan_id` (as measured: `seen`, `panel`) to its target's reference.
+    """Register the scan `scan_id` to its target's reference: `points` (n, 3), file frame,
+    are its points that take part (`registration_points`), `scales` its panel's
+    (`scales_of`), `view` how the target's scans are seen (its reference's too).
 
     None without small_gicp, or when the reference's geometry does not fix a pose (its
     scans are then compared in the scanner's frame, as before registration). Raises
@@ -144,7 +160,6 @@ def place_scan(
         return None
     target_id = target_of_scan(store, scan_id)
     reference = current_reference(store, target_id)
-    points, scales = registration_points(seen, panel), scales_of(panel)
     if reference is None:
         try:
             prepared = registration.prepare(points, scales)
@@ -188,7 +203,8 @@ def _prepared_reference(
     except CrackwatchError as exc:
         raise type(exc)(f"reference scan {scan_id} ({path}): {exc}") from None
     prepared = registration.prepare(
-        registration_points(detected.seen, detected.panel), scales_of(detected.panel)
+        registration_points(detected.whole, detected.seen, detected.panel),
+        scales_of(detected.panel),
     )
     _remember(store, scan_id, prepared)
     return prepared

@@ -141,3 +141,29 @@ def test_a_rebase_after_a_reinstallation_carries_identities_and_clears_the_alert
         ids = session.scalars(select_scan_ids()).all()
     # The scans after the rebase are still placed in the first reference's frame.
     assert np.linalg.norm(registered_frame(store, ids[-1])[:3, 3]) == pytest.approx(12e-3, abs=1e-3)
+
+
+def test_a_target_on_a_flat_region_registers_on_the_whole_scan(tmp_path: Path) -> None:
+    """A region of the face alone cannot fix the scanner's pose; the room around it can:
+    the target measured in its region is registered on the whole scan, and its move read."""
+    from crackwatch.daemon.frame import ScanView
+    from crackwatch.daemon.region import parse_region
+
+    corners = scene().panel.corners_m()
+    low, high = corners.min(axis=0), corners.max(axis=0)
+    inset = np.array([0.02, -0.1, 0.02])  # inside the face's outline, the face's depth and more
+    box = ",".join(f"{v:g}" for v in (*(low + inset), *(high - inset)))
+    view = ScanView(region=parse_region(box))
+    store = open_store(tmp_path)
+    upgrade(store)
+    jump = ScannerMove(jump_after=1, jump_mrad=5.0, jump_mm=10.0)
+    with SimScanner(scene=with_room(scene()), step_mrad=2.0, clock=DailyClock(), seed=0) as sim:
+        sim.configure(move=jump)
+        for _ in range(2):
+            run_cycle(store, tmp_path, TARGET, sim, Processing(view=view))
+    with store.session() as session:
+        ids = session.scalars(select_scan_ids()).all()
+    frames = [registered_frame(store, i) for i in ids]
+    assert frames[0] is not None and np.allclose(frames[0], np.eye(4))
+    assert frames[1] is not None, "the moved scan registered"
+    assert np.linalg.norm(frames[1][:3, 3]) == pytest.approx(10e-3, abs=1e-3)
