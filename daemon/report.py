@@ -200,9 +200,7 @@ def _target_lines(t: Mapping[str, Any], report: StatusReport) -> list[str]:
         lines.append(f"  next run: {when}")
     overdue = report.late.get(t["target"])
     if overdue is not None:
-        lines.append(
-            f"  WARNING: no scan for {overdue.intervals:.1f} intervals (since {overdue.last_scan})"
-        )
+        lines.append(f"  WARNING: no scan for {overdue.intervals:.1f} intervals ({overdue.since})")
     if t.get("method"):
         reprocess = (
             ""

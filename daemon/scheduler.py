@@ -272,7 +272,7 @@ class Daemon:
             self.cycles.setdefault(target.name, 0)
             self.failures.setdefault(target.name, 0)
             set_schedule(
-                self.store, target.name, target.interval_s, config.health.no_scan_intervals
+                self.store, target.name, target.interval_s, config.health.no_scan_intervals, now
             )
             if target.scan_of is not None:
                 continue  # measured in the cycles of the target whose scans it takes

@@ -4,10 +4,11 @@ The conditions, each read from the store alone (so that a restart neither
 forgets nor repeats one):
 
 - no_scan (target): its last scan (of any status) is `no_scan_intervals` of its
-  intervals old or more. The interval is the one the daemon last scheduled it
-  on (targets.interval_s, `set_schedule`), so `overdue` gives `crackwatch
-  status` and the dashboard the same answer while the daemon is dead, when no
-  stored alert can be raised;
+  intervals old or more; for a target that never delivered one, the time a daemon
+  first scheduled it (targets.scheduled_at) is as old. The interval is the one
+  the daemon last scheduled it on (targets.interval_s, `set_schedule`), so
+  `overdue` gives `crackwatch status` and the dashboard the same answer while the
+  daemon is dead, when no stored alert can be raised;
 - unreachable (scanner): its last `unreachable_cycles` cycles all failed before a
   scan was kept (the scanner's errors after its retries; idle cycles leave no row);
 - few_points (scanner): its newest scan has less than `min_points_share` of the
@@ -135,33 +136,53 @@ def parse_health(
 
 
 def set_schedule(
-    store: Store | Session, target: str, interval_s: float, no_scan_intervals: float
+    store: Store | Session,
+    target: str,
+    interval_s: float,
+    no_scan_intervals: float,
+    now: dt.datetime | None = None,
 ) -> None:
-    """Record the schedule the daemon runs `target` on (the target is made if new)."""
+    """Record the schedule the daemon runs `target` on (the target is made if new), and
+    `now` as when it was first scheduled unless a daemon did so before: a restart does
+    not give a target that never delivered a scan its intervals' grace again."""
+    now = now or utc_now()
     with use_session(store, write=True) as session:
         target_id = get_or_create(session, Target, target)
         session.execute(
             update(Target)
             .where(Target.id == target_id)
-            .values(interval_s=interval_s, no_scan_intervals=no_scan_intervals)
+            .values(
+                interval_s=interval_s,
+                no_scan_intervals=no_scan_intervals,
+                scheduled_at=func.coalesce(Target.scheduled_at, as_utc(now, "now")),
+            )
         )
 
 
 @dataclass(frozen=True)
 class Overdue:
-    """A target whose last scan is `intervals` of its intervals old (>= its threshold)."""
+    """A target whose last scan is `intervals` of its intervals old (>= its threshold);
+    for one that never delivered a scan (`scanned` False), `last_scan` is when it was
+    first scheduled."""
 
     target: str
     last_scan: dt.datetime
     interval_s: float
     intervals: float
     threshold: float
+    scanned: bool = True
+
+    @property
+    def since(self) -> str:
+        """Since when, as `status` and the messages say it."""
+        when = f"{self.last_scan:%Y-%m-%d %H:%M:%S} UTC"
+        return f"last {when}" if self.scanned else f"none ever delivered, scheduled {when}"
 
     @property
     def message(self) -> str:
         return (
             f"{self.target}: no scan for {self.intervals:.1f} intervals of "
-            f"{self.interval_s:g} s (last {self.last_scan:%Y-%m-%d %H:%M:%S} UTC)"
+            f"{self.interval_s:g} s ({self.since})"
         )
 
 
@@ -173,26 +194,36 @@ def overdue(
     """The targets with no scan for their `no_scan_intervals` intervals or more, by name.
 
     The interval is `intervals_s`'s (a configuration given to the reader) or the
-    store's (the daemon's last schedule); a target with neither, or no scan, has none.
+    store's (the daemon's last schedule); a target with neither has none, nor has one
+    with no scan that no daemon has scheduled.
     """
     now = now or utc_now()
     query = (
-        select(Target.name, Target.interval_s, Target.no_scan_intervals, func.max(ScanRecord.time))
-        .join(ScanRecord, ScanRecord.target_id == Target.id)
-        .group_by(Target.id, Target.name, Target.interval_s, Target.no_scan_intervals)
+        select(
+            Target.name,
+            Target.interval_s,
+            Target.no_scan_intervals,
+            func.max(ScanRecord.time),
+            Target.scheduled_at,
+        )
+        .outerjoin(ScanRecord, ScanRecord.target_id == Target.id)
+        .group_by(
+            Target.id, Target.name, Target.interval_s, Target.no_scan_intervals, Target.scheduled_at
+        )
     )
     with use_session(store, write=False) as session:
         rows = session.execute(query).all()
     found = {}
-    for name, stored_interval, threshold, last in rows:
+    for name, stored_interval, threshold, last_scan, scheduled in rows:
         interval = (intervals_s or {}).get(name, stored_interval)
+        last = last_scan if last_scan is not None else scheduled
         if interval is None or last is None:
             continue
         last = as_utc(last, "scan time")
         n = (now - last).total_seconds() / interval
         limit = HealthSettings.no_scan_intervals if threshold is None else threshold
         if n >= limit:
-            found[name] = Overdue(name, last, interval, n, limit)
+            found[name] = Overdue(name, last, interval, n, limit, scanned=last_scan is not None)
     return found
 
 

@@ -129,6 +129,9 @@ class Target(Base):
     # store alone, the daemon running or not. NULL until a daemon has run it.
     interval_s: Mapped[float | None] = mapped_column(Float)
     no_scan_intervals: Mapped[float | None] = mapped_column(Float)
+    # When a daemon first scheduled it: what "no scan for N intervals" counts from
+    # until it delivers a scan.
+    scheduled_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime())
 
 
 class TargetMethod(Base):

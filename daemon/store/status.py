@@ -29,7 +29,8 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
     """One dict per target.
 
     Keys: interval_s and no_scan_intervals (the schedule a daemon last ran it
-    on; None before), scans, processed, failed, kept, last_scan, breaks (active ones),
+    on; None before), scheduled_at (when a daemon first scheduled it), scans,
+    processed, failed, kept, last_scan, breaks (active ones),
     merged_breaks, open_alerts, last_error; method (the measurement method
     history and alerts read, methods.py; None before any measurement),
     method_scans (the scans it measured) and measured_scans (by any method).
@@ -51,6 +52,7 @@ def status(store: Store | Session) -> list[dict[str, Any]]:
             "target": r["name"],
             "interval_s": r["interval_s"],
             "no_scan_intervals": r["no_scan_intervals"],
+            "scheduled_at": None if r["scheduled_at"] is None else str(r["scheduled_at"]),
             "scans": r["scans"] or 0,
             "processed": r["processed"] or 0,
             "failed": r["failed"] or 0,
@@ -107,7 +109,7 @@ def _status_query() -> Select[Any]:
     )
     alerts = (
         select(Alert.target_id, func.count(Alert.id).label("open_alerts"))
-        .where(Alert.acknowledged_at.is_(None))
+        .where(Alert.acknowledged_at.is_(None), Alert.cleared_at.is_(None))
         .group_by(Alert.target_id)
         .subquery()
     )
@@ -117,6 +119,7 @@ def _status_query() -> Select[Any]:
             Target.name,
             Target.interval_s,
             Target.no_scan_intervals,
+            Target.scheduled_at,
             scans.c.scans,
             scans.c.processed,
             scans.c.failed,

@@ -47,12 +47,16 @@ class TargetHealth:
     last_error: str | None
     idle: IdleTally | None = None
     no_scan_intervals: float = HealthSettings.no_scan_intervals
+    # When a daemon first scheduled it (None: never).
+    scheduled_at: dt.datetime | None = None
 
     def overdue_intervals(self, now: dt.datetime) -> float | None:
-        """How many intervals have passed since the last scan (None without an interval)."""
-        if self.interval_s is None or self.last_scan is None:
+        """How many intervals have passed since the last scan, or since the target was first
+        scheduled when it never delivered one (None without an interval or either time)."""
+        since = self.last_scan if self.last_scan is not None else self.scheduled_at
+        if self.interval_s is None or since is None:
             return None
-        return (now - self.last_scan).total_seconds() / self.interval_s
+        return (now - since).total_seconds() / self.interval_s
 
     def is_overdue(self, now: dt.datetime) -> bool:
         n = self.overdue_intervals(now)
@@ -217,6 +221,7 @@ def target_health(
                 last_error=t["last_error"],
                 idle=idle.get(t["target"]),
                 no_scan_intervals=t["no_scan_intervals"] or HealthSettings.no_scan_intervals,
+                scheduled_at=_aware(t["scheduled_at"]),
             )
         )
     return out

@@ -201,3 +201,54 @@ def test_the_daemon_raises_no_scan_while_its_folder_stays_empty(
     assert alert.kind == "no_scan" and alert.threshold == 5
     assert "no scan for" in alert.message
     assert overdue(store)["wall"].interval_s == 0.2, "the schedule is in the store"
+
+
+def test_a_target_that_never_delivered_a_scan_is_overdue_from_its_first_schedule(
+    store: Store,
+) -> None:
+    set_schedule(store, "new", 3600.0, 2.0, T0)
+    assert overdue(store, T0 + 1.9 * HOUR) == {}
+    late = overdue(store, T0 + 2.5 * HOUR)["new"]
+    assert late.intervals == pytest.approx(2.5) and not late.scanned and late.last_scan == T0
+    assert "none ever delivered, scheduled 2027-03-01 00:00:00 UTC" in late.message
+    # A daemon restarted later schedules it again: it counts from the first schedule still.
+    set_schedule(store, "new", 3600.0, 2.0, T0 + 2 * HOUR)
+    assert overdue(store, T0 + 2.5 * HOUR)["new"].last_scan == T0
+    raised, _ = update_health(store, "new", SETTINGS, T0 + 3 * HOUR)
+    assert [a.kind for a in raised] == ["no_scan"] and "none ever delivered" in raised[0].message
+    scan(store, 3.5, target="new")
+    raised, cleared = update_health(store, "new", SETTINGS, T0 + 3.6 * HOUR)
+    assert raised == [] and [a.kind for a in cleared] == ["no_scan"], "its first scan ends it"
+    late = overdue(store, T0 + 6 * HOUR)["new"]
+    assert late.scanned and late.intervals == pytest.approx(2.5), "from its scan from then on"
+
+
+def test_the_daemon_raises_no_scan_for_a_folder_that_never_delivered(
+    tmp_path: Path, store: Store, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A folder target whose scanner never wrote a file: its idle cycles raise no_scan
+    after its intervals from the daemon's first schedule, and the dashboard's health says
+    it with the daemon gone."""
+    from crackwatch.daemon.config import Config, TargetConfig
+    from crackwatch.daemon.scheduler import Daemon
+    from crackwatch.daemon.store.status import status
+
+    watch = tmp_path / "watch"
+    watch.mkdir()
+    target = TargetConfig(
+        "never", "folder", interval_s=0.2, scanner={"folder": str(watch), "stable_s": 0}
+    )
+    config = Config(targets=(target,), health=HealthSettings(no_scan_intervals=2))
+    Daemon(config, tmp_path / "state", store, max_cycles=4).run()
+    (alert,) = open_alerts(store)
+    assert alert.kind == "no_scan" and alert.target == "never" and alert.threshold == 2
+    assert "none ever delivered" in alert.message
+    late = overdue(store)["never"]
+    assert not late.scanned and late.intervals >= 2
+    (row,) = status(store)
+    assert row["scans"] == 0 and row["open_alerts"] == 1 and row["scheduled_at"] is not None
+    pytest.importorskip("fastapi", reason="the web extra is not installed")
+    from crackwatch.daemon.web.queries import target_health
+
+    (health,) = target_health(store, {})
+    assert health.last_scan is None and health.is_overdue(dt.datetime.now(dt.UTC))
