@@ -203,6 +203,7 @@ def routes(n_targets: int, n_breaks: int, n_scans: int) -> dict[str, list[str]]:
     pairs = list(zip(q, labels, strict=True))
     return {
         "GET / (page)": ["/"],
+        "GET /targets/{t} (page)": [f"/targets/{t}" for t in q],
         "GET /targets/{t}/breaks/{b} (page)": [f"/targets/{t}/breaks/{b}" for t, b in pairs],
         "GET /scans/{id} (page)": [f"/scans/{s}" for s in scans],
         "GET /api/targets": ["/api/targets"],

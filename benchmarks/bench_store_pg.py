@@ -283,6 +283,7 @@ def bench_dashboard(store: Store, picks: list[tuple[int, int]]) -> None:
         with TestClient(app) as client:
             pages: dict[str, Callable[[int, int], str]] = {
                 "a break's page": lambda t, b: f"/targets/{_name(t)}/breaks/B{b}",
+                "a target's page": lambda t, b: f"/targets/{_name(t)}",
                 "a target's breaks (API)": lambda t, b: f"/api/targets/{_name(t)}/breaks",
             }
             for name, path in pages.items():

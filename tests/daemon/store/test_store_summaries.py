@@ -167,3 +167,40 @@ def test_db_copy_keeps_the_summaries(pg_database, tmp_path: Path) -> None:
     assert break_summaries(destination) == break_summaries(source)
     source.close()
     destination.close()
+
+
+def test_migration_0011_frozen_summary_is_the_applications_at_that_revision() -> None:
+    """The migration's frozen copy of the summary against the application's (history and
+    trends as they stand): series with outliers, with changes not measured, one and two
+    rows, times as SQLite text and as datetimes."""
+    import importlib.util
+
+    from crackwatch.daemon.store import migrations
+    from crackwatch.daemon.store.history import series_of_rows
+    from crackwatch.daemon.store.summaries import summary_values
+
+    path = Path(migrations.__file__).parent / "versions" / "0011_break_summaries.py"
+    spec = importlib.util.spec_from_file_location("migration_0011", path)
+    assert spec is not None and spec.loader is not None
+    frozen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(frozen)
+    rng = np.random.default_rng(11)
+    for n in (1, 2, 3, 40, 400):
+        for case in ("plain", "outliers", "unmeasured", "text"):
+            hours = np.sort(rng.choice(20 * n, n, replace=False))
+            times: list[object] = [T0 + dt.timedelta(hours=int(h)) for h in hours]
+            width = 2e-3 + 1e-6 * hours + rng.normal(0, 2e-5, n)
+            change = width - width[0]
+            if case == "outliers":
+                change[rng.integers(0, n, max(1, n // 10))] += 5e-4
+            changes: list[float | None] = change.tolist()
+            if case == "unmeasured":
+                changes = [None if k % 3 == 1 else c for k, c in enumerate(changes)]
+            if case == "text":
+                times = [t.strftime("%Y-%m-%d %H:%M:%S.%f") for t in times]  # type: ignore[attr-defined]
+            rows = [
+                (t, k + 1, w, 1e-4, 0.2, 0.004, c, None if c is None else 7e-5, "4", width[0], 1e-4)
+                for k, (t, w, c) in enumerate(zip(times, width.tolist(), changes, strict=True))
+            ]
+            expected = summary_values(series_of_rows("t", "B1", rows, "4"))
+            assert frozen.frozen_summary_values(rows, "4") == expected, (n, case)
