@@ -119,6 +119,25 @@ def test_the_index_has_a_row_a_target_and_the_target_page_its_breaks(
     assert client.get("/targets/nope").status_code == 404
 
 
+def test_the_index_reads_a_break_without_a_stored_summary_from_its_history(
+    state: Path,
+) -> None:
+    """A break with no summary row (a store written by another tool): the index names the
+    same breaks with the same figures as with the rows, as the target page computes them."""
+    from sqlalchemy import text
+
+    from crackwatch.daemon.web import overview
+
+    store = open_store(state)
+    try:
+        kept = overview.measured_breaks(store)
+        with store.session(write=True) as session:
+            session.execute(text("DELETE FROM break_summaries"))
+        assert overview.measured_breaks(store) == kept and kept[TARGET].count == 2
+    finally:
+        store.close()
+
+
 def test_unknown_names_are_404(client: TestClient) -> None:
     assert client.get("/api/targets/nope/breaks").status_code == 404
     assert client.get(f"/api/targets/{TARGET}/breaks/B9/history").status_code == 404
