@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.breakseries import BreakSeries
 from crackwatch.daemon.store.models import Break, Measurement, Target, as_utc
-from crackwatch.daemon.store.pgbinary import packed, unpacked
+from crackwatch.daemon.store.pgbinary import fetch_binary, packed, unpacked
 
 _KINDS = ["time", "int", *["float"] * 6, "int"]
 
@@ -74,7 +74,7 @@ def packed_break_history(
     query = select(*_columns()).where(
         Measurement.break_id == break_id, Measurement.method == method
     )
-    row = session.connection().execute(_window(query, since, until)).one()
+    (row,) = fetch_binary(session, _window(query, since, until))
     arrays = unpacked(row, _KINDS)
     references = _references(session, [arrays[-1]])
     return _series(target, break_label, method, arrays, references)
@@ -101,7 +101,7 @@ def packed_break_series(
     if target is not None:
         query = query.where(Target.name == target)
     rows = sorted(
-        session.connection().execute(_window(query, since, until)).all(),
+        fetch_binary(session, _window(query, since, until)),
         key=lambda r: (r[0], r[1]),
     )
     arrays = [unpacked(row[4:], _KINDS) for row in rows]

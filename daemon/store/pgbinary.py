@@ -7,7 +7,7 @@ hands over one message per row). `packed(column, kind)` is the aggregate
 `string_agg(<send>(column), '')`: the column's values over the query's rows in
 PostgreSQL's binary form (big-endian float8 or int8; timestamptz as int8
 microseconds since 2000-01-01), one bytea; `unpacked` turns a row of such
-aggregates into arrays with `np.frombuffer`.
+aggregates into arrays with `np.frombuffer`; `fetch_binary` fetches them as bytes.
 
 All the aggregates of one query see the rows in the same order, which is no
 particular order: sort the arrays afterwards. A NULL value would be skipped by
@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import BigInteger, LargeBinary, cast, func, literal_column
-from sqlalchemy.sql import ColumnElement
+from sqlalchemy.orm import Session
+from sqlalchemy.sql import ColumnElement, Executable
 
 from crackwatch.drivers.errors import StoreError
 
@@ -69,3 +70,16 @@ def unpacked(values: Sequence[bytes | None], kinds: Sequence[str]) -> list[np.nd
         else:
             columns.append(raw.astype(np.float64))
     return columns
+
+
+def fetch_binary(session: Session, query: Executable) -> list[tuple[Any, ...]]:
+    """The rows of `query` fetched in PostgreSQL's binary format: a bytea arrives as its
+    bytes, not as hex text twice its size for the driver to decode (psycopg 3)."""
+    connection = session.connection()
+    compiled = query.compile(dialect=connection.dialect)
+    raw = connection.connection.driver_connection
+    if raw is None:
+        raise StoreError("packed columns: the session has no database connection")
+    with raw.cursor(binary=True) as cursor:
+        cursor.execute(str(compiled), compiled.params)
+        return [tuple(row) for row in cursor.fetchall()]
