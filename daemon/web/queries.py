@@ -256,14 +256,6 @@ def break_summaries(
     ]
 
 
-def summaries_by_target(store: Store) -> dict[str, list[BreakSummary]]:
-    """Every target's breaks (`break_summaries`), by target name."""
-    out: dict[str, list[BreakSummary]] = {}
-    for b in break_summaries(store):
-        out.setdefault(b.target, []).append(b)
-    return out
-
-
 def break_summary(store: Store, target: str, label: str) -> BreakSummary | None:
     """One break's summary (None for a break with no measurement)."""
     found = break_summaries(store, target, label)
