@@ -12,8 +12,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from crackwatch.daemon.store.history import HistoryRow
 from crackwatch.drivers.atomic import atomic_write
 from crackwatch.drivers.errors import InputError
@@ -73,7 +71,6 @@ def plot_analysis(analysis: Analysis, path: str | Path) -> None:
     """The panel's depth map on its reference plane, each break's centreline and id drawn on it."""
     plt = _pyplot()
     panel = analysis.measurement.panel
-    e1, e2 = panel.plane.basis()
     uv = panel.mouths.uv[panel.on_panel] * 1e3
     depth = panel.depth_m[panel.on_panel] * 1e3
     fig, ax = plt.subplots(figsize=(8, 6))
@@ -81,8 +78,7 @@ def plot_analysis(analysis: Analysis, path: str | Path) -> None:
     art = ax.scatter(uv[:, 0], uv[:, 1], c=depth, s=size, cmap="viridis_r", linewidths=0)
     fig.colorbar(art, ax=ax, label="depth below the reference plane (mm)")
     for i, b in enumerate(analysis.measurement.breaks):
-        rel = b.centerline_m - analysis.frame.offset_m - panel.plane.origin
-        line = np.column_stack([rel @ e1, rel @ e2]) * 1e3
+        line = panel.plane.uv(b.centerline_m - analysis.frame.offset_m) * 1e3
         ax.plot(line[:, 0], line[:, 1], color="red", lw=1.2)
         ax.annotate(
             f"B{i + 1} {b.width_median_m * 1e3:.2f} mm",

@@ -19,6 +19,7 @@ import numpy as np
 from sqlalchemy import func, select
 
 from crackwatch.daemon.measure.analysis import detect_panel
+from crackwatch.daemon.measure.reference import ReferencePlane
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, Target
 from crackwatch.drivers.arrays import FloatArray
@@ -105,19 +106,17 @@ def break_geometries(store: Store, target: str | None = None) -> list[BreakGeome
 
 @dataclass(frozen=True, eq=False)
 class Unrolled:
-    """A target's breaks on its reference plane: (k, 2) mm per break, and the panel's outline."""
+    """A target's breaks on its reference surface (unrolled where it is a cylinder):
+    (k, 2) mm per break, and the panel's outline."""
 
     target: str
     scan_id: int
-    origin_m: FloatArray
-    e1: FloatArray
-    e2: FloatArray
+    surface: ReferencePlane
     lines_mm: dict[str, FloatArray]
     outline_mm: FloatArray
 
     def project(self, points_m: FloatArray) -> FloatArray:
-        rel = np.asarray(points_m) - self.origin_m
-        return np.column_stack([rel @ self.e1, rel @ self.e2]) * 1e3
+        return self.surface.uv(np.asarray(points_m, dtype=np.float64)) * 1e3
 
 
 def unrolled(store: Store, state_dir: Path, target: str) -> Unrolled:
@@ -134,11 +133,10 @@ def unrolled(store: Store, state_dir: Path, target: str) -> Unrolled:
         raise InputError(f"target {target!r} has no processed scan to draw")
     scan_id, rel_path = row
     panel = detect_panel(read_ptx_scans(state_dir / rel_path)[0])
-    e1, e2 = panel.plane.basis()
-    flat = Unrolled(target, scan_id, panel.plane.origin, e1, e2, {}, np.zeros((0, 2)))
+    flat = Unrolled(target, scan_id, panel.plane, {}, np.zeros((0, 2)))
     lines = {g.label: flat.project(g.centerline_m) for g in break_geometries(store, target)}
     uv = panel.mouths.uv[panel.on_panel] * 1e3
-    return Unrolled(target, scan_id, panel.plane.origin, e1, e2, lines, _hull(uv))
+    return Unrolled(target, scan_id, panel.plane, lines, _hull(uv))
 
 
 def _hull(uv: FloatArray) -> FloatArray:

@@ -16,8 +16,12 @@ neighbourhoods, each scored by the beams within three local-noise sigmas of it
 the reference (with its bend where the face is curved) fitted on the beams
 near that plane alone. Every threshold is the local noise.
 
-Not done here: segmenting a scan into objects, a face that is no height field
-over one plane (a column seen far round), or a choice among faces of similar
+A scan that no surface holds but whose local normals turn steadily round one axis
+(`cylinder.spreads_round_one_axis`) is a column's face too ragged (or too small)
+for its cylinder: it is refused with the cylinder's residual against the local
+noise, not measured on a strip of it.
+
+Not done here: segmenting a scan into objects, or a choice among faces of similar
 size (the one holding the most beams is taken, and the result says so).
 """
 
@@ -29,6 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
+from crackwatch.daemon.measure.cylinder import fit_cylinder, spreads_round_one_axis
 from crackwatch.daemon.measure.reference import (
     RESOLUTION_FLOOR_M,
     ReferencePlane,
@@ -116,12 +121,29 @@ def fit_face(points: FloatArray, scanner_position: FloatArray, seed: int = 0) ->
     noise = max(local_noise_m(points, tree, seed), RESOLUTION_FLOOR_M)
     if plane.noise_sigma_m <= SINGLE_SURFACE_RATIO * noise:
         return Face(plane, False, share, noise)
+    if spreads_round_one_axis(points, seed):
+        raise GeometryError(_no_column(points, scanner_position, noise, seed))
     normal, origin = _largest_plane(points, tree, noise, seed)
     on_face = np.abs((points - origin) @ normal) <= FACE_SIGMAS * noise
     if on_face.sum() < CANDIDATE_POINTS:
         raise GeometryError("no plane holds the scan's beams: give --region")
     plane = fit_reference_plane(points[on_face], scanner_position, seed)
     return Face(plane, True, float(on_face.mean()), noise)
+
+
+def _no_column(points: FloatArray, scanner_position: FloatArray, noise_m: float, seed: int) -> str:
+    """Why a face whose normals turn round one axis (a column's) has no cylinder."""
+    lead = "the face curves round one axis as a column does, but no cylinder fits it"
+    try:
+        fit = fit_cylinder(points, scanner_position, RESOLUTION_FLOOR_M, 0.0, seed)
+    except GeometryError as error:
+        return f"{lead}: {error}"
+    return (
+        f"{lead}: too ragged, its residual about the best cylinder is "
+        f"{fit.noise_sigma_m * 1e3:.2f} mm against the beams' local noise of "
+        f"{noise_m * 1e3:.2f} mm (more than {SINGLE_SURFACE_RATIO:g} times); give --region "
+        "to measure a smoother part"
+    )
 
 
 def _largest_plane(

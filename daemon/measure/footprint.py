@@ -28,7 +28,8 @@ class Mouths:
 
     Attributes:
         xyz: (n, 3) metres, the beam's crossing of the reference plane.
-        uv: (n, 2) metres, the same in the plane's own 2D basis.
+        uv: (n, 2) metres, the same in the surface's own 2D coordinates (unrolled on a
+            cylinder).
         area_m2: (n,) plane area each beam stands for.
         spacing_m: typical distance between neighbouring beams on the plane
             (square root of the median area).
@@ -45,10 +46,9 @@ def beam_mouths(scan: Scan, plane: ReferencePlane) -> Mouths:
     rows, cols = scan.shape
     if rows < 2 or cols < 2:
         raise GeometryError(f"an organized scan of at least 2x2 beams is needed, got {rows}x{cols}")
-    e1, e2 = plane.basis()
     grid = np.full((rows, cols, 2), np.nan)
     mouth_xyz = plane.mouth(scan.points, scan.scanner_position)
-    uv = np.column_stack([(mouth_xyz - plane.origin) @ e1, (mouth_xyz - plane.origin) @ e2])
+    uv = plane.uv(mouth_xyz)
     grid[scan.valid] = uv
     d_row = np.gradient(grid, axis=0)
     d_col = np.gradient(grid, axis=1)

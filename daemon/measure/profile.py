@@ -193,11 +193,14 @@ def _tan_incidence_across(
 ) -> float:
     """Median tangent of the beams' incidence angle, in the plane across the break;
     `along_uv` (n, 2) the break's direction at each beam."""
-    e1, e2 = plane.basis()
+    e1, e2, normal = plane.frames(mouth_xyz)
     across = -along_uv[:, 1:] * e1 + along_uv[:, :1] * e2
     rays = mouth_xyz - scanner_position
     return float(
-        np.median(np.abs(np.einsum("ij,ij->i", rays, across)) / np.abs(rays @ plane.normal))
+        np.median(
+            np.abs(np.einsum("ij,ij->i", rays, across))
+            / np.abs(np.einsum("ij,ij->i", rays, normal))
+        )
     )
 
 

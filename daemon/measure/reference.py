@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import f as f_distribution
 
+from crackwatch.daemon.measure.cylinder import Cylinder, CylinderFit, fit_cylinder
 from crackwatch.daemon.measure.surface import MAX_DEGREE, HeightField, fit_height_field
 from crackwatch.drivers.arrays import FloatArray
 from crackwatch.drivers.errors import GeometryError
@@ -45,6 +46,10 @@ CURVATURE_SIGMAS = 0.5
 # Fixed-point rounds of a beam's crossing of a curved surface: each shrinks the error
 # by the slope times the tangent of the incidence, far below a micrometre after these.
 _MOUTH_ROUNDS = 8
+# A cylinder replaces the plane or its height field when its robust residual sigma is
+# below theirs by this many standard errors of a MAD sigma (1.17 / sqrt(n) of it).
+_SIGMA_MARGINS = 3.0
+_MAD_SE = 1.17
 
 
 @dataclass(frozen=True)
@@ -57,6 +62,8 @@ class ReferencePlane:
         noise_sigma_m: robust standard deviation of the inliers' residuals.
         n_inliers: points used in the final fit.
         height: the face's height field over the plane (None: the face is the plane).
+        cylinder: the face's cylinder (None: a plane or a height field over it); `normal`
+            and `origin` are then its inward normal and its point at the face's centre.
     """
 
     normal: FloatArray
@@ -64,9 +71,13 @@ class ReferencePlane:
     noise_sigma_m: float
     n_inliers: int
     height: HeightField | None = None
+    cylinder: Cylinder | None = None
 
     def uv(self, points: FloatArray) -> FloatArray:
-        """(n, 2) coordinates of (n, 3) points in the plane's basis, metres."""
+        """(n, 2) coordinates of (n, 3) points in the plane's basis, metres; on a
+        cylinder its unrolled coordinates (arc length, axial)."""
+        if self.cylinder is not None:
+            return self.cylinder.uv(points)
         e1, e2 = self.basis()
         centred = points - self.origin
         return np.column_stack([centred @ e1, centred @ e2])
@@ -74,6 +85,8 @@ class ReferencePlane:
     def depth(self, points: FloatArray) -> FloatArray:
         """(n,) signed depth of (n, 3) points below the reference surface, metres
         (positive = deeper), along the surface's local normal."""
+        if self.cylinder is not None:
+            return self.cylinder.depth(points)
         along = (points - self.origin) @ self.normal
         if self.height is None:
             return along
@@ -83,6 +96,8 @@ class ReferencePlane:
 
     def point_at(self, uv: FloatArray) -> FloatArray:
         """(n, 3) points of the reference surface at (n, 2) plane coordinates, metres."""
+        if self.cylinder is not None:
+            return self.cylinder.point_at(uv)
         e1, e2 = self.basis()
         points = self.origin + uv[:, :1] * e1 + uv[:, 1:] * e2
         if self.height is None:
@@ -91,9 +106,24 @@ class ReferencePlane:
 
     def describe(self) -> dict[str, object]:
         """What was fitted, for the result: the kind, its degree and its departure."""
+        if self.cylinder is not None:
+            return {
+                "surface": "cylinder",
+                "surface_radius_mm": round(self.cylinder.radius_m * 1e3, 3),
+                "surface_axis": np.round(self.cylinder.axis, 6).tolist(),
+            }
         if self.height is None:
             return {"surface": "plane"}
         return {"surface": "polynomial", "surface_degree": self.height.degree}
+
+    def frames(self, points: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """(n, 3) each at (n, 3) points: the directions in which u and v grow and the
+        normal into the face (the plane's own on a plane or a height field over it)."""
+        if self.cylinder is not None:
+            return self.cylinder.frames(points)
+        e1, e2 = self.basis()
+        shape = (len(points), 3)
+        return tuple(np.broadcast_to(e, shape) for e in (e1, e2, self.normal))  # type: ignore[return-value]
 
     def basis(self) -> tuple[FloatArray, FloatArray]:
         """Two unit vectors spanning the plane: seen from the scanner, right and up when
@@ -105,6 +135,8 @@ class ReferencePlane:
 
     def mouth(self, points: FloatArray, scanner_position: FloatArray) -> FloatArray:
         """(n, 3) where the beam from the scanner through each point crosses the surface."""
+        if self.cylinder is not None:
+            return self.cylinder.mouth(points, scanner_position)
         rays = points - scanner_position
         along = rays @ self.normal
         base = (self.origin - scanner_position) @ self.normal
@@ -171,7 +203,43 @@ def fit_reference_plane(
     plane = ReferencePlane(
         normal=normal, origin=origin, noise_sigma_m=sigma, n_inliers=int(inliers.sum())
     )
-    return _bent_where_curved(plane, points)
+    return _cylinder_where_better(_bent_where_curved(plane, points), points, origin_scanner, seed)
+
+
+def _cylinder_where_better(
+    surface: ReferencePlane, points: FloatArray, scanner_position: FloatArray, seed: int
+) -> ReferencePlane:
+    """`surface`, or the face's cylinder where it fits the face better than the noise
+    of the comparison can explain (module docstring)."""
+    try:
+        fit = fit_cylinder(
+            points, scanner_position, RESOLUTION_FLOOR_M, surface.noise_sigma_m, seed
+        )
+    except GeometryError:
+        return surface
+    n = min(fit.n_inliers, surface.n_inliers)
+    if fit.noise_sigma_m >= surface.noise_sigma_m * (1.0 - _SIGMA_MARGINS * _MAD_SE / np.sqrt(n)):
+        return surface
+    return on_cylinder(fit)
+
+
+def on_cylinder(fit: CylinderFit) -> ReferencePlane:
+    """The reference surface of a fitted cylinder, its unrolled coordinates turned as
+    the plane's basis at the face's centre would be (u right, v up)."""
+    c = fit.cylinder
+    normal = -c.toward
+    plane = ReferencePlane(normal, c.centre_m + c.radius_m * c.toward, fit.noise_sigma_m, 0)
+    e1, e2 = plane.basis()
+    axis = c.axis if c.axis @ e2 >= 0 else -c.axis
+    tangent = c.tangent if c.tangent @ e1 >= 0 else -c.tangent
+    cylinder = Cylinder(c.centre_m, axis, c.toward, tangent, c.radius_m)
+    return ReferencePlane(
+        normal=normal,
+        origin=plane.origin,
+        noise_sigma_m=fit.noise_sigma_m,
+        n_inliers=fit.n_inliers,
+        cylinder=cylinder,
+    )
 
 
 def _bent_where_curved(plane: ReferencePlane, points: FloatArray) -> ReferencePlane:

@@ -98,7 +98,6 @@ def depth_map_svg(scan: Scan, breaks: Sequence[ScanBreak], title: str) -> str:
 
     scale = DISPLAY_PX / (nx * cell)
     width, height = DISPLAY_PX, math.ceil(ny * cell * scale)
-    e1, e2 = panel.plane.basis()
     parts = [
         f'<svg xmlns="http://www.w3.org/2000/svg" class="depthmap" role="img" '
         f'aria-label="{escape(title)}" viewBox="0 0 {width} {height + 40}" '
@@ -109,9 +108,9 @@ def depth_map_svg(scan: Scan, breaks: Sequence[ScanBreak], title: str) -> str:
         f'href="data:image/png;base64,{base64.b64encode(png).decode()}"/>',
     ]
     for b in breaks:
-        rel = np.asarray(b.centerline_m) - panel.plane.origin
-        x = (rel @ e1 - lo[0]) * scale
-        y = (hi[1] - rel @ e2) * scale
+        uv = panel.plane.uv(np.asarray(b.centerline_m, dtype=np.float64))
+        x = (uv[:, 0] - lo[0]) * scale
+        y = (hi[1] - uv[:, 1]) * scale
         points = " ".join(f"{a:.1f},{c:.1f}" for a, c in zip(x.tolist(), y.tolist(), strict=True))
         mid = len(x) // 2
         parts.append(
