@@ -66,6 +66,11 @@ def add_scan_arguments(s: argparse.ArgumentParser) -> None:
     s.add_argument("--drift-mrad", type=float, default=0.0, help="series: turn per scan, mrad")
     s.add_argument("--drift-mm", type=float, default=0.0, help="series: shift per scan, mm")
     s.add_argument(
+        "--column", metavar="SPEC",
+        help="an exact ideal-beam scan of a column with one groove instead of the scene: "
+        "key=value,... of sim.cylinder.Column, e.g. radius_m=0.15,tilt_rad=0.3 ('' default)",
+    )  # fmt: skip
+    s.add_argument(
         "--surroundings", action="store_true",
         help="a floor below the panel and a wall left of it (what registration holds on to)",
     )  # fmt: skip
@@ -94,6 +99,8 @@ def run_scan(args: argparse.Namespace) -> int:
     from crackwatch.sim.scene import default_scene, load_scene
     from crackwatch.sim.truth import write_truth
 
+    if args.column is not None:
+        return _run_column(args)
     scene = load_scene(args.scene) if args.scene else default_scene()
     if args.surroundings:
         scene = with_room(scene)
@@ -163,4 +170,29 @@ def _run_series(args: argparse.Namespace, scene: Scene, variation: Variation) ->
         write_ptx(out / f"scan_{i:03d}.ptx", scan)
         write_truth(out / f"truth_{i:03d}.json", truth)
         print(f"{out / f'scan_{i:03d}.ptx'}: {len(scan.points)} points at {scan.time.isoformat()}")
+    return 0
+
+
+def _run_column(args: argparse.Namespace) -> int:
+    """One exact scan of a column (`crackwatch.sim.cylinder`) and its truth."""
+    import json
+
+    from crackwatch.drivers.atomic import atomic_write_text
+    from crackwatch.drivers.ptx import write_ptx
+    from crackwatch.sim.cylinder import column_scan, parse_column
+
+    others = {"--scene": args.scene, "--series": args.series, "--surroundings": args.surroundings}
+    given = [name for name, value in others.items() if value]
+    if args.beam != "ideal":
+        given.append("--beam hds7000")
+    if given:
+        raise InputError(f"--column is an ideal-beam scan of its own: drop {', '.join(given)}")
+    column = parse_column(args.column)
+    scan = column_scan(column, step_rad=args.step_mrad * 1e-3, seed=args.seed)
+    if args.at:
+        scan = replace(scan, time=args.at)
+    write_ptx(args.out, scan)
+    if args.truth:
+        atomic_write_text(args.truth, json.dumps(column.truth(), indent=2) + "\n")
+    print(f"{args.out}: {len(scan.points)} points, {scan.shape[0]}x{scan.shape[1]} grid (column)")
     return 0

@@ -15,7 +15,7 @@ or intensity, and one groove only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -94,6 +94,22 @@ class Column:
                 }
             ]
         }
+
+
+def parse_column(spec: str) -> Column:
+    """A column from `key=value,...` of `Column`'s fields (metres, radians), e.g.
+    `radius_m=0.15,tilt_rad=0.3,groove_angle_rad=1.5708`; an empty spec is the default."""
+    names = {f.name for f in fields(Column)}
+    values: dict[str, float] = {}
+    for item in filter(None, (part.strip() for part in spec.split(","))):
+        key, sep, text = item.partition("=")
+        if not sep or key not in names:
+            raise InputError(f"--column: {item!r} is not KEY=VALUE of {', '.join(sorted(names))}")
+        try:
+            values[key] = float(text)
+        except ValueError:
+            raise InputError(f"--column: {key} must be a number, got {text!r}") from None
+    return Column(**values)
 
 
 def _hits(rays: FloatArray, column: Column, radius_m: float) -> tuple[FloatArray, FloatArray]:

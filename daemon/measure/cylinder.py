@@ -119,14 +119,16 @@ class Cylinder:
         return scanner_position + rays * t[:, None]
 
 
-def _local_normals(points: FloatArray, rng: np.random.Generator) -> FloatArray:
-    """(k, 3) unit normals of the neighbourhoods of sampled points."""
+def _local_normals(points: FloatArray, rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+    """(k, 3) centres and unit normals of the neighbourhoods of sampled points."""
     k = min(LOCAL_POINTS, len(points))
     pick = rng.choice(len(points), size=min(len(points), _NORMAL_SAMPLE), replace=False)
     _, near = cKDTree(points).query(points[pick], k=k)
     patch = points[near]
-    centred = patch - patch.mean(axis=1, keepdims=True)
-    return np.linalg.eigh(np.einsum("kni,knj->kij", centred, centred))[1][:, :, 0]
+    centres = patch.mean(axis=1, keepdims=True)
+    centred = patch - centres
+    normals = np.linalg.eigh(np.einsum("kni,knj->kij", centred, centred))[1][:, :, 0]
+    return centres[:, 0], normals
 
 
 def spreads_round_one_axis(points: FloatArray, seed: int = 0) -> bool:
@@ -137,7 +139,7 @@ def spreads_round_one_axis(points: FloatArray, seed: int = 0) -> bool:
     floor, leave gaps)."""
     if len(points) < LOCAL_POINTS:
         return False
-    normals = _local_normals(points, np.random.default_rng(seed))
+    _, normals = _local_normals(points, np.random.default_rng(seed))
     axis = np.linalg.eigh(normals.T @ normals)[1][:, 0]
     u, w = _perpendiculars(axis)
     scatter = float(np.sqrt(np.mean((normals @ axis) ** 2)))
@@ -149,6 +151,19 @@ def spreads_round_one_axis(points: FloatArray, seed: int = 0) -> bool:
     lo, hi = np.quantile(angle, [0.01, 0.99])
     angle = angle[(angle >= lo) & (angle <= hi)]
     return bool(np.ptp(angle) > 6 * scatter and np.max(np.diff(angle)) <= 3 * scatter)
+
+
+def turns_with(points: FloatArray, cylinder: Cylinder, seed: int = 0) -> bool:
+    """Whether the local normals of (n, 3) points turn with `cylinder`'s radial direction:
+    their median angle to it below a sixth of the face's spread round its axis (the factor
+    of `spreads_round_one_axis`). A ragged column's normals tilt by its relief's slopes and
+    turn with it; the walls, floor and pipes of a room turn on their own. A face seen from
+    outside spans less than half the circle: more is no column's."""
+    centres, normals = _local_normals(points, np.random.default_rng(seed))
+    _, theta, _ = cylinder.polar(centres)
+    off = np.arccos(np.clip(np.abs(np.sum(normals * cylinder.radial(theta), axis=1)), 0, 1))
+    spread = float(np.ptp(np.quantile(theta, [0.01, 0.99])))
+    return spread < np.pi and bool(np.median(off) < spread / 6)
 
 
 def _circles_through(triplets: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -174,7 +189,7 @@ def _perpendiculars(axis: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 def _initial(points: FloatArray, rng: np.random.Generator) -> tuple[FloatArray, FloatArray, float]:
     """Axis direction, an axis point and the radius from local normals and a robust circle."""
-    normals = _local_normals(points, rng)
+    _, normals = _local_normals(points, rng)
     axis = np.linalg.eigh(normals.T @ normals)[1][:, 0]
     u, w = _perpendiculars(axis)
     flat = np.column_stack([points @ u, points @ w])
@@ -216,12 +231,14 @@ def _refined(
 
 @dataclass(frozen=True)
 class CylinderFit:
-    """A cylinder fitted to a face: the surface, the robust sigma of its residual and
-    the points within three of them."""
+    """A cylinder fitted to a face: the surface, the robust sigma of its residual, the
+    points within three of them, and whether the scanner is outside it (a column's face;
+    inside, a lining's or a concave bow's, which the unrolled frame does not model)."""
 
     cylinder: Cylinder
     noise_sigma_m: float
     n_inliers: int
+    seen_from_outside: bool
 
 
 def fit_cylinder(
@@ -234,10 +251,9 @@ def fit_cylinder(
     """The cylinder of (n, 3) face points, metres (module docstring); `floor_m` the
     smallest noise sigma that can be measured.
 
-    Raises GeometryError for a face too small to fit, a circle that cannot be found, a
+    Raises GeometryError for a face too small to fit, a circle that cannot be found, or a
     face whose first circle departs from its chord by less than `flat_below_m` over the
-    face (flat to the noise: the plane holds it), or a scanner inside the fitted cylinder
-    (a lining seen from inside is not modelled).
+    face (flat to the noise: the plane holds it).
     """
     points = np.asarray(points, dtype=np.float64)
     if len(points) < MIN_POINTS:
@@ -275,9 +291,10 @@ def fit_cylinder(
         sigma = max(_MAD_TO_SIGMA * float(np.median(np.abs(residual[inliers]))), floor_m)
     if not (np.isfinite(radius) and radius > 0):
         raise GeometryError(f"the cylinder fit did not converge (radius {radius})")
-    if np.linalg.norm(_off_axis(scanner_position[None, :], axis, centre)) <= radius:
-        raise GeometryError("the scanner is inside the fitted cylinder: not a column's face")
-    return CylinderFit(_framed(points[inliers], axis, centre, radius), sigma, int(inliers.sum()))
+    outside = float(np.linalg.norm(_off_axis(scanner_position[None, :], axis, centre))) > radius
+    return CylinderFit(
+        _framed(points[inliers], axis, centre, radius), sigma, int(inliers.sum()), outside
+    )
 
 
 def _off_axis(points: FloatArray, axis: FloatArray, centre: FloatArray) -> FloatArray:

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from crackwatch.daemon.measure.cylinder import fit_cylinder, spreads_round_one_axis
+from crackwatch.daemon.measure.cylinder import fit_cylinder, spreads_round_one_axis, turns_with
 from crackwatch.daemon.measure.reference import (
     RESOLUTION_FLOOR_M,
     ReferencePlane,
@@ -121,8 +121,9 @@ def fit_face(points: FloatArray, scanner_position: FloatArray, seed: int = 0) ->
     noise = max(local_noise_m(points, tree, seed), RESOLUTION_FLOOR_M)
     if plane.noise_sigma_m <= SINGLE_SURFACE_RATIO * noise:
         return Face(plane, False, share, noise)
-    if spreads_round_one_axis(points, seed):
-        raise GeometryError(_no_column(points, scanner_position, noise, seed))
+    refusal = _no_column(points, scanner_position, noise, seed)
+    if refusal is not None:
+        raise GeometryError(refusal)
     normal, origin = _largest_plane(points, tree, noise, seed)
     on_face = np.abs((points - origin) @ normal) <= FACE_SIGMAS * noise
     if on_face.sum() < CANDIDATE_POINTS:
@@ -131,13 +132,20 @@ def fit_face(points: FloatArray, scanner_position: FloatArray, seed: int = 0) ->
     return Face(plane, True, float(on_face.mean()), noise)
 
 
-def _no_column(points: FloatArray, scanner_position: FloatArray, noise_m: float, seed: int) -> str:
-    """Why a face whose normals turn round one axis (a column's) has no cylinder."""
+def _no_column(
+    points: FloatArray, scanner_position: FloatArray, noise_m: float, seed: int
+) -> str | None:
+    """Why a face that no surface holds but whose normals turn round one axis with the
+    scanner outside it (a column's) has no cylinder; None for any other scan."""
+    if not spreads_round_one_axis(points, seed):
+        return None
     lead = "the face curves round one axis as a column does, but no cylinder fits it"
     try:
         fit = fit_cylinder(points, scanner_position, RESOLUTION_FLOOR_M, 0.0, seed)
     except GeometryError as error:
         return f"{lead}: {error}"
+    if not fit.seen_from_outside or not turns_with(points, fit.cylinder, seed):
+        return None
     return (
         f"{lead}: too ragged, its residual about the best cylinder is "
         f"{fit.noise_sigma_m * 1e3:.2f} mm against the beams' local noise of "

@@ -14,9 +14,24 @@ normal. It also gives each beam's "mouth": where the beam crosses the reference
 surface, which is where a break's width is measured.
 
 Plane coordinates (`basis`) stay those of the plane: on a curved face a width or a
-length across a slope s reads shorter by cos(atan s) than along the surface. A face
-that is no height field over one plane (a column seen far round its side) is not
-modelled.
+length across a slope s reads shorter by cos(atan s) than along the surface.
+
+A column seen far round its side is no height field over one plane: its face is then a
+cylinder (`cylinder.py`), and its coordinates are the unrolled face's (arc length round
+the axis, length along it), so widths, lengths and the depth map are on the surface and
+depth is radial. Which of the two a face gets is decided by the data alone: the cylinder
+is fitted on every face whose first circle departs from its chord by more than the
+plane's (or field's) noise over the face, and it replaces the plane or the field only
+where its robust residual sigma is below theirs by more than three standard errors of a
+MAD sigma (1.17/sqrt(n) of it, n the smaller inlier count): the residual against the
+noise the comparison itself carries. A flat face's circle departs from its chord by
+less than the noise (no cylinder is fitted) and it keeps its plane; a bow or twist
+that the field follows to the noise keeps its field (a circle follows a parabola only
+approximately, and a concave bow would put the scanner inside the cylinder, which is
+refused); a column the field cannot follow round
+its side leaves the field millimetres of residual and gets its cylinder. The cylinder
+has 5 parameters against the field's 17: on a tie the simpler plane wins, and on a near
+tie the field is kept, so the planar and bowed faces are measured as before.
 """
 
 from __future__ import annotations
@@ -216,6 +231,8 @@ def _cylinder_where_better(
             points, scanner_position, RESOLUTION_FLOOR_M, surface.noise_sigma_m, seed
         )
     except GeometryError:
+        return surface
+    if not fit.seen_from_outside:
         return surface
     n = min(fit.n_inliers, surface.n_inliers)
     if fit.noise_sigma_m >= surface.noise_sigma_m * (1.0 - _SIGMA_MARGINS * _MAD_SE / np.sqrt(n)):

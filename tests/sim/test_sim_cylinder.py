@@ -3,6 +3,8 @@ truth on the face."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,23 @@ def test_a_column_out_of_its_bounds_is_refused() -> None:
         Column(radius_m=0.01)
     with pytest.raises(InputError, match="groove depth"):
         Column(groove_depth_m=0.1)
+
+
+def test_sim_scan_writes_a_column_and_its_truth(tmp_path, capsys) -> None:
+    from crackwatch.daemon.cli import main
+    from crackwatch.drivers.ptx import read_ptx
+
+    ptx, truth = tmp_path / "c.ptx", tmp_path / "c.json"
+    spec = "radius_m=0.2,tilt_rad=0.3,groove_angle_rad=1.5708"
+    argv = ["sim", "scan", "--column", spec, "--step-mrad", "4", "--out", str(ptx)]
+    assert main([*argv, "--truth", str(truth)]) == 0
+    column = Column(radius_m=0.2, tilt_rad=0.3, groove_angle_rad=1.5708)
+    r, _, _ = polar(column, read_ptx(ptx).points)
+    assert np.median(np.abs(r - 0.2)) < 1e-3
+    assert json.loads(truth.read_text()) == json.loads(json.dumps(column.truth()))
+    capsys.readouterr()
+    assert main(["sim", "scan", "--column", "radius=0.2", "--out", str(tmp_path / "x.ptx")]) == 2
+    assert "'radius=0.2' is not KEY=VALUE" in capsys.readouterr().err
+    assert main([*argv, "--series", "2"]) == 2
+    assert "drop --series" in capsys.readouterr().err
+    assert not (tmp_path / "x.ptx").exists()
