@@ -7,9 +7,10 @@ daemon does; then the history, the trends and the alerts are read back from the 
 Each true break is matched to the store's break labels whose latest centreline lies
 within the buffer (5 mm mean distance) of its truth, and judged:
 
-- scatter of its widths about their least-squares trend (residual RMS) / 0.10 mm (the
-  scatter of the width changes since the break's reference scan, which the trends and
-  alerts read, is printed beside it, not judged);
+- scatter of its widths (the history's: the break's width level plus each change,
+  docs/history.md) about their least-squares trend (residual RMS) / 0.10 mm; the
+  scatter of the widths each scan alone gave (the records' scan_width_mm) is printed
+  beside it, not judged;
 - |rate - true rate| / max(20 % of the true rate, 0.03 mm/day);
 - a break that does not grow must raise no alert (change 0.5 mm, rate 0.03 mm/day):
   0 alerts -> ratio 0, n alerts -> 1 + n;
@@ -80,6 +81,7 @@ class SeriesBreak:
     scatter_mm: float | None
     alerts: int
     change_scatter_mm: float | None = None
+    scan_scatter_mm: float | None = None
 
 
 @dataclass(frozen=True)
@@ -173,6 +175,7 @@ def run_series(
         trend = trends.get((TARGET, main)) if main else None
         complete = len(mine) == n
         changes = np.array([np.nan if r.change_mm is None else r.change_mm for r in mine])
+        own = np.array([r.width_mm if r.scan_width_mm is None else r.scan_width_mm for r in mine])
         breaks.append(
             SeriesBreak(
                 truth_index=k,
@@ -185,6 +188,7 @@ def run_series(
                 change_scatter_mm=_scatter(days, changes)
                 if days is not None and complete and np.isfinite(changes).all()
                 else None,
+                scan_scatter_mm=_scatter(days, own) if days is not None and complete else None,
             )
         )
     spurious = len({lb for lb, _ in known} - set(owner))
@@ -203,8 +207,8 @@ def series_row(cell: SeriesCell) -> str:
         )
         + (
             ""
-            if b.change_scatter_mm is None
-            else f" (of the changes the trend reads: {b.change_scatter_mm:.3f} mm)"
+            if b.scan_scatter_mm is None
+            else f" (of the single scans' widths: {b.scan_scatter_mm:.3f} mm)"
         )
         + f", labels {len(b.labels)}, alerts {b.alerts}"
         for b in cell.breaks

@@ -20,7 +20,7 @@ from crackwatch.daemon.store.history import HistoryRow, Trend
 
 CSV_FIELDS = (
     "target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm", "depth_mm",
-    "change_mm", "change_sigma_mm", "method",
+    "change_mm", "change_sigma_mm", "method", "scan_width_mm", "scan_width_sigma_mm",
 )  # fmt: skip
 
 

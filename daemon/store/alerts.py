@@ -4,14 +4,15 @@ A threshold fires only when the figure exceeds it by more than its
 measurement uncertainty allows, so scan-to-scan noise never raises an alert;
 and only when it is settled, so that one scan gone wrong never raises one
 either. The figures are those of the break's trend series under its target's
-method (methods.py): the reference width plus each scan's change since it,
-with the change's sigma (history.py). With k = `k_sigma` (default 2):
+method (methods.py): the break's width level (levels.py: its reference-scan
+width pooled over its scans) plus each scan's change since the reference, with
+the change's sigma (history.py). With k = `k_sigma` (default 2):
 
 - change: c - k * sigma_c > change_mm, where c is the median of the changes
   of the break's last three measurements up to the scan (the reference's own
   is zero), or with fewer, the least of them: two scans in a row must cross;
 - width: w - k * sigma_w > width_mm, likewise the median of the last three
-  widths (the least of fewer), sigma_w the change's and the reference's;
+  widths (the least of fewer), sigma_w the change's and the level's;
 - rate: the lower end of the 95 % confidence interval of the robust growth
   rate (trends.py: Huber-weighted least squares, so an outlier counts as
   little as a point HUBER_K sigmas off), rate - t(0.975, n - 2) * max(se,
@@ -58,6 +59,7 @@ from crackwatch.daemon.store.methods import active_methods
 from crackwatch.daemon.store.models import (
     Alert,
     Break,
+    BreakLevel,
     Measurement,
     Scanner,
     ScanRecord,
@@ -259,11 +261,17 @@ _SERIES_UP_TO = (
         Measurement.width_sigma_m,
         Measurement.change_m,
         Measurement.change_sigma_m,
-        func.coalesce(_reference.width_median_m, Measurement.width_median_m),
-        func.coalesce(_reference.width_sigma_m, Measurement.width_sigma_m),
+        func.coalesce(BreakLevel.level_m, _reference.width_median_m, Measurement.width_median_m),
+        func.coalesce(
+            BreakLevel.level_sigma_m, _reference.width_sigma_m, Measurement.width_sigma_m
+        ),
     )
     .join(ScanRecord, ScanRecord.id == Measurement.scan_id)
     .outerjoin(_reference, _reference.id == Measurement.reference_id)
+    .outerjoin(
+        BreakLevel,
+        (BreakLevel.break_id == Measurement.break_id) & (BreakLevel.method == Measurement.method),
+    )
     .where(
         Measurement.method == bindparam("method"),
         Measurement.break_id.in_(bindparam("break_ids", expanding=True)),

@@ -29,7 +29,9 @@ class BreakSeries:
 
     `time` is datetime64[us] in UTC (numpy keeps no zone); lengths in mm.
     `change_mm` and `change_sigma_mm` are NaN where no change was measured;
-    `reference_width_mm` is the width of the reference each change is from.
+    `width_mm` is the break's width level plus each change (the scan's own width where
+    no change was measured, history.py); `reference_width_mm` the level each change is
+    from (the reference scan's width where the break has no level).
     """
 
     target: str
@@ -59,7 +61,7 @@ class BreakSeries:
         return [t.replace(tzinfo=dt.UTC) for t in self.time.astype("datetime64[us]").tolist()]
 
     def trend_widths(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(days, width, sigma) the trend reads: the reference width plus each change, with
+        """(days, width, sigma) the trend reads: the width level plus each change, with
         the change's sigma; the raw widths where no change was measured after the
         reference (which is its own, of nought): a trend of one point is none."""
         measured = np.isfinite(self.change_mm)

@@ -15,8 +15,12 @@ Every read is a single joined SELECT; the time window is `since <= t < until`.
 Each target's rows are those of one method version (methods.py: the newest
 that measured all its scans), or of the method asked for. A record carries
 the width measured in its scan and the width change since its break's
-reference measurement (measure/change.py), which the trends read: the
-reference width plus the change, with the change's sigma.
+reference measurement (measure/change.py). A break's width at each scan is its
+width level (levels.py: its reference-scan width pooled over all its scans so
+far) plus that scan's change, the same level for every scan, so the widths
+scatter as the changes do; the trends read it, with the change's sigma. A
+record also carries the width its scan alone gave (`scan_width_mm`); a scan
+whose change could not be measured keeps that width.
 
 This module does not write to the store, format tables or plot.
 """
@@ -35,6 +39,7 @@ from sqlalchemy import (
     Select,
     String,
     and_,
+    case,
     false,
     func,
     or_,
@@ -46,7 +51,7 @@ from sqlalchemy.orm import Session, aliased
 from crackwatch.daemon.store.breakseries import BreakSeries, TimeArray
 from crackwatch.daemon.store.db import Store, use_session
 from crackwatch.daemon.store.methods import active_methods
-from crackwatch.daemon.store.models import Break, Measurement, Target, as_utc
+from crackwatch.daemon.store.models import Break, BreakLevel, Measurement, Target, as_utc
 from crackwatch.daemon.store.packedhistory import packed_break_history, packed_break_series
 from crackwatch.daemon.store.trends import Trend, fit_trend
 from crackwatch.drivers.arrays import FloatArray
@@ -72,14 +77,22 @@ class HistoryRow(NamedTuple):
     change_mm: float | None = None
     change_sigma_mm: float | None = None
     method: str | None = None
+    scan_width_mm: float | None = None
+    scan_width_sigma_mm: float | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The record of `history --format json` (docs/history.schema.json), to a micrometre.
 
-        `change_mm` (with `change_sigma_mm`) is the width change since the break's
-        reference measurement, null where it could not be measured; `method` the
-        measurement method's version.
+        `width_mm` is the break's width level (levels.py) plus the change since its
+        reference, `scan_width_mm` the width this scan alone gave (the same where no
+        change was measured); `change_mm` (with `change_sigma_mm`) is the width change
+        since the break's reference measurement, null where it could not be measured;
+        `method` the measurement method's version.
         """
+        scan_width = self.width_mm if self.scan_width_mm is None else self.scan_width_mm
+        scan_sigma = (
+            self.width_sigma_mm if self.scan_width_sigma_mm is None else self.scan_width_sigma_mm
+        )
         return {
             "target": self.target,
             "break": self.break_label,
@@ -94,6 +107,8 @@ class HistoryRow(NamedTuple):
             if self.change_sigma_mm is None
             else round(self.change_sigma_mm, 3),
             "method": self.method,
+            "scan_width_mm": round(scan_width, 3),
+            "scan_width_sigma_mm": round(scan_sigma, 3),
         }
 
 
@@ -170,12 +185,12 @@ def _history_rows(cursor: Any) -> list[HistoryRow]:
         # SQLite's UTC text with its zone appended parses to an aware datetime in one call.
         parse = dt.datetime.fromisoformat
         return [
-            new(cls, (n, b, parse(t + "+00:00"), s, w, u, le, d, c, cs, m))
-            for n, b, t, s, w, u, le, d, c, cs, m, _, _ in rows
+            new(cls, (n, b, parse(t + "+00:00"), s, w, u, le, d, c, cs, m, sw, su))
+            for n, b, t, s, w, u, le, d, c, cs, m, _, _, sw, su in rows
         ]
     return [
-        new(cls, (n, b, _aware(t), s, w, u, le, d, c, cs, m))
-        for n, b, t, s, w, u, le, d, c, cs, m, _, _ in rows
+        new(cls, (n, b, _aware(t), s, w, u, le, d, c, cs, m, sw, su))
+        for n, b, t, s, w, u, le, d, c, cs, m, _, _, sw, su in rows
     ]
 
 
@@ -305,17 +320,17 @@ def _select(
     # The time as the driver gives it (ISO text on SQLite), parsed in bulk by numpy
     # rather than one datetime per row by the column type.
     time = type_coerce(Measurement.scan_time, String())
-    metres = [
-        Measurement.width_median_m,
-        Measurement.width_sigma_m,
-        Measurement.length_m,
-        Measurement.depth_m,
-    ]
+    width, sigma = level_width_columns(Measurement.width_median_m, Measurement.width_sigma_m)
+    metres = [width, sigma, Measurement.length_m, Measurement.depth_m]
     change = [Measurement.change_m, Measurement.change_sigma_m]
     reference = [
-        func.coalesce(_reference.width_median_m, Measurement.width_median_m),
-        func.coalesce(_reference.width_sigma_m, Measurement.width_sigma_m),
+        func.coalesce(BreakLevel.level_m, _reference.width_median_m, Measurement.width_median_m),
+        func.coalesce(
+            BreakLevel.level_sigma_m, _reference.width_sigma_m, Measurement.width_sigma_m
+        ),
     ]
+    # The records also carry the scan's own width (the series' arrays do not).
+    own = [Measurement.width_median_m, Measurement.width_sigma_m] if in_mm else []
     columns: list[Any] = [
         time,
         Measurement.scan_id,
@@ -323,6 +338,7 @@ def _select(
         *([c * 1e3 for c in change] if in_mm else change),
         Measurement.method,
         *([c * 1e3 for c in reference] if in_mm else reference),
+        *[c * 1e3 for c in own],
     ]
     if with_names:
         columns = [Target.name, Break.label, *columns]
@@ -343,6 +359,11 @@ def _filtered(
         .join(Break, Break.id == Measurement.break_id)
         .join(Target, Target.id == Break.target_id)
         .outerjoin(_reference, _reference.id == Measurement.reference_id)
+        .outerjoin(
+            BreakLevel,
+            (BreakLevel.break_id == Measurement.break_id)
+            & (BreakLevel.method == Measurement.method),
+        )
     )
     if target is not None:
         query = query.where(Target.name == target)
@@ -356,6 +377,17 @@ def _filtered(
 
 
 _reference = aliased(Measurement)
+
+
+def level_width_columns(width: Any, sigma: Any) -> tuple[Any, Any]:
+    """The width and its sigma a record reads (to be selected with BreakLevel joined on
+    the break and method): the level plus the change where both are known, the level's
+    sigma (which holds a typical scan's change sigma, levels.py); else the scan's own."""
+    known = BreakLevel.level_m.is_not(None) & Measurement.change_m.is_not(None)
+    return (
+        case((known, BreakLevel.level_m + Measurement.change_m), else_=width),
+        case((known, BreakLevel.level_sigma_m), else_=sigma),
+    )
 
 
 def _latest_since(

@@ -17,7 +17,8 @@ rows (what the next scan is matched against) and merges as they were.
 Each measurement's width change is measured against its break's reference
 measurement: the break's first measurement under the same method that has a
 cross-section (measure/change.py compares the two sections). A break's first
-such measurement is its own reference, change zero.
+such measurement is its own reference, change zero. Each measurement with a change
+is added to its break's width level (levels.py) in the same transaction.
 
 The summaries of the breaks measured under the method (summaries.py) are
 deleted in the same transaction: the caller refreshes them, or readers compute
@@ -58,6 +59,7 @@ from crackwatch.daemon.measure.change import width_change
 from crackwatch.daemon.store.db import Store, use_connection
 from crackwatch.daemon.store.driver import bind_value, driver_execute, utc_of
 from crackwatch.daemon.store.identity import MIN_MATCH_BUFFER_M, Matching, match_breaks
+from crackwatch.daemon.store.levels import LevelSums, add_to_levels
 from crackwatch.daemon.store.locks import lock_scan_target
 from crackwatch.daemon.store.models import (
     Break,
@@ -277,6 +279,7 @@ def record_measurements(
             links = _links(conn, measured, break_ids, lines, method)
             stored_time = bind_value(conn, MEASUREMENTS.c.scan_time, state.time)
             driver_execute(conn, INSERT_MEASUREMENT, measured.rows(scan_id, links, stored_time))
+            add_to_levels(conn, method, _level_contributions(measured, links))
             conn.execute(FORGET_SUMMARIES, {"break_ids": sorted(set(break_ids)), "method": method})
             _count_scan(conn, state, method)
         driver_execute(conn, MARK_PROCESSED, {"scan_id": scan_id})
@@ -411,3 +414,19 @@ def _links(
         changes.append(None if change is None else (change.change_m, change.sigma_m))
         reference_ids.append(ref_id)
     return MeasurementLinks(method, break_ids, lines, changes, reference_ids)
+
+
+def _level_contributions(
+    measured: ScanBreaks, links: MeasurementLinks
+) -> list[tuple[int, LevelSums]]:
+    """(break id, sums) of each measurement whose change was measured (levels.py)."""
+    found = []
+    for k, (break_id, change) in enumerate(zip(links.break_ids, links.changes, strict=True)):
+        if change is None:
+            continue
+        one = LevelSums.of_scan(
+            float(measured.median_m[k]), float(measured.sigma_m[k]), change[0], change[1]
+        )
+        if one is not None:
+            found.append((break_id, one))
+    return found

@@ -349,6 +349,28 @@ class BreakSummaryRow(Base):
     rate_sigma_mm_per_day: Mapped[float | None] = mapped_column(Float)
 
 
+class BreakLevel(Base):
+    """A break's width level under one method: its reference-scan width pooled over all
+    its scans with a measured change (levels.py), and the sums it is kept from; metres.
+
+    record_measurements adds each scan to it in the scan's transaction; history reads
+    a break's width at each scan as the level plus that scan's change.
+    """
+
+    __tablename__ = "break_levels"
+    __table_args__ = (UniqueConstraint("break_id", "method", name="uq_break_levels_break_method"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    break_id: Mapped[int] = mapped_column(ForeignKey("breaks.id"))
+    method: Mapped[str] = mapped_column(String(32))
+    n: Mapped[int] = mapped_column(Integer)
+    inverse_sum: Mapped[float] = mapped_column(Float)
+    weighted_sum: Mapped[float] = mapped_column(Float)
+    square_sum: Mapped[float] = mapped_column(Float)
+    level_m: Mapped[float] = mapped_column(Float)
+    level_sigma_m: Mapped[float] = mapped_column(Float)
+
+
 class TargetScanCount(Base):
     """How many scans of a target have a status: kept by triggers on the scans table
     (scancounts.py), so that `status` reads a row a (target, status), not every scan."""

@@ -4,9 +4,10 @@
 break, one grouped SELECT) read the measurements' columns as one bytea each
 (pgbinary.py) from ix_measurements_history alone, never the scans; the rows
 are sorted here by scan time and id, and the few reference measurements the
-changes are from are read apart (one small SELECT) rather than joined to
-every row. The values are those of history.py's generic path, NULL changes
-as NaN; the tests hold the two to each other.
+changes are from, and the breaks' width levels, are read apart (one small
+SELECT each) rather than joined to every row. The values are those of
+history.py's generic path, NULL changes as NaN; the tests hold the two to
+each other.
 
 PostgreSQL only; history.py chooses. Read-only.
 """
@@ -22,7 +23,7 @@ from sqlalchemy import Float, Select, cast, func, literal_column, select
 from sqlalchemy.orm import Session
 
 from crackwatch.daemon.store.breakseries import BreakSeries
-from crackwatch.daemon.store.models import Break, Measurement, Target, as_utc
+from crackwatch.daemon.store.models import Break, BreakLevel, Measurement, Target, as_utc
 from crackwatch.daemon.store.pgbinary import fetch_binary, packed, unpacked
 
 _KINDS = ["time", "int", *["float"] * 6, "int"]
@@ -77,7 +78,13 @@ def packed_break_history(
     (row,) = fetch_binary(session, _window(query, since, until))
     arrays = unpacked(row, _KINDS)
     references = _references(session, [arrays[-1]])
-    return _series(target, break_label, method, arrays, references)
+    found = session.execute(
+        select(BreakLevel.level_m, BreakLevel.level_sigma_m).where(
+            BreakLevel.break_id == break_id, BreakLevel.method == method
+        )
+    ).first()
+    level = None if found is None else (float(found[0]), float(found[1]))
+    return _series(target, break_label, method, arrays, references, level)
 
 
 def packed_break_series(
@@ -91,12 +98,12 @@ def packed_break_series(
     methods), by target name and break number."""
     # Ordered here, not by the server: sorting rows of megabyte aggregates spills to disk.
     query = (
-        select(Target.name, Break.number, Break.label, Measurement.method, *_columns())
+        select(Target.name, Break.number, Break.label, Measurement.method, Break.id, *_columns())
         .select_from(Measurement)
         .join(Break, Break.id == Measurement.break_id)
         .join(Target, Target.id == Break.target_id)
         .where(condition)
-        .group_by(Target.name, Break.number, Break.label, Measurement.method)
+        .group_by(Target.name, Break.number, Break.label, Measurement.method, Break.id)
     )
     if target is not None:
         query = query.where(Target.name == target)
@@ -104,11 +111,25 @@ def packed_break_series(
         fetch_binary(session, _window(query, since, until)),
         key=lambda r: (r[0], r[1]),
     )
-    arrays = [unpacked(row[4:], _KINDS) for row in rows]
+    arrays = [unpacked(row[5:], _KINDS) for row in rows]
     references = _references(session, [a[-1] for a in arrays])
+    levels = _levels(session, sorted({int(row[4]) for row in rows}))
     return [
-        _series(row[0], row[2], row[3], a, references) for row, a in zip(rows, arrays, strict=True)
+        _series(row[0], row[2], row[3], a, references, levels.get((int(row[4]), row[3])))
+        for row, a in zip(rows, arrays, strict=True)
     ]
+
+
+def _levels(session: Session, break_ids: list[int]) -> dict[tuple[int, str], tuple[float, float]]:
+    """(level, sigma) in metres of each (break, method) of the breaks named."""
+    if not break_ids:
+        return {}
+    found = session.execute(
+        select(
+            BreakLevel.break_id, BreakLevel.method, BreakLevel.level_m, BreakLevel.level_sigma_m
+        ).where(BreakLevel.break_id.in_(break_ids))
+    ).all()
+    return {(int(b), str(m)): (float(lv), float(sd)) for b, m, lv, sd in found}
 
 
 def _references(session: Session, ids: Sequence[np.ndarray]) -> dict[int, tuple[float, float]]:
@@ -131,6 +152,7 @@ def _series(
     method: str | None,
     arrays: Sequence[np.ndarray],
     references: dict[int, tuple[float, float]],
+    level: tuple[float, float] | None,
 ) -> BreakSeries:
     time, scan_id, *metres, reference_id = arrays
     order = np.lexsort((scan_id, time))
@@ -144,6 +166,12 @@ def _series(
         table = np.array([references[int(i)] for i in distinct]) * 1e3
         ref_width[has] = table[inverse, 0]
         ref_sigma[has] = table[inverse, 1]
+    if level is not None:
+        # The break's level and its width at each scan with a change (history.py).
+        ref_width[:], ref_sigma[:] = level[0] * 1e3, level[1] * 1e3
+        known = np.isfinite(change)
+        width = np.where(known, ref_width + change, width)
+        sigma = np.where(known, ref_sigma, sigma)
     return BreakSeries(
         target=target,
         break_label=label,

@@ -103,7 +103,8 @@ def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     assert code == 0
     records = json.loads(out)
     keys = {"target", "break", "time", "scan", "width_mm", "width_sigma_mm", "length_mm",
-            "depth_mm", "change_mm", "change_sigma_mm", "method"}  # fmt: skip
+            "depth_mm", "change_mm", "change_sigma_mm", "method", "scan_width_mm",
+            "scan_width_sigma_mm"}  # fmt: skip
     assert records and all(set(r) == keys for r in records)
     b1 = [r for r in records if r["break"] == "B1" and r["target"] == "demo-panel"]
     assert len(b1) == 3
@@ -125,7 +126,7 @@ def test_demo_then_history_json_reads_it_back(tmp_path: Path, capsys):
     code, out, _ = run(capsys, "history", "--state-dir", str(state), "--format", "csv")
     assert out.splitlines()[0] == (
         "target,break,time,scan,width_mm,width_sigma_mm,length_mm,depth_mm,"
-        "change_mm,change_sigma_mm,method"
+        "change_mm,change_sigma_mm,method,scan_width_mm,scan_width_sigma_mm"
     )
     assert len(out.splitlines()) == len(records) + 1
     code, out, _ = run(capsys, "status", "--state-dir", str(state))

@@ -336,6 +336,8 @@ def test_history_json_record_layout(store: Store) -> None:
         "change_mm",
         "change_sigma_mm",
         "method",
+        "scan_width_mm",
+        "scan_width_sigma_mm",
     ]
     assert record == {
         "target": "panel-a",
@@ -350,6 +352,9 @@ def test_history_json_record_layout(store: Store) -> None:
         "change_mm": None,
         "change_sigma_mm": None,
         "method": METHOD_VERSION,
+        # With no change, the scan's own width is the record's.
+        "scan_width_mm": 2.1,
+        "scan_width_sigma_mm": 0.1,
     }
 
 

@@ -34,7 +34,7 @@ from crackwatch.daemon.store import (
 )
 from crackwatch.daemon.store.db import Store
 from crackwatch.daemon.store.methods import active_methods
-from crackwatch.daemon.store.models import Break, Measurement, ScanRecord, Target
+from crackwatch.daemon.store.models import Break, BreakLevel, Measurement, ScanRecord, Target
 from crackwatch.daemon.store.pgbinary import packed, unpacked
 from crackwatch.drivers.errors import StoreError
 
@@ -195,10 +195,20 @@ def test_break_history_is_the_history_records(store: Store) -> None:
             assert getattr(series, name) == pytest.approx(expected, nan_ok=True)
         reference = aliased(Measurement)
         with store.session() as session:
+            # The break's width level where it has one, else its reference's width.
             widths = session.scalars(
-                select(func.coalesce(reference.width_median_m, Measurement.width_median_m))
+                select(
+                    func.coalesce(
+                        BreakLevel.level_m, reference.width_median_m, Measurement.width_median_m
+                    )
+                )
                 .select_from(Measurement)
                 .outerjoin(reference, reference.id == Measurement.reference_id)
+                .outerjoin(
+                    BreakLevel,
+                    (BreakLevel.break_id == Measurement.break_id)
+                    & (BreakLevel.method == Measurement.method),
+                )
                 .join(Break, Break.id == Measurement.break_id)
                 .join(Target, Target.id == Break.target_id)
                 .where(Target.name == target, Break.label == label, Measurement.method == method)
