@@ -19,6 +19,7 @@ import numpy.typing as npt
 import trimesh
 from scipy.spatial import cKDTree
 
+from crackwatch.daemon.measure import linefilter
 from crackwatch.daemon.measure.breaks import MeasuredBreak
 from crackwatch.daemon.measure.centerline import (
     densify_uv,
@@ -85,6 +86,8 @@ class PanelDetection:
         grid_edges: (m, 2) point indices of neighbouring beams in the scan's grid.
         scanner_position: (3,) the beams' origin, metres.
         surface_taken: which surface of the scan was taken as the face, and why.
+        line_hits: (n,) True for beams of a faint break along a grid line
+            (`linefilter.line_hits`), where the grid is coarser than the footprint.
     """
 
     plane: ReferencePlane
@@ -97,6 +100,7 @@ class PanelDetection:
     grid_edges: npt.NDArray[np.intp]
     scanner_position: FloatArray
     surface_taken: str = ""
+    line_hits: BoolArray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,6 +135,12 @@ def detect_panel(scan: Scan) -> PanelDetection:
     detection = detection_threshold_m(plane.noise_sigma_m, len(points))
     face = np.abs(depth) <= FACE_SIGMAS * plane.noise_sigma_m
     on_panel = inside_outline(mouths.uv, mouths.uv[face], mouths.spacing_m) & (depth >= -detection)
+    range_m = float(np.median(np.linalg.norm(mouths.xyz - scan.scanner_position, axis=1)))
+    hits = None
+    if linefilter.needed(mouths.spacing_m, footprint_sigma_m(range_m)):
+        index = np.full(scan.valid.shape, -1, dtype=np.intp)
+        index[scan.valid] = np.arange(len(points))
+        hits = linefilter.line_hits(index, depth, on_panel)
     return PanelDetection(
         plane=plane,
         depth_m=depth,
@@ -142,6 +152,7 @@ def detect_panel(scan: Scan) -> PanelDetection:
         grid_edges=grid_edges(scan),
         scanner_position=scan.scanner_position,
         surface_taken=taken.statement(),
+        line_hits=hits,
     )
 
 
@@ -313,6 +324,9 @@ def _break_regions(panel: PanelDetection, mesh: trimesh.Trimesh) -> list[npt.NDA
     mean_degree = 2.0 * len(panel.grid_edges) / len(panel.depth_m)
     growth = growth_threshold_m(panel.plane.noise_sigma_m, mean_degree)
     candidate = panel.on_panel & (panel.depth_m > growth)
+    if panel.line_hits is not None:
+        seed = seed | panel.line_hits
+        candidate = candidate | panel.line_hits
     # The surface's edges join what the alpha shape keeps on its boundary; where
     # it closes over a break's floor (the paper's "lowest point" problem) those
     # floor points are inside the solid, so the grid's neighbours join them too.
