@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from crackwatch.daemon.measure import linefilter
 from crackwatch.daemon.measure.breaks import MeasuredBreak
+from crackwatch.daemon.measure.bridge import GapBeams, bridged
 from crackwatch.daemon.measure.centerline import (
     densify_uv,
     distance_to,
@@ -179,7 +180,10 @@ def measure_breaks(
     widths = _widths(paths, owners, area, spacing)
     paths = joined_across(paths, [w / 2 + spacing for w in widths], spacing)
     reaches_m = [w / 2 + spacing for w in widths]
-    paths, of_region, regions = _joined_through(paths, of_region, regions, (reaches_m, spacing))
+    gap_beams = GapBeams(uv, panel.depth_m, panel.plane.noise_sigma_m, spacing)
+    paths, of_region, regions = _joined_through(
+        paths, of_region, regions, (reaches_m, spacing), gap_beams
+    )
     owners = _owners(paths, of_region, regions, uv, spacing)
     widths = _widths(paths, owners, area, spacing)
     spans = kept_spans(paths, [w / 2 + spacing for w in widths], spacing / 4)
@@ -207,6 +211,7 @@ def measure_breaks(
             allowed=allowed[k],
             mixed=panel.mixed,
             intensity=panel.intensity,
+            traced=panel.line_hits,
         )
         return measure_path(paths[k], owners[k], beams, settings, blur)
 
@@ -234,15 +239,21 @@ def _joined_through(
     of_region: list[int],
     regions: list[npt.NDArray[np.intp]],
     reaches: tuple[list[float], float],
+    gap_beams: GapBeams,
 ) -> tuple[list[FloatArray], list[int], list[npt.NDArray[np.intp]]]:
     """The paths without the stretches that trace another again
     (`junction.without_duplicates`), joined end to end where they run on straight
-    (`junction.joined_end_to_end`), `reaches` the paths' reaches and the spacing; the
-    regions a joined path spans made one."""
+    (`junction.joined_end_to_end`) and where they are pieces of one break in line across
+    a gap (`bridge.bridged`), `reaches` the paths' reaches and the spacing; the regions a
+    joined path spans made one."""
     reaches_m, spacing = reaches
     paths, kept = without_duplicates(paths, reaches_m, spacing)
     of_region = [of_region[k] for k in kept]
-    joined, groups = joined_end_to_end(paths, [reaches_m[k] for k in kept], spacing)
+    kept_reaches = [reaches_m[k] for k in kept]
+    joined, groups = joined_end_to_end(paths, kept_reaches, spacing)
+    group_reaches = [max(kept_reaches[k] for k in g) for g in groups]
+    joined, bridges = bridged(joined, group_reaches, gap_beams)
+    groups = [sorted(k for b in bridge for k in groups[b]) for bridge in bridges]
     if len(joined) == len(paths):
         return paths, of_region, regions
     label = list(range(len(regions)))

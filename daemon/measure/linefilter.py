@@ -17,10 +17,12 @@ the median absolute deviation) holds the noise, the roughness's correlation
 between neighbouring beams and the reference surface's residual alike. A window
 is a line when its median exceeds the one-sided Gaussian quantile of a false
 alarm in `FALSE_WINDOWS` windows of all those tested (every beam, direction and
-length) times that spread. Its centre beam, when deeper than that threshold
-itself, is a hit: hits seed break regions as beams past the per-beam threshold do.
-Only the centre, for a window that runs past a break's end by less than half its
-length still passes, and its beams beyond the end are noise.
+length) times that spread. Its centre beam, and every beam with passing centres on
+both sides of it within a quarter of the window, are hits when deeper than that
+threshold themselves: hits seed break regions as beams past the per-beam threshold
+do. Never a beam past the outermost passing centre: a window that runs past a
+break's end by less than half its length still passes, and its beams beyond the
+end are noise.
 
 Only where the grid is coarser than the footprint (`needed`): at a finer step a
 break as wide as the footprint has a beam inside it on every row and the
@@ -99,9 +101,27 @@ def line_hits(
         finite = m[np.isfinite(m)]
         spread = MAD_TO_SIGMA * float(np.median(np.abs(finite - np.median(finite))))
         threshold = k * spread
-        centres = np.argwhere(np.isfinite(m) & (m > threshold))
-        reach = beams // 4
-        for t in range(-reach, reach + 1):
-            index = grid_index[centres[:, 0] + t * step[0], centres[:, 1] + t * step[1]]
-            hits[index[depth_m[index] > threshold]] = True
+        passing = np.isfinite(m) & (m > threshold)
+        between = _on_both_sides(passing, step, beams // 4)
+        index = grid_index[(passing | between) & cell]
+        hits[index[depth_m[index] > threshold]] = True
     return hits
+
+
+def _on_both_sides(passing: BoolArray, step: tuple[int, int], reach: int) -> BoolArray:
+    """(rows, cols) True where a `passing` cell lies within `reach` cells along `step`
+    on either side."""
+    rows, cols = passing.shape
+    pad = reach * max(abs(step[0]), abs(step[1]))
+    padded = np.pad(passing, pad)
+
+    def shifted(t: int) -> BoolArray:
+        r, c = pad + t * step[0], pad + t * step[1]
+        return padded[r : r + rows, c : c + cols]
+
+    ahead = np.zeros_like(passing)
+    behind = np.zeros_like(passing)
+    for t in range(1, reach + 1):
+        ahead |= shifted(t)
+        behind |= shifted(-t)
+    return ahead & behind

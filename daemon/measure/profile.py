@@ -59,6 +59,7 @@ from crackwatch.daemon.measure.width import (
     family_width,
     scaled_profile,
 )
+from crackwatch.daemon.measure.windows import local_scales, window_sums
 from crackwatch.drivers.arrays import FloatArray, IntArray
 
 # Stations are one point spacing apart and each averages over this many
@@ -85,68 +86,6 @@ SATURATED_SHARE = 0.05
 class ProfileSettings:
     window_spacings: float = WINDOW_SPACINGS
     deep_quantile: float = DEEP_QUANTILE
-
-
-def _window_sums(
-    sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: FloatArray
-) -> FloatArray:
-    """Sums of `values` (k, m) of points with sorted_u in [lo, hi), per station."""
-    cumulative = np.vstack([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
-    i_lo = np.searchsorted(sorted_u, lo, side="left")
-    i_hi = np.searchsorted(sorted_u, hi, side="left")
-    return cumulative[i_hi] - cumulative[i_lo]
-
-
-def _local_scales(
-    members: tuple[FloatArray, FloatArray],
-    lo: FloatArray,
-    hi: FloatArray,
-    areas: tuple[FloatArray, npt.NDArray[np.bool_]],
-    deep_quantile: float,
-) -> tuple[FloatArray, FloatArray]:
-    """Per station, the break's local depth and width over their medians (ones where
-    unknown): how `measure_path` collapses a break onto one section.
-
-    `members` are the break's beams' places along it (sorted) and depths; `areas`
-    each station's depth `integral` across and whether it has a member (`seen`).
-    The depth is the `deep_quantile` of the depths of the window's deep beams; the
-    width is the window's area (`integral` of depth across, which no blur changes)
-    over that depth. Not the count of deep beams: that is a share of a
-    V's width that shrinks as it gets shallower, and on a section narrower than the
-    footprint it is the blur's spread.
-    """
-    sorted_u, depth_m = members
-    integral, seen = areas
-    depth_scale = np.ones(len(lo))
-    deep = _window_quantile(sorted_u, depth_m, lo, hi, deep_quantile)
-    known = np.isfinite(deep)
-    if known.any():
-        deep = np.interp(0.5 * (lo + hi), 0.5 * (lo + hi)[known], deep[known])
-        depth_scale = np.clip(deep / np.median(deep), 0.5, 2.0)
-    width = np.clip(integral / (hi - lo), 0.0, None) / depth_scale
-    middle = float(np.median(width[seen]))
-    if not middle > 0:
-        return depth_scale, np.ones(len(lo))
-    return depth_scale, np.clip(width / middle, 0.25, 4.0)
-
-
-def _window_quantile(
-    sorted_u: FloatArray, values: FloatArray, lo: FloatArray, hi: FloatArray, q: float
-) -> FloatArray:
-    """The q-quantile of `values` of points with sorted_u in [lo, hi), per station
-    (NaN where none)."""
-    i_lo = np.searchsorted(sorted_u, lo, side="left")
-    i_hi = np.searchsorted(sorted_u, hi, side="left")
-    size = i_hi - i_lo
-    out = np.full(len(lo), np.nan)
-    if not len(values) or size.max() == 0:
-        return out
-    index = i_lo[:, None] + np.arange(size.max())[None, :]
-    inside = index < i_hi[:, None]
-    table = np.where(inside, values[np.minimum(index, len(values) - 1)], np.nan)
-    some = size > 0
-    out[some] = np.nanquantile(table[some], q, axis=1)
-    return out
 
 
 def _edge_resolution_m(
@@ -233,6 +172,8 @@ class BreakBeams:
         mixed: (n,) the mixed pixels: in the integral, never for the depth.
         intensity: (n,) each beam's returned intensity, or None: it only helps the
             three-shape fallback tell its sections apart.
+        traced: (n,) beams of a break below `detection_m` that a filter over many
+            beams found (`linefilter`), or None: they extend its stations only.
     """
 
     depth_m: FloatArray
@@ -243,6 +184,7 @@ class BreakBeams:
     allowed: npt.NDArray[np.bool_]
     mixed: npt.NDArray[np.bool_]
     intensity: FloatArray | None = None
+    traced: npt.NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -286,24 +228,28 @@ class _Stations:
 
 
 def _stations(
-    path: _Path, members: tuple[FloatArray, FloatArray, FloatArray], spacing: float, window: float
+    path: _Path,
+    members: tuple[FloatArray, FloatArray, FloatArray],
+    spacing: float,
+    window: float,
+    extent: tuple[float, float],
 ) -> _Stations:
-    """The stations over the `members` (their places along, sorted, and across, and
-    their areas), windows `window` spacings long, the centreline displaced to the
-    middle of the break."""
+    """The stations from `extent[0]` to `extent[1]` along the path over the `members`
+    (their places along, sorted, and across, and their areas), windows `window`
+    spacings long, the centreline displaced to the middle of the break."""
     u, v, area = members
     window_sp = window
     # The break runs half a spacing past its outermost beams; stations cover
     # it end to end, each window clipped to the break, so the ends get widths
     # from shorter (noisier) stretches rather than no centreline at all.
-    start, end = u[0] - spacing / 2, u[-1] + spacing / 2
+    start, end = extent[0] - spacing / 2, extent[1] + spacing / 2
     extent = float(end - start)
     window = min(window_sp * spacing, extent)
     stations = np.linspace(start, end, max(2, int(np.ceil(extent / spacing)) + 1))
     lo = np.maximum(start, stations - window / 2)
     hi = np.minimum(end, stations + window / 2)
     lo, hi = np.minimum(lo, end - window / 2), np.maximum(hi, start + window / 2)
-    sums = _window_sums(u, area[:, None], lo, hi)[:, 0]
+    sums = window_sums(u, area[:, None], lo, hi)[:, 0]
     seen = sums > 0
     count_width = float(np.median((sums / (hi - lo))[seen]))
     # The centre is averaged over as much of the break as the skeleton's path
@@ -311,7 +257,7 @@ def _stations(
     # a wide break make it zigzag, and the centreline grows longer than the break.
     half = min(max(SMOOTH_SPACINGS * spacing, 2 * count_width), extent) / 2
     c_lo = np.clip(stations - half, start, end - 2 * half)
-    centring = _window_sums(u, np.column_stack([area, area * v]), c_lo, c_lo + 2 * half)
+    centring = window_sums(u, np.column_stack([area, area * v]), c_lo, c_lo + 2 * half)
     seen_c = centring[:, 0] > 0
     # A window over a gap between fragments has no member: the centreline
     # crosses it straight, between the offsets on either side.
@@ -390,7 +336,13 @@ def measure_path(
     u, v, _ = path.project(beams.mouths.uv[members])
     order = np.argsort(u)
     placed = (u[order], v[order], beams.mouths.area_m2[members][order])
-    st = _stations(path, placed, spacing, settings.window_spacings)
+    # Beams a filter over many found extend the stations where no beam passes alone.
+    found = (
+        members if beams.traced is None else region[(d > beams.detection_m) | beams.traced[region]]
+    )
+    reached = path.project(beams.mouths.uv[found])[0]
+    extent = (min(u[order[0]], float(reached.min())), max(u[order[-1]], float(reached.max())))
+    st = _stations(path, placed, spacing, settings.window_spacings, extent)
     member_depth = beams.depth_m[members][order]
     to_scanner = beams.mouths.xyz[members] - beams.scanner_position
     range_m = float(np.median(np.linalg.norm(to_scanner, axis=1)))
@@ -398,11 +350,11 @@ def measure_path(
     band = _band(path, st, beams, sigma0)
     by_u = np.argsort(band.along)
     volume = beams.mouths.area_m2[band.index] * beams.depth_m[band.index]
-    integral = _window_sums(band.along[by_u], volume[by_u, None], st.lo, st.hi)[:, 0]
+    integral = window_sums(band.along[by_u], volume[by_u, None], st.lo, st.hi)[:, 0]
     # One section for the whole break: each beam's offset and depth scaled by its
     # station's width and depth, so a break that narrows, widens or deepens still
     # collapses to one shape.
-    depth_scale, width_scale = _local_scales(
+    depth_scale, width_scale = local_scales(
         (u[order], member_depth), st.lo, st.hi, (integral, st.seen), settings.deep_quantile
     )
     tan_across = _tan_incidence_across(
