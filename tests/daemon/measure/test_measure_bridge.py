@@ -31,7 +31,7 @@ def _beams(faint_from: float | None, faint_to: float | None, seed: int = 0) -> G
 
 
 def _piece(x0: float, x1: float, y: float = 0.0) -> np.ndarray:
-    x = np.linspace(x0, x1, max(2, int(round(abs(x1 - x0) / (SPACING / 2)))))
+    x = np.linspace(x0, x1, max(2, round(abs(x1 - x0) / (SPACING / 2))))
     return np.column_stack([x, np.full(len(x), y)])
 
 
