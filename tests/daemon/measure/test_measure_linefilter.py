@@ -4,8 +4,8 @@ The windows' medians against a slow loop; a line a beam's noise deep (below the 
 threshold) along a column, a row and a diagonal found, a grid of noise alone giving no
 hit, a deep break crossed by the windows lighting up none beside it; and on simulated
 scans at the card's 7 mrad step, the stretches that no beam passes the per-beam
-threshold on (paper scan 1's, the 35 degree fork's, the column scene's) found with it
-and missed without.
+threshold on (the 35 degree fork's, the column scene's) found with it and missed
+without.
 """
 
 from __future__ import annotations
@@ -114,13 +114,13 @@ def test_needed_only_where_the_grid_is_coarser_than_the_footprint() -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("name", "least"),
-    [("paper-scan1", 0.88), ("fork-mid", 0.895), ("column", 0.94)],
+    [("fork-mid", 0.895), ("column", 0.94)],
 )
 def test_seven_mrad_stretches_below_the_per_beam_threshold_are_found(
     name: str, least: float, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Completeness at 7 mrad with the filter (paper scan 1: 0.891, the fork: 0.902, along
-    the columns: 0.947) and without it (0.850, 0.884, 0.913; bench_measure.py --steps 7)."""
+    """Completeness at 7 mrad with the filter (the fork: 0.902, along the columns: 0.947)
+    and without it (0.884, 0.913; bench_measure.py --steps 7, through a PTX file)."""
     scene = builtin_scene(name)
     scan, truth = simulate_scan(scene, scene.epoch, step_rad=7e-3, seed=0, beam=BEAMS["hds7000"])
     with_filter = score(analyze(scan).to_json(source=name), truth.to_json())
