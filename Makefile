@@ -6,7 +6,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-fast cgal bench clean
+.PHONY: demo test test-fast cgal bench screenshots clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,11 @@ test-fast: $(STAMP)
 # compiler and Debian's libcgal-dev; a few minutes).
 cgal: $(STAMP)
 	$(BIN)/pip install --quiet -e '.[cgal]'
+
+# The dashboard's pictures in docs/screenshots, as the browser tests see the pages
+# (needs Debian's chromium and chromium-driver).
+screenshots: $(STAMP)
+	CRACKWATCH_SCREENSHOT_DIR=docs/screenshots $(BIN)/pytest -q tests/daemon/web/test_web_browser.py
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do $(BIN)/python $$b || exit 1; done
