@@ -107,27 +107,21 @@ _READ = select(
     LEVELS.c.method == bindparam("method"),
     LEVELS.c.break_id.in_(bindparam("break_ids", expanding=True)),
 )
+_SUMS = {
+    "n": bindparam("l_n"),
+    "inverse_sum": bindparam("l_inverse"),
+    "weighted_sum": bindparam("l_weighted"),
+    "square_sum": bindparam("l_square"),
+    "level_m": bindparam("l_level"),
+    "level_sigma_m": bindparam("l_sigma"),
+}
 _UPDATE = (
     update(LEVELS)
     .where(LEVELS.c.break_id == bindparam("l_break"), LEVELS.c.method == bindparam("l_method"))
-    .values(
-        n=bindparam("l_n"),
-        inverse_sum=bindparam("l_inverse"),
-        weighted_sum=bindparam("l_weighted"),
-        square_sum=bindparam("l_square"),
-        level_m=bindparam("l_level"),
-        level_sigma_m=bindparam("l_sigma"),
-    )
+    .values(**_SUMS)
 )
 _INSERT = insert(LEVELS).values(
-    break_id=bindparam("l_break"),
-    method=bindparam("l_method"),
-    n=bindparam("l_n"),
-    inverse_sum=bindparam("l_inverse"),
-    weighted_sum=bindparam("l_weighted"),
-    square_sum=bindparam("l_square"),
-    level_m=bindparam("l_level"),
-    level_sigma_m=bindparam("l_sigma"),
+    break_id=bindparam("l_break"), method=bindparam("l_method"), **_SUMS
 )
 
 
