@@ -12,12 +12,12 @@ walls, read it low here): recorded as a strict xfail with its figure.
 
 from __future__ import annotations
 
-import datetime as dt
 from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from bench_series import EPOCH, DailyClock
 from sqlalchemy import select
 
 from crackwatch.daemon.pipeline import Processing, run_cycle
@@ -27,21 +27,11 @@ from crackwatch.daemon.store.models import Break
 from crackwatch.sim.backend import SimScanner
 from crackwatch.sim.scene import Groove, Panel, Scene
 
-EPOCH = dt.datetime(2026, 12, 1, tzinfo=dt.UTC)
 DAY_S = 86400.0
 LIMITS = AlertThresholds(change_mm=0.5, rate_mm_per_day=0.03)
 GROWTH_MM_PER_DAY = 0.1
 SCATTER_TARGET_MM = 0.10
 DAYS = 8
-
-
-class DailyClock:
-    def __init__(self) -> None:
-        self.now = EPOCH - dt.timedelta(days=1)
-
-    def __call__(self) -> dt.datetime:
-        self.now += dt.timedelta(days=1)
-        return self.now
 
 
 def scene() -> Scene:
